@@ -1,0 +1,3 @@
+from vbcli.cli import main
+
+main()
