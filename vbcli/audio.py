@@ -1,0 +1,85 @@
+"""Audio file I/O with the one array convention: ``(channels, samples)``.
+
+Block readers and writers keep memory flat in the recording's length.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import soundfile as sf
+
+from vbcli.errors import AudioFormatError
+from vbcli.fsio import atomic_path
+
+SUBTYPES = {"int16": "PCM_16", "pcm16": "PCM_16", "PCM_16": "PCM_16", "float": "FLOAT", "FLOAT": "FLOAT",
+            "PCM_24": "PCM_24", "PCM_32": "PCM_32", "DOUBLE": "DOUBLE"}
+
+
+def audio_info(path: str | os.PathLike[str]) -> sf._SoundFileInfo:
+    try:
+        return sf.info(str(path))
+    except (RuntimeError, sf.LibsndfileError) as exc:
+        raise AudioFormatError(f"{path}: not a readable audio file: {exc}") from exc
+
+
+def read_audio(
+    path: str | os.PathLike[str], start: int = 0, stop: int | None = None, dtype: str = "float64"
+) -> tuple[np.ndarray, int]:
+    """Samples ``[start, stop)`` as ``(channels, samples)`` floats in [-1, 1), and the rate in Hz."""
+    try:
+        data, rate = sf.read(str(path), start=start, stop=stop, dtype=dtype, always_2d=True)
+    except (RuntimeError, sf.LibsndfileError) as exc:
+        raise AudioFormatError(f"{path}: not a readable audio file: {exc}") from exc
+    return np.ascontiguousarray(data.T), int(rate)
+
+
+def iter_blocks(
+    path: str | os.PathLike[str], block: int, overlap: int = 0, dtype: str = "float64"
+) -> Iterator[np.ndarray]:
+    """Consecutive ``(channels, block)`` blocks (the last may be shorter)."""
+    try:
+        handle = sf.SoundFile(str(path))
+    except (RuntimeError, sf.LibsndfileError) as exc:
+        raise AudioFormatError(f"{path}: not a readable audio file: {exc}") from exc
+    with handle:
+        for chunk in handle.blocks(blocksize=block, overlap=overlap, dtype=dtype, always_2d=True):
+            yield np.ascontiguousarray(chunk.T)
+
+
+def subtype_for(name: str) -> str:
+    try:
+        return SUBTYPES[name]
+    except KeyError:
+        raise AudioFormatError(
+            f"unknown audio sample format {name!r}", hint=f"use one of {', '.join(sorted(set(SUBTYPES.values())))}"
+        ) from None
+
+
+@contextlib.contextmanager
+def audio_writer(
+    path: str | os.PathLike[str], rate: int, channels: int, subtype: str = "PCM_16", overwrite: bool = False
+) -> Iterator[sf.SoundFile]:
+    """A SoundFile opened on a temporary path, renamed onto ``path`` when closed cleanly.
+
+    Write ``(channels, n)`` blocks with ``handle.write(block.T)``.
+    """
+    final = Path(path)
+    fmt = "FLAC" if final.suffix.lower() == ".flac" else "WAV"
+    with atomic_path(final, overwrite) as tmp, sf.SoundFile(
+        str(tmp), "w", samplerate=int(rate), channels=int(channels), subtype=subtype, format=fmt
+    ) as handle:
+        yield handle
+
+
+def write_audio(
+    path: str | os.PathLike[str], signal: np.ndarray, rate: int, subtype: str = "PCM_16", overwrite: bool = False
+) -> None:
+    """Write ``(channels, samples)`` (or 1-D mono) atomically."""
+    sig = np.atleast_2d(np.asarray(signal))
+    with audio_writer(path, rate, sig.shape[0], subtype, overwrite) as handle:
+        handle.write(sig.T)

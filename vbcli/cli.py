@@ -1,0 +1,50 @@
+"""The ``vbeam`` command group.
+
+Commands live in ``vbcli/commands/<name>.py``, each exposing ``command`` (a
+``click.Command``); they are found by module name and imported only when
+used, so ``vbeam info`` does not pay for OpenCV or pyroomacoustics.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+
+import click
+
+from vbcli import __version__, commands
+from vbcli.commands.options import VbeamCommandGroup, verbosity_options
+
+_NOT_COMMANDS = {"options"}
+
+
+class LazyGroup(VbeamCommandGroup):
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        names = [
+            m.name
+            for m in pkgutil.iter_modules(commands.__path__)
+            if not m.name.startswith("_") and m.name not in _NOT_COMMANDS
+        ]
+        return sorted(names)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in self.list_commands(ctx):
+            return None
+        module = importlib.import_module(f"vbcli.commands.{cmd_name}")
+        command: click.Command = module.command
+        return command
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="vbeam", message="%(prog)s %(version)s")
+@verbosity_options
+def cli() -> None:
+    """vbeam: steer a robot's microphone array with what its camera sees.
+
+    Pipeline: simulate -> extract -> track -> beamform -> score.  Every step
+    reads and writes a take directory (docs/format.md).
+    """
+
+
+def main() -> None:
+    cli(prog_name="vbeam")

@@ -1,0 +1,29 @@
+"""``vbeam validate TAKE``: check a take against its manifest."""
+
+from __future__ import annotations
+
+import click
+
+from vbcli.commands.options import VbeamClickException, common_options
+from vbcli.takecheck import validate_take
+
+
+@click.command("validate")
+@click.argument("takes", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--no-hash", is_flag=True, help="Skip the sha256 checks (faster on big takes).")
+@common_options
+def command(takes: tuple[str, ...], no_hash: bool) -> None:
+    """Check that every file of each TAKE is present and agrees with take.json.
+
+    Prints one problem per line, naming the file; exits 1 if any is found.
+    """
+    total = 0
+    for take in takes:
+        problems = validate_take(take, hashes=not no_hash)
+        for problem in problems:
+            click.echo(str(problem))
+        if not problems:
+            click.echo(f"{take}: ok", err=True)
+        total += len(problems)
+    if total:
+        raise VbeamClickException(f"{total} problem(s) found", 1)

@@ -1,0 +1,342 @@
+"""Array and camera geometry, and the one angle convention of vbeam.
+
+Frames
+------
+* **Array frame** (metres): origin at the array's middle, ``x`` along the
+  array toward the right of the camera image, ``y`` forward along the main
+  response axis (MRA, broadside, = the camera's optical axis on a Kinect),
+  ``z`` up.
+* **Camera optical frame** (OpenCV): ``x`` right in the image, ``y`` down,
+  ``z`` forward.
+
+Angle of incidence (AOI)
+------------------------
+Degrees, measured from the MRA, **positive counter-clockwise seen from
+above**, i.e. a target to the *left* of the MRA (left of the image centre)
+has a positive AOI.  This is the ROS (REP 103) sense, the same as the PR2's
+``head_pan_joint`` (positive pan = left), so ``head_pan + AOI`` is the target's
+azimuth in the robot's base frame.  For a target out of the horizontal plane
+the AOI is the cone angle that fixes the delays of a linear array:
+``sin(AOI) = -d_x / |d|`` for a direction ``d`` in the array frame.
+
+Delays
+------
+For a far-field (planar) source at AOI ``theta`` the arrival direction in the
+array frame is ``u = (-sin theta, cos theta, 0)`` and microphone ``n`` hears
+the wavefront ``tau_n = -(p_n - p_ref) . u / c`` seconds after the reference
+microphone (positive: ``n`` lags the reference).  On a line array along ``x``
+this is the paper's ``tau_n = Delta_n sin(theta) / c`` with
+``Delta_n = x_n - x_ref``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from vbcli.errors import GeometryError
+
+DEFAULT_SPEED_OF_SOUND = 343.0
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """Pose of the camera in the array frame.
+
+    ``yaw_deg`` turns the optical axis counter-clockwise (left) from the MRA,
+    ``pitch_deg`` tilts it up, ``roll_deg`` rolls the image clockwise as seen
+    from behind the camera.  Default: co-located and aligned, as on a Kinect.
+    """
+
+    translation_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+
+    def array_from_camera(self) -> np.ndarray:
+        """3x3 rotation taking camera-optical-frame vectors to the array frame."""
+        axes = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+        yaw, pitch, roll = (math.radians(a) for a in (self.yaw_deg, self.pitch_deg, self.roll_deg))
+        rz = np.array(
+            [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0, 0, 1.0]]
+        )
+        rx = np.array(
+            [[1.0, 0, 0], [0, math.cos(pitch), -math.sin(pitch)], [0, math.sin(pitch), math.cos(pitch)]]
+        )
+        ry = np.array(
+            [[math.cos(roll), 0, math.sin(roll)], [0, 1.0, 0], [-math.sin(roll), 0, math.cos(roll)]]
+        )
+        return rz @ rx @ ry @ axes
+
+
+@dataclass(frozen=True)
+class ArrayGeometry:
+    """Microphone positions (metres, array frame) in channel order."""
+
+    name: str
+    mics_m: tuple[tuple[float, float, float], ...]
+    channel_names: tuple[str, ...]
+    reference: int = 0
+    speed_of_sound_m_s: float = DEFAULT_SPEED_OF_SOUND
+    camera: CameraMount = field(default_factory=CameraMount)
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if len(self.mics_m) < 1:
+            raise GeometryError(f"geometry {self.name!r} has no microphones")
+        if len(self.channel_names) != len(self.mics_m):
+            raise GeometryError(
+                f"geometry {self.name!r}: {len(self.channel_names)} channel names for "
+                f"{len(self.mics_m)} microphones"
+            )
+        if not 0 <= self.reference < len(self.mics_m):
+            raise GeometryError(
+                f"geometry {self.name!r}: reference microphone {self.reference} is not one of "
+                f"0..{len(self.mics_m) - 1}"
+            )
+        if not self.speed_of_sound_m_s > 0:
+            raise GeometryError(
+                f"geometry {self.name!r}: speed of sound {self.speed_of_sound_m_s} m/s must be > 0"
+            )
+
+    @property
+    def n_mics(self) -> int:
+        return len(self.mics_m)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """``(n_mics, 3)`` positions in metres."""
+        return np.asarray(self.mics_m, dtype=float)
+
+    def reordered(self, order: list[int]) -> ArrayGeometry:
+        """The same array with channels taken in ``order`` (0-based indices)."""
+        if sorted(order) != list(range(self.n_mics)):
+            raise GeometryError(
+                f"channel order {[i + 1 for i in order]} is not a permutation of "
+                f"1..{self.n_mics}",
+                hint="give every channel number once, e.g. --channel-order 4,3,2,1",
+            )
+        return replace(
+            self,
+            mics_m=tuple(self.mics_m[i] for i in order),
+            channel_names=tuple(self.channel_names[i] for i in order),
+            reference=order.index(self.reference),
+        )
+
+    def with_speed_of_sound(self, c: float | None) -> ArrayGeometry:
+        return self if c is None else replace(self, speed_of_sound_m_s=float(c))
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "name": self.name,
+            "mics_m": [list(p) for p in self.mics_m],
+            "channel_names": list(self.channel_names),
+            "reference": self.reference,
+            "speed_of_sound_m_s": self.speed_of_sound_m_s,
+            "camera": {
+                "translation_m": list(self.camera.translation_m),
+                "yaw_deg": self.camera.yaw_deg,
+                "pitch_deg": self.camera.pitch_deg,
+                "roll_deg": self.camera.roll_deg,
+            },
+            "note": self.note,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object], origin: str = "geometry") -> ArrayGeometry:
+        try:
+            mics = tuple(_triple(p) for p in data["mics_m"])  # type: ignore[union-attr]
+            names = tuple(str(n) for n in data.get("channel_names") or [f"ch{i + 1}" for i in range(len(mics))])  # type: ignore[union-attr]
+            cam = data.get("camera") or {}
+            mount = CameraMount(
+                translation_m=_triple(cam.get("translation_m", (0.0, 0.0, 0.0))),  # type: ignore[union-attr]
+                yaw_deg=float(cam.get("yaw_deg", 0.0)),  # type: ignore[union-attr]
+                pitch_deg=float(cam.get("pitch_deg", 0.0)),  # type: ignore[union-attr]
+                roll_deg=float(cam.get("roll_deg", 0.0)),  # type: ignore[union-attr]
+            )
+            return cls(
+                name=str(data.get("name", origin)),
+                mics_m=mics,
+                channel_names=names,
+                reference=int(data.get("reference", 0)),  # type: ignore[arg-type]
+                speed_of_sound_m_s=float(data.get("speed_of_sound_m_s", DEFAULT_SPEED_OF_SOUND)),  # type: ignore[arg-type]
+                camera=mount,
+                note=str(data.get("note", "")),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise GeometryError(
+                f"{origin}: not a valid array geometry ({exc.__class__.__name__}: {exc})",
+                hint='expected {"mics_m": [[x, y, z], ...], "channel_names": [...], ...} in metres; '
+                "see docs/format.md",
+            ) from exc
+
+
+def _triple(value: object) -> tuple[float, float, float]:
+    seq = list(value)  # type: ignore[call-overload]
+    if len(seq) == 2:
+        seq.append(0.0)
+    if len(seq) != 3:
+        raise ValueError(f"position {value!r} does not have 2 or 3 coordinates")
+    return (float(seq[0]), float(seq[1]), float(seq[2]))
+
+
+KINECT = ArrayGeometry(
+    name="kinect",
+    mics_m=(
+        (0.113, 0.02, 0.0),
+        (-0.036, 0.02, 0.0),
+        (-0.076, 0.02, 0.0),
+        (-0.113, 0.02, 0.0),
+    ),
+    channel_names=("ch1", "ch2", "ch3", "ch4"),
+    reference=0,
+    note=(
+        "Microsoft Kinect v1, libfreenect channel order; x toward the right of the RGB image "
+        "(ch1, the lone microphone, on the image-right end), y along the optical axis (MRA)"
+    ),
+)
+
+PRESETS: dict[str, ArrayGeometry] = {"kinect": KINECT}
+
+
+def load_geometry(spec: str | os.PathLike[str]) -> ArrayGeometry:
+    """A preset name (``kinect``) or the path of a geometry JSON file."""
+    text = str(spec)
+    if text in PRESETS:
+        return PRESETS[text]
+    path = Path(text)
+    if not path.exists():
+        raise GeometryError(
+            f"geometry {text!r} is neither a preset nor an existing file",
+            hint=f"use one of {', '.join(sorted(PRESETS))} or the path of a JSON file",
+        )
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise GeometryError(f"{path}: cannot read geometry JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise GeometryError(f"{path}: geometry JSON must be an object")
+    return ArrayGeometry.from_dict(data, origin=str(path))
+
+
+def parse_channel_order(text: str, n: int) -> list[int]:
+    """``"4,3,2,1"`` (1-based) -> ``[3, 2, 1, 0]``."""
+    try:
+        order = [int(part) - 1 for part in text.split(",")]
+    except ValueError as exc:
+        raise GeometryError(f"channel order {text!r} is not a comma-separated list of numbers") from exc
+    if sorted(order) != list(range(n)):
+        raise GeometryError(f"channel order {text!r} is not a permutation of 1..{n}")
+    return order
+
+
+def arrival_direction(aoi_deg: np.ndarray | float) -> np.ndarray:
+    """Unit vectors toward far-field sources at ``aoi_deg``: shape ``(..., 3)``."""
+    theta = np.deg2rad(np.asarray(aoi_deg, dtype=float))
+    return np.stack([-np.sin(theta), np.cos(theta), np.zeros_like(theta)], axis=-1)
+
+
+def planar_delays(geometry: ArrayGeometry, aoi_deg: np.ndarray | float, c: float | None = None) -> np.ndarray:
+    """Far-field arrival delays relative to the reference microphone.
+
+    Args:
+        geometry: the array.
+        aoi_deg: AOI in degrees (vbeam convention), scalar or shape ``(T,)``.
+        c: speed of sound in m/s (default: the geometry's).
+
+    Returns:
+        Seconds, shape ``(n_mics,)`` or ``(T, n_mics)``; positive = lags the
+        reference microphone.
+    """
+    speed = geometry.speed_of_sound_m_s if c is None else c
+    rel = geometry.positions - geometry.positions[geometry.reference]
+    u = arrival_direction(aoi_deg)
+    return -(u @ rel.T) / speed
+
+
+def direction_to_aoi(direction: np.ndarray) -> np.ndarray:
+    """AOI in degrees of direction vectors ``(..., 3)`` in the array frame."""
+    d = np.asarray(direction, dtype=float)
+    norm = np.linalg.norm(d, axis=-1)
+    return np.rad2deg(np.arcsin(np.clip(-d[..., 0] / norm, -1.0, 1.0)))
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics (pixels) and distortion, as in sensor_msgs/CameraInfo."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion_model: str = "plumb_bob"
+    distortion: tuple[float, ...] = ()
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def horizontal_fov_deg(self) -> float:
+        return math.degrees(2 * math.atan2(self.width / 2, self.fx))
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "width": self.width,
+            "height": self.height,
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+            "distortion_model": self.distortion_model,
+            "distortion": list(self.distortion),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> CameraIntrinsics:
+        return cls(
+            width=int(data["width"]),  # type: ignore[call-overload]
+            height=int(data["height"]),  # type: ignore[call-overload]
+            fx=float(data["fx"]),  # type: ignore[arg-type]
+            fy=float(data["fy"]),  # type: ignore[arg-type]
+            cx=float(data["cx"]),  # type: ignore[arg-type]
+            cy=float(data["cy"]),  # type: ignore[arg-type]
+            distortion_model=str(data.get("distortion_model", "plumb_bob")),
+            distortion=tuple(float(v) for v in data.get("distortion", ()) or ()),  # type: ignore[union-attr]
+        )
+
+
+KINECT_RGB = CameraIntrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
+
+
+def pixel_to_ray(u: np.ndarray | float, v: np.ndarray | float, intr: CameraIntrinsics) -> np.ndarray:
+    """Undistorted pixel coordinates -> rays ``(..., 3)`` in the camera optical frame."""
+    uu = np.asarray(u, dtype=float)
+    vv = np.asarray(v, dtype=float)
+    return np.stack([(uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, np.ones_like(uu)], axis=-1)
+
+
+def pixel_to_aoi(
+    u: np.ndarray | float, v: np.ndarray | float, intr: CameraIntrinsics, mount: CameraMount | None = None
+) -> np.ndarray:
+    """AOI in degrees of undistorted pixels, through the camera mount."""
+    rays = pixel_to_ray(u, v, intr)
+    rot = (mount or CameraMount()).array_from_camera()
+    return direction_to_aoi(rays @ rot.T)
+
+
+def aoi_to_pixel_u(aoi_deg: np.ndarray | float, intr: CameraIntrinsics) -> np.ndarray:
+    """Image column of a horizontal-plane target at ``aoi_deg`` (aligned mount)."""
+    return intr.cx - intr.fx * np.tan(np.deg2rad(np.asarray(aoi_deg, dtype=float)))
+
+
+def robot_azimuth_deg(aoi_deg: np.ndarray | float, head_pan_rad: np.ndarray | float) -> np.ndarray:
+    """Target azimuth in the base frame (degrees, CCW from the base's x axis)."""
+    return np.asarray(aoi_deg, dtype=float) + np.rad2deg(np.asarray(head_pan_rad, dtype=float))

@@ -1,0 +1,721 @@
+"""The take: one recording as a directory, the interchange format of vbeam.
+
+This module owns the format described in ``docs/format.md``: the manifest
+(``take.json``) as small frozen dataclasses, the CSV tables with their
+schemas, and reading, creating and updating takes safely (atomic writes, a
+lock around manifest updates, schema-version checks).
+
+Times: ROS times are integer nanoseconds (``*_ns``); audio positions are
+integer sample indices; seconds appear only in Kaldi ``segments`` files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import datetime as _dt
+import fcntl
+import json
+import os
+import sys
+import types
+import typing
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import numpy as np
+
+from vbcli import __version__
+from vbcli.errors import SchemaVersionError, TakeError
+from vbcli.fsio import atomic_dir, atomic_open, sha256_file, write_text
+from vbcli.geometry import ArrayGeometry, CameraIntrinsics
+
+SCHEMA_NAME = "vbeam.take"
+SCHEMA_VERSION = "1.0"
+MANIFEST = "take.json"
+
+T = TypeVar("T")
+
+
+# --------------------------------------------------------------------------- manifest types
+
+
+@dataclass(frozen=True)
+class FileRef:
+    """A file of the take: path relative to the take directory, size and hash."""
+
+    path: str
+    sha256: str
+    bytes: int
+
+
+@dataclass(frozen=True)
+class SourceFile:
+    path: str
+    sha256: str
+    bytes: int
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where the take came from."""
+
+    kind: str  # "rosbag", "wav", "simulation", ...
+    files: tuple[SourceFile, ...] = ()
+    topics: dict[str, str] = field(default_factory=dict)  # role -> topic, e.g. "audio": "/kinect/audio"
+    stamps: str = "header"  # "header" (message header stamps), "receive" (bag times) or "none"
+    notes: str = ""
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A stretch of audio that was missing (``gap``, zero-filled) or doubled (``overlap``, trimmed)."""
+
+    kind: Literal["gap", "overlap"]
+    start_sample: int  # index in the take's audio where it happened
+    length_samples: int
+    stamp_ns: int  # ROS time of the packet that revealed it
+
+
+@dataclass(frozen=True)
+class AudioStream:
+    file: FileRef
+    sample_rate_hz: int
+    channels: int
+    samples: int
+    sample_format: str  # soundfile subtype: PCM_16, PCM_24, PCM_32, FLOAT, DOUBLE
+    start_ns: int  # ROS time of sample 0
+    channel_names: tuple[str, ...] = ()
+    gaps: tuple[Gap, ...] = ()
+    made_by: str = ""
+
+    @property
+    def duration_s(self) -> float:
+        return self.samples / self.sample_rate_hz
+
+
+@dataclass(frozen=True)
+class FramesStream:
+    index: FileRef  # frames.csv, schema FRAMES_TABLE
+    directory: str
+    count: int
+    width: int
+    height: int
+    encoding: str  # "jpeg", "png", ...
+    made_by: str = ""
+
+
+@dataclass(frozen=True)
+class CameraStream:
+    file: FileRef  # camera.json: CameraIntrinsics.to_dict() plus "frame_id"
+    made_by: str = ""
+
+
+@dataclass(frozen=True)
+class TableStream:
+    """A CSV timeline (joints, base pose, AOI, truth...) with its schema name."""
+
+    file: FileRef
+    table: str  # key of TABLES
+    rows: int
+    columns: tuple[str, ...]
+    made_by: str = ""
+
+
+@dataclass(frozen=True)
+class BeamStream:
+    """An enhanced (beamformed) signal with its JSON sidecar."""
+
+    method: str
+    audio: FileRef
+    sidecar: FileRef
+    sample_rate_hz: int
+    samples: int
+    sample_format: str
+    extra_files: tuple[FileRef, ...] = ()  # e.g. BeamformIt's .del/.del2/.weat
+    made_by: str = ""
+
+
+@dataclass(frozen=True)
+class ReferencesStream:
+    """Kaldi-style references: ``text`` plus optional ``segments`` and ``utt2spk``."""
+
+    text: FileRef
+    utterances: int
+    segments: FileRef | None = None
+    utt2spk: FileRef | None = None
+    made_by: str = ""
+
+
+@dataclass(frozen=True)
+class TruthStream:
+    """Ground truth (from the simulator): true AOI, source positions, clean speech image."""
+
+    aoi: TableStream | None = None
+    positions: TableStream | None = None
+    clean: AudioStream | None = None
+    scene: FileRef | None = None
+    made_by: str = ""
+
+
+@dataclass(frozen=True)
+class ScoreStream:
+    file: FileRef  # scores/<system>.json
+    system: str
+    wer: float
+    words: int
+    made_by: str = ""
+
+
+@dataclass(frozen=True)
+class Streams:
+    audio: AudioStream | None = None
+    frames: FramesStream | None = None
+    camera: CameraStream | None = None
+    joints: TableStream | None = None
+    base_pose: TableStream | None = None
+    aoi: TableStream | None = None
+    references: ReferencesStream | None = None
+    truth: TruthStream | None = None
+    beams: dict[str, BeamStream] = field(default_factory=dict)
+    scores: dict[str, ScoreStream] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ProvenanceEntry:
+    command: str
+    argv: tuple[str, ...]
+    vbeam_version: str
+    parameters: dict[str, Any]
+    inputs: dict[str, str]  # path -> sha256
+    time: str  # ISO 8601, UTC
+
+
+@dataclass(frozen=True)
+class Manifest:
+    schema: str
+    version: str
+    time_base_ns: int  # the take's start as ROS time: audio sample 0 when there is audio
+    geometry: dict[str, Any]  # ArrayGeometry.to_dict()
+    source: Source
+    streams: Streams = field(default_factory=Streams)
+    provenance: tuple[ProvenanceEntry, ...] = ()
+
+    @property
+    def array(self) -> ArrayGeometry:
+        return ArrayGeometry.from_dict(self.geometry, origin=f"{MANIFEST} geometry")
+
+    def with_streams(self, **changes: Any) -> Manifest:
+        return dataclasses.replace(self, streams=dataclasses.replace(self.streams, **changes))
+
+    def with_provenance(self, entry: ProvenanceEntry) -> Manifest:
+        return dataclasses.replace(self, provenance=self.provenance + (entry,))
+
+
+def new_manifest(geometry: ArrayGeometry, source: Source, time_base_ns: int) -> Manifest:
+    return Manifest(
+        schema=SCHEMA_NAME,
+        version=SCHEMA_VERSION,
+        time_base_ns=int(time_base_ns),
+        geometry=geometry.to_dict(),
+        source=source,
+    )
+
+
+def provenance(
+    command: str,
+    parameters: dict[str, Any] | None = None,
+    inputs: Iterable[str | os.PathLike[str]] = (),
+    argv: Sequence[str] | None = None,
+) -> ProvenanceEntry:
+    """A provenance entry for the running command (hashes its input files)."""
+    hashes = {}
+    for item in inputs:
+        path = Path(item)
+        if path.is_file():
+            hashes[str(path)] = sha256_file(path)
+    return ProvenanceEntry(
+        command=command,
+        argv=tuple(sys.argv if argv is None else argv),
+        vbeam_version=__version__,
+        parameters=_jsonable(parameters or {}),
+        inputs=hashes,
+        time=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    )
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating,)):
+        return float(value)
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, (str, int, float, bool)):
+        return value
+    return str(value)
+
+
+# --------------------------------------------------------------------------- (de)serialisation
+
+
+def to_dict(obj: Any) -> Any:
+    """A manifest dataclass tree -> JSON-ready dicts and lists."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    return obj
+
+
+def from_dict(cls: type[T], data: Any, where: str = "") -> T:
+    """Build dataclass ``cls`` from JSON data, checking every field's type."""
+    return typing.cast(T, _convert(cls, data, where or cls.__name__))
+
+
+def _convert(tp: Any, data: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return data
+    if origin in (typing.Union, types.UnionType):
+        if data is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(arg, data, where)
+            except TakeError as exc:
+                errors.append(str(exc))
+        raise TakeError("; ".join(errors))
+    if origin is Literal:
+        if data not in args:
+            raise TakeError(f"{where}: {data!r} is not one of {list(args)}")
+        return data
+    if origin is tuple:
+        if not isinstance(data, list):
+            raise TakeError(f"{where}: expected a list, found {type(data).__name__}")
+        item = args[0]
+        return tuple(_convert(item, v, f"{where}[{i}]") for i, v in enumerate(data))
+    if origin is dict:
+        if not isinstance(data, dict):
+            raise TakeError(f"{where}: expected an object, found {type(data).__name__}")
+        return {str(k): _convert(args[1], v, f"{where}.{k}") for k, v in data.items()}
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(data, dict):
+            raise TakeError(f"{where}: expected an object, found {type(data).__name__}")
+        hints = typing.get_type_hints(tp)
+        kwargs = {}
+        for f in dataclasses.fields(tp):
+            if f.name in data:
+                kwargs[f.name] = _convert(hints[f.name], data[f.name], f"{where}.{f.name}")
+            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise TakeError(f"{where}: missing field {f.name!r}")
+        return tp(**kwargs)
+    if tp is float:
+        if isinstance(data, bool) or not isinstance(data, (int, float)):
+            raise TakeError(f"{where}: expected a number, found {data!r}")
+        return float(data)
+    if tp is int:
+        if isinstance(data, bool) or not isinstance(data, int):
+            raise TakeError(f"{where}: expected an integer, found {data!r}")
+        return data
+    if tp is str:
+        if not isinstance(data, str):
+            raise TakeError(f"{where}: expected a string, found {data!r}")
+        return data
+    if tp is bool:
+        if not isinstance(data, bool):
+            raise TakeError(f"{where}: expected true or false, found {data!r}")
+        return data
+    raise TakeError(f"{where}: unsupported type {tp!r}")  # pragma: no cover
+
+
+def manifest_to_json(manifest: Manifest) -> str:
+    return json.dumps(to_dict(manifest), indent=2, sort_keys=False) + "\n"
+
+
+def parse_version(text: str) -> tuple[int, int]:
+    try:
+        major, minor = text.split(".")
+        return int(major), int(minor)
+    except ValueError as exc:
+        raise TakeError(f"schema version {text!r} is not of the form MAJOR.MINOR") from exc
+
+
+def manifest_from_json(text: str, where: str = MANIFEST) -> Manifest:
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise TakeError(
+            f"{where}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})",
+            hint="the manifest is corrupt; restore it or recreate the take with vbeam extract",
+        ) from exc
+    if not isinstance(data, dict):
+        raise TakeError(f"{where}: expected a JSON object")
+    schema = data.get("schema")
+    if schema != SCHEMA_NAME:
+        raise TakeError(f"{where}: schema is {schema!r}, expected {SCHEMA_NAME!r}")
+    version = data.get("version")
+    if not isinstance(version, str):
+        raise TakeError(f"{where}: missing schema version")
+    major, minor = parse_version(version)
+    ours = parse_version(SCHEMA_VERSION)
+    if major > ours[0]:
+        raise SchemaVersionError(
+            f"{where}: take schema {version} is newer than this vbeam {__version__} reads "
+            f"({SCHEMA_NAME} {ours[0]}.x)",
+            hint=f"upgrade vbeam to a release that reads schema {major}.x",
+        )
+    if major < ours[0]:
+        raise SchemaVersionError(f"{where}: take schema {version} is older than {SCHEMA_VERSION}")
+    # Minor versions only add optional fields: unknown keys are ignored.
+    return from_dict(Manifest, data, where)
+
+
+# --------------------------------------------------------------------------- CSV tables
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    kind: type  # int, float or str
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class TableSchema:
+    """Columns of a CSV timeline; ``extra`` admits further columns by unit suffix."""
+
+    name: str
+    columns: tuple[Column, ...]
+    extra_suffixes: tuple[str, ...] = ()
+    extra_kind: type = float
+    monotonic: str | None = "stamp_ns"
+
+    def header_for(self, extra: Sequence[str] = ()) -> tuple[str, ...]:
+        return tuple(c.name for c in self.columns) + tuple(extra)
+
+
+TABLES: dict[str, TableSchema] = {
+    "frames": TableSchema(
+        "frames",
+        (
+            Column("index", int, "frame number, from 0"),
+            Column("stamp_ns", int, "ROS time of the frame (ns)"),
+            Column("file", str, "image file, relative to the take"),
+            Column("sha256", str, "hash of the image file"),
+        ),
+    ),
+    "joints": TableSchema(
+        "joints",
+        (Column("stamp_ns", int, "ROS time (ns)"),),
+        extra_suffixes=("_rad", "_m"),
+    ),
+    "base_pose": TableSchema(
+        "base_pose",
+        (
+            Column("stamp_ns", int, "ROS time (ns)"),
+            Column("x_m", float, "base_link x in odom (m)"),
+            Column("y_m", float, "base_link y in odom (m)"),
+            Column("yaw_rad", float, "base_link yaw in odom (rad, CCW)"),
+        ),
+    ),
+    "aoi": TableSchema(
+        "aoi",
+        (
+            Column("stamp_ns", int, "ROS time of the frame (ns)"),
+            Column("aoi_deg", float, "AOI (deg, + = left of the MRA); NaN when lost"),
+            Column("confidence", float, "0..1"),
+            Column("state", str, "tracked | coasting | lost"),
+            Column("box_x_px", float, "detection box left (px); NaN without detection"),
+            Column("box_y_px", float, "detection box top (px)"),
+            Column("box_w_px", float, "detection box width (px)"),
+            Column("box_h_px", float, "detection box height (px)"),
+        ),
+        extra_suffixes=("_deg", "_rad", "_px"),
+    ),
+    "truth_aoi": TableSchema(
+        "truth_aoi",
+        (
+            Column("stamp_ns", int, "ROS time (ns)"),
+            Column("aoi_deg", float, "true AOI of the target (deg, + = left of the MRA)"),
+            Column("head_pan_rad", float, "head pan (rad, + = left)"),
+            Column("in_view", int, "1 when the target sign is inside the image"),
+        ),
+        extra_suffixes=("_deg", "_rad", "_m"),
+    ),
+    "positions": TableSchema(
+        "positions",
+        (
+            Column("stamp_ns", int, "ROS time (ns)"),
+            Column("array_x_m", float, "array centre x in the room (m)"),
+            Column("array_y_m", float, "array centre y in the room (m)"),
+            Column("array_z_m", float, "array centre z in the room (m)"),
+            Column("array_yaw_rad", float, "MRA azimuth in the room (rad, CCW from +x)"),
+        ),
+        extra_suffixes=("_m", "_rad"),
+    ),
+}
+
+AOI_STATES = ("tracked", "coasting", "lost")
+
+# Standard file names inside a take (docs/format.md, "Layout").
+AUDIO_FILE = "audio.wav"
+FRAMES_DIR = "frames"
+FRAMES_INDEX = "frames.csv"
+CAMERA_FILE = "camera.json"
+JOINTS_FILE = "joints.csv"
+BASE_POSE_FILE = "base_pose.csv"
+AOI_FILE = "aoi.csv"
+REFS_DIR = "refs"
+TRUTH_DIR = "truth"
+BEAMS_DIR = "beams"
+SCORES_DIR = "scores"
+
+# The simulator writes references and ground truth beside each bag, in
+# ``<bag stem>.truth/`` with these names; extract picks them up (docs/format.md).
+TRUTH_FILES = {
+    "segments": "segments",
+    "text": "text",
+    "utt2spk": "utt2spk",
+    "aoi": "truth_aoi.csv",
+    "positions": "positions.csv",
+    "clean": "clean.wav",
+    "scene": "scene.json",
+}
+
+
+def truth_dir_for(bag: str | os.PathLike[str]) -> Path:
+    """``run/NST-1.bag`` -> ``run/NST-1.truth``; a ROS 2 bag directory ``run/x`` -> ``run/x.truth``."""
+    path = Path(bag)
+    stem = path.stem if path.suffix in (".bag", ".mcap", ".db3") else path.name
+    return path.parent / f"{stem}.truth"
+
+
+def write_table(
+    path: str | os.PathLike[str],
+    schema: TableSchema,
+    data: dict[str, Sequence[Any] | np.ndarray],
+    overwrite: bool = False,
+) -> int:
+    """Write a CSV table atomically (``-``: stdout); returns the number of rows."""
+    fixed = [c.name for c in schema.columns]
+    missing = [name for name in fixed if name not in data]
+    if missing:
+        raise TakeError(f"table {schema.name}: missing columns {missing}")
+    extra = [name for name in data if name not in fixed]
+    for name in extra:
+        if not name.endswith(schema.extra_suffixes) or not schema.extra_suffixes:
+            raise TakeError(
+                f"table {schema.name}: column {name!r} is not allowed",
+                hint=f"extra columns must end with one of {list(schema.extra_suffixes)}",
+            )
+    header = schema.header_for(extra)
+    lengths = {len(data[name]) for name in header}
+    if len(lengths) > 1:
+        raise TakeError(f"table {schema.name}: columns have different lengths {sorted(lengths)}")
+    n = lengths.pop() if lengths else 0
+    kinds = {c.name: c.kind for c in schema.columns}
+    with atomic_open(path, "w", overwrite) as handle:
+        writer = csv.writer(handle, lineterminator="\n")  # type: ignore[arg-type]
+        writer.writerow(header)
+        cols = [data[name] for name in header]
+        fmts = [_formatter(kinds.get(name, schema.extra_kind)) for name in header]
+        for i in range(n):
+            writer.writerow([fmt(col[i]) for fmt, col in zip(fmts, cols, strict=True)])
+    return n
+
+
+def _formatter(kind: type) -> Callable[[Any], str]:
+    if kind is int:
+        return lambda v: str(int(v))
+    if kind is float:
+        return lambda v: "nan" if v is None or v != v else repr(float(v))
+    return str
+
+
+def read_table(
+    path: str | os.PathLike[str], schema: TableSchema, check_monotonic: bool = True
+) -> dict[str, np.ndarray]:
+    """Read and check a CSV table (``-``: stdin); returns column arrays.
+
+    Raises ``TakeError`` naming the file when the header differs from the
+    schema, a value does not parse, or the stamps go backwards.
+    """
+    name = "<stdin>" if str(path) == "-" else str(path)
+    try:
+        if str(path) == "-":
+            lines = sys.stdin.read().splitlines()
+        else:
+            lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError as exc:
+        raise TakeError(f"{name}: file not found") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TakeError(f"{name}: cannot read: {exc}") from exc
+    rows = list(csv.reader(lines))
+    expected = [c.name for c in schema.columns]
+    if not rows:
+        raise TakeError(f"{name}: empty file, expected the header {','.join(expected)}")
+    header = rows[0]
+    extra = header[len(expected) :]
+    if header[: len(expected)] != expected or any(
+        not h.endswith(schema.extra_suffixes) or not schema.extra_suffixes for h in extra
+    ):
+        allowed = f" (then columns ending in {', '.join(schema.extra_suffixes)})" if schema.extra_suffixes else ""
+        raise TakeError(
+            f"{name}: wrong header {','.join(header)!r}",
+            hint=f"a {schema.name} table starts with {','.join(expected)}{allowed}",
+        )
+    kinds = {c.name: c.kind for c in schema.columns}
+    body = rows[1:]
+    out: dict[str, np.ndarray] = {}
+    for j, col in enumerate(header):
+        kind = kinds.get(col, schema.extra_kind)
+        values = []
+        for i, row in enumerate(body):
+            if len(row) != len(header):
+                raise TakeError(f"{name}: line {i + 2} has {len(row)} fields, expected {len(header)}")
+            try:
+                values.append(kind(row[j]))
+            except ValueError as exc:
+                raise TakeError(
+                    f"{name}: line {i + 2}, column {col}: {row[j]!r} is not {kind.__name__}"
+                ) from exc
+        dtype = {int: np.int64, float: np.float64}.get(kind, object)
+        out[col] = np.array(values, dtype=dtype)
+    if check_monotonic and schema.monotonic and schema.monotonic in out:
+        stamps = out[schema.monotonic]
+        back = np.flatnonzero(np.diff(stamps) < 0)
+        if back.size:
+            i = int(back[0]) + 1
+            raise TakeError(
+                f"{name}: {schema.monotonic} goes backwards at line {i + 2} "
+                f"({stamps[i - 1]} -> {stamps[i]})"
+            )
+    return out
+
+
+# --------------------------------------------------------------------------- the take
+
+
+class Take:
+    """An opened take directory with its manifest."""
+
+    def __init__(self, path: Path, manifest: Manifest) -> None:
+        self.path = path
+        self.manifest = manifest
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> Take:
+        root = Path(path)
+        if not root.is_dir():
+            raise TakeError(
+                f"{root}: not a take directory" + (" (it is a file)" if root.exists() else " (not found)"),
+                hint="make one with: vbeam extract BAG -o TAKE",
+            )
+        mpath = root / MANIFEST
+        try:
+            text = mpath.read_text(encoding="utf-8")
+        except FileNotFoundError as exc:
+            raise TakeError(
+                f"{mpath}: manifest missing",
+                hint="a take directory holds take.json; make one with: vbeam extract BAG -o TAKE",
+            ) from exc
+        except (OSError, UnicodeDecodeError) as exc:
+            raise TakeError(f"{mpath}: cannot read the manifest: {exc}") from exc
+        return cls(root, manifest_from_json(text, str(mpath)))
+
+    def file(self, rel: str) -> Path:
+        return self.path / rel
+
+    def ref(self, rel: str) -> FileRef:
+        """Hash and size a file of the take into a ``FileRef``."""
+        return file_ref(self.path, rel)
+
+    @property
+    def geometry(self) -> ArrayGeometry:
+        return self.manifest.array
+
+    def intrinsics(self) -> CameraIntrinsics | None:
+        cam = self.manifest.streams.camera
+        if cam is None:
+            return None
+        try:
+            data = json.loads(self.file(cam.file.path).read_text(encoding="utf-8"))
+            return CameraIntrinsics.from_dict(data)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise TakeError(f"{self.file(cam.file.path)}: not valid camera intrinsics: {exc}") from exc
+
+    def read_table(self, stream: TableStream) -> dict[str, np.ndarray]:
+        return read_table(self.file(stream.file.path), TABLES[stream.table])
+
+    def require(self, stream: str, made_by_hint: str) -> Any:
+        value = getattr(self.manifest.streams, stream)
+        if value is None or value == {}:
+            raise TakeError(f"{self.path}: the take has no {stream} stream", hint=made_by_hint)
+        return value
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """Exclusive lock for a read-modify-write of the manifest."""
+        lock_path = self.path / ".take.lock"
+        with open(lock_path, "a+") as lock:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+
+    def update(self, change: Callable[[Manifest], Manifest], entry: ProvenanceEntry | None = None) -> Manifest:
+        """Apply ``change`` to the current manifest under the lock and save it atomically.
+
+        The manifest is re-read under the lock so that concurrent commands
+        adding different streams to one take do not lose each other's work.
+        """
+        with self.locked():
+            current = Take.open(self.path).manifest
+            updated = change(current)
+            if entry is not None:
+                updated = updated.with_provenance(entry)
+            write_text(self.path / MANIFEST, manifest_to_json(updated), overwrite=True)
+            self.manifest = updated
+        return updated
+
+
+def file_ref(root: str | os.PathLike[str], rel: str) -> FileRef:
+    path = Path(root) / rel
+    return FileRef(path=rel, sha256=sha256_file(path), bytes=path.stat().st_size)
+
+
+@contextlib.contextmanager
+def create_take(path: str | os.PathLike[str], overwrite: bool = False) -> Iterator[Path]:
+    """Build a new take in a temporary directory; it appears at ``path`` only when complete.
+
+    The caller writes the stream files and finally ``take.json`` (with
+    ``write_manifest``) into the yielded directory.  A take without a
+    manifest at the end is an error and nothing is moved into place.
+    """
+    with atomic_dir(path, overwrite) as tmp:
+        yield tmp
+        if not (tmp / MANIFEST).is_file():
+            raise TakeError(f"{path}: internal error: take built without a manifest")
+
+
+def write_manifest(root: str | os.PathLike[str], manifest: Manifest) -> None:
+    write_text(Path(root) / MANIFEST, manifest_to_json(manifest), overwrite=True)
+
+
+def is_take(path: str | os.PathLike[str]) -> bool:
+    return (Path(path) / MANIFEST).is_file()
