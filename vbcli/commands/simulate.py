@@ -1,0 +1,92 @@
+"""``vbeam simulate``: the paper's HRI testbed as a ROS bag with ground truth beside it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import click
+
+from vbcli.bag.types import BAG_FORMATS
+from vbcli.commands.options import choice_of, common_options, overwrite_option, progress
+from vbcli.errors import UsageError
+from vbcli.sim.run import SimRequest, simulate
+from vbcli.sim.scene import CONDITIONS, PRESETS, Scene
+
+
+def list_conditions() -> str:
+    scene = Scene()
+    lines = [f"{'condition':<8}  {'head':<6} {'noise':>5}  description"]
+    for c in CONDITIONS.values():
+        lines.append(f"{c.name:<8}  {c.head:<6} {c.noise_sources:>5}  {c.description}")
+    lines.append("")
+    lines.append(
+        f"common: room {' x '.join(f'{v:g}' for v in scene.room_m)} m, RT60 {scene.rt60_s:g} s, "
+        f"P1-P3 span {scene.span_m:.3f} m (head-fixed mean |AOI| 15.7 deg), vmax {scene.motion.vmax_m_s:g} m/s, "
+        f"accel {scene.motion.accel_m_s2:g} m/s^2, target {scene.target_distance_m:g} m from P2, "
+        f"SNR {scene.snr_db:g} dB, pause {scene.pause_s:g} s, camera {scene.fps:g} fps"
+    )
+    for p in PRESETS.values():
+        lines.append(f"preset {p.name}: {p.description}")
+    return "\n".join(lines)
+
+
+@click.command("simulate")
+@click.option("--condition", type=choice_of(CONDITIONS), help="Recording condition (see --list-conditions).")
+@click.option("--utterances", type=click.IntRange(min=1), default=None, help="Number of utterances [default: 10].")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed: same seed, same bag.")
+@click.option("-o", "--output", type=click.Path(dir_okay=True, path_type=Path), help="Output bag (ROS 1 file or ROS 2 folder).")
+@click.option("--format", "fmt", type=click.Choice(BAG_FORMATS), default="ros1", show_default=True, help="Bag format.")
+@click.option("--snr", type=float, default=None, help="Speech-to-noise ratio at the array in dB [default: 5].")
+@click.option("--rt60", type=click.FloatRange(min=0.1, max=2.0), default=None, help="Reverberation time in s [default: 0.5].")
+@click.option("--fps", type=click.FloatRange(min=1, max=60), default=None, help="Camera frame rate in Hz [default: 15].")
+@click.option("--pause", type=click.FloatRange(min=0), default=None, help="Pause between utterances in s [default: 5].")
+@click.option("--speech", "speech_dir", type=click.Path(path_type=str), default=None,
+              help="Your own corpus: a Kaldi data dir (wav.scp + text) or a LibriSpeech-style folder.")
+@click.option("--target", type=click.Choice(["sign", "aruco"]), default="sign", show_default=True,
+              help="Target on the speech loudspeaker: the red STOP-like octagon or ArUco 4x4_50 id 0.")
+@click.option("--preset", type=choice_of(PRESETS), default=None, help="A preset run (sample: the small CI/demo bag).")
+@click.option("--list-conditions", is_flag=True, help="Print the conditions and presets with their parameters and exit.")
+@overwrite_option
+@common_options
+def command(condition: str | None, utterances: int | None, seed: int, output: Path | None, fmt: str,
+            snr: float | None, rt60: float | None, fps: float | None, pause: float | None, speech_dir: str | None,
+            target: str, preset: str | None, list_conditions: bool, overwrite: bool) -> None:
+    """Simulate the paper's testbed (PR2 + head Kinect, moving base, noise loudspeakers) as a ROS bag.
+
+    Writes OUTPUT and, beside it, OUTPUT-stem.truth/ (segments, text, utt2spk,
+    truth_aoi.csv, positions.csv, clean.wav, scene.json).  Prints the mean |AOI|
+    (degrees, + = target left of the array axis).
+    """
+    if list_conditions:
+        click.echo(_listing())
+        return
+    scene = Scene()
+    if preset:
+        p = PRESETS[preset]
+        scene = replace(scene, **p.overrides)  # type: ignore[arg-type]
+        condition = condition or p.condition
+        utterances = utterances or p.utterances
+    if condition is None:
+        raise UsageError("missing --condition", hint=f"use one of {', '.join(CONDITIONS)} or --preset sample")
+    if output is None:
+        raise UsageError("missing -o/--output", hint="e.g. -o run/NST-1.bag")
+    changes: dict[str, object] = {"target_marker": target}
+    for key, value in (("snr_db", snr), ("rt60_s", rt60), ("fps", fps), ("pause_s", pause)):
+        if value is not None:
+            changes[key] = value
+    scene = replace(scene, **changes)  # type: ignore[arg-type]
+    req = SimRequest(condition=condition, utterances=utterances or 10, seed=seed, output=output, fmt=fmt,
+                     overwrite=overwrite, scene=scene, speech_dir=speech_dir)
+    result = simulate(req, progress=progress("simulate", "samples"))
+    click.echo(f"wrote {result.bag} ({result.duration_s:.1f} s audio, {result.utterances} utterances, "
+               f"{result.frames} frames) and {result.truth_dir}/")
+    click.echo(f"mean |AOI| {result.mean_abs_aoi_deg:.2f} deg over the run, "
+               f"{result.mean_abs_aoi_speech_deg:.2f} deg during speech "
+               f"(head fixed would give {result.head_fixed_mean_abs_aoi_deg:.2f} deg; AOI + = target left of the MRA)")
+    click.echo(f"SNR {result.snr_db:.2f} dB at the reference microphone over speech; "
+               f"simulated {result.duration_s / result.timings_s['total']:.2f}x real time")
+
+
+def _listing() -> str:
+    return list_conditions()

@@ -1,0 +1,513 @@
+"""Run one simulated recording: scene -> (servo loop, camera, acoustics) -> ROS bag + ground truth.
+
+Two passes, both streaming (memory does not grow with the recording):
+
+1. In simulated time, superblock by superblock (16384 samples): advance the
+   base (open-loop trapezoid) and the head (fixed, or the visual servo fed
+   with the decoded JPEG of every rendered frame), render and encode the
+   frames, and render the array signals: speech image, noise-loudspeaker
+   image and robot noise, spilled to a temporary float32 file beside the
+   output together with the JPEG bytes.
+2. The noise gain that gives the requested SNR is now known exactly; mix,
+   quantise to S16LE and write every topic in time order, plus ``clean.wav``.
+
+SNR (dB) = 10 log10 of (speech image power at the reference microphone) over
+(summed noise-loudspeaker image power at the reference microphone), both over
+the speech-active samples (the union of the ``segments`` intervals).  Robot
+noise is not part of it (it is always on at its own documented level).
+
+Clocks: ROS time of audio sample 0 = ``START_NS``; the stamp of each
+``/kinect/audio`` chunk is the ROS time of its first sample; images are
+stamped (header and bag time) at their capture instant ``k / fps``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import logging
+import math
+import tempfile
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from vbcli import __version__
+from vbcli.audio import audio_writer
+from vbcli.bag.types import (
+    AUDIO_DATA,
+    AUDIO_INFO,
+    CAMERA_INFO,
+    COMPRESSED_IMAGE,
+    JOINT_STATE,
+    TF_MESSAGE,
+)
+from vbcli.bag.writer import BagWriter
+from vbcli.errors import SimulationError
+from vbcli.fsio import atomic_dir, check_writable, write_text
+from vbcli.geometry import KINECT, KINECT_RGB, ArrayGeometry
+from vbcli.sim.acoustics import (
+    SourceAcoustics,
+    StreamingFIR,
+    TimeVaryingEarly,
+    anchor_weights,
+    build_rirs,
+    image_sources,
+)
+from vbcli.sim.camera import CameraRenderer
+from vbcli.sim.noise import RestaurantNoise, RobotNoise
+from vbcli.sim.scene import CONDITIONS, Scene, aoi_of, array_pose, mic_positions
+from vbcli.sim.speech import (
+    Utterance,
+    corpus_utterances,
+    flite_say,
+    flite_utterances,
+    sentence_pool,
+)
+from vbcli.take import TABLES, TRUTH_FILES, truth_dir_for, write_table
+from vbcli.vision.servo import Detector, HeadServo, ServoParams
+
+LOG = logging.getLogger("vbcli.sim")
+
+FS = 16000
+CHUNK = 1024  # frames per /kinect/audio message
+BLOCK = 512  # samples between RIR updates (32 ms; <= 1.44 cm of motion at 0.45 m/s)
+SUPER = 16384  # samples per processing superblock
+STEP = 32  # samples per control/dynamics step (2 ms)
+START_NS = 1_700_000_000_000_000_000
+STATE_HZ = 50  # /joint_states, /tf and truth tables
+TOPIC_AUDIO = "/kinect/audio"
+TOPIC_AUDIO_INFO = "/kinect/audio_info"
+TOPIC_IMAGE = "/head_mount_kinect/rgb/image_raw/compressed"
+TOPIC_CAMINFO = "/head_mount_kinect/rgb/camera_info"
+CAMERA_FRAME = "head_mount_kinect_rgb_optical_frame"
+BASE_JOINTS = ("fl_caster_rotation_joint", "fr_caster_rotation_joint", "bl_caster_rotation_joint",
+               "br_caster_rotation_joint")
+
+
+@dataclass(frozen=True)
+class AcousticParams:
+    early_s: float = 0.05
+    grid_x_m: float = 0.01
+    grid_pan_deg: float = 0.5
+    anchors: int = 3
+    late_s: float | None = None  # default 1.3 * RT60 + 50 ms
+
+
+@dataclass(frozen=True)
+class SimRequest:
+    condition: str
+    utterances: int
+    seed: int
+    output: Path
+    fmt: str = "ros1"
+    overwrite: bool = False
+    scene: Scene = field(default_factory=Scene)
+    speech_dir: str | None = None
+    acoustics: AcousticParams = field(default_factory=AcousticParams)
+    servo: ServoParams = field(default_factory=ServoParams)
+    static_array: bool = False  # tests: the base stays at P2 (head fixed)
+    static_dx_m: float = 0.0
+
+
+@dataclass
+class SimResult:
+    bag: Path
+    truth_dir: Path
+    duration_s: float
+    utterances: int
+    frames: int
+    mean_abs_aoi_deg: float
+    mean_abs_aoi_speech_deg: float
+    head_fixed_mean_abs_aoi_deg: float
+    snr_db: float
+    noise_gain: float
+    clipped_samples: int
+    rir_cache_hits: int
+    rir_cache_misses: int
+    detections: int = 0
+    span_m: float = 0.0
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+class SpeechTrack:
+    """The speech loudspeaker's signal: utterances placed on the timeline (stateless)."""
+
+    def __init__(self, placed: list[tuple[int, np.ndarray]], gain: float) -> None:
+        self.placed = placed
+        self.gain = gain
+
+    def render(self, start: int, n: int) -> np.ndarray:
+        out = np.zeros(n)
+        end = start + n
+        for at, audio in self.placed:
+            stop = at + len(audio)
+            if stop <= start or at >= end:
+                continue
+            a, b = max(start, at), min(end, stop)
+            out[a - start:b - start] = audio[a - at:b - at] * self.gain
+        return out
+
+
+def _utterances(req: SimRequest, rng: np.random.Generator) -> list[Utterance]:
+    if req.speech_dir:
+        return corpus_utterances(req.speech_dir, req.utterances, rng)
+    return flite_utterances(req.utterances, rng)
+
+
+def _babble_voices(req: SimRequest, rng: np.random.Generator, speech: list[Utterance]) -> list[np.ndarray]:
+    if req.speech_dir:
+        return [u.audio for u in speech]
+    pool = sentence_pool()
+    picks = rng.choice(len(pool), 12, replace=False)
+    voices = ("slt", "rms", "awb", "kal16")
+    return [flite_say(pool[int(i)], voices[int(rng.integers(len(voices)))]) for i in picks]
+
+
+def _load_detector(name: str = "sign") -> Detector:
+    try:
+        from vbcli.vision.detectors import DETECTORS  # the detector of `vbeam track`
+    except ImportError as exc:
+        raise SimulationError(
+            "the VbST conditions need the target detector of `vbeam track` (vbcli.vision.detectors), "
+            "which is not part of this build",
+            hint="use an NST condition, or a vbeam that includes `vbeam track`",
+        ) from exc
+    factory = DETECTORS.get(name)
+    if factory is None:
+        raise SimulationError(f"detector {name!r} not found; available: {sorted(DETECTORS)}")
+    return factory()  # type: ignore[no-any-return]
+
+
+def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None,
+             detector: Detector | None = None, geometry: ArrayGeometry = KINECT) -> SimResult:
+    """Simulate ``req`` and write its bag and truth folder; see the module docstring."""
+    import time
+
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+    if req.condition not in CONDITIONS:
+        raise SimulationError(f"unknown condition {req.condition!r}", hint=f"use one of {sorted(CONDITIONS)}")
+    scene = CONDITIONS[req.condition].apply(req.scene)
+    if req.static_array:
+        scene = replace(scene, head_servo=False)
+    bag_path = Path(req.output)
+    truth = truth_dir_for(bag_path)
+    check_writable(bag_path, req.overwrite)
+    check_writable(truth, req.overwrite)
+    bag_path.parent.mkdir(parents=True, exist_ok=True)
+    servo: HeadServo | None = None
+    if scene.head_servo:
+        servo = HeadServo(detector if detector is not None else _load_detector(), req.servo, KINECT_RGB)
+
+    seeds = np.random.SeedSequence(req.seed).spawn(6)
+    rng_speech, rng_noise, rng_robot, rng_cam, rng_babble, _ = (np.random.default_rng(s) for s in seeds)
+    speech = _utterances(req, rng_speech)
+    timings["speech_synthesis"] = time.perf_counter() - t_start
+
+    # ---- timeline
+    placed: list[tuple[int, np.ndarray]] = []
+    at = int(round(scene.lead_in_s * FS))
+    for u in speech:
+        placed.append((at, u.audio))
+        at += len(u.audio) + int(round(scene.pause_s * FS))
+    end = placed[-1][0] + len(placed[-1][1]) + int(round(scene.tail_s * FS))
+    n_total = int(math.ceil(end / CHUNK) * CHUNK)
+    n_super = int(math.ceil(n_total / SUPER))
+
+    # ---- acoustics
+    t0 = time.perf_counter()
+    span = 0.0 if req.static_array else scene.span_m
+    mics_local = geometry.positions
+    ref = geometry.reference
+    anchor_dx = np.array([req.static_dx_m]) if req.static_array or req.acoustics.anchors == 1 else \
+        np.linspace(-span / 2, span / 2, req.acoustics.anchors)
+    anchor_mics = [mic_positions(scene, mics_local, float(dx), 0.0) for dx in anchor_dx]
+    sources_xyz = [scene.target_xyz] + scene.noise_positions()
+    acoustics = [SourceAcoustics(scene.room_m, scene.rt60_s, xyz, anchor_mics, FS, BLOCK, req.acoustics.early_s,
+                                 req.acoustics.late_s) for xyz in sources_xyz]
+    tv = TimeVaryingEarly(len(mics_local), acoustics[0].early_len, BLOCK, acoustics[0].nfft)
+    late = [[StreamingFIR(a.late[k], SUPER) for k in range(len(anchor_dx))] for a in acoustics]
+    p2_mics = mic_positions(scene, mics_local, 0.0, 0.0)
+    centre_p2, _ = array_pose(scene, 0.0, 0.0)
+    robot_xyz = tuple(float(v) for v in np.asarray(centre_p2) + np.asarray(scene.robot_noise_offset_m))
+    robot_rir = build_rirs(image_sources(scene.room_m, scene.rt60_s, robot_xyz, fs=FS), p2_mics, FS,
+                           acoustics[0].late_len)
+    robot_fir = StreamingFIR(robot_rir, SUPER)
+    h_speech = acoustics[0].early_rirs(p2_mics)[ref, : acoustics[0].split]
+    speech_ref_energy = float(np.sum(h_speech**2) + np.sum(acoustics[0].late[len(anchor_dx) // 2][ref] ** 2))
+    speech_gain = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(speech_ref_energy)
+    track = SpeechTrack(placed, speech_gain)
+    duration_s = n_total / FS
+    voices = _babble_voices(req, rng_babble, speech)
+    noises = [RestaurantNoise(np.random.default_rng(s), voices, duration_s + 2)
+              for s in np.random.SeedSequence([req.seed, 7]).spawn(len(sources_xyz) - 1)]
+    robot_energy = float(np.sum(robot_rir[ref] ** 2))
+    on = 1.0 if scene.robot_noise else 0.0
+    robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s,
+                       on * 10 ** (scene.robot_fan_dbfs / 20) / math.sqrt(robot_energy),
+                       on * 10 ** (scene.robot_motion_dbfs / 20) / math.sqrt(robot_energy))
+    timings["acoustics_setup"] = time.perf_counter() - t0
+
+    # segments: when each utterance's direct sound reaches the reference microphone
+    segments: list[tuple[str, str, str, float, float]] = []
+    intervals = []
+    for i, ((start, audio), u) in enumerate(zip(placed, speech, strict=True)):
+        dx0 = float(req.static_dx_m if req.static_array else scene.motion.offset(np.array([start / FS]), span)[0][0])
+        delay = float(np.linalg.norm(mic_positions(scene, mics_local, dx0, 0.0)[ref] - np.asarray(scene.target_xyz))) / 343.0
+        a = start + int(round(delay * FS))
+        b = a + len(audio)
+        intervals.append((a, b))
+        utt = f"{u.speaker}-{req.condition.replace('-', '')}-{i + 1:04d}"
+        segments.append((utt, u.speaker, u.text, a / FS, b / FS))
+
+    renderer = CameraRenderer(scene, KINECT_RGB, jpeg_quality=scene.jpeg_quality)
+    frame_period = 1.0 / scene.fps
+    n_frames = int(math.floor((n_total / FS - 1e-9) / frame_period)) + 1
+
+    work = Path(tempfile.mkdtemp(prefix=f".{bag_path.name}.sim-", dir=bag_path.parent))
+    try:
+        spill_path = work / "audio.f32"
+        jpeg_path = work / "frames.jpg"
+        traj = np.zeros((n_super * SUPER // STEP + 2, 4))  # per 2 ms step: dx, v, pan, pan_rate
+        frame_offsets: list[tuple[int, int]] = []
+        p_s = 0.0
+        p_n = 0.0
+        t_cam = 0.0
+        t_audio = 0.0
+        carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]
+        pan, rate = 0.0, 0.0
+        next_frame = 0
+        steps_done = 0
+        with open(spill_path, "wb") as spill, open(jpeg_path, "wb") as jpegs:
+            for sb in range(n_super):
+                s = sb * SUPER
+                # dynamics up to and including sample s + SUPER
+                last_step = (s + SUPER) // STEP
+                while steps_done <= last_step:
+                    t = steps_done * STEP / FS
+                    if req.static_array:
+                        dx, v = req.static_dx_m, 0.0
+                    else:
+                        xs, vs = scene.motion.offset(np.array([t]), span)
+                        dx, v = float(xs[0]), float(vs[0])
+                    while next_frame < n_frames and next_frame * frame_period <= t + 0.5 * STEP / FS:
+                        tc = time.perf_counter()
+                        centre, yaw = array_pose(scene, dx, pan)
+                        omega = abs(rate) + abs(v) / scene.target_distance_m
+                        img = renderer.render(centre, float(yaw), omega, next_frame, rng_cam)
+                        data = renderer.encode(img)
+                        frame_offsets.append((jpegs.tell(), len(data)))
+                        jpegs.write(data)
+                        if servo is not None:
+                            seen = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                            servo.on_frame(next_frame * frame_period, seen)
+                        next_frame += 1
+                        t_cam += time.perf_counter() - tc
+                    traj[steps_done] = (dx, v, pan, rate)
+                    if servo is not None:
+                        st = servo.step(t, STEP / FS)
+                        pan, rate = st.pan_rad, st.rate_rad_s
+                    steps_done += 1
+                ta = time.perf_counter()
+                out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tv, late, carry, anchor_dx,
+                                    track, noises, robot, robot_fir, req.acoustics)
+                speech_img, noise_img, robot_img = out
+                mask = _active_mask(s, SUPER, intervals)
+                p_s += float(np.sum(speech_img[ref, mask] ** 2))
+                p_n += float(np.sum(noise_img[ref, mask] ** 2))
+                block = np.concatenate([speech_img + robot_img, noise_img, speech_img[ref:ref + 1]]).astype(np.float32)
+                spill.write(np.ascontiguousarray(block.T).tobytes())
+                t_audio += time.perf_counter() - ta
+                if progress:
+                    progress(min(s + SUPER, n_total), n_total)
+        timings["camera_and_servo"] = t_cam
+        timings["audio_render"] = t_audio
+        traj_arr = traj[:steps_done]
+        noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
+
+        # ---- truth tables at STATE_HZ
+        n_state = int(math.floor((n_total / FS) * STATE_HZ)) + 1
+        t_state = np.arange(n_state) / STATE_HZ
+        idx = np.minimum(np.round(t_state * FS / STEP).astype(int), len(traj_arr) - 1)
+        st_dx, st_v, st_pan, st_rate = (traj_arr[idx, k] for k in range(4))
+        aoi = aoi_of(scene, scene.target_xyz, st_dx, st_pan)
+        fixed_aoi = aoi_of(scene, scene.target_xyz, st_dx, np.zeros_like(st_pan))
+        centres, yaws = array_pose(scene, st_dx, st_pan)
+        in_view = np.array([renderer.in_view(c, float(y)) for c, y in zip(centres, yaws, strict=True)], int)
+        stamp_ns = START_NS + np.round(t_state * 1e9).astype(np.int64)
+        speech_rows = np.zeros(n_state, bool)
+        for a, b in intervals:
+            speech_rows |= (t_state * FS >= a) & (t_state * FS < b)
+        truth_aoi_cols: dict[str, Any] = {
+            "stamp_ns": stamp_ns, "aoi_deg": aoi, "head_pan_rad": st_pan, "in_view": in_view,
+            "head_fixed_aoi_deg": fixed_aoi, "head_pan_rate_rad": st_rate,
+        }
+        for k, pos in enumerate(scene.noise_positions()):
+            truth_aoi_cols[f"noise{k + 1}_aoi_deg"] = aoi_of(scene, pos, st_dx, st_pan)
+        positions_cols: dict[str, Any] = {
+            "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
+            "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
+            "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
+            "base_speed_m": st_v,  # m/s, named with the _m unit suffix the schema admits
+        }
+        for name, xyz in [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]:
+            for axis, val in zip("xyz", xyz, strict=True):
+                positions_cols[f"{name}_{axis}_m"] = np.full(n_state, float(val))
+        mean_aoi = float(np.mean(np.abs(aoi)))
+        mean_aoi_speech = float(np.mean(np.abs(aoi[speech_rows]))) if np.any(speech_rows) else float("nan")
+
+        # ---- pass 2: the bag
+        t2 = time.perf_counter()
+        clipped = 0
+        with atomic_dir(truth, req.overwrite) as tdir, BagWriter(bag_path, req.fmt, req.overwrite) as bag:
+            m = bag.msgs
+            n_ch = len(mics_local)
+            with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
+                    audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "FLOAT") as clean:
+                for stamp, kind, k in _events(n_total, n_frames, scene.fps, n_state):
+                    if kind == 0:
+                        raw = np.frombuffer(spill.read(CHUNK * (2 * n_ch + 1) * 4), np.float32)
+                        raw = raw.reshape(CHUNK, 2 * n_ch + 1).astype(np.float64)
+                        mix = raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch]
+                        q = np.round(mix * 32768.0)
+                        clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
+                        pcm = np.clip(q, -32768, 32767).astype("<i2")
+                        bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
+                        clean.write(raw[:, 2 * n_ch].astype(np.float32))
+                    elif kind == 1:
+                        bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
+                    elif kind == 2:
+                        off, size = frame_offsets[k]
+                        jpegs.seek(off)
+                        data = jpegs.read(size)
+                        bag.write(TOPIC_IMAGE, COMPRESSED_IMAGE, stamp, m.compressed_image(stamp, CAMERA_FRAME, data))
+                        bag.write(TOPIC_CAMINFO, CAMERA_INFO, stamp, m.camera_info(
+                            stamp, CAMERA_FRAME, KINECT_RGB.width, KINECT_RGB.height, KINECT_RGB.fx, KINECT_RGB.fy,
+                            KINECT_RGB.cx, KINECT_RGB.cy))
+                    else:
+                        dx, v, pn, pr = float(st_dx[k]), float(st_v[k]), float(st_pan[k]), float(st_rate[k])
+                        names = ["head_pan_joint", "head_tilt_joint", *BASE_JOINTS]
+                        bag.write("/joint_states", JOINT_STATE, stamp, m.joint_state(
+                            stamp, names, [pn, 0.0] + [-math.pi / 2] * 4, [pr, 0.0] + [0.0] * 4))
+                        # odom -> base_link: odom at P1's start pose; the base drives sideways (+x room = -y base)
+                        bag.write("/tf", TF_MESSAGE, stamp, m.tf(stamp, "odom", "base_link", 0.0,
+                                                                 -(dx - float(st_dx[0])), 0.0, 0.0))
+            _write_refs(tdir, segments)
+            write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
+            write_table(tdir / TRUTH_FILES["positions"], TABLES["positions"], positions_cols, overwrite=True)
+            snr_check = 10 * math.log10(p_s / (noise_gain**2 * p_n)) if p_n > 0 and noise_gain > 0 else float("inf")
+            timings["bag_write"] = time.perf_counter() - t2
+            timings["total"] = time.perf_counter() - t_start
+            result = SimResult(
+                bag=bag_path, truth_dir=truth, duration_s=n_total / FS, utterances=len(speech), frames=n_frames,
+                mean_abs_aoi_deg=mean_aoi, mean_abs_aoi_speech_deg=mean_aoi_speech,
+                head_fixed_mean_abs_aoi_deg=float(np.mean(np.abs(fixed_aoi))), snr_db=snr_check,
+                noise_gain=noise_gain, clipped_samples=clipped,
+                rir_cache_hits=sum(a.hits for a in acoustics), rir_cache_misses=sum(a.misses for a in acoustics),
+                detections=servo.state.detections if servo else 0, span_m=span, timings_s=timings,
+            )
+            write_text(tdir / TRUTH_FILES["scene"], json.dumps(_scene_json(req, scene, result), indent=2) + "\n",
+                       overwrite=True)
+    finally:
+        for f in work.glob("*"):
+            f.unlink()
+        work.rmdir()
+    if clipped:
+        LOG.warning("%d audio samples clipped at full scale", clipped)
+    return result
+
+
+def _active_mask(start: int, n: int, intervals: list[tuple[int, int]]) -> np.ndarray:
+    mask = np.zeros(n, bool)
+    for a, b in intervals:
+        lo, hi = max(a, start), min(b, start + n)
+        if hi > lo:
+            mask[lo - start:hi - start] = True
+    return mask
+
+
+def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray, acoustics: list[SourceAcoustics],
+                  tv: TimeVaryingEarly, late: list[list[StreamingFIR]], carry: list[np.ndarray],
+                  anchor_dx: np.ndarray, track: SpeechTrack, noises: list[RestaurantNoise], robot: RobotNoise,
+                  robot_fir: StreamingFIR, params: AcousticParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speech image, noise image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``."""
+    n_m = len(mics_local)
+    le = acoustics[0].early_len
+    centres = np.arange(s + BLOCK, s + SUPER + 1, BLOCK)
+    steps = np.minimum(centres // STEP, len(traj) - 1)
+    keys = [(int(round(traj[i, 0] / params.grid_x_m)), int(round(np.degrees(traj[i, 2]) / params.grid_pan_deg)))
+            for i in steps]
+    sample_steps = np.minimum((s + np.arange(SUPER)) // STEP, len(traj) - 1)
+    dx_samples = traj[sample_steps, 0]
+    w_late = anchor_weights(dx_samples, anchor_dx)
+    images = []
+    for j, ac in enumerate(acoustics):
+        x = track.render(s - le + 1, SUPER + BLOCK + le - 1) if j == 0 else noises[j - 1].render(s - le + 1, SUPER + BLOCK + le - 1)
+        acc = np.zeros((n_m, SUPER + BLOCK))
+        acc[:, :BLOCK] = carry[j]
+        for c, key in zip(centres, keys, strict=True):
+            def mics_fn(key: tuple[int, int] = key) -> np.ndarray:
+                return mic_positions(scene, mics_local, key[0] * params.grid_x_m, math.radians(key[1] * params.grid_pan_deg))
+            spec = ac.early_spectrum(key, mics_fn)
+            lo = c - BLOCK - s  # offset of the window start in acc
+            seg = x[lo:lo + le + 2 * BLOCK - 1]
+            acc[:, lo:lo + 2 * BLOCK] += tv.block_output(seg, spec)
+        carry[j] = acc[:, SUPER:].copy()
+        img = acc[:, :SUPER]
+        xs = x[le - 1:le - 1 + SUPER]
+        for a, fir in enumerate(late[j]):
+            img += w_late[a][None, :] * fir.process(xs)
+        images.append(img)
+    speech_img = images[0]
+    noise_img = np.sum(images[1:], axis=0) if len(images) > 1 else np.zeros_like(speech_img)
+    v = traj[sample_steps, 1]
+    pr = traj[sample_steps, 3]
+    robot_img = robot_fir.process(robot.render(v, pr))
+    return speech_img, noise_img, robot_img
+
+
+def _events(n_total: int, n_frames: int, fps: float, n_state: int) -> Iterator[tuple[int, int, int]]:
+    """(stamp_ns, kind, index) in time order: 0 audio chunk, 1 audio_info, 2 frame, 3 joint/tf state."""
+    n_chunks = n_total // CHUNK
+    streams = [
+        ((START_NS + (k * CHUNK * 1_000_000_000) // FS, 0, k) for k in range(n_chunks)),
+        ((START_NS + k * 1_000_000_000, 1, k) for k in range(int(n_total // FS) + 1)),
+        ((START_NS + int(round(k * 1e9 / fps)), 2, k) for k in range(n_frames)),
+        ((START_NS + (k * 1_000_000_000) // STATE_HZ, 3, k) for k in range(n_state)),
+    ]
+    yield from heapq.merge(*streams)
+
+
+def _write_refs(tdir: Path, segments: list[tuple[str, str, str, float, float]]) -> None:
+    rec = "kinect"
+    write_text(tdir / TRUTH_FILES["segments"], "".join(f"{u} {rec} {a:.3f} {b:.3f}\n" for u, _, _, a, b in segments),
+               overwrite=True)
+    write_text(tdir / TRUTH_FILES["text"], "".join(f"{u} {t}\n" for u, _, t, _, _ in segments), overwrite=True)
+    write_text(tdir / TRUTH_FILES["utt2spk"], "".join(f"{u} {s}\n" for u, s, _, _, _ in segments), overwrite=True)
+
+
+def _scene_json(req: SimRequest, scene: Scene, result: SimResult) -> dict[str, Any]:
+    return {
+        "schema": "vbeam.scene", "version": "1.0", "vbeam_version": __version__,
+        "condition": req.condition, "seed": req.seed, "utterances": req.utterances,
+        "speech": req.speech_dir or "flite",
+        "start_ns": START_NS, "sample_rate_hz": FS, "audio_chunk_frames": CHUNK,
+        "audio_stamp": "ROS time of the chunk's first sample",
+        "scene": scene.to_dict(), "acoustics": asdict(req.acoustics), "servo": asdict(req.servo),
+        "rir_update_samples": BLOCK,
+        "snr_definition": "speech image vs summed noise-loudspeaker images, power at the reference microphone "
+                          "over the speech-active samples (union of segments); robot noise excluded",
+        "results": {
+            "duration_s": result.duration_s, "frames": result.frames,
+            "mean_abs_aoi_deg": result.mean_abs_aoi_deg,
+            "mean_abs_aoi_speech_deg": result.mean_abs_aoi_speech_deg,
+            "head_fixed_mean_abs_aoi_deg": result.head_fixed_mean_abs_aoi_deg,
+            "snr_db": result.snr_db, "noise_gain": result.noise_gain, "clipped_samples": result.clipped_samples,
+            "servo_detections": result.detections,
+        },
+    }

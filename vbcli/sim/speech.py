@@ -1,0 +1,166 @@
+"""Speech material: the sentence pool read by flite, or a user corpus (Kaldi or LibriSpeech folders).
+
+All audio is returned mono float64 at 16 kHz, peak-safe, unit active RMS
+(``normalise``); the simulator sets the level at the reference microphone.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from fractions import Fraction
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import soundfile as sf
+from scipy.signal import resample_poly
+
+from vbcli.errors import MissingToolError, SimulationError, UsageError
+
+FS = 16000
+FLITE_VOICES = ("slt", "rms", "awb", "kal16")
+
+
+@dataclass(frozen=True)
+class Utterance:
+    speaker: str  # no "-" (sclite takes the speaker as the part before the first "-")
+    text: str  # reference words, upper case, no punctuation
+    audio: np.ndarray  # mono float64 at 16 kHz
+
+
+def sentence_pool() -> list[str]:
+    """The ~300 sentences of ``vbcli/data/sentences.txt`` (news-style and robot commands)."""
+    text = resources.files("vbcli").joinpath("data/sentences.txt").read_text(encoding="utf-8")
+    return [line.strip() for line in text.splitlines() if line.strip() and not line.startswith("#")]
+
+
+def reference_words(sentence: str) -> str:
+    """``"Go to the kitchen."`` -> ``"GO TO THE KITCHEN"``."""
+    words = re.sub(r"[^A-Za-z0-9' ]+", " ", sentence).upper().split()
+    return " ".join(words)
+
+
+def flite_path() -> str:
+    path = shutil.which("flite")
+    if path is None:
+        raise MissingToolError(
+            "flite is not installed (the simulator reads its sentences with it)",
+            hint="install it with `apt-get install flite`, or give your own recordings with --speech DIR",
+        )
+    return path
+
+
+def to_16k(audio: np.ndarray, rate: int) -> np.ndarray:
+    if rate == FS:
+        return audio
+    frac = Fraction(FS, int(rate)).limit_denominator(1000)
+    return resample_poly(audio, frac.numerator, frac.denominator)
+
+
+def normalise(audio: np.ndarray, floor_db: float = -40.0) -> np.ndarray:
+    """Scale to unit RMS over the active part (frames within ``floor_db`` of the loudest)."""
+    x = np.asarray(audio, float)
+    frame = 320
+    n = len(x) // frame
+    if n == 0:
+        return x
+    e = np.mean(x[: n * frame].reshape(n, frame) ** 2, axis=1)
+    active = e > e.max() * 10 ** (floor_db / 10)
+    rms = float(np.sqrt(np.mean(e[active]))) if np.any(active) else 1.0
+    return x / rms if rms > 0 else x
+
+
+def flite_say(text: str, voice: str) -> np.ndarray:
+    """Read ``text`` with flite's ``voice``; mono float64 at 16 kHz, unit active RMS."""
+    exe = flite_path()
+    with tempfile.TemporaryDirectory(prefix="vbeam-flite-") as tmp:
+        out = Path(tmp) / "say.wav"
+        proc = subprocess.run([exe, "-voice", voice, "-t", text, "-o", str(out)],
+                              capture_output=True, text=True, check=False)
+        if proc.returncode != 0 or not out.is_file():
+            raise SimulationError(f"flite failed for voice {voice!r}: {proc.stderr.strip() or proc.returncode}",
+                                  hint=f"check `flite -lv` lists {voice}")
+        audio, rate = sf.read(str(out), dtype="float64", always_2d=True)
+    return normalise(to_16k(audio[:, 0], rate))
+
+
+def flite_utterances(n: int, rng: np.random.Generator, voices: tuple[str, ...] = FLITE_VOICES) -> list[Utterance]:
+    """``n`` sentences drawn from the pool without repetition (cycling when n > pool), voices in turn."""
+    pool = sentence_pool()
+    order: list[int] = []
+    while len(order) < n:
+        order += list(rng.permutation(len(pool)))
+    out = []
+    for i in range(n):
+        sentence = pool[order[i]]
+        voice = voices[i % len(voices)]
+        out.append(Utterance(voice.replace("-", "_"), reference_words(sentence), flite_say(sentence, voice)))
+    return out
+
+
+AUDIO_EXT = (".wav", ".flac", ".ogg", ".mp3")
+
+
+def _read_mono(path: Path) -> np.ndarray | None:
+    try:
+        audio, rate = sf.read(str(path), dtype="float64", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, OSError):
+        return None
+    if audio.shape[0] < FS // 10:
+        return None
+    return normalise(to_16k(audio.mean(axis=1), rate))
+
+
+def _kv(path: Path) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        parts = line.strip().split(maxsplit=1)
+        if len(parts) == 2:
+            out[parts[0]] = parts[1]
+    return out
+
+
+def corpus_utterances(folder: str | os.PathLike[str], n: int, rng: np.random.Generator) -> list[Utterance]:
+    """``n`` utterances from a Kaldi data dir (``wav.scp`` + ``text`` [+ ``utt2spk``]) or a
+    LibriSpeech-style tree (``<spk>/<chapter>/<id>.flac`` + ``*.trans.txt``)."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise UsageError(f"--speech {root}: not a directory",
+                         hint="give a Kaldi data dir (wav.scp + text) or a LibriSpeech-style folder")
+    items: list[tuple[str, str, Path]] = []  # speaker, text, audio path
+    if (root / "wav.scp").is_file() and (root / "text").is_file():
+        scp = _kv(root / "wav.scp")
+        text = _kv(root / "text")
+        spk = _kv(root / "utt2spk") if (root / "utt2spk").is_file() else {}
+        for utt, where in scp.items():
+            path = Path(where) if Path(where).is_absolute() else root / where
+            if utt in text and path.suffix.lower() in AUDIO_EXT and path.is_file():
+                items.append((spk.get(utt, utt.split("-")[0]), text[utt], path))
+    else:
+        for trans in sorted(root.rglob("*.trans.txt")):
+            for utt, words in _kv(trans).items():
+                for ext in AUDIO_EXT:
+                    path = trans.parent / f"{utt}{ext}"
+                    if path.is_file():
+                        items.append((utt.split("-")[0], words, path))
+                        break
+    usable: list[Utterance] = []
+    for i in rng.permutation(len(items)) if items else []:
+        speaker, words, path = items[int(i)]
+        audio = _read_mono(path)
+        if audio is not None:
+            usable.append(Utterance(re.sub(r"[^A-Za-z0-9_]", "_", speaker), reference_words(words), audio))
+        if len(usable) >= n:
+            break
+    if not usable:
+        raise UsageError(
+            f"--speech {root}: no usable audio with transcripts found",
+            hint="expected wav.scp (utt path) + text (utt words) with readable wav/flac files, "
+            "or LibriSpeech folders <spk>/<chapter>/<utt>.flac with <spk>-<chapter>.trans.txt",
+        )
+    return [usable[i % len(usable)] for i in range(n)]
