@@ -15,7 +15,7 @@ import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import BinaryIO, TextIO
+from typing import Any
 
 from vbcli.errors import OutputExistsError
 
@@ -56,7 +56,7 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
 @contextlib.contextmanager
 def atomic_open(
     path: str | os.PathLike[str], mode: str = "w", overwrite: bool = False
-) -> Iterator[TextIO | BinaryIO]:
+) -> Iterator[Any]:
     """Open ``path`` for writing atomically; ``-`` means standard output."""
     if str(path) == STDIO:
         stream = sys.stdout.buffer if "b" in mode else sys.stdout
@@ -74,12 +74,12 @@ def atomic_open(
 
 def write_text(path: str | os.PathLike[str], text: str, overwrite: bool = False) -> None:
     with atomic_open(path, "w", overwrite) as handle:
-        handle.write(text)  # type: ignore[arg-type]
+        handle.write(text)
 
 
 def write_bytes(path: str | os.PathLike[str], data: bytes, overwrite: bool = False) -> None:
     with atomic_open(path, "wb", overwrite) as handle:
-        handle.write(data)  # type: ignore[arg-type]
+        handle.write(data)
 
 
 @contextlib.contextmanager

@@ -36,6 +36,7 @@ import math
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -148,23 +149,23 @@ class ArrayGeometry:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, object], origin: str = "geometry") -> ArrayGeometry:
+    def from_dict(cls, data: dict[str, Any], origin: str = "geometry") -> ArrayGeometry:
         try:
-            mics = tuple(_triple(p) for p in data["mics_m"])  # type: ignore[union-attr]
-            names = tuple(str(n) for n in data.get("channel_names") or [f"ch{i + 1}" for i in range(len(mics))])  # type: ignore[union-attr]
+            mics = tuple(_triple(p) for p in data["mics_m"])
+            names = tuple(str(n) for n in data.get("channel_names") or [f"ch{i + 1}" for i in range(len(mics))])
             cam = data.get("camera") or {}
             mount = CameraMount(
-                translation_m=_triple(cam.get("translation_m", (0.0, 0.0, 0.0))),  # type: ignore[union-attr]
-                yaw_deg=float(cam.get("yaw_deg", 0.0)),  # type: ignore[union-attr]
-                pitch_deg=float(cam.get("pitch_deg", 0.0)),  # type: ignore[union-attr]
-                roll_deg=float(cam.get("roll_deg", 0.0)),  # type: ignore[union-attr]
+                translation_m=_triple(cam.get("translation_m", (0.0, 0.0, 0.0))),
+                yaw_deg=float(cam.get("yaw_deg", 0.0)),
+                pitch_deg=float(cam.get("pitch_deg", 0.0)),
+                roll_deg=float(cam.get("roll_deg", 0.0)),
             )
             return cls(
                 name=str(data.get("name", origin)),
                 mics_m=mics,
                 channel_names=names,
-                reference=int(data.get("reference", 0)),  # type: ignore[arg-type]
-                speed_of_sound_m_s=float(data.get("speed_of_sound_m_s", DEFAULT_SPEED_OF_SOUND)),  # type: ignore[arg-type]
+                reference=int(data.get("reference", 0)),
+                speed_of_sound_m_s=float(data.get("speed_of_sound_m_s", DEFAULT_SPEED_OF_SOUND)),
                 camera=mount,
                 note=str(data.get("note", "")),
             )
@@ -176,8 +177,8 @@ class ArrayGeometry:
             ) from exc
 
 
-def _triple(value: object) -> tuple[float, float, float]:
-    seq = list(value)  # type: ignore[call-overload]
+def _triple(value: Any) -> tuple[float, float, float]:
+    seq = list(value)
     if len(seq) == 2:
         seq.append(0.0)
     if len(seq) != 3:
@@ -300,16 +301,16 @@ class CameraIntrinsics:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> CameraIntrinsics:
+    def from_dict(cls, data: dict[str, Any]) -> CameraIntrinsics:
         return cls(
-            width=int(data["width"]),  # type: ignore[call-overload]
-            height=int(data["height"]),  # type: ignore[call-overload]
-            fx=float(data["fx"]),  # type: ignore[arg-type]
-            fy=float(data["fy"]),  # type: ignore[arg-type]
-            cx=float(data["cx"]),  # type: ignore[arg-type]
-            cy=float(data["cy"]),  # type: ignore[arg-type]
+            width=int(data["width"]),
+            height=int(data["height"]),
+            fx=float(data["fx"]),
+            fy=float(data["fy"]),
+            cx=float(data["cx"]),
+            cy=float(data["cy"]),
             distortion_model=str(data.get("distortion_model", "plumb_bob")),
-            distortion=tuple(float(v) for v in data.get("distortion", ()) or ()),  # type: ignore[union-attr]
+            distortion=tuple(float(v) for v in data.get("distortion", ()) or ()),
         )
 
 

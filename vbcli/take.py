@@ -322,7 +322,7 @@ def _convert(tp: Any, data: Any, where: str) -> Any:
                 kwargs[f.name] = _convert(hints[f.name], data[f.name], f"{where}.{f.name}")
             elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise TakeError(f"{where}: missing field {f.name!r}")
-        return tp(**kwargs)
+        return typing.cast(Any, tp)(**kwargs)
     if tp is float:
         if isinstance(data, bool) or not isinstance(data, (int, float)):
             raise TakeError(f"{where}: expected a number, found {data!r}")

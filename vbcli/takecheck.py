@@ -17,8 +17,8 @@ from vbcli.take import (
     AudioStream,
     FileRef,
     Manifest,
-    Take,
     TableStream,
+    Take,
     read_table,
     to_dict,
 )
@@ -219,13 +219,13 @@ class _Checker:
     def references(self) -> None:
         refs = self.take.manifest.streams.references
         assert refs is not None
-        text: dict[str, str] = {}
+        text: dict[str, str] | None = None
         if self.ref(refs.text):
             try:
                 text = read_kaldi_map(self.take.file(refs.text.path))
             except TakeError as exc:
                 self.add(self.take.file(refs.text.path), str(exc))
-            if len(text) != refs.utterances:
+            if text is not None and len(text) != refs.utterances:
                 self.add(self.take.file(refs.text.path), f"{len(text)} utterances, manifest says {refs.utterances}")
         if refs.segments and self.ref(refs.segments):
             spath = self.take.file(refs.segments.path)
@@ -234,8 +234,8 @@ class _Checker:
             except TakeError as exc:
                 self.add(spath, str(exc).removeprefix(f"{spath}: "))
                 return
-            only_seg = sorted(set(segs) - set(text))
-            only_text = sorted(set(text) - set(segs))
+            only_seg = sorted(set(segs) - set(text)) if text is not None else []
+            only_text = sorted(set(text) - set(segs)) if text is not None else []
             if only_seg:
                 self.add(spath, f"ids without a transcript in text: {', '.join(only_seg[:10])}")
             if only_text:

@@ -1,0 +1,148 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vbcli.audio import read_audio
+from vbcli.errors import SchemaVersionError, TakeError
+from vbcli.take import (
+    MANIFEST,
+    SCHEMA_VERSION,
+    TABLES,
+    Gap,
+    Manifest,
+    Take,
+    from_dict,
+    manifest_from_json,
+    manifest_to_json,
+    read_table,
+    to_dict,
+    write_table,
+)
+
+
+def test_manifest_round_trip_is_exact(full_take: Path) -> None:
+    take = Take.open(full_take)
+    text = manifest_to_json(take.manifest)
+    again = manifest_from_json(text)
+    assert again == take.manifest
+    assert again.streams.audio is not None and again.streams.audio.samples == 32000
+    assert again.streams.beams["ref"].method == "ref"
+    assert again.array.n_mics == 4
+
+
+def test_gaps_round_trip() -> None:
+    gap = Gap("gap", 1024, 512, 17)
+    assert from_dict(Gap, to_dict(gap)) == gap
+    with pytest.raises(TakeError, match="not one of"):
+        from_dict(Gap, {**to_dict(gap), "kind": "hole"})
+
+
+def test_every_file_type_round_trips(full_take: Path) -> None:
+    take = Take.open(full_take)
+    s = take.manifest.streams
+    audio, rate = read_audio(take.file(s.audio.file.path))
+    assert audio.shape == (4, 32000) and rate == 16000
+    aoi = take.read_table(s.aoi)
+    assert aoi["aoi_deg"][0] == 10.0 and np.isnan(aoi["aoi_deg"][3])
+    assert list(aoi["state"]) == ["tracked", "tracked", "tracked", "lost", "tracked"]
+    joints = take.read_table(s.joints)
+    assert joints["head_pan_joint_rad"][4] == pytest.approx(0.04)
+    frames = read_table(take.file(s.frames.index.path), TABLES["frames"])
+    assert list(frames["index"]) == [0, 1, 2, 3, 4]
+    intr = take.intrinsics()
+    assert intr is not None and intr.fx == 525.0
+    clean, _ = read_audio(take.file(s.truth.clean.file.path))
+    assert np.allclose(clean[0], audio[0])
+
+
+def test_table_values_round_trip_exactly(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    values = rng.standard_normal(50) * 1e3
+    data = {
+        "stamp_ns": np.arange(50) * 10**9 + 1_700_000_000_000_000_000, "aoi_deg": values,
+        "confidence": rng.random(50), "state": ["tracked"] * 50,
+        "box_x_px": values, "box_y_px": values, "box_w_px": values, "box_h_px": values,
+        "azimuth_deg": values,
+    }
+    write_table(tmp_path / "a.csv", TABLES["aoi"], data)
+    back = read_table(tmp_path / "a.csv", TABLES["aoi"])
+    assert np.array_equal(back["aoi_deg"], values)
+    assert np.array_equal(back["stamp_ns"], data["stamp_ns"])
+    assert list(back) == list(data)
+
+
+def test_table_rejects_wrong_header_naming_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "aoi.csv"
+    path.write_text("time,angle\n1,2\n")
+    with pytest.raises(TakeError, match=r"aoi\.csv: wrong header") as info:
+        read_table(path, TABLES["aoi"])
+    assert "stamp_ns,aoi_deg" in str(info.value)
+
+
+def test_table_rejects_backwards_stamps(tmp_path: Path) -> None:
+    path = tmp_path / "j.csv"
+    path.write_text("stamp_ns,head_pan_joint_rad\n10,0\n5,0\n")
+    with pytest.raises(TakeError, match="goes backwards at line 3"):
+        read_table(path, TABLES["joints"])
+
+
+def test_table_rejects_unitless_extra_column(tmp_path: Path) -> None:
+    with pytest.raises(TakeError, match="not allowed"):
+        write_table(tmp_path / "j.csv", TABLES["joints"], {"stamp_ns": [1], "pan": [0.0]})
+
+
+def test_newer_major_schema_is_refused(full_take: Path) -> None:
+    path = full_take / MANIFEST
+    data = json.loads(path.read_text())
+    data["version"] = "2.0"
+    path.write_text(json.dumps(data))
+    with pytest.raises(SchemaVersionError, match=r"schema 2\.0 is newer.*reads \(vbeam\.take 1\.x\)"):
+        Take.open(full_take)
+
+
+def test_newer_minor_schema_with_unknown_fields_is_read(full_take: Path) -> None:
+    path = full_take / MANIFEST
+    data = json.loads(path.read_text())
+    data["version"] = "1.9"
+    data["future_field"] = {"x": 1}
+    path.write_text(json.dumps(data))
+    assert Take.open(full_take).manifest.version == "1.9"
+
+
+def test_corrupt_manifest_names_the_file(full_take: Path) -> None:
+    (full_take / MANIFEST).write_text('{"schema": "vbeam.take", ')
+    with pytest.raises(TakeError, match=r"take\.json: not valid JSON"):
+        Take.open(full_take)
+
+
+def test_missing_field_is_reported_with_its_path(full_take: Path) -> None:
+    path = full_take / MANIFEST
+    data = json.loads(path.read_text())
+    del data["streams"]["audio"]["sample_rate_hz"]
+    path.write_text(json.dumps(data))
+    with pytest.raises(TakeError, match=r"streams\.audio: missing field 'sample_rate_hz'"):
+        Take.open(full_take)
+
+
+def test_missing_take_suggests_extract(tmp_path: Path) -> None:
+    with pytest.raises(TakeError, match="not a take directory") as info:
+        Take.open(tmp_path / "nope")
+    assert "vbeam extract" in str(info.value)
+
+
+def test_update_keeps_concurrent_changes(full_take: Path) -> None:
+    first = Take.open(full_take)
+    second = Take.open(full_take)
+    first.update(lambda m: m.with_streams(scores={**m.streams.scores, "a": m.streams.scores["ref"]}))
+    second.update(lambda m: m.with_streams(scores={**m.streams.scores, "b": m.streams.scores["ref"]}))
+    assert set(Take.open(full_take).manifest.streams.scores) == {"ref", "a", "b"}
+
+
+def test_schema_version_constant_parses() -> None:
+    major, minor = (int(p) for p in SCHEMA_VERSION.split("."))
+    assert major >= 1 and minor >= 0
+    assert Manifest.__dataclass_params__.frozen  # type: ignore[attr-defined]
