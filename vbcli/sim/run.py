@@ -234,7 +234,8 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
     late = [[StreamingFIR(a.late[k], SUPER) for k in range(len(anchor_dx))] for a in acoustics]
     p2_mics = mic_positions(scene, mics_local, 0.0, 0.0)
     centre_p2, _ = array_pose(scene, 0.0, 0.0)
-    robot_xyz = tuple(float(v) for v in np.asarray(centre_p2) + np.asarray(scene.robot_noise_offset_m))
+    rx, ry, rz = (float(v) for v in np.asarray(centre_p2) + np.asarray(scene.robot_noise_offset_m))
+    robot_xyz = (rx, ry, rz)
     robot_rir = build_rirs(image_sources(scene.room_m, scene.rt60_s, robot_xyz, fs=FS), p2_mics, FS,
                            acoustics[0].late_len)
     robot_fir = StreamingFIR(robot_rir, SUPER)
@@ -305,6 +306,8 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
                         jpegs.write(data)
                         if servo is not None:
                             seen = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                            if seen is None:  # pragma: no cover
+                                raise SimulationError(f"frame {next_frame}: JPEG did not decode")
                             servo.on_frame(next_frame * frame_period, seen)
                         next_frame += 1
                         t_cam += time.perf_counter() - tc
@@ -368,7 +371,7 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
             m = bag.msgs
             n_ch = len(mics_local)
             with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
-                    audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "FLOAT") as clean:
+                    audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean:
                 for stamp, kind, k in _events(n_total, n_frames, scene.fps, n_state):
                     if kind == 0:
                         raw = np.frombuffer(spill.read(CHUNK * (2 * n_ch + 1) * 4), np.float32)

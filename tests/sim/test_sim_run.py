@@ -1,0 +1,146 @@
+"""End-to-end runs of the simulator on tiny scenes: bags decode, truth fits, physics checks."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import soundfile as sf
+from rosbags.highlevel import AnyReader
+
+from vbcli.bag.types import typestore_for
+from vbcli.geometry import KINECT
+from vbcli.sim.run import START_NS, AcousticParams, SimRequest, SimResult, simulate
+from vbcli.sim.scene import mic_positions
+from vbcli.take import TABLES, TRUTH_FILES, read_table
+
+from .conftest import TINY, tiny_request
+
+TOPICS = {
+    "/kinect/audio": "audio_common_msgs/msg/AudioData",
+    "/kinect/audio_info": "audio_common_msgs/msg/AudioInfo",
+    "/head_mount_kinect/rgb/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+    "/head_mount_kinect/rgb/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/tf": "tf2_msgs/msg/TFMessage",
+}
+
+
+def read_bag(path: Path, ros: str = "ros1") -> tuple[dict[str, list[tuple[int, object]]], np.ndarray]:
+    """All messages decoded, by topic, and the audio as ``(4, n)`` floats."""
+    out: dict[str, list[tuple[int, object]]] = {}
+    with AnyReader([path], default_typestore=typestore_for(ros)) as reader:  # type: ignore[arg-type]
+        assert {c.topic: c.msgtype for c in reader.connections} == TOPICS
+        last = 0
+        for conn, stamp, raw in reader.messages():
+            assert stamp >= last
+            last = stamp
+            out.setdefault(conn.topic, []).append((stamp, reader.deserialize(raw, conn.msgtype)))
+    pcm = np.concatenate([np.frombuffer(m.data.tobytes(), "<i2") for _, m in out["/kinect/audio"]])  # type: ignore[attr-defined]
+    return out, pcm.reshape(-1, 4).T / 32768.0
+
+
+def test_bag_topics_stamps_and_truth(tiny_run: SimResult) -> None:
+    msgs, audio = read_bag(tiny_run.bag)
+    stamps = [s for s, _ in msgs["/kinect/audio"]]
+    assert stamps == [START_NS + k * 64_000_000 for k in range(len(stamps))]  # first-sample stamps, 1024 frames
+    assert all(len(m.data) == 1024 * 4 * 2 for _, m in msgs["/kinect/audio"])  # type: ignore[attr-defined]
+    info = msgs["/kinect/audio_info"][0][1]
+    assert (info.channels, info.sample_rate, info.sample_format, info.coding_format) == (4, 16000, "S16LE", "wave")  # type: ignore[attr-defined]
+    stamp, img_msg = msgs["/head_mount_kinect/rgb/image_raw/compressed"][1]
+    assert img_msg.format == "jpeg"  # type: ignore[attr-defined]
+    img = cv2.imdecode(np.frombuffer(img_msg.data.tobytes(), np.uint8), cv2.IMREAD_COLOR)  # type: ignore[attr-defined]
+    assert img.shape == (480, 640, 3)
+    assert stamp == START_NS + round(1e9 / TINY.fps)
+    hdr = img_msg.header.stamp  # type: ignore[attr-defined]
+    assert hdr.sec * 1_000_000_000 + hdr.nanosec == stamp
+    cam = msgs["/head_mount_kinect/rgb/camera_info"][0][1]
+    assert list(cam.K[[0, 2, 4, 5]]) == [525.0, 319.5, 525.0, 239.5]  # type: ignore[attr-defined]
+    js = msgs["/joint_states"][0][1]
+    assert js.name[:2] == ["head_pan_joint", "head_tilt_joint"] and len(js.name) > 2  # type: ignore[attr-defined]
+    tf = msgs["/tf"][-1][1].transforms[0]  # type: ignore[attr-defined]
+    assert (tf.header.frame_id, tf.child_frame_id) == ("odom", "base_link")
+
+    truth = tiny_run.truth_dir
+    assert sorted(p.name for p in truth.iterdir()) == sorted(TRUTH_FILES.values())
+    clean, fs = sf.read(truth / TRUTH_FILES["clean"])
+    assert fs == 16000 and len(clean) == audio.shape[1]
+    segs = [line.split() for line in (truth / "segments").read_text().splitlines()]
+    text = dict(line.split(maxsplit=1) for line in (truth / "text").read_text().splitlines())
+    assert len(segs) == 2 and all(s[0] in text for s in segs)
+    for utt, _, a, b in segs:
+        assert utt.split("-")[1] == "NST1" and utt.split("-")[0] in ("slt", "rms", "awb", "kal16")
+        i, j = int(float(a) * fs), int(float(b) * fs)
+        inside = np.mean(clean[i:j] ** 2)
+        assert inside > 100 * np.mean(clean[: int(0.25 * fs)] ** 2 + 1e-20)  # speech is where segments say
+    aoi = read_table(truth / TRUTH_FILES["aoi"], TABLES["truth_aoi"])
+    pos = read_table(truth / TRUTH_FILES["positions"], TABLES["positions"])
+    # AOI column agrees with the positions (head fixed: AOI = atan of lateral offset over depth)
+    expect = np.degrees(np.arctan2(pos["array_x_m"] - pos["target_x_m"], pos["target_y_m"] - pos["array_y_m"]))
+    assert np.allclose(aoi["aoi_deg"], expect, atol=1e-6)
+    assert tiny_run.mean_abs_aoi_deg == pytest.approx(np.mean(np.abs(aoi["aoi_deg"])))
+
+
+@pytest.mark.parametrize("fmt", ["ros2-sqlite3", "ros2-mcap"])
+def test_ros2_formats_decode(tmp_path: Path, fmt: str) -> None:
+    res = simulate(tiny_request(tmp_path / "run", fmt=fmt, utterances=1))
+    msgs, audio = read_bag(res.bag, "ros2")
+    assert audio.shape[1] == round(res.duration_s * 16000)
+    assert len(msgs["/head_mount_kinect/rgb/image_raw/compressed"]) == res.frames
+    assert (tmp_path / "run.truth" / "segments").is_file()
+
+
+def test_same_seed_same_bag(tmp_path: Path, tiny_run: SimResult) -> None:
+    again = simulate(tiny_request(tmp_path / "again.bag"))
+    assert again.bag.read_bytes() == tiny_run.bag.read_bytes()
+    for name in TRUTH_FILES.values():
+        a, b = (r.truth_dir / name for r in (again, tiny_run))
+        if name != "scene.json":
+            assert a.read_bytes() == b.read_bytes(), name
+
+
+def test_other_seed_other_bag(tmp_path: Path, tiny_run: SimResult) -> None:
+    other = simulate(tiny_request(tmp_path / "other.bag", seed=4))
+    assert other.bag.read_bytes() != tiny_run.bag.read_bytes()
+
+
+def _gcc_phat_delay(x: np.ndarray, ref: np.ndarray, up: int = 64, max_lag: int = 15) -> float:
+    n = 2 * len(x)
+    r = np.fft.rfft(x, n) * np.conj(np.fft.rfft(ref, n))
+    r /= np.abs(r) + 1e-12
+    cc = np.fft.irfft(r, n * up)
+    m = max_lag * up
+    cc = np.concatenate([cc[-m:], cc[: m + 1]])
+    return (int(np.argmax(cc)) - m) / up
+
+
+def test_static_array_delays_match_the_geometry(tmp_path: Path) -> None:
+    dx = 0.6  # AOI about -16 deg
+    req = SimRequest("NST-1", 2, 5, tmp_path / "static.bag", scene=TINY.__class__(**{
+        **TINY.__dict__, "snr_db": 40.0, "robot_noise": False}),
+        acoustics=AcousticParams(early_s=0.03, anchors=1), static_array=True, static_dx_m=dx)
+    res = simulate(req)
+    _, audio = read_bag(res.bag)
+    mics = mic_positions(req.scene, KINECT.positions, dx, 0.0)
+    dist = np.linalg.norm(mics - np.asarray(req.scene.target_xyz), axis=1)
+    geometric = (dist - dist[0]) / 343.0 * 16000  # samples, + = lags ch1
+    for n in range(1, 4):
+        assert _gcc_phat_delay(audio[n], audio[0]) == pytest.approx(geometric[n], abs=0.25)
+    assert abs(geometric[3]) > 2.5  # the test is not trivially at broadside
+
+
+@pytest.mark.parametrize("snr", [5.0, 15.0])
+def test_measured_snr_is_the_requested_one(tmp_path: Path, snr: float) -> None:
+    res = simulate(tiny_request(tmp_path / "snr.bag", utterances=2, snr_db=snr, robot_noise=False))
+    _, audio = read_bag(res.bag)
+    clean, _ = sf.read(res.truth_dir / "clean.wav")
+    noise = audio[0] - clean
+    mask = np.zeros(len(clean), bool)
+    for line in (res.truth_dir / "segments").read_text().splitlines():
+        _, _, a, b = line.split()
+        mask[int(round(float(a) * 16000)):int(round(float(b) * 16000))] = True
+    measured = 10 * math.log10(np.sum(clean[mask] ** 2) / np.sum(noise[mask] ** 2))
+    assert measured == pytest.approx(snr, abs=0.5)
