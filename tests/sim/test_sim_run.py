@@ -144,3 +144,13 @@ def test_measured_snr_is_the_requested_one(tmp_path: Path, snr: float) -> None:
         mask[int(round(float(a) * 16000)):int(round(float(b) * 16000))] = True
     measured = 10 * math.log10(np.sum(clean[mask] ** 2) / np.sum(noise[mask] ** 2))
     assert measured == pytest.approx(snr, abs=0.5)
+
+
+def test_vbst_servo_on_the_real_detector_reduces_the_aoi(tmp_path: Path) -> None:
+    req = tiny_request(tmp_path / "vbst.bag", utterances=2, fps=15.0)
+    req = SimRequest("VbST-1", req.utterances, req.seed, req.output, scene=req.scene, acoustics=req.acoustics)
+    res = simulate(req)  # the detector of `vbeam track` on the rendered, JPEG-decoded frames
+    assert res.detections >= 0.9 * res.frames
+    assert res.mean_abs_aoi_deg < 0.4 * res.head_fixed_mean_abs_aoi_deg
+    aoi = read_table(res.truth_dir / TRUTH_FILES["aoi"], TABLES["truth_aoi"])
+    assert np.max(np.abs(aoi["head_pan_rad"])) > 0.2  # the head really turned

@@ -26,6 +26,7 @@ All signals are ``(channels, samples)`` float64 at ``fs``; times in samples.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
 from collections.abc import Callable
@@ -54,9 +55,10 @@ class ImageSet:
     damping: np.ndarray
 
 
+@functools.lru_cache(maxsize=8)
 def image_sources(room: tuple[float, float, float], rt60_s: float, source: tuple[float, float, float],
                   max_order: int | None = None, fs: int = 16000) -> ImageSet:
-    """All image sources of ``source`` up to ``max_order`` (default: from inverse Sabine)."""
+    """All image sources of ``source`` up to ``max_order`` (default: from inverse Sabine); cached, read-only."""
     absorption, order = sabine(rt60_s, room)
     shoebox = pra.ShoeBox(list(room), fs=fs, materials=pra.Material(absorption),
                           max_order=order if max_order is None else max_order)
@@ -65,7 +67,11 @@ def image_sources(room: tuple[float, float, float], rt60_s: float, source: tuple
     shoebox.add_microphone(np.array([room[0] / 2, room[1] / 2, room[2] / 2]))
     shoebox.image_source_model()
     src = shoebox.sources[0]
-    return ImageSet(np.asarray(src.images, float), np.asarray(src.damping[0], float))
+    positions = np.array(src.images, float)
+    damping = np.array(src.damping[0], float)
+    positions.setflags(write=False)
+    damping.setflags(write=False)
+    return ImageSet(positions, damping)
 
 
 def build_rirs(images: ImageSet, mics: np.ndarray, fs: int, length: int, c: float = 343.0) -> np.ndarray:
@@ -104,7 +110,7 @@ class SourceAcoustics:
 
     def __init__(self, room: tuple[float, float, float], rt60_s: float, source: tuple[float, float, float],
                  anchors: list[np.ndarray], fs: int, block: int, early_s: float = 0.05,
-                 late_s: float | None = None, c: float = 343.0, cache_size: int = 4096) -> None:
+                 late_s: float | None = None, c: float = 343.0, cache_size: int = 1024) -> None:
         self.fs = fs
         self.c = c
         self.block = block

@@ -268,7 +268,7 @@ class Preset:
 
 PRESETS: dict[str, Preset] = {
     "sample": Preset(
-        "sample", "NST-1", 4, {"pause_s": 3.0, "fps": 10.0, "jpeg_quality": 75, "lead_in_s": 0.5, "tail_s": 0.5},
-        "small CI/demo bag: NST-1, 4 utterances, 3 s pauses, 10 fps, <= 30 s",
+        "sample", "NST-1", 4, {"pause_s": 3.0, "fps": 8.0, "jpeg_quality": 60, "lead_in_s": 0.5, "tail_s": 0.5},
+        "small CI/demo bag: NST-1, 4 utterances, 3 s pauses, 8 fps, JPEG q60, <= 30 s",
     ),
 }

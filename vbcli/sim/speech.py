@@ -6,6 +6,7 @@ All audio is returned mono float64 at 16 kHz, peak-safe, unit active RMS
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import shutil
@@ -77,6 +78,12 @@ def normalise(audio: np.ndarray, floor_db: float = -40.0) -> np.ndarray:
 
 def flite_say(text: str, voice: str) -> np.ndarray:
     """Read ``text`` with flite's ``voice``; mono float64 at 16 kHz, unit active RMS."""
+    flite_path()
+    return _flite_cached(text, voice).copy()
+
+
+@functools.lru_cache(maxsize=512)
+def _flite_cached(text: str, voice: str) -> np.ndarray:
     exe = flite_path()
     with tempfile.TemporaryDirectory(prefix="vbeam-flite-") as tmp:
         out = Path(tmp) / "say.wav"
