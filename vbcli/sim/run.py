@@ -356,7 +356,6 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
             "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
             "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
             "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
-            "base_speed_m": st_v,  # m/s, named with the _m unit suffix the schema admits
         }
         for name, xyz in [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]:
             for axis, val in zip("xyz", xyz, strict=True):
