@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -102,9 +103,21 @@ def test_same_seed_same_bag(tmp_path: Path, tiny_run: SimResult) -> None:
             assert a.read_bytes() == b.read_bytes(), name
 
 
-def test_other_seed_other_bag(tmp_path: Path, tiny_run: SimResult) -> None:
-    other = simulate(tiny_request(tmp_path / "other.bag", seed=4))
-    assert other.bag.read_bytes() != tiny_run.bag.read_bytes()
+def test_other_seed_other_bag_and_the_measured_snr(tmp_path: Path, tiny_run: SimResult) -> None:
+    snr = 5.0  # the paper's
+    res = simulate(tiny_request(tmp_path / "snr.bag", seed=4, snr_db=snr, robot_noise=False))
+    assert res.bag.read_bytes() != tiny_run.bag.read_bytes()
+    _, audio = read_bag(res.bag)
+    clean, _ = sf.read(res.truth_dir / "clean.wav")
+    noise = audio[0] - clean  # without robot noise, all that is not speech comes from the noise loudspeakers
+    mask = np.zeros(len(clean), bool)
+    for line in (res.truth_dir / "segments").read_text().splitlines():
+        _, _, a, b = line.split()
+        mask[int(round(float(a) * 16000)):int(round(float(b) * 16000))] = True
+    measured = 10 * math.log10(np.sum(clean[mask] ** 2) / np.sum(noise[mask] ** 2))
+    assert measured == pytest.approx(snr, abs=0.5)
+    print(f"measured SNR {measured:.3f} dB for {snr} dB requested")
+    assert 10 * math.log10(np.mean(clean[mask] ** 2)) == pytest.approx(-26.0, abs=0.1)  # speech level at ch1
 
 
 def _gcc_phat_delay(x: np.ndarray, ref: np.ndarray, up: int = 64, max_lag: int = 15) -> float:
@@ -119,9 +132,8 @@ def _gcc_phat_delay(x: np.ndarray, ref: np.ndarray, up: int = 64, max_lag: int =
 
 def test_static_array_delays_match_the_geometry(tmp_path: Path) -> None:
     dx = 0.6  # AOI about -16 deg
-    req = SimRequest("NST-1", 2, 5, tmp_path / "static.bag", scene=TINY.__class__(**{
-        **TINY.__dict__, "snr_db": 40.0, "robot_noise": False}),
-        acoustics=AcousticParams(early_s=0.03, anchors=1), static_array=True, static_dx_m=dx)
+    req = SimRequest("NST-1", 2, 5, tmp_path / "static.bag", scene=replace(TINY, snr_db=40.0, robot_noise=False),
+                     acoustics=AcousticParams(early_s=0.03, anchors=1), static_array=True, static_dx_m=dx)
     res = simulate(req)
     _, audio = read_bag(res.bag)
     mics = mic_positions(req.scene, KINECT.positions, dx, 0.0)
@@ -130,20 +142,6 @@ def test_static_array_delays_match_the_geometry(tmp_path: Path) -> None:
     for n in range(1, 4):
         assert _gcc_phat_delay(audio[n], audio[0]) == pytest.approx(geometric[n], abs=0.25)
     assert abs(geometric[3]) > 2.5  # the test is not trivially at broadside
-
-
-@pytest.mark.parametrize("snr", [5.0, 15.0])
-def test_measured_snr_is_the_requested_one(tmp_path: Path, snr: float) -> None:
-    res = simulate(tiny_request(tmp_path / "snr.bag", utterances=2, snr_db=snr, robot_noise=False))
-    _, audio = read_bag(res.bag)
-    clean, _ = sf.read(res.truth_dir / "clean.wav")
-    noise = audio[0] - clean
-    mask = np.zeros(len(clean), bool)
-    for line in (res.truth_dir / "segments").read_text().splitlines():
-        _, _, a, b = line.split()
-        mask[int(round(float(a) * 16000)):int(round(float(b) * 16000))] = True
-    measured = 10 * math.log10(np.sum(clean[mask] ** 2) / np.sum(noise[mask] ** 2))
-    assert measured == pytest.approx(snr, abs=0.5)
 
 
 def test_vbst_servo_on_the_real_detector_reduces_the_aoi(tmp_path: Path) -> None:

@@ -247,11 +247,8 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
     voices = _babble_voices(req, rng_babble, speech)
     noises = [RestaurantNoise(np.random.default_rng(s), voices, duration_s + 2)
               for s in np.random.SeedSequence([req.seed, 7]).spawn(len(sources_xyz) - 1)]
-    robot_energy = float(np.sum(robot_rir[ref] ** 2))
-    on = 1.0 if scene.robot_noise else 0.0
-    robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s,
-                       on * 10 ** (scene.robot_fan_dbfs / 20) / math.sqrt(robot_energy),
-                       on * 10 ** (scene.robot_motion_dbfs / 20) / math.sqrt(robot_energy))
+    robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s)
+    robot.fan_gain, robot.motion_gain = _robot_gains(scene, robot_rir[ref], robot)
     timings["acoustics_setup"] = time.perf_counter() - t0
 
     # segments: when each utterance's direct sound reaches the reference microphone
@@ -323,7 +320,7 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
                 mask = _active_mask(s, SUPER, intervals)
                 p_s += float(np.sum(speech_img[ref, mask] ** 2))
                 p_n += float(np.sum(noise_img[ref, mask] ** 2))
-                block = np.concatenate([speech_img + robot_img, noise_img, speech_img[ref:ref + 1]]).astype(np.float32)
+                block = np.concatenate([speech_img, noise_img, robot_img]).astype(np.float32)
                 spill.write(np.ascontiguousarray(block.T).tobytes())
                 t_audio += time.perf_counter() - ta
                 if progress:
@@ -331,6 +328,10 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
         timings["camera_and_servo"] = t_cam
         timings["audio_render"] = t_audio
         traj_arr = traj[:steps_done]
+        # exact levels: active speech at the reference mic at speech_level_dbfs, noise at the SNR below it
+        n_active = sum(min(b, n_total) - a for a, b in intervals)
+        speech_gain2 = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(p_s / max(n_active, 1)) if p_s > 0 else 1.0
+        p_s *= speech_gain2**2
         noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
 
         # ---- truth tables at STATE_HZ
@@ -373,14 +374,14 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
                     audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean:
                 for stamp, kind, k in _events(n_total, n_frames, scene.fps, n_state):
                     if kind == 0:
-                        raw = np.frombuffer(spill.read(CHUNK * (2 * n_ch + 1) * 4), np.float32)
-                        raw = raw.reshape(CHUNK, 2 * n_ch + 1).astype(np.float64)
-                        mix = raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch]
+                        raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
+                        raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
+                        mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
                         q = np.round(mix * 32768.0)
                         clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
                         pcm = np.clip(q, -32768, 32767).astype("<i2")
                         bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
-                        clean.write(raw[:, 2 * n_ch].astype(np.float32))
+                        clean.write(speech_gain2 * raw[:, ref])
                     elif kind == 1:
                         bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
                     elif kind == 2:
@@ -422,6 +423,30 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
     if clipped:
         LOG.warning("%d audio samples clipped at full scale", clipped)
     return result
+
+
+def _robot_gains(scene: Scene, rir_ref: np.ndarray, robot: RobotNoise) -> tuple[float, float]:
+    """Gains that put this robot's fans and (at vmax) motion noise at their dBFS levels at the
+    reference mic, measured on copies of its own material through its response."""
+    if not scene.robot_noise:
+        return 0.0, 0.0
+    import copy
+
+    from scipy.signal import fftconvolve
+
+    n = 8 * FS  # one loop of the fan and rumble material
+    probe = copy.deepcopy(robot)
+    probe.fan_gain, probe.motion_gain = 1.0, 0.0
+    fan = fftconvolve(probe.render(np.zeros(n + len(rir_ref)), np.zeros(n + len(rir_ref))), rir_ref)[len(rir_ref):n]
+    probe = copy.deepcopy(robot)
+    probe.fan_gain, probe.motion_gain = 0.0, 1.0
+    speed = np.full(n + len(rir_ref), scene.motion.vmax_m_s)
+    motion = fftconvolve(probe.render(speed, np.zeros_like(speed)), rir_ref)[len(rir_ref):n]
+    fan_gain = 10 ** (scene.robot_fan_dbfs / 20) / math.sqrt(float(np.mean(fan**2)))
+    # the fans stay on while moving: the motion part makes up the rest of the level at vmax
+    target = 10 ** (scene.robot_motion_dbfs / 10) - 10 ** (scene.robot_fan_dbfs / 10)
+    motion_gain = math.sqrt(max(target, 0.0) / float(np.mean(motion**2)))
+    return fan_gain, motion_gain
 
 
 def _active_mask(start: int, n: int, intervals: list[tuple[int, int]]) -> np.ndarray:
