@@ -62,3 +62,22 @@ def test_unwritable_output(tmp_path: Path) -> None:
     blocker.write_text("not a folder")
     res = run("--condition", "NST-1", *FAST, "-o", str(blocker / "x.bag"))
     assert res.exit_code == 1 and "file" in res.output
+
+
+def test_own_corpus_needs_no_flite(tmp_path: Path) -> None:
+    import numpy as np
+    import soundfile as sf
+
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        sf.write(corpus / f"u{i}.wav", 0.1 * rng.standard_normal(12000), 24000)
+    (corpus / "wav.scp").write_text("".join(f"spk{i}-u{i} u{i}.wav\n" for i in range(2)))
+    (corpus / "text").write_text("spk0-u0 HELLO\nspk1-u1 GO LEFT\n")
+    out = tmp_path / "own.bag"
+    res = run("--condition", "NST-1", *FAST, "--utterances", "2", "--speech", str(corpus), "-o", str(out),
+              env={"PATH": "/nonexistent"})
+    assert res.exit_code == 0, res.output
+    text = (tmp_path / "own.truth" / "text").read_text().split("\n")
+    assert {line.split(maxsplit=1)[1] for line in text if line} == {"HELLO", "GO LEFT"}
