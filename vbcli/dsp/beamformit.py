@@ -1,0 +1,995 @@
+"""BeamformIt (X. Anguera, ICSI), re-implemented stage by stage.
+
+Weighted delay-and-sum with the tool's choices: the reference channel from
+pairwise GCC-PHAT at the start, an output scale from segment maxima,
+GCC-PHAT N-best delays per analysis window, a percentile noise threshold,
+a two-pass (per channel N-best, then joint 2-best) restricted Viterbi,
+cross-correlation channel weights with smoothing and bad-frame removal, and
+a triangular overlap-add.  Facts: ``/work/shared/specs/beamformit.md``.
+
+Conventions: audio ``(channels, samples)`` floats in [-1, 1); delays in
+whole samples, ``d_c`` of channel ``c`` against the reference ``r`` means
+``x_c[t + d_c] ~ x_r[t]`` (positive: ``c`` lags ``r``), the vbeam sign of
+``vbcli.geometry.planar_delays``.  Frame ``k`` analyses samples
+``[k*S, k*S + W)``; hop ``k`` sums the ``2*S`` samples from ``k*S + d_c(k)``.
+
+Memory stays flat in the input length: the signal is read in pieces (the
+reference search, the scale segments, batches of frames for the GCC pass and
+batches of hops for the sum pass); only per-frame arrays of shape
+``(T, C, nbest)`` are kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import scipy.fft
+
+from vbcli.audio import audio_info, audio_writer, read_audio
+from vbcli.dsp.gcc import fft_size, gcc_phat_lags, nbest_peaks, spectra
+from vbcli.errors import BeamformError, UsageError
+from vbcli.fsio import atomic_open, check_writable
+from vbcli.progress import Progress
+
+LOG = logging.getLogger("vbcli.dsp.beamformit")
+
+DelaysFn = Callable[[np.ndarray], np.ndarray]
+
+#: Pieces of the reference search and extra lines of the ``.del`` padding.
+REFERENCE_PIECES = 200
+DELAYS_PADDING = 10
+#: Weight smoothing constant of the tool (g <- 0.95 g + 0.05 l).
+WEIGHT_ALPHA = 0.05
+#: Frames per batch in the GCC pass and hops per batch in the sum pass.
+GCC_BATCH = 48
+SUM_BATCH = 48
+
+
+@dataclass(frozen=True)
+class BeamformItConfig:
+    """BeamformIt's options (the tool's names); defaults are the tool's built-in ones.
+
+    Times in ms; ``delays_margin`` is the +- search range of the delays in ms.
+    """
+
+    window_size: int = 500
+    scroll_size: int = 250
+    delays_margin: int = 30
+    nbest_amount: int = 4
+    do_compute_reference: int = 1
+    reference_channel: int | None = None
+    do_noise_threshold: int = 0
+    noise_percent: float = 10
+    min_xcorr: float = 0.1
+    do_optimum_delays: int = 1
+    do_acoustic_modelling: int = 1
+    trans_weight_nbest: float = 25.0
+    trans_weight_multi: float = 25.0
+    do_adapt_weights: int = 1
+    do_avoid_bad_frames: int = 0
+    bad_frames_ratio: float = 10.0
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name in ("window_size", "scroll_size", "delays_margin"):
+            if getattr(self, name) <= 0:
+                problems.append(f"{name} = {getattr(self, name)} must be > 0 ms")
+        if self.nbest_amount < 2:
+            problems.append(f"nbest_amount = {self.nbest_amount} must be >= 2 (the Viterbi keeps 2)")
+        if self.do_compute_reference not in (0, 1):
+            problems.append(
+                f"do_compute_reference = {self.do_compute_reference}: only 0 (fixed) and 1 "
+                "(cross-correlation at the start) are implemented"
+            )
+        if self.do_noise_threshold not in (0, 1, 2):
+            problems.append(f"do_noise_threshold = {self.do_noise_threshold} must be 0, 1 or 2")
+        if self.do_acoustic_modelling not in (0, 1):
+            problems.append(
+                f"do_acoustic_modelling = {self.do_acoustic_modelling}: only 0 (none) and 1 "
+                "(two-pass Viterbi) are implemented"
+            )
+        if not 0 <= self.noise_percent < 100:
+            problems.append(f"noise_percent = {self.noise_percent} must be in [0, 100)")
+        if self.bad_frames_ratio <= 0:
+            problems.append(f"bad_frames_ratio = {self.bad_frames_ratio} must be > 0")
+        if self.reference_channel is not None and self.reference_channel < 0:
+            problems.append(f"reference_channel = {self.reference_channel} must be >= 0 (0-based)")
+        if problems:
+            raise UsageError("invalid BeamformIt configuration: " + "; ".join(problems))
+
+    @classmethod
+    def kaldi(cls) -> BeamformItConfig:
+        """The AMI/Kaldi recipe's settings: built-in defaults + noise threshold + bad-frame removal."""
+        return cls(do_noise_threshold=1, noise_percent=10, do_avoid_bad_frames=1)
+
+    def replace(self, **overrides: object) -> BeamformItConfig:
+        return dataclasses.replace(self, **overrides)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str], base: BeamformItConfig | None = None) -> BeamformItConfig:
+        """Read a BeamformIt-style config file: ``name = value`` lines, ``#`` comments.
+
+        Options of the tool that only concern its own file handling or
+        logging (``show_id``, ``print_features``...) are accepted and ignored.
+        """
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{path}: cannot read the BeamformIt config file: {exc}") from exc
+        return cls.from_text(text, origin=str(path), base=base)
+
+    @classmethod
+    def from_text(cls, text: str, origin: str = "config", base: BeamformItConfig | None = None) -> BeamformItConfig:
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        values: dict[str, object] = {}
+        for lineno, raw in enumerate(text.splitlines(), 1):
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            name, sep, value = line.partition("=")
+            name, value = name.strip(), value.strip()
+            if not sep or not name or not value:
+                raise UsageError(
+                    f"{origin}:{lineno}: expected 'name = value', got {raw.strip()!r}",
+                    hint="BeamformIt config lines look like 'window_size = 500'",
+                )
+            if name in IGNORED_TOOL_OPTIONS:
+                LOG.info("%s:%d: tool option %s ignored (no effect on the beamformed signal)", origin, lineno, name)
+                continue
+            if name not in fields:
+                raise UsageError(
+                    f"{origin}:{lineno}: unknown BeamformIt option {name!r}",
+                    hint="valid options: " + ", ".join(sorted(fields)),
+                )
+            kind = float if fields[name].type in ("float", "float | None") else int
+            try:
+                values[name] = kind(float(value)) if kind is int else float(value)
+            except ValueError:
+                raise UsageError(
+                    f"{origin}:{lineno}: {name} = {value!r} is not a number",
+                    hint=f"{name} takes {'an integer' if kind is int else 'a number'}",
+                ) from None
+        return dataclasses.replace(base or cls(), **values)  # type: ignore[arg-type]
+
+
+#: Tool options that only steer its own files, logging or unimplemented extras left at their defaults.
+IGNORED_TOOL_OPTIONS = frozenset(
+    {
+        "show_id", "result_dir", "channels_file", "source_dir", "config_file", "print_features",
+        "print_level", "do_use_uem_file", "do_write_sph_files", "output_format", "output_second_wav",
+        "do_delays_padding", "extra_delays_padding", "do_signal_quality", "do_indiv_channels",
+        "delay_variance", "ovl_variance", "skew_margin", "ref_adapt_ratio",
+    }
+)
+
+
+@dataclass(frozen=True)
+class BeamformItResult:
+    """What BeamformIt decided; per-frame arrays have ``T`` rows and one column per channel."""
+
+    reference: int
+    gain: float
+    frame_starts: np.ndarray
+    delays: np.ndarray
+    values: np.ndarray
+    delays2: np.ndarray
+    values2: np.ndarray
+    local_weights: np.ndarray
+    weights: np.ndarray
+    noise_frames: np.ndarray
+    n_samples: int
+    sample_rate: int
+    scroll_size_ms: int = 250
+    fractional_delays: np.ndarray | None = None
+    config: BeamformItConfig = field(default_factory=BeamformItConfig)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.delays.shape[0])
+
+
+# --------------------------------------------------------------------------- sources
+
+
+class _Source(Protocol):
+    n: int
+    fs: int
+    channels: int
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        """Samples ``[start, stop)`` as float32 ``(channels, stop - start)``, zeros outside the signal."""
+        ...
+
+
+def _pad(block: np.ndarray, start: int, stop: int, lo: int, channels: int) -> np.ndarray:
+    out = np.zeros((channels, stop - start), dtype=np.float32)
+    out[:, lo - start : lo - start + block.shape[1]] = block
+    return out
+
+
+class _ArraySource:
+    def __init__(self, x: np.ndarray, fs: int) -> None:
+        self.x = np.asarray(x, dtype=np.float32)
+        self.channels, self.n = self.x.shape
+        self.fs = int(fs)
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        lo, hi = max(start, 0), min(stop, self.n)
+        if lo == start and hi == stop:
+            return self.x[:, start:stop]
+        return _pad(self.x[:, lo:max(lo, hi)], start, stop, lo, self.channels)
+
+
+class _FileSource:
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        info = audio_info(path)
+        self.path = path
+        self.n = int(info.frames)
+        self.fs = int(info.samplerate)
+        self.channels = int(info.channels)
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        lo, hi = max(start, 0), min(stop, self.n)
+        block = read_audio(self.path, lo, max(lo, hi), dtype="float32")[0] if hi > lo else np.zeros(
+            (self.channels, 0), np.float32
+        )
+        if lo == start and hi == stop:
+            return block
+        return _pad(block, start, stop, lo, self.channels)
+
+
+# --------------------------------------------------------------------------- geometry of frames
+
+
+@dataclass(frozen=True)
+class Framing:
+    """Sample counts of the analysis: hop ``S``, window ``W``, margin ``m``, ``T`` frames."""
+
+    scroll: int
+    window: int
+    margin: int
+    n_frames: int
+
+    @classmethod
+    def of(cls, n: int, fs: int, config: BeamformItConfig) -> Framing:
+        per_ms = fs // 1000
+        scroll = config.scroll_size * per_ms
+        window = config.window_size * per_ms
+        margin = config.delays_margin * per_ms
+        if scroll <= 0 or window <= 0:
+            raise BeamformError(f"sample rate {fs} Hz is too low for BeamformIt (under 1 sample per ms)")
+        if 2 * margin + 1 > fft_size(window) // 2:
+            raise UsageError(
+                f"delays_margin = {config.delays_margin} ms is too large for window_size = "
+                f"{config.window_size} ms",
+                hint="keep the margin well under the window",
+            )
+        n_frames = (n - window) // scroll
+        if n_frames < 1:
+            raise BeamformError(
+                f"audio of {n} samples ({n / fs:.3f} s) is shorter than one BeamformIt window plus "
+                f"one hop ({(window + scroll) / fs:.3f} s at window_size = {config.window_size} ms, "
+                f"scroll_size = {config.scroll_size} ms)",
+                hint="use a longer recording or a shorter --config window_size/scroll_size",
+            )
+        return cls(scroll, window, margin, int(n_frames))
+
+
+# --------------------------------------------------------------------------- stage 1: reference
+
+
+def reference_scores(src: _Source, margin_ms: int) -> np.ndarray:
+    """Stage 1: each channel's mean top-2 GCC-PHAT peak with all others, shape ``(C,)``.
+
+    200 one-second pieces at ``k * floor(n / 202)``, ``k = 1..200`` (a piece
+    is skipped unless ``k*floor(n/202) + 2**ceil(log2 fs) < n``; skipped
+    pieces still count in the denominator).
+    """
+    n, fs, chans = src.n, src.fs, src.channels
+    length = fs
+    half = fft_size(length) // 2
+    nfft = 2 * half
+    margin = margin_ms * fs // 1000
+    scroll = n // (REFERENCE_PIECES + 2)
+    starts = [k * scroll for k in range(1, REFERENCE_PIECES + 1) if k * scroll + half < n]
+    pairs = [(a, b) for a in range(chans - 1) for b in range(a + 1, chans)]
+    sums = np.zeros(len(pairs))
+    batch = 8
+    for i in range(0, len(starts), batch):
+        pieces = np.stack([src.read(s, s + length) for s in starts[i : i + batch]])  # (P, C, L)
+        unit = spectra(pieces, nfft)
+        ia = [a for a, _ in pairs]
+        ib = [b for _, b in pairs]
+        xc = gcc_phat_lags(unit[:, ia], unit[:, ib], nfft, margin)
+        _, vals = nbest_peaks(xc, margin, 2)
+        sums += vals.astype(np.float64).sum(axis=(0, 2))
+    pair = np.zeros((chans, chans))
+    for (a, b), s in zip(pairs, sums, strict=True):
+        pair[a, b] = pair[b, a] = s / (2 * REFERENCE_PIECES)
+    return pair.sum(axis=1) / chans
+
+
+def choose_reference(scores: np.ndarray) -> int:
+    """The first channel with the highest score strictly above 0 (channel 0 if none)."""
+    best, best_score = 0, 0.0
+    for c, s in enumerate(scores):
+        if s > best_score:
+            best, best_score = c, float(s)
+    return best
+
+
+# --------------------------------------------------------------------------- stage 2: scale
+
+
+def output_gain(src: _Source) -> float:
+    """Stage 2: ``0.3 N / sum_c median_c``, the median of 10 s segment maxima per channel."""
+    n, fs = src.n, src.fs
+    seg = 10 * fs
+    n_seg = 10
+    if n // seg < n_seg:
+        n_seg = n // seg
+        if n_seg < 1:
+            n_seg, seg = 1, n
+    hop = n // n_seg
+    maxima = []
+    start = 0
+    while start < n:
+        block = src.read(start, min(start + seg, n))
+        maxima.append(np.abs(block).max(axis=1) if block.shape[1] else np.zeros(src.channels))
+        start += hop
+    med = np.sort(np.stack(maxima), axis=0)[n_seg // 2]
+    total = float(np.sum(med.astype(np.float64)))
+    if total == 0:
+        raise BeamformError("every channel is digital silence: BeamformIt's output scale is undefined")
+    return 0.3 * src.channels / total
+
+
+# --------------------------------------------------------------------------- stage 3: GCC N-best
+
+
+def gcc_nbest(
+    src: _Source, reference: int, framing: Framing, nbest: int, progress: Callable[[int], None] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stage 3: N-best delays ``(T, C, nbest)`` int and values float32 of every frame.
+
+    The reference row is delays 0 and values ``[1, 0, ...]``.
+    """
+    S, W, m, T = framing.scroll, framing.window, framing.margin, framing.n_frames
+    chans = src.channels
+    nfft = fft_size(W)
+    others = [c for c in range(chans) if c != reference]
+    delays = np.zeros((T, chans, nbest), dtype=np.int64)
+    values = np.zeros((T, chans, nbest), dtype=np.float32)
+    values[:, reference, 0] = 1.0
+    for k0 in range(0, T, GCC_BATCH):
+        k1 = min(T, k0 + GCC_BATCH)
+        chunk = src.read(k0 * S, (k1 - 1) * S + W)
+        frames = np.lib.stride_tricks.sliding_window_view(chunk, W, axis=1)[:, ::S][:, : k1 - k0]
+        spec = spectra(frames, nfft, normalise=False)  # (C, B, F)
+        xc = gcc_phat_lags(spec[others], spec[reference][None], nfft, m, normalised=False)
+        d, v = nbest_peaks(xc, m, nbest)  # (C-1, B, N)
+        delays[k0:k1, others] = d.transpose(1, 0, 2)
+        values[k0:k1, others] = v.transpose(1, 0, 2)
+        if progress:
+            progress(k1 - k0)
+    return delays, values
+
+
+# --------------------------------------------------------------------------- stage 4: noise
+
+
+def noise_threshold_value(values: np.ndarray, noise_percent: float) -> float:
+    """Stage 4 threshold: ``sorted(frame sums of 1-best values != 1)[int(p T / 100)] / (C - 1)``."""
+    T, chans = values.shape[:2]
+    first = values[:, :, 0].astype(np.float64)
+    sums = np.sort(np.where(first != 1, first, 0.0).sum(axis=1))
+    return float(sums[int(noise_percent * T / 100)] / (chans - 1))
+
+
+def apply_noise_threshold(
+    delays: np.ndarray, values: np.ndarray, threshold: float, margin: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mark channel-frames whose 1-best value is below ``threshold`` as noise.
+
+    A noise frame takes the previous frame's (filtered) N-best delays and
+    keeps its values; a noise frame 0 becomes delays ``[0, m, m, ...]`` with
+    values ``[1, 0, ...]``.
+
+    Returns:
+        delays, values (copies) and the ``(T, C)`` noise mask.
+    """
+    noise = values[:, :, 0] < threshold
+    delays = delays.copy()
+    values = values.copy()
+    first = noise[0]
+    delays[0, first] = margin
+    delays[0, first, 0] = 0
+    values[0, first] = 0.0
+    values[0, first, 0] = 1.0
+    T = delays.shape[0]
+    src = np.where(noise, 0, np.arange(T)[:, None])
+    src = np.maximum.accumulate(src, axis=0)
+    delays = np.take_along_axis(delays, src[:, :, None], axis=0)
+    return delays, values, noise
+
+
+# --------------------------------------------------------------------------- stage 5: Viterbi
+
+
+def _transitions(d_prev: np.ndarray, d_cur: np.ndarray) -> np.ndarray:
+    """``log10((M + 1 - |d_j(k) - d_i(k-1)|) / (M + 2))`` over the last two axes ``[i, j]``.
+
+    ``d_prev``/``d_cur``: ``(..., G, N)``; M is the largest delta over the
+    ``G`` group axis and all pairs.  Returns ``(..., G, N, N)``.
+    """
+    delta = np.abs(d_cur[..., None, :] - d_prev[..., :, None]).astype(np.float64)
+    big = delta.max(axis=(-3, -2, -1), keepdims=True)
+    return np.log10((big + 1 - delta) / (big + 2))
+
+
+def restricted_viterbi(emission: np.ndarray, transition: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """The tool's decoder: a state is entered from itself or from the previous best state only.
+
+    Args:
+        emission: ``(T, G, K)`` log scores for ``G`` independent decodes of ``K`` states.
+        transition: ``(T - 1, G, K, K)`` log transition ``[from, to]`` into frames ``1..T-1``.
+        weight: transition weight.
+
+    Returns:
+        ``R (T, G)`` the best state per frame and ``F (T, G)`` the frame where
+        that state's current run began (the backtrace pointers).
+    """
+    T, G, K = emission.shape
+    score = emission[0].copy()
+    start = np.zeros((G, K), dtype=np.int64)
+    R = np.zeros((T, G), dtype=np.int64)
+    F = np.zeros((T, G), dtype=np.int64)
+    g = np.arange(G)
+    diag = np.arange(K)
+    for k in range(1, T):
+        tr = transition[k - 1]
+        best = R[k - 1]
+        stay = score + weight * tr[:, diag, diag]
+        move = score[g, best][:, None] + weight * tr[g, best, :]
+        keep = stay >= move
+        score = np.where(keep, stay, move) + emission[k]
+        start = np.where(keep, start, k)
+        r = np.argmax(score, axis=1)
+        R[k] = r
+        F[k] = start[g, r]
+    return R, F
+
+
+def backtrace(R: np.ndarray, F: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """The tool's backtrace through segment starts; frame 0 keeps ``previous`` when unreached.
+
+    ``R``, ``F``, ``previous``: ``(T, G)``.  Returns the state per frame ``(T, G)``.
+    """
+    T, G = R.shape
+    path = previous.copy()
+    for gi in range(G):
+        frm = int(F[T - 1, gi])
+        path[frm:, gi] = R[T - 1, gi]
+        while frm > 1:
+            to = frm - 1
+            frm = int(F[to, gi])
+            path[frm : to + 1, gi] = R[to, gi]
+    return path
+
+
+def _nbest_emission(values: np.ndarray) -> np.ndarray:
+    v = values.astype(np.float64)
+    total = v.sum(axis=-1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(v > 0, np.log10(v / total), -1000.0)
+
+
+def viterbi_nbest(delays: np.ndarray, values: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pass 1: per-channel Viterbi over the N-best slots, run for the 1st and the 2nd best path.
+
+    Returns the 1st- and 2nd-best slot per frame and channel, ``(T, C)`` each.
+    """
+    T, chans, _ = delays.shape
+    if T > 1:
+        trans = _transitions(delays[:-1, :, None, :], delays[1:, :, None, :])[:, :, 0]
+    else:
+        trans = np.zeros((0, chans) + (delays.shape[2],) * 2)
+    first = backtrace(*restricted_viterbi(_nbest_emission(values), trans, weight), np.zeros((T, chans), np.int64))
+    zeroed = values.copy()
+    np.put_along_axis(zeroed, first[:, :, None], 0.0, axis=2)
+    second = backtrace(*restricted_viterbi(_nbest_emission(zeroed), trans, weight), first)
+    return first, second
+
+
+def reorder_nbest(
+    delays: np.ndarray, values: np.ndarray, first: np.ndarray, second: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's list becomes ``[1st, 2nd, the rest in original order]`` (truncated to N)."""
+    N = delays.shape[2]
+    slots = np.arange(N)
+    taken = (slots == first[..., None]) | (slots == second[..., None])
+    rest = np.argsort(np.where(taken, N + 1, slots), axis=-1, kind="stable")[..., : N - 2]
+    order = np.concatenate([first[..., None], second[..., None], rest], axis=-1)
+    return np.take_along_axis(delays, order, axis=-1), np.take_along_axis(values, order, axis=-1)
+
+
+def _combinations(block: int) -> np.ndarray:
+    """All 2**block slot choices, channel 0 of the block the most significant bit: ``(2**block, block)``."""
+    states = np.arange(1 << block)
+    return (states[:, None] >> (block - 1 - np.arange(block))[None, :]) & 1
+
+
+def _blocks(chans: int, max_block: int = 5) -> list[tuple[int, int]]:
+    if chans <= max_block:
+        return [(0, chans)]
+    size = int(chans / (chans // max_block + 1))
+    out, offset = [], 0
+    while offset < chans:
+        block = chans - offset if offset + 2 * size > chans else size
+        out.append((offset, block))
+        offset += block
+    return out
+
+
+def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.ndarray:
+    """Pass 2: joint Viterbi over slot 0 or 1 of every channel (blocks of <= 5 channels as the tool).
+
+    Emission ``sum_c log10(v_c[slot])`` (``v <= 0`` adds 0); transition the
+    sum over channels ``0..C-2`` (the last is left out) of the N-best
+    transition of the chosen slots, M over those channels and all pairs.
+
+    Returns the chosen slot (0 or 1) per frame and channel, ``(T, C)``.
+    """
+    T, chans, _ = delays.shape
+    v = values.astype(np.float64)
+    with np.errstate(divide="ignore"):
+        logv = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), 0.0)
+    if T > 1:
+        pair = _transitions(delays[:-1, : chans - 1], delays[1:, : chans - 1])  # (T-1, C-1, N, N)
+    best = np.zeros((T, chans), dtype=np.int64)
+    for offset, size in _blocks(chans):
+        combo = np.repeat(best[:, None, :], 1 << size, axis=1)  # (T, K, C)
+        combo[:, :, offset : offset + size] = _combinations(size)[None]
+        emission = np.take_along_axis(logv, combo.transpose(0, 2, 1), axis=2).sum(axis=1)  # (T, K)
+        if T > 1:
+            cur = combo[1:, :, : chans - 1]  # combinations of the current frame, for both ends
+            ch = np.arange(chans - 1)[None, None, None, :]
+            t = np.arange(T - 1)[:, None, None, None]
+            tr = pair[t, ch, cur[:, :, None, :], cur[:, None, :, :]].sum(axis=-1)  # (T-1, K, K)
+        else:
+            tr = np.zeros((0, 1 << size, 1 << size))
+        R, F = restricted_viterbi(emission[:, None], tr[:, None], weight)
+        state = backtrace(R, F, np.full((T, 1), -1))[:, 0]
+        chosen = np.take_along_axis(combo, np.maximum(state, 0)[:, None, None], axis=1)[:, 0]
+        best = np.where((state >= 0)[:, None], chosen, best)
+    return best
+
+
+def select_delays(
+    delays: np.ndarray, values: np.ndarray, config: BeamformItConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stage 5: (delays, values) of the chosen and of the second-best slot, ``(T, C)`` each."""
+    if config.do_optimum_delays and config.do_acoustic_modelling == 1:
+        first, second = viterbi_nbest(delays, values, config.trans_weight_nbest)
+        delays, values = reorder_nbest(delays, values, first, second)
+        slot = viterbi_joint(delays, values, config.trans_weight_multi)
+    else:
+        slot = np.zeros(delays.shape[:2], dtype=np.int64)
+    pick = (slot != 0).astype(np.int64)[..., None]
+    d1 = np.take_along_axis(delays, pick, axis=2)[..., 0]
+    v1 = np.take_along_axis(values, pick, axis=2)[..., 0]
+    d2 = np.take_along_axis(delays, 1 - pick, axis=2)[..., 0]
+    v2 = np.take_along_axis(values, 1 - pick, axis=2)[..., 0]
+    return d1, v1, d2, v2
+
+
+# --------------------------------------------------------------------------- stages 6-7: weights and sum
+
+
+def local_weights(energy: np.ndarray, cross: np.ndarray, reference: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stage 6 per hop: local weights and the bad-frame ratios.
+
+    Args:
+        energy: ``(B, C)`` block energies (0 already replaced by 1).
+        cross: ``(B, C, C)`` block inner products.
+        reference: reference channel.
+
+    Returns:
+        ``l (B, C)`` local weights and ``ratio (B, C)`` = ``v_c`` over the sum
+        of positive non-reference ``v`` (inf/nan where that sum is 0).
+    """
+    corr = np.maximum(cross / (energy[:, :, None] * energy[:, None, :]), 0.0)
+    idx = np.arange(corr.shape[1])
+    corr[:, idx, idx] = 0.0
+    v = corr.sum(axis=2)
+    pos = v > 0
+    total = np.where(pos, v, 0.0).sum(axis=1)
+    nonref = np.where(pos & (idx != reference)[None, :], v, 0.0).sum(axis=1)
+    flat = total == 0
+    v = np.where(flat[:, None], 1.0 / corr.shape[1], v)
+    total = np.where(flat, 1.0, total)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = v / nonref[:, None]
+    return v / total[:, None], ratio
+
+
+def ramp_units(length: np.ndarray, scroll: int, total: int) -> np.ndarray:
+    """The tool's gain ramp of a block of ``length`` samples, in units of the gain step.
+
+    It starts at 0 and rises by one step after each of the first ``scroll``
+    samples, holds, and falls by one step after each of the last ``scroll``
+    samples of ``length``: ``[0, 1, .., S-1, S, S-1, .., 1]`` for
+    ``length = 2 S``.  Shape ``(..., total)``, zero past ``length``.
+    """
+    i = np.arange(total)
+    length = np.asarray(length)[..., None]
+    up = i < scroll
+    down = ~up & (i >= length - scroll)
+    change = np.where(up, 1, np.where(down, -1, 0))
+    units = np.concatenate([np.zeros(change.shape[:-1] + (1,), np.int64), np.cumsum(change, axis=-1)[..., :-1]], axis=-1)
+    return np.where(i < length, units, 0).astype(np.float64)
+
+
+class _Weights:
+    """Sequential weight state of stage 6 (smoothing across hops)."""
+
+    def __init__(self, chans: int, reference: int, config: BeamformItConfig) -> None:
+        self.g = np.full(chans, 1.0 / chans)
+        self.reference = reference
+        self.config = config
+        self.chans = chans
+
+    def step(self, local: np.ndarray, ratio: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """Applied weights ``(B, C)`` of a batch of hops, in order."""
+        cfg, chans = self.config, self.chans
+        out = np.empty_like(local)
+        bad_limit = 1.0 / (cfg.bad_frames_ratio * (chans - 1)) if chans > 1 else -np.inf
+        g = self.g
+        for b in range(local.shape[0]):
+            g = np.where(noise[b], g, (1 - WEIGHT_ALPHA) * g + WEIGHT_ALPHA * local[b])
+            w = g.copy() if cfg.do_adapt_weights else np.full(chans, 1.0 / chans)
+            if cfg.do_avoid_bad_frames:
+                w[ratio[b] < bad_limit] = 0.0
+            total = w.sum()
+            out[b] = w / (total if total != 0 else 1.0)
+        self.g = g
+        return out
+
+
+FRACTIONAL_TAPS = 32
+
+
+def _shift_blocks(blocks: np.ndarray, frac: np.ndarray, taps: int) -> np.ndarray:
+    """Shift ``(..., L + 2 taps)`` blocks by fractional ``frac (...)`` samples: ``(..., L)``.
+
+    ``y[i] = x(i + taps + frac)`` by a Hann-windowed sinc of ``2 taps + 1``
+    points (linear convolution by FFT, no wrap-around).
+    """
+    j = np.arange(-taps, taps + 1)
+    arg = j - np.asarray(frac)[..., None]
+    kernel = np.sinc(arg) * (0.5 + 0.5 * np.cos(np.pi * arg / (taps + 1)))
+    n_out = blocks.shape[-1] - 2 * taps
+    nfft = 1 << int(np.ceil(np.log2(blocks.shape[-1] + 2 * taps)))
+    spec = scipy.fft.rfft(blocks, nfft, axis=-1, workers=1) * scipy.fft.rfft(kernel[..., ::-1], nfft, axis=-1, workers=1)
+    return scipy.fft.irfft(spec, nfft, axis=-1, workers=1)[..., 2 * taps : 2 * taps + n_out]
+
+
+def _blocks_at(src: _Source, starts: np.ndarray, length: int, frac: np.ndarray | None) -> np.ndarray:
+    """``(B, C, length)`` float32 blocks of channel ``c`` from ``starts[b, c]`` (zeros outside the signal).
+
+    With ``frac`` the blocks are read at ``starts + frac`` (windowed-sinc interpolation).
+    """
+    pad = FRACTIONAL_TAPS if frac is not None else 0
+    lo = int(starts.min()) - pad
+    chunk = src.read(lo, int(starts.max()) + length + pad)
+    B, C = starts.shape
+    span = length + 2 * pad
+    blocks = np.empty((B, C, span), dtype=np.float32)
+    rel = starts - lo
+    for b in range(B):
+        for c in range(C):
+            blocks[b, c] = chunk[c, rel[b, c] : rel[b, c] + span]
+    if frac is not None:
+        blocks = _shift_blocks(blocks.astype(np.float64), frac, pad).astype(np.float32)
+    return blocks
+
+
+def sum_pass(
+    src: _Source,
+    framing: Framing,
+    reference: int,
+    gain: float,
+    delays: np.ndarray,
+    noise: np.ndarray,
+    config: BeamformItConfig,
+    write: Callable[[np.ndarray], None],
+    frac: np.ndarray | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stages 6-7: weights per hop and the triangular overlap-add, written block by block.
+
+    Hop ``k`` takes each channel's ``2 S`` samples from ``k S + d_c(k)``,
+    weighs them by ``gain * w_c(k)`` times the triangle, and adds them into
+    the output at ``k S``; the last hop reads to the end of the file.
+
+    Args:
+        delays: ``(T, C)`` whole-sample delays (``frac``: optional fractional parts in [0, 1)).
+        write: called with consecutive float32 output pieces (``n`` samples in all).
+
+    Returns:
+        local weights and applied weights, ``(T, C)`` each.
+    """
+    S, T = framing.scroll, framing.n_frames
+    n, chans = src.n, src.channels
+    weights = _Weights(chans, reference, config)
+    loc_all = np.zeros((T, chans))
+    w_all = np.zeros((T, chans))
+    tail = np.zeros(S, dtype=np.float64)
+    tri = ramp_units(np.array(2 * S), S, 2 * S)
+    edge = (np.arange(T)[:, None] * S + delays < 0).any(axis=1)
+    edge[T - 1] = True
+    k = 0
+    while k < T:
+        if edge[k]:
+            loc, ratio, buf, length = _edge_hop(src, framing, k, delays[k], None if frac is None else frac[k], reference)
+            w = weights.step(loc[None], ratio[None], noise[k : k + 1])[0]
+            units = ramp_units(length, S, buf.shape[1])
+            out = np.zeros(max(buf.shape[1], 2 * S))
+            out[: buf.shape[1]] = (buf * units * _steps(gain, w, S)[:, None]).sum(axis=0)
+            out[:S] += tail
+            if k == T - 1:
+                write(out[: n - (T - 1) * S].astype(np.float32))
+            else:
+                write(out[:S].astype(np.float32))
+                tail = out[S : 2 * S].copy()
+            loc_all[k], w_all[k] = loc, w
+            k1 = k + 1
+        else:
+            k1 = k + 1
+            while k1 < min(T, k + SUM_BATCH) and not edge[k1]:
+                k1 += 1
+            starts = np.arange(k, k1)[:, None] * S + delays[k:k1]
+            blocks = _blocks_at(src, starts, 2 * S, None if frac is None else frac[k:k1])
+            cross = np.matmul(blocks, blocks.transpose(0, 2, 1)).astype(np.float64)
+            energy = np.diagonal(cross, axis1=1, axis2=2).copy()
+            energy[energy == 0] = 1.0
+            loc, ratio = local_weights(energy, cross, reference)
+            w = weights.step(loc, ratio, noise[k:k1])
+            steps = _steps(gain, w, S).astype(np.float32)
+            summed = np.matmul(steps[:, None, :], blocks)[:, 0].astype(np.float64) * tri
+            out = summed[:, :S].copy()
+            out[0] += tail
+            out[1:] += summed[:-1, S:]
+            tail = summed[-1, S:].copy()
+            write(out.reshape(-1).astype(np.float32))
+            loc_all[k:k1], w_all[k:k1] = loc, w
+        if progress:
+            progress(k1 - k)
+        k = k1
+    return loc_all, w_all
+
+
+def _steps(gain: float, w: np.ndarray, scroll: int) -> np.ndarray:
+    """The per-sample gain step of each channel: ``gain * w / S`` in float32 as the tool computes it."""
+    return ((np.float32(gain) * np.asarray(w, np.float32)) / np.float32(scroll)).astype(np.float64)
+
+
+def _edge_hop(
+    src: _Source, framing: Framing, k: int, d: np.ndarray, frac: np.ndarray | None, reference: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A hop at a file edge, read exactly as the tool reads it.
+
+    A block starting before sample 0 gets leading zeros, and its energy and
+    cross-products still use only the first ``R`` buffer samples (``R`` the
+    number of samples read); the last hop reads to the end of the file.
+
+    Returns:
+        local weights ``(C,)``, bad-frame ratios ``(C,)``, the buffers
+        ``(C, L)`` and each channel's block length ``(C,)``.
+    """
+    S, T = framing.scroll, framing.n_frames
+    n, chans = src.n, src.channels
+    start = k * S + d
+    lead = np.maximum(0, -start)
+    begin = np.maximum(start, 0)
+    read = (n - begin) if k == T - 1 else np.minimum(2 * S - lead, n - begin)
+    read = np.maximum(read, 0)
+    length = read + lead
+    buf = np.zeros((chans, int(length.max())), dtype=np.float64)
+    for c in range(chans):
+        if read[c] == 0:
+            continue
+        if frac is None:
+            piece = src.read(int(begin[c]), int(begin[c] + read[c]))[c]
+        else:
+            piece = _blocks_at(src, begin[None, c : c + 1], int(read[c]), frac[None, c : c + 1])[0, 0]
+        buf[c, lead[c] : lead[c] + read[c]] = piece
+    energy = np.array([np.dot(buf[c, : read[c]], buf[c, : read[c]]) for c in range(chans)])
+    energy[energy == 0] = 1.0
+    cross = np.zeros((chans, chans))
+    for a in range(chans):
+        for b in range(chans):
+            both = int(min(read[a], read[b]))
+            cross[a, b] = np.dot(buf[a, :both], buf[b, :both])
+    loc, ratio = local_weights(energy[None], cross[None], reference)
+    return loc[0], ratio[0], buf, length
+
+
+# --------------------------------------------------------------------------- the whole tool
+
+
+def _run(
+    src: _Source,
+    config: BeamformItConfig,
+    write: Callable[[np.ndarray], None],
+    delays_fn: DelaysFn | None,
+    fractional: bool,
+    progress: Progress | None,
+) -> BeamformItResult:
+    n, fs, chans = src.n, src.fs, src.channels
+    framing = Framing.of(n, fs, config)
+    S, W, T = framing.scroll, framing.window, framing.n_frames
+    total_work = 2 * T + 1
+    done = [0]
+
+    def tick(count: int) -> None:
+        done[0] += count
+        if progress:
+            progress(done[0], total_work)
+
+    if config.reference_channel is not None and config.reference_channel >= chans:
+        raise UsageError(
+            f"reference_channel = {config.reference_channel} but the audio has {chans} channels",
+            hint=f"use 0..{chans - 1} (0-based)",
+        )
+    if config.do_compute_reference == 1 and chans > 1:
+        reference = choose_reference(reference_scores(src, config.delays_margin))
+    else:
+        reference = config.reference_channel or 0
+    LOG.info("BeamformIt reference channel %d (0-based)", reference)
+    gain = output_gain(src)
+    tick(1)
+    nb = config.nbest_amount
+    frac: np.ndarray | None = None
+    if delays_fn is not None:
+        centres = np.arange(T) * S + W // 2
+        arrival = np.asarray(delays_fn(centres), dtype=np.float64)
+        if arrival.shape != (T, chans):
+            raise BeamformError(
+                f"delays_fn returned shape {arrival.shape}, expected ({T}, {chans}) (frames, channels)"
+            )
+        if not np.all(np.isfinite(arrival)):
+            raise BeamformError("delays_fn returned non-finite delays (NaN or inf)")
+        rel = arrival - arrival[:, reference : reference + 1]
+        if fractional:
+            d1 = np.floor(rel).astype(np.int64)
+            frac = rel - d1
+        else:
+            d1 = np.rint(rel).astype(np.int64)
+        v1 = np.zeros((T, chans), np.float32)
+        d2, v2 = d1.copy(), v1.copy()
+        noise = np.zeros((T, chans), dtype=bool)
+        tick(T)
+    else:
+        delays, values = gcc_nbest(src, reference, framing, nb, tick if chans > 1 else None)
+        if chans == 1:
+            tick(T)
+        noise = np.zeros((T, chans), dtype=bool)
+        if config.do_optimum_delays and config.do_noise_threshold and chans > 1:
+            thr = (
+                noise_threshold_value(values, config.noise_percent)
+                if config.do_noise_threshold == 1
+                else config.min_xcorr
+            )
+            LOG.info("BeamformIt noise threshold %.6f", thr)
+            delays, values, noise = apply_noise_threshold(delays, values, thr, framing.margin)
+        d1, v1, d2, v2 = select_delays(delays, values, config)
+    loc, w = sum_pass(src, framing, reference, gain, d1, noise, config, write, frac, tick)
+    return BeamformItResult(
+        reference=reference,
+        gain=gain,
+        frame_starts=np.arange(T, dtype=np.int64) * S,
+        delays=d1,
+        values=v1,
+        delays2=d2,
+        values2=v2,
+        local_weights=loc,
+        weights=w,
+        noise_frames=noise,
+        n_samples=n,
+        sample_rate=fs,
+        scroll_size_ms=config.scroll_size,
+        fractional_delays=(d1 + frac) if frac is not None else None,
+        config=config,
+    )
+
+
+def beamformit_array(
+    x: np.ndarray,
+    fs: int,
+    config: BeamformItConfig = BeamformItConfig(),  # noqa: B008
+    *,
+    delays_fn: DelaysFn | None = None,
+    fractional: bool = False,
+) -> tuple[np.ndarray, BeamformItResult]:
+    """BeamformIt on an in-memory ``(C, S)`` signal; returns the ``(S,)`` output and the decisions."""
+    sig = np.asarray(x)
+    if sig.ndim != 2:
+        raise BeamformError(f"expected a (channels, samples) signal, got shape {sig.shape}")
+    pieces: list[np.ndarray] = []
+    result = _run(_ArraySource(sig, fs), config, pieces.append, delays_fn, fractional, None)
+    return np.concatenate(pieces).astype(np.float64), result
+
+
+def beamformit(
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    config: BeamformItConfig = BeamformItConfig(),  # noqa: B008
+    *,
+    subtype: str = "PCM_16",
+    overwrite: bool = False,
+    delays_fn: DelaysFn | None = None,
+    fractional: bool = False,
+    progress: Progress | None = None,
+) -> BeamformItResult:
+    """BeamformIt on a multichannel audio file, writing the mono output ``dst`` atomically."""
+    source = _FileSource(src)
+    check_writable(Path(dst), overwrite)
+    with audio_writer(dst, source.fs, 1, subtype, overwrite) as handle:
+        result = _run(source, config, lambda piece: handle.write(piece), delays_fn, fractional, progress)
+    return result
+
+
+# --------------------------------------------------------------------------- the tool's text files
+
+
+def _del_lines(result: BeamformItResult, delays: np.ndarray, values: np.ndarray) -> list[str]:
+    T = result.n_frames
+    per_ms = result.sample_rate // 1000
+    scroll = result.scroll_size_ms * per_ms
+    total = max(T, result.n_samples // scroll + DELAYS_PADDING)
+    lines = []
+    for k in range(total):
+        row = min(k, T - 1)
+        body = "".join(f" {int(d)} {float(v):f} " for d, v in zip(delays[row], values[row].astype(np.float32), strict=True))
+        lines.append(f"{result.scroll_size_ms * k} ->{body}\n")
+    return lines
+
+
+def format_del(result: BeamformItResult, second: bool = False) -> str:
+    """The ``.del`` (or ``.del2``) text: ``<ms> ->`` then `` <delay> <value> `` per channel, padded."""
+    if second:
+        return "".join(_del_lines(result, result.delays2, result.values2))
+    return "".join(_del_lines(result, result.delays, result.values))
+
+
+def format_weat(result: BeamformItResult) -> str:
+    """The ``.weat`` text: ``0 <hop> `` then ``<local weight %.4f> `` per channel."""
+    return "".join(
+        f"0 {k} " + "".join(f"{w:.4f} " for w in row) + "\n" for k, row in enumerate(result.local_weights)
+    )
+
+
+def write_tool_files(result: BeamformItResult, stem: str | os.PathLike[str], overwrite: bool = False) -> list[Path]:
+    """Write ``<stem>.del``, ``.del2``, ``.weat`` and (empty) ``.info`` in the tool's formats, atomically."""
+    base = Path(stem)
+    texts = {
+        ".del": format_del(result),
+        ".del2": format_del(result, second=True),
+        ".weat": format_weat(result),
+        ".info": "",
+    }
+    paths = [base.with_name(base.name + ext) for ext in texts]
+    for path in paths:
+        check_writable(path, overwrite)
+    for path, text in zip(paths, texts.values(), strict=True):
+        with atomic_open(path, "w", overwrite) as handle:
+            handle.write(text)  # type: ignore[arg-type]
+    return paths
