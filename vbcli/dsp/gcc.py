@@ -107,7 +107,7 @@ def nbest_peaks(xcorr: np.ndarray, margin: int, nbest: int) -> tuple[np.ndarray,
     for slot in range(nbest):
         best = np.argmax(cand, axis=1)
         val = cand[rows, best]
-        found = np.isfinite(val)
+        found = val > -1  # the tool's search starts from -1
         lag = best + 1 - margin - 1
         if slot == 0:
             delays[:, 0] = np.where(none, NO_MAX_DELAY, lag)
