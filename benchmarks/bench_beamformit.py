@@ -56,7 +56,7 @@ def main(argv: list[str]) -> int:
         wav = make_input(Path(f"/tmp/vbeam_bench_bfit_{seconds}s.wav"), seconds)
         out = Path(f"/tmp/vbeam_bench_bfit_{seconds}s_out.wav")
         for name, cfg in (("default", BeamformItConfig()), ("kaldi", BeamformItConfig.kaldi())):
-            result, wall = timed(lambda cfg=cfg: beamformit(wav, out, cfg, overwrite=True))
+            result, wall = timed(lambda cfg=cfg, wav=wav, out=out: beamformit(wav, out, cfg, overwrite=True))
             exact = float(np.mean(np.all(result.delays == np.array(LAGS) - LAGS[result.reference], axis=1)))
             report("beamformit", f"{name} {seconds // 60} min 4ch", float(seconds), wall,
                    f"reference ch{result.reference}  exact delays {100 * exact:.1f}% of frames")

@@ -692,7 +692,7 @@ def _blocks_at(src: _Source, starts: np.ndarray, length: int, frac: np.ndarray |
     B, C = starts.shape
     span = length + 2 * pad
     blocks = np.empty((B, C, span), dtype=np.float32)
-    rel = starts - lo
+    rel = starts - pad - lo
     for b in range(B):
         for c in range(C):
             blocks[b, c] = chunk[c, rel[b, c] : rel[b, c] + span]
@@ -809,7 +809,9 @@ def _edge_hop(
         if frac is None:
             piece = src.read(int(begin[c]), int(begin[c] + read[c]))[c]
         else:
-            piece = _blocks_at(src, begin[None, c : c + 1], int(read[c]), frac[None, c : c + 1])[0, 0]
+            taps = FRACTIONAL_TAPS
+            raw = src.read(int(begin[c]) - taps, int(begin[c] + read[c]) + taps)[c].astype(np.float64)
+            piece = _shift_blocks(raw, np.asarray(frac[c]), taps)
         buf[c, lead[c] : lead[c] + read[c]] = piece
     energy = np.array([np.dot(buf[c, : read[c]], buf[c, : read[c]]) for c in range(chans)])
     energy[energy == 0] = 1.0
