@@ -49,17 +49,25 @@ def make_input(path: Path, seconds: int, seed: int = 0) -> Path:
 
 
 def main(argv: list[str]) -> int:
+    import time
+
     from vbcli.dsp.beamformit import BeamformItConfig, beamformit
 
     durations = [int(a) for a in argv] or [600, 3600]
     for seconds in durations:
         wav = make_input(Path(f"/tmp/vbeam_bench_bfit_{seconds}s.wav"), seconds)
         out = Path(f"/tmp/vbeam_bench_bfit_{seconds}s_out.wav")
+        repeats = 3 if seconds <= 600 else 1  # best of 3: the machine is shared
         for name, cfg in (("default", BeamformItConfig()), ("kaldi", BeamformItConfig.kaldi())):
-            result, wall = timed(lambda cfg=cfg, wav=wav, out=out: beamformit(wav, out, cfg, overwrite=True))
+            best = (float("inf"), 0.0)
+            for _ in range(repeats):
+                cpu0 = time.process_time()
+                result, wall = timed(lambda cfg=cfg, wav=wav, out=out: beamformit(wav, out, cfg, overwrite=True))
+                best = min(best, (wall, time.process_time() - cpu0))
             exact = float(np.mean(np.all(result.delays == np.array(LAGS) - LAGS[result.reference], axis=1)))
-            report("beamformit", f"{name} {seconds // 60} min 4ch", float(seconds), wall,
-                   f"reference ch{result.reference}  exact delays {100 * exact:.1f}% of frames")
+            report("beamformit", f"{name} {seconds // 60} min 4ch", float(seconds), best[0],
+                   f"cpu {best[1]:.2f} s ({seconds / best[1]:.0f}x)  reference ch{result.reference}  "
+                   f"exact delays {100 * exact:.1f}% of frames")
     return 0
 
 

@@ -328,3 +328,17 @@ def test_reference_channel_out_of_range():
     x[:, ::7] = 0.1
     with pytest.raises(UsageError, match="reference_channel = 5"):
         beamformit_array(x, 8000, FIXED.replace(reference_channel=5))
+
+
+def test_one_channel_and_many_channels():
+    rng = np.random.default_rng(7)
+    fs, n, pad = 8000, 8000 * 5, 32
+    x1 = rng.standard_normal((1, n)) * 0.1
+    y1, r1 = beamformit_array(x1, fs)
+    assert r1.reference == 0 and np.all(r1.weights == 1.0) and np.all(r1.delays == 0)
+    assert np.allclose(y1[4000 : n - 4000], r1.gain * x1[0, 4000 : n - 4000], atol=1e-6)
+    lags = np.array([0, 2, -3, 5, 1, -1, 4])  # 7 channels: the joint Viterbi runs in blocks of 3 and 4
+    s, _ = bursts(rng, n + 2 * pad, fs, on_s=5, off_s=0.1)
+    x7 = delayed(s, lags, n, pad) + 0.01 * rng.standard_normal((7, n))
+    _, r7 = beamformit_array(x7, fs)
+    assert np.all(r7.delays == lags - lags[r7.reference])

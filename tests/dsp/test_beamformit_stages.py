@@ -356,7 +356,9 @@ def _slow_pass2(delays, values, w):
     return np.array([combo[s] for s in state])
 
 
-def test_two_pass_viterbi_matches_slow_spec_loops():
+@pytest.mark.parametrize("chunk", [7, 256])
+def test_two_pass_viterbi_matches_slow_spec_loops(monkeypatch, chunk):
+    monkeypatch.setattr(bf, "VITERBI_CHUNK", chunk)  # transitions are built chunk by chunk
     rng = np.random.default_rng(11)
     T, C, N = 30, 4, 4
     truth = np.array([0, 3, -2, 5])

@@ -234,12 +234,17 @@ class _FileSource:
         self.n = int(info.frames)
         self.fs = int(info.samplerate)
         self.channels = int(info.channels)
+        self.pcm16 = info.subtype == "PCM_16"
 
     def read(self, start: int, stop: int) -> np.ndarray:
         lo, hi = max(start, 0), min(stop, self.n)
-        block = read_audio(self.path, lo, max(lo, hi), dtype="float32")[0] if hi > lo else np.zeros(
-            (self.channels, 0), np.float32
-        )
+        if hi <= lo:
+            block = np.zeros((self.channels, 0), np.float32)
+        elif self.pcm16:  # the same floats as libsndfile's (x / 32768), read faster as integers
+            block = read_audio(self.path, lo, hi, dtype="int16")[0].astype(np.float32)
+            block *= np.float32(1 / 32768)
+        else:
+            block = read_audio(self.path, lo, hi, dtype="float32")[0]
         if lo == start and hi == stop:
             return block
         return _pad(block, start, stop, lo, self.channels)
@@ -434,12 +439,23 @@ def _transitions(d_prev: np.ndarray, d_cur: np.ndarray) -> np.ndarray:
     return np.log10((big + 1 - delta) / (big + 2))
 
 
-def restricted_viterbi(emission: np.ndarray, transition: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
+TransitionFn = Callable[[int, int], np.ndarray]
+#: Frames of transition matrices built at a time (keeps the Viterbi's memory flat in T).
+VITERBI_CHUNK = 256
+
+
+def restricted_viterbi(
+    emission: np.ndarray, transition: np.ndarray | TransitionFn, weight: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The tool's decoder: a state is entered from itself or from the previous best state only.
+
+    ``s_k(j) = max(s_{k-1}(j) + w tr[j][j], s_{k-1}(R) + w tr[R][j]) + e_k(j)``,
+    ties to the self-loop, ``R`` the first best state of frame ``k - 1``.
 
     Args:
         emission: ``(T, G, K)`` log scores for ``G`` independent decodes of ``K`` states.
-        transition: ``(T - 1, G, K, K)`` log transition ``[from, to]`` into frames ``1..T-1``.
+        transition: ``(T - 1, G, K, K)`` log transitions ``[from, to]`` into frames
+            ``1..T-1``, or a function ``(k0, k1)`` giving those into frames ``k0..k1-1``.
         weight: transition weight.
 
     Returns:
@@ -447,23 +463,37 @@ def restricted_viterbi(emission: np.ndarray, transition: np.ndarray, weight: flo
         that state's current run began (the backtrace pointers).
     """
     T, G, K = emission.shape
+    fetch: TransitionFn
+    if isinstance(transition, np.ndarray):
+        table = transition
+
+        def _rows(k0: int, k1: int) -> np.ndarray:
+            return table[k0 - 1 : k1 - 1]
+
+        fetch = _rows
+    else:
+        fetch = transition
     score = emission[0].copy()
     start = np.zeros((G, K), dtype=np.int64)
     R = np.zeros((T, G), dtype=np.int64)
     F = np.zeros((T, G), dtype=np.int64)
     g = np.arange(G)
     diag = np.arange(K)
-    for k in range(1, T):
-        tr = transition[k - 1]
-        best = R[k - 1]
-        stay = score + weight * tr[:, diag, diag]
-        move = score[g, best][:, None] + weight * tr[g, best, :]
-        keep = stay >= move
-        score = np.where(keep, stay, move) + emission[k]
-        start = np.where(keep, start, k)
-        r = np.argmax(score, axis=1)
-        R[k] = r
-        F[k] = start[g, r]
+    for k0 in range(1, T, VITERBI_CHUNK):
+        k1 = min(T, k0 + VITERBI_CHUNK)
+        chunk = weight * fetch(k0, k1)
+        selfs = chunk[:, :, diag, diag]
+        for k in range(k0, k1):
+            tr = chunk[k - k0]
+            best = R[k - 1]
+            stay = score + selfs[k - k0]
+            move = score[g, best][:, None] + tr[g, best, :]
+            keep = stay >= move
+            score = np.where(keep, stay, move) + emission[k]
+            start = np.where(keep, start, k)
+            r = np.argmax(score, axis=1)
+            R[k] = r
+            F[k] = start[g, r]
     return R, F
 
 
@@ -497,10 +527,10 @@ def viterbi_nbest(delays: np.ndarray, values: np.ndarray, weight: float) -> tupl
     Returns the 1st- and 2nd-best slot per frame and channel, ``(T, C)`` each.
     """
     T, chans, _ = delays.shape
-    if T > 1:
-        trans = _transitions(delays[:-1, :, None, :], delays[1:, :, None, :])[:, :, 0]
-    else:
-        trans = np.zeros((0, chans) + (delays.shape[2],) * 2)
+
+    def trans(k0: int, k1: int) -> np.ndarray:
+        return _transitions(delays[k0 - 1 : k1 - 1, :, None, :], delays[k0:k1, :, None, :])[:, :, 0]
+
     first = backtrace(*restricted_viterbi(_nbest_emission(values), trans, weight), np.zeros((T, chans), np.int64))
     zeroed = values.copy()
     np.put_along_axis(zeroed, first[:, :, None], 0.0, axis=2)
@@ -551,21 +581,25 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
     v = values.astype(np.float64)
     with np.errstate(divide="ignore"):
         logv = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), 0.0)
-    if T > 1:
-        pair = _transitions(delays[:-1, : chans - 1], delays[1:, : chans - 1])  # (T-1, C-1, N, N)
     best = np.zeros((T, chans), dtype=np.int64)
     for offset, size in _blocks(chans):
-        combo = np.repeat(best[:, None, :], 1 << size, axis=1)  # (T, K, C)
+        K = 1 << size
+        combo = np.repeat(best[:, None, :], K, axis=1)  # (T, K, C)
         combo[:, :, offset : offset + size] = _combinations(size)[None]
         emission = np.take_along_axis(logv, combo.transpose(0, 2, 1), axis=2).sum(axis=1)  # (T, K)
-        if T > 1:
-            cur = combo[1:, :, : chans - 1]  # combinations of the current frame, for both ends
-            ch = np.arange(chans - 1)[None, None, None, :]
-            t = np.arange(T - 1)[:, None, None, None]
-            tr = pair[t, ch, cur[:, :, None, :], cur[:, None, :, :]].sum(axis=-1)  # (T-1, K, K)
-        else:
-            tr = np.zeros((0, 1 << size, 1 << size))
-        R, F = restricted_viterbi(emission[:, None], tr[:, None], weight)
+
+        def trans(k0: int, k1: int, combo: np.ndarray = combo, K: int = K) -> np.ndarray:
+            if chans == 1:  # a single channel leaves no channel in the transition sum
+                return np.zeros((k1 - k0, 1, K, K))
+            pair = _transitions(delays[k0 - 1 : k1 - 1, : chans - 1], delays[k0:k1, : chans - 1])
+            cur = combo[k0:k1, :, : chans - 1]  # the current frame's combinations, for both ends
+            t = np.arange(k1 - k0)[:, None, None]
+            out = np.zeros((k1 - k0, K, K))
+            for c in range(chans - 1):
+                out += pair[t, c, cur[:, :, None, c], cur[:, None, :, c]]
+            return out[:, None]
+
+        R, F = restricted_viterbi(emission[:, None], trans, weight)
         state = backtrace(R, F, np.full((T, 1), -1))[:, 0]
         chosen = np.take_along_axis(combo, np.maximum(state, 0)[:, None, None], axis=1)[:, 0]
         best = np.where((state >= 0)[:, None], chosen, best)

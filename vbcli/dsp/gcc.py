@@ -6,6 +6,8 @@ Lag convention: a lag ``d`` of an input channel against a reference means
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.fft
 
@@ -20,6 +22,13 @@ def hamming(n: int) -> np.ndarray:
     """The tool's Hamming window ``0.54 - 0.46 cos(2 pi i / (n - 1))``, float32, shape ``(n,)``."""
     i = np.arange(n, dtype=np.float64)
     return (0.54 - 0.46 * np.cos(6.283185307 * i / max(n - 1, 1))).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _hamming_cached(n: int) -> np.ndarray:
+    win = hamming(n)
+    win.flags.writeable = False
+    return win
 
 
 def fft_size(window: int) -> int:
@@ -38,7 +47,7 @@ def spectra(frames: np.ndarray, nfft: int, normalise: bool = True) -> np.ndarray
     Returns:
         ``(..., nfft // 2 + 1)`` complex64 spectra.
     """
-    win = hamming(frames.shape[-1])
+    win = _hamming_cached(frames.shape[-1])
     padded = np.zeros(frames.shape[:-1] + (nfft,), dtype=np.float32)
     np.multiply(frames, win, out=padded[..., : frames.shape[-1]], casting="unsafe")
     spec = scipy.fft.rfft(padded, axis=-1, workers=1)
