@@ -391,6 +391,19 @@ def test_joint_viterbi_blocks_for_many_channels():
     assert bf._combinations(3)[5].tolist() == [1, 0, 1]
 
 
+def test_joint_viterbi_blocks_keep_the_tool_write_back():
+    rng = np.random.default_rng(12)
+    T, C, N = 25, 7, 4
+    delays = rng.integers(-6, 7, (T, C, N))
+    values = rng.uniform(0.05, 0.5, (T, C, N)).astype(np.float32)
+    delays[:, 0], values[:, 0] = 0, [1, 0, 0, 0]
+    slot = bf.viterbi_joint(delays, values, 25.0)
+    assert set(np.unique(slot)) <= {0, 1}
+    # blocks (0..2) then (3..6): decoding the second block writes the first block's
+    # last-frame slots back over every frame the backtrace reaches (all but maybe frame 0)
+    assert np.all(slot[1:, :3] == slot[-1, :3])
+
+
 def test_no_acoustic_modelling_keeps_slot0():
     delays = np.arange(2 * 2 * 4).reshape(2, 2, 4)
     values = np.ones((2, 2, 4), np.float32)

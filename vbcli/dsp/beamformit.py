@@ -601,7 +601,9 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
 
         R, F = restricted_viterbi(emission[:, None], trans, weight)
         state = backtrace(R, F, np.full((T, 1), -1))[:, 0]
-        chosen = np.take_along_axis(combo, np.maximum(state, 0)[:, None, None], axis=1)[:, 0]
+        # the tool writes the last frame's combination of the state back to every frame, so
+        # with several blocks the channels outside this block take their last-frame slot
+        chosen = combo[T - 1][np.maximum(state, 0)]
         best = np.where((state >= 0)[:, None], chosen, best)
     return best
 
