@@ -1,0 +1,323 @@
+"""``vbeam beamform TAKE... --method NAME``: enhanced audio from a take's array audio.
+
+Typed command functions (``beamform_take``, ``evaluate_take``) do the take
+work; the click command only parses options.  Methods: vbcli.dsp.methods.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import click
+
+from vbcli.audio import read_audio, subtype_for
+from vbcli.commands.options import (
+    choice_of,
+    common_options,
+    jobs_option,
+    overwrite_option,
+    progress,
+    resolve_jobs,
+)
+from vbcli.dsp.aoi import AoiTrack, LostPolicy
+from vbcli.dsp.methods import BEAMFORMERS, BeamJob, BeamOutput, BeamParams, beamform
+from vbcli.dsp.metrics import Scores, score
+from vbcli.errors import BeamformError, UsageError
+from vbcli.fsio import STDIO
+from vbcli.geometry import load_geometry
+from vbcli.take import (
+    AOI_FILE,
+    BEAMS_DIR,
+    TABLES,
+    BeamStream,
+    Take,
+    file_ref,
+    provenance,
+    read_table,
+)
+
+LOG = logging.getLogger("vbcli.beamform")
+FORMATS = {"int16": "PCM_16", "float": "FLOAT"}
+
+
+@dataclass(frozen=True)
+class BeamformRequest:
+    method: str
+    params: BeamParams = field(default_factory=BeamParams)
+    aoi: str | None = None  # file or "-" (stdin text already read into aoi_text)
+    aoi_text: str | None = None
+    output: str | None = None  # None: beams/<name>.wav in the take; "-": stdout
+    name: str | None = None
+    geometry: str | None = None
+    c: float | None = None
+    sample_format: str = "int16"
+    overwrite: bool = False
+    bfit_config_file: str | None = None
+    kaldi: bool = False
+
+
+@dataclass(frozen=True)
+class BeamSummary:
+    take: str
+    name: str
+    method: str
+    wav: str
+    samples: int
+    sample_rate: int
+
+
+def _load_aoi(take: Take, req: BeamformRequest, rate: int, policy: LostPolicy) -> AoiTrack | None:
+    if req.aoi is not None:
+        source = "<stdin>" if req.aoi == STDIO else req.aoi
+        if req.aoi == STDIO:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / AOI_FILE
+                path.write_text(req.aoi_text or "", encoding="utf-8")
+                table = read_table(path, TABLES["aoi"])
+        else:
+            table = read_table(req.aoi, TABLES["aoi"])
+    elif take.manifest.streams.aoi is not None:
+        source = str(take.file(take.manifest.streams.aoi.file.path))
+        table = take.read_table(take.manifest.streams.aoi)
+    else:
+        return None
+    return AoiTrack.from_table(table, take.manifest.time_base_ns, rate, policy, source)
+
+
+def _bfit_config(req: BeamformRequest) -> Any:
+    if not req.method.startswith("beamformit"):
+        if req.bfit_config_file or req.kaldi:
+            raise UsageError(f"--config and --kaldi apply to the beamformit methods, not {req.method}")
+        return None
+    from vbcli.dsp.beamformit import BeamformItConfig
+
+    if req.bfit_config_file and req.kaldi:
+        raise UsageError("give --config FILE or --kaldi, not both")
+    if req.bfit_config_file:
+        return BeamformItConfig.from_file(req.bfit_config_file)
+    return BeamformItConfig.kaldi() if req.kaldi else BeamformItConfig()
+
+
+def beam_name(req: BeamformRequest) -> str:
+    if req.name:
+        return req.name
+    return req.method + ("+pf" if req.params.postfilter else "")
+
+
+def beamform_take(take_path: str, req: BeamformRequest, show_progress: bool = False) -> BeamSummary:
+    """Beamform one take; store the beam in it (default) or write ``req.output``."""
+    take = Take.open(take_path)
+    audio = take.require("audio", "make the take with: vbeam extract BAG -o TAKE")
+    audio_path = take.file(audio.file.path)
+    geometry = load_geometry(req.geometry) if req.geometry else take.geometry
+    c = geometry.speed_of_sound_m_s if req.c is None else req.c
+    params = replace(req.params, c=c, bfit_config=_bfit_config(req))
+    method = BEAMFORMERS[req.method]
+    aoi = _load_aoi(take, req, audio.sample_rate_hz, params.lost) if method.needs_aoi else None
+    if method.needs_aoi and aoi is None:
+        raise BeamformError(
+            f"{take.path}: method {req.method} needs an AOI timeline and the take has none",
+            hint=f"run `vbeam track {take.path}` first (or pass --aoi FILE)",
+        )
+    job = BeamJob(audio_path, geometry, aoi, params)
+    name = beam_name(req)
+    subtype = FORMATS[req.sample_format]
+    bar = progress(f"beamform {name} {take.path.name}", "s") if show_progress else None
+    prog = (lambda d, t: bar(d / audio.sample_rate_hz, (t or 0) / audio.sample_rate_hz)) if bar else None
+    try:
+        if req.output == STDIO:
+            with tempfile.TemporaryDirectory() as tmp:
+                wav = Path(tmp) / f"{name}.wav"
+                out = beamform(req.method, job, wav, subtype, overwrite=True, progress=prog)
+                with open(wav, "rb") as handle:
+                    shutil.copyfileobj(handle, sys.stdout.buffer)
+                sys.stdout.buffer.flush()
+            return BeamSummary(str(take.path), name, req.method, STDIO, out.n_samples, out.sample_rate)
+        if req.output is not None:
+            wav = Path(req.output)
+            out = beamform(req.method, job, wav, subtype, req.overwrite, wav.with_suffix(".json"), prog)
+            return BeamSummary(str(take.path), name, req.method, str(wav), out.n_samples, out.sample_rate)
+        rel_wav, rel_json = f"{BEAMS_DIR}/{name}.wav", f"{BEAMS_DIR}/{name}.json"
+        out = beamform(req.method, job, take.file(rel_wav), subtype, req.overwrite, take.file(rel_json), prog)
+    finally:
+        if bar is not None:
+            bar.close()
+    _register(take, name, out, rel_wav, rel_json, subtype, req, job)
+    return BeamSummary(str(take.path), name, req.method, str(take.file(rel_wav)), out.n_samples, out.sample_rate)
+
+
+def _register(take: Take, name: str, out: BeamOutput, rel_wav: str, rel_json: str, subtype: str,
+              req: BeamformRequest, job: BeamJob) -> None:
+    extras = tuple(file_ref(take.path, str(p.relative_to(take.path))) for p in out.extra_files)
+    stream = BeamStream(
+        method=out.method, audio=file_ref(take.path, rel_wav), sidecar=file_ref(take.path, rel_json),
+        sample_rate_hz=out.sample_rate, samples=out.n_samples, sample_format=subtype,
+        extra_files=extras, made_by="beamform",
+    )
+    inputs = [job.audio] + ([Path(job.aoi.source)] if job.aoi is not None else [])
+    entry = provenance("beamform", {"name": name, "method": out.method, **out.parameters}, inputs)
+    take.update(lambda m: m.with_streams(beams={**m.streams.beams, name: stream}), entry)
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@dataclass(frozen=True)
+class EvalRow:
+    take: str
+    beam: str
+    scores: Scores
+
+
+def _segments(take: Take, rate: int) -> list[tuple[int, int]] | None:
+    refs = take.manifest.streams.references
+    if refs is None or refs.segments is None:
+        return None
+    path = take.file(refs.segments.path)
+    out = []
+    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines()):
+        parts = line.split()
+        if not parts:
+            continue
+        try:
+            out.append((int(round(float(parts[2]) * rate)), int(round(float(parts[3]) * rate))))
+        except (IndexError, ValueError) as exc:
+            raise BeamformError(f"{path}: line {i + 1} is not 'utt rec start end'") from exc
+    return out or None
+
+
+def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bool = True) -> list[EvalRow]:
+    """Score the take's beams (all, or ``beams``) against its clean reference."""
+    take = Take.open(take_path)
+    truth = take.manifest.streams.truth
+    if truth is None or truth.clean is None:
+        raise BeamformError(
+            f"{take.path}: the take has no clean reference (streams.truth.clean) to score against",
+            hint="--eval needs a simulated take (vbeam simulate, then vbeam extract)",
+        )
+    clean, rate = read_audio(take.file(truth.clean.file.path))
+    ref = clean[0]
+    segments = _segments(take, rate)
+    names = sorted(take.manifest.streams.beams) if beams is None else beams
+    rows = []
+    if with_input and take.manifest.streams.audio is not None:
+        audio, _ = read_audio(take.file(take.manifest.streams.audio.file.path))
+        mic = take.geometry.reference
+        rows.append(EvalRow(str(take.path), f"(input ch{mic + 1})", score(audio[mic], ref, rate, segments)))
+    for name in names:
+        beam = take.manifest.streams.beams.get(name)
+        if beam is None:
+            raise BeamformError(f"{take.path}: no beam named {name!r}")
+        sig, brate = read_audio(take.file(beam.audio.path))
+        if brate != rate:
+            raise BeamformError(f"{take.file(beam.audio.path)}: {brate} Hz, the clean reference is {rate} Hz")
+        rows.append(EvalRow(str(take.path), name, score(sig[0], ref, rate, segments)))
+    return rows
+
+
+def format_eval(rows: list[EvalRow]) -> str:
+    head = f"{'take':<24} {'beam':<18} {'SI-SDR (dB)':>12} {'PESQ (MOS-LQO)':>15} {'STOI (0..1)':>12} {'lag (samples)':>14}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        s = r.scores
+        lines.append(f"{Path(r.take).name:<24} {r.beam:<18} {s.si_sdr_db:12.2f} {s.pesq_mos:15.2f} "
+                     f"{s.stoi:12.3f} {s.lag_samples:14d}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary:
+    return beamform_take(*args)
+
+
+@click.command("beamform")
+@click.argument("takes", nargs=-1, required=True, type=click.Path(file_okay=False, path_type=str))
+@click.option("-m", "--method", type=choice_of(BEAMFORMERS), help="Beamforming method (docs/methods.md).")
+@click.option("--aoi", "aoi", type=str, default=None,
+              help="AOI timeline CSV (default: the take's aoi.csv; '-' reads stdin).")
+@click.option("-o", "--output", type=str, default=None,
+              help="Output WAV (sidecar beside it as .json; '-' = stdout, no sidecar). "
+                   "Default: beams/<name>.wav in the take, registered in take.json.")
+@click.option("--name", type=str, default=None, help="Beam name (default: the method, +pf with --postfilter).")
+@click.option("--angle", type=click.FloatRange(-90, 90), default=0.0, show_default=True,
+              help="ds: steering angle, deg from the MRA, + = left.")
+@click.option("--channel", type=click.IntRange(min=1), default=None,
+              help="ref: channel number (1-based; default: the geometry's reference).")
+@click.option("--window-ms", type=click.FloatRange(min=0, min_open=True), default=50.0, show_default=True,
+              help="ds/ds-aoi: steering update interval (ms).")
+@click.option("--geometry", type=str, default=None, help="Array geometry preset or JSON (default: the take's).")
+@click.option("--c", "c", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Speed of sound, m/s (default: the geometry's, 343).")
+@click.option("--format", "sample_format", type=click.Choice(sorted(FORMATS)), default="int16", show_default=True,
+              help="Output sample format.")
+@click.option("--postfilter", is_flag=True, help="Apply the Zelinski multichannel Wiener post-filter.")
+@click.option("--lost", "lost_fallback", type=click.Choice(["hold", "blend"]), default="hold", show_default=True,
+              help="AOI methods, target lost: hold the last angle, or blend to 0 deg after --lost-timeout.")
+@click.option("--lost-timeout", type=click.FloatRange(min=0), default=2.0, show_default=True,
+              help="Seconds lost before --lost blend starts (blend lasts 0.5 s).")
+@click.option("--config", "bfit_config", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="beamformit: BeamformIt-style 'name = value' configuration file.")
+@click.option("--kaldi", is_flag=True, help="beamformit: the AMI/Kaldi settings.")
+@click.option("--fractional", is_flag=True, help="beamformit-aoi: keep fractional AOI delays.")
+@click.option("--eval", "do_eval", is_flag=True,
+              help="Score beams (SI-SDR, PESQ, STOI) against the take's clean reference; "
+                   "without --method, scores the take's existing beams.")
+@overwrite_option
+@jobs_option(1)
+@common_options
+def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output: str | None, name: str | None,
+            angle: float, channel: int | None, window_ms: float, geometry: str | None, c: float | None,
+            sample_format: str, postfilter: bool, lost_fallback: str, lost_timeout: float,
+            bfit_config: str | None, kaldi: bool, fractional: bool, do_eval: bool, overwrite: bool,
+            jobs: int) -> None:
+    """Beamform TAKE(s) with --method; store beams/<name>.wav and .json in each take.
+
+    Angles: degrees from the array's main response axis, + = left (vbcli/geometry.py).
+    """
+    if method is None:
+        if not do_eval:
+            raise UsageError("give --method NAME (or --eval to score the takes' existing beams)")
+        rows = [row for take in takes for row in evaluate_take(take)]
+        click.echo(format_eval(rows))
+        return
+    if len(takes) > 1 and (output is not None or aoi == STDIO):
+        raise UsageError("-o and --aoi - take a single TAKE")
+    if len(takes) > 1 and aoi is not None:
+        raise UsageError("--aoi FILE takes a single TAKE (each take uses its own aoi.csv otherwise)")
+    if do_eval and output is not None:
+        raise UsageError("--eval scores beams stored in the take; drop -o")
+    if fractional and method != "beamformit-aoi":
+        raise UsageError("--fractional applies to --method beamformit-aoi")
+    params = BeamParams(
+        angle_deg=angle, channel=None if channel is None else channel - 1, window_ms=window_ms,
+        postfilter=postfilter, lost=LostPolicy(fallback=lost_fallback, timeout_s=lost_timeout),  # type: ignore[arg-type]
+        fractional=fractional,
+    )
+    aoi_text = sys.stdin.read() if aoi == STDIO else None
+    req = BeamformRequest(method=method, params=params, aoi=aoi, aoi_text=aoi_text, output=output, name=name,
+                          geometry=geometry, c=c, sample_format=sample_format, overwrite=overwrite,
+                          bfit_config_file=bfit_config, kaldi=kaldi)
+    subtype_for(FORMATS[sample_format])
+    n_jobs = min(resolve_jobs(jobs), len(takes))
+    if n_jobs > 1:
+        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+            summaries = list(pool.map(_run, [(t, req, False) for t in takes]))
+    else:
+        summaries = [beamform_take(t, req, show_progress=True) for t in takes]
+    for s in summaries:
+        LOG.info("%s: %s -> %s (%d samples, %.2f s)", s.take, s.method, s.wav, s.samples, s.samples / s.sample_rate)
+    if do_eval:
+        rows = [row for s in summaries for row in evaluate_take(s.take, [s.name])]
+        click.echo(format_eval(rows))
+    elif output != STDIO:
+        for s in summaries:
+            click.echo(f"{s.take}: {s.name} -> {s.wav} ({s.samples / s.sample_rate:.2f} s)")

@@ -1,0 +1,338 @@
+"""The beamforming methods of ``vbeam beamform``: the ``BEAMFORMERS`` registry.
+
+Every method reads the multichannel file in blocks and writes one mono
+beam (atomically: nothing is left behind on failure) plus what the JSON
+sidecar needs: the per-window delays (samples, + = lags the reference),
+weights and AOI.  Methods built on delay-and-sum or MVDR can hand their
+time-aligned channels to the Zelinski post-filter (``params.postfilter``).
+See docs/methods.md for each method's assumptions and defaults.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from vbcli.audio import audio_writer
+from vbcli.dsp.aoi import AoiTrack, LostPolicy
+from vbcli.dsp.das import DasSteering, delay_and_sum, merge_steering
+from vbcli.dsp.mvdr import MvdrConfig, mvdr
+from vbcli.dsp.ola import FileReader, Reader
+from vbcli.dsp.postfilter import PostfilterConfig, postfilter
+from vbcli.errors import BeamformError
+from vbcli.fsio import atomic_path, write_text
+from vbcli.geometry import DEFAULT_SPEED_OF_SOUND, ArrayGeometry, planar_delays
+
+SIDECAR_SCHEMA = "vbeam.beam"
+SIDECAR_VERSION = "1.0"
+
+ProgressFn = Callable[[float, float | None], None]
+
+
+@dataclass(frozen=True)
+class BeamParams:
+    """Parameters common to the methods (each uses the ones it needs)."""
+
+    angle_deg: float = 0.0  # ds: steering angle (deg, + = left of the MRA)
+    channel: int | None = None  # ref: 0-based channel (default: the geometry's reference)
+    window_ms: float = 50.0  # ds/ds-aoi: steering update interval (ms)
+    c: float = DEFAULT_SPEED_OF_SOUND  # speed of sound (m/s)
+    lost: LostPolicy = field(default_factory=LostPolicy)
+    postfilter: bool = False
+    postfilter_config: PostfilterConfig = field(default_factory=PostfilterConfig)
+    mvdr: MvdrConfig = field(default_factory=MvdrConfig)
+    bfit_config: Any = None  # vbcli.dsp.beamformit.BeamformItConfig (None: the tool's defaults)
+    fractional: bool = False  # beamformit-aoi: keep fractional delays
+
+
+@dataclass(frozen=True)
+class BeamJob:
+    audio: Path
+    geometry: ArrayGeometry
+    aoi: AoiTrack | None
+    params: BeamParams
+
+
+@dataclass
+class BeamOutput:
+    method: str
+    parameters: dict[str, Any]
+    sample_rate: int
+    n_samples: int
+    start_sample: np.ndarray  # (T,)
+    delays: np.ndarray  # (T, C) samples
+    weights: np.ndarray  # (T, C)
+    aoi_deg: np.ndarray | None = None  # (T,)
+    extra_files: list[Path] = field(default_factory=list)
+    notes: dict[str, Any] = field(default_factory=dict)
+
+    def sidecar(self) -> dict[str, Any]:
+        windows: dict[str, Any] = {
+            "start_sample": [int(v) for v in self.start_sample],
+            "delays_samples": np.round(self.delays, 4).tolist(),
+            "weights": np.round(self.weights, 4).tolist(),
+        }
+        if self.aoi_deg is not None:
+            windows["aoi_deg"] = np.round(self.aoi_deg, 3).tolist()
+        return {
+            "schema": SIDECAR_SCHEMA,
+            "version": SIDECAR_VERSION,
+            "method": self.method,
+            "parameters": self.parameters,
+            "sample_rate_hz": self.sample_rate,
+            "samples": self.n_samples,
+            "windows": windows,
+            **({"notes": self.notes} if self.notes else {}),
+        }
+
+
+class Beamformer(Protocol):
+    @property
+    def name(self) -> str: ...
+    @property
+    def description(self) -> str: ...
+    @property
+    def needs_aoi(self) -> bool: ...
+
+    def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput: ...
+
+
+# --------------------------------------------------------------------------- shared pieces
+
+
+def _write_stream(wav: Path, rate: int, subtype: str, blocks: Iterator[np.ndarray]) -> int:
+    """Write ``(1, n)`` blocks into the (temporary) file ``wav``; returns the sample count."""
+    n = 0
+    with audio_writer(wav, rate, 1, subtype, overwrite=True) as handle:
+        for block in blocks:
+            out = block[0]
+            if subtype == "PCM_16":
+                out = np.clip(out, -1.0, 32767 / 32768)
+            handle.write(out)
+            n += out.shape[0]
+    return n
+
+
+def _hop(job: BeamJob, rate: int) -> int:
+    hop = int(round(job.params.window_ms * 1e-3 * rate))
+    if hop < 1:
+        raise BeamformError(f"window {job.params.window_ms} ms is shorter than one sample at {rate} Hz")
+    return hop
+
+
+def _max_delay(geometry: ArrayGeometry, c: float, rate: int) -> float:
+    rel = geometry.positions - geometry.positions[geometry.reference]
+    return float(np.max(np.linalg.norm(rel, axis=1)) / c * rate)
+
+
+def _delays_fn(job: BeamJob, rate: int, fixed_deg: float | None) -> Callable[[np.ndarray], np.ndarray]:
+    if fixed_deg is not None:
+        tau = planar_delays(job.geometry, fixed_deg, job.params.c) * rate
+        return lambda s: np.broadcast_to(tau, (len(s), len(tau))).copy()
+    if job.aoi is None:
+        raise BeamformError("this method needs an AOI timeline", hint="run `vbeam track TAKE` first")
+    return job.aoi.delays_fn(job.geometry, job.params.c)
+
+
+def _angles(job: BeamJob, samples: np.ndarray, fixed_deg: float | None) -> np.ndarray:
+    if fixed_deg is not None:
+        return np.full(len(samples), float(fixed_deg))
+    if job.aoi is None:  # pragma: no cover - _delays_fn raised already
+        raise BeamformError("this method needs an AOI timeline")
+    return job.aoi.at(samples)
+
+
+def _finish(
+    blocks: Iterator[np.ndarray], job: BeamJob, reader: Reader, wav: Path, subtype: str
+) -> int:
+    if job.params.postfilter:
+        blocks = postfilter(blocks, reader.n_samples, reader.sample_rate, reader.channels,
+                            job.params.postfilter_config)
+    return _write_stream(wav, reader.sample_rate, subtype, blocks)
+
+
+def _common_parameters(job: BeamJob) -> dict[str, Any]:
+    out: dict[str, Any] = {"c_m_s": job.params.c, "geometry": job.geometry.name,
+                           "postfilter": job.params.postfilter}
+    if job.params.postfilter:
+        out["postfilter_config"] = asdict(job.params.postfilter_config)
+    return out
+
+
+# --------------------------------------------------------------------------- methods
+
+
+@dataclass(frozen=True)
+class Reference:
+    name: str = "ref"
+    description: str = "the reference channel alone (no beamforming)"
+    needs_aoi: bool = False
+
+    def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
+        ch = job.geometry.reference if job.params.channel is None else job.params.channel
+        with FileReader(job.audio) as reader:
+            if not 0 <= ch < reader.channels:
+                raise BeamformError(
+                    f"channel {ch + 1} does not exist: {job.audio} has channels 1..{reader.channels}"
+                )
+            rate = reader.sample_rate
+            n_ch = reader.channels
+            if job.params.postfilter:
+                # Align the other channels on the chosen one (steered at --angle) for the post-filter.
+                tau = planar_delays(job.geometry, job.params.angle_deg, job.params.c) * rate
+                tau = tau - tau[ch]
+                onehot = np.eye(n_ch)[ch]
+
+                def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                    return np.tile(tau, (len(s), 1)), np.tile(onehot, (len(s), 1))
+
+                blocks = delay_and_sum(reader, _hop(job, rate), steer, 2 * _max_delay(job.geometry, job.params.c, rate),
+                                       aligned=True, progress=progress)
+            else:
+                blocks = _copy_channel(reader, ch, progress)
+            n = _finish(blocks, job, reader, wav, subtype)
+        delays = np.zeros((1, n_ch))
+        weights = np.eye(n_ch)[ch][None]
+        return BeamOutput(self.name, {**_common_parameters(job), "channel": ch + 1}, rate, n,
+                          np.array([0]), delays, weights)
+
+
+def _copy_channel(reader: Reader, ch: int, progress: ProgressFn | None, block: int = 1 << 16) -> Iterator[np.ndarray]:
+    for a in range(0, reader.n_samples, block):
+        b = min(reader.n_samples, a + block)
+        yield reader.read(a, b)[ch : ch + 1]
+        if progress is not None:
+            progress(b, reader.n_samples)
+
+
+@dataclass(frozen=True)
+class DelayAndSum:
+    """Uniform-weight delay-and-sum, at a fixed angle (``ds``) or following the AOI (``ds-aoi``)."""
+
+    name: str
+    description: str
+    needs_aoi: bool
+
+    def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
+        fixed = None if self.needs_aoi else job.params.angle_deg
+        with FileReader(job.audio) as reader:
+            rate, n_ch = reader.sample_rate, reader.channels
+            hop = _hop(job, rate)
+            delays_of = _delays_fn(job, rate, fixed)
+            uniform = np.full(n_ch, 1.0 / n_ch)
+
+            def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                return delays_of(s), np.tile(uniform, (len(s), 1))
+
+            record: list[DasSteering] = []
+            blocks = delay_and_sum(reader, hop, steer, _max_delay(job.geometry, job.params.c, rate),
+                                   aligned=job.params.postfilter, record=record, progress=progress)
+            n = _finish(blocks, job, reader, wav, subtype)
+        st = merge_steering(record)
+        params = {**_common_parameters(job), "window_ms": job.params.window_ms, "window_samples": hop}
+        if fixed is not None:
+            params["angle_deg"] = fixed
+        else:
+            params["lost"] = asdict(job.params.lost)
+        return BeamOutput(self.name, params, rate, n, st.start_sample, st.delays, st.weights,
+                          _angles(job, st.start_sample, fixed))
+
+
+@dataclass(frozen=True)
+class MvdrAoi:
+    name: str = "mvdr-aoi"
+    description: str = "MVDR steered by the AOI, noise covariance from VAD-silent frames, diagonal loading"
+    needs_aoi: bool = True
+
+    def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
+        cfg = job.params.mvdr
+        with FileReader(job.audio) as reader:
+            rate = reader.sample_rate
+            delays_of = _delays_fn(job, rate, None)
+            masks: list[np.ndarray] = []
+            blocks = mvdr(reader, delays_of, cfg, aligned=job.params.postfilter, noise_mask=masks,
+                          progress=progress)
+            n = _finish(blocks, job, reader, wav, subtype)
+            n_ch = reader.channels
+        hop = cfg.frame_len // 2
+        starts = np.arange(0, n, hop)
+        noise = np.concatenate(masks) if masks else np.zeros(0, bool)
+        params = {**_common_parameters(job), "frame_len": cfg.frame_len, "hop": hop,
+                  "forget_s": cfg.forget_s, "loading": cfg.loading, "vad": asdict(cfg.vad),
+                  "lost": asdict(job.params.lost)}
+        return BeamOutput(self.name, params, rate, n, starts, delays_of(starts),
+                          np.full((len(starts), n_ch), 1.0 / n_ch), job.aoi.at(starts) if job.aoi else None,
+                          notes={"weights": "MVDR weights vary with frequency; 'weights' lists 1/C (its "
+                                            "distortionless normalisation), not the filters",
+                                 "noise_fraction": float(noise.mean()) if noise.size else 0.0})
+
+
+BEAMFORMERS: dict[str, Beamformer] = {
+    "ref": Reference(),
+    "ds": DelayAndSum("ds", "delay-and-sum steered to a fixed --angle (default 0 deg = the MRA)", False),
+    "ds-aoi": DelayAndSum("ds-aoi", "the paper's D&S+AOI: delay-and-sum following the AOI timeline, "
+                                    "updated every 50 ms window", True),
+    "mvdr-aoi": MvdrAoi(),
+}
+
+
+# --------------------------------------------------------------------------- the entry point
+
+
+def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
+    """Check audio, geometry and AOI fit together; returns (channels, samples, rate)."""
+    with FileReader(job.audio) as reader:
+        n_ch, n, rate = reader.channels, reader.n_samples, reader.sample_rate
+    if n_ch != job.geometry.n_mics:
+        raise BeamformError(
+            f"{job.audio}: {n_ch} audio channels but geometry {job.geometry.name!r} has "
+            f"{job.geometry.n_mics} microphones",
+            hint="pass --geometry FILE with one microphone per channel",
+        )
+    window = max(_hop(job, rate), 1)
+    if method.name.startswith("beamformit"):
+        window = int(round(0.5 * rate))
+    if n < window:
+        raise BeamformError(
+            f"{job.audio}: the audio is {n} samples ({n / rate * 1e3:.1f} ms), shorter than one "
+            f"analysis window ({window} samples)",
+        )
+    if method.needs_aoi and job.aoi is None:
+        raise BeamformError(
+            f"method {method.name} needs an AOI timeline and there is none",
+            hint="run `vbeam track TAKE` first (or pass --aoi FILE)",
+        )
+    return n_ch, n, rate
+
+
+def beamform(
+    method_name: str,
+    job: BeamJob,
+    wav: str | Path,
+    subtype: str = "PCM_16",
+    overwrite: bool = False,
+    sidecar: str | Path | None = None,
+    progress: ProgressFn | None = None,
+) -> BeamOutput:
+    """Run ``method_name`` on ``job``; write ``wav`` and its JSON ``sidecar`` atomically.
+
+    Both files appear only when both are complete; neither replaces an
+    existing file without ``overwrite``.
+    """
+    if method_name not in BEAMFORMERS:
+        raise BeamformError(f"unknown method {method_name!r}", hint=f"use one of {', '.join(sorted(BEAMFORMERS))}")
+    method = BEAMFORMERS[method_name]
+    check_inputs(method, job)
+    with contextlib.ExitStack() as stack:
+        tmp_json = stack.enter_context(atomic_path(sidecar, overwrite)) if sidecar is not None else None
+        tmp_wav = stack.enter_context(atomic_path(wav, overwrite))
+        out = method.run(job, tmp_wav, subtype, progress)
+        if tmp_json is not None:
+            write_text(tmp_json, json.dumps(out.sidecar(), indent=1) + "\n", overwrite=True)
+    return out

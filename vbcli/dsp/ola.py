@@ -1,0 +1,191 @@
+"""Streaming frame processing: analysis frames -> spectra -> overlap-add.
+
+One engine serves every frequency-domain method (delay-and-sum, MVDR, the
+post-filter).  Frame ``t`` (``t = 0 .. ceil(N / hop)``) is centred on sample
+``t * hop`` and spans ``frame_len`` samples; it is zero-padded by ``pad``
+samples on each side before its FFT (``nfft >= frame_len + 2 pad``) so that
+shifts of up to ``pad`` samples do not wrap.  The processed spectra are
+inverse-transformed, multiplied by the synthesis window and overlap-added.
+Frames are handled ``batch`` at a time, so memory is flat in the length of
+the recording; output comes out in order, sample-aligned with the input.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import scipy.fft
+import soundfile as sf
+
+from vbcli.errors import AudioFormatError
+
+
+class Reader(Protocol):
+    """Random access to ``(channels, samples)`` audio; zeros outside ``[0, n_samples)``."""
+
+    n_samples: int
+    channels: int
+    sample_rate: int
+
+    def read(self, start: int, stop: int) -> np.ndarray: ...
+
+
+class ArrayReader:
+    """A ``Reader`` over an in-memory ``(channels, samples)`` array."""
+
+    def __init__(self, signal: np.ndarray, sample_rate: int) -> None:
+        self.signal = np.atleast_2d(np.asarray(signal, dtype=np.float64))
+        self.channels, self.n_samples = self.signal.shape
+        self.sample_rate = int(sample_rate)
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        out = np.zeros((self.channels, stop - start))
+        a, b = max(start, 0), min(stop, self.n_samples)
+        if b > a:
+            out[:, a - start : b - start] = self.signal[:, a:b]
+        return out
+
+
+class FileReader:
+    """A ``Reader`` over an audio file, read on demand (use as a context manager)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self._handle = sf.SoundFile(str(self.path))
+        except (RuntimeError, sf.LibsndfileError) as exc:
+            raise AudioFormatError(f"{self.path}: not a readable audio file: {exc}") from exc
+        self.n_samples = int(self._handle.frames)
+        self.channels = int(self._handle.channels)
+        self.sample_rate = int(self._handle.samplerate)
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        out = np.zeros((self.channels, stop - start))
+        a, b = max(start, 0), min(stop, self.n_samples)
+        if b > a:
+            self._handle.seek(a)
+            data = self._handle.read(b - a, dtype="float64", always_2d=True)
+            out[:, a - start : a - start + data.shape[0]] = data.T
+        return out
+
+    def close(self) -> None:
+        self._handle.close()
+
+    def __enter__(self) -> FileReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def periodic_hann(n: int) -> np.ndarray:
+    """Periodic Hann window: copies shifted by ``n / 2`` sum to exactly 1."""
+    return 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(n) / n)
+
+
+@dataclass(frozen=True)
+class Framing:
+    """Frame layout: ``frame_len`` samples every ``hop``, padded by ``pad`` each side to ``nfft``."""
+
+    hop: int
+    frame_len: int
+    pad: int = 0
+    analysis: str = "hann"  # "hann": periodic Hann; "sqrt-hann": its square root (with synthesis)
+    dtype: str = "float32"
+
+    @property
+    def nfft(self) -> int:
+        return int(scipy.fft.next_fast_len(self.frame_len + 2 * self.pad, real=True))
+
+    @property
+    def n_bins(self) -> int:
+        return self.nfft // 2 + 1
+
+    def n_frames(self, n_samples: int) -> int:
+        return -(-n_samples // self.hop) + 1
+
+    def windows(self) -> tuple[np.ndarray, np.ndarray | None]:
+        hann = periodic_hann(self.frame_len)
+        if self.analysis == "hann":
+            return hann.astype(self.dtype), None
+        root = np.sqrt(hann)
+        synth = np.zeros(self.nfft)
+        synth[self.pad : self.pad + self.frame_len] = root
+        return root.astype(self.dtype), synth.astype(self.dtype)
+
+    def bin_freqs(self, sample_rate: int) -> np.ndarray:
+        """Centre frequencies of the FFT bins, Hz."""
+        return np.arange(self.n_bins) * sample_rate / self.nfft
+
+
+BatchFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""``(spectra (C, B, F), frame indices (B,)) -> output spectra (K, B, F)``."""
+
+
+def process(
+    reader: Reader,
+    framing: Framing,
+    fn: BatchFn,
+    batch: int = 256,
+    progress: Callable[[float, float | None], None] | None = None,
+) -> Iterator[np.ndarray]:
+    """Run ``fn`` over every frame of ``reader``; yield ``(K, n)`` output blocks covering ``[0, N)``.
+
+    The hop-``H`` frames with the analysis window (Hann, or sqrt-Hann
+    paired with a sqrt-Hann synthesis window) overlap-add to unity when
+    ``frame_len == 2 H``, so an ``fn`` that passes one channel through
+    returns the input unchanged.
+    """
+    n = reader.n_samples
+    hop, length, pad, nfft = framing.hop, framing.frame_len, framing.pad, framing.nfft
+    half = length // 2
+    ana, synth = framing.windows()
+    total = framing.n_frames(n)
+    carry: np.ndarray | None = None
+    emitted = 0  # next output sample index to emit
+    origin0 = -half - pad  # output position of frame 0's first FFT sample
+    for t0 in range(0, total, batch):
+        t1 = min(total, t0 + batch)
+        b = t1 - t0
+        chunk = reader.read(t0 * hop - half, (t1 - 1) * hop + half)
+        segs = np.lib.stride_tricks.sliding_window_view(chunk, length, axis=1)[:, ::hop][:, :b]
+        frames = np.zeros((reader.channels, b, nfft), dtype=framing.dtype)
+        frames[:, :, pad : pad + length] = segs * ana
+        spec = scipy.fft.rfft(frames, axis=-1, workers=1)
+        out_spec = fn(spec, np.arange(t0, t1))
+        out = scipy.fft.irfft(out_spec, n=nfft, axis=-1, workers=1)
+        if synth is not None:
+            out *= synth
+        k = out.shape[0]
+        buf = np.zeros((k, (b - 1) * hop + nfft), dtype=np.float64)
+        for i in range(b):
+            buf[:, i * hop : i * hop + nfft] += out[:, i]
+        if carry is not None:
+            buf[:, : carry.shape[1]] += carry
+        start = t0 * hop + origin0
+        final = b * hop
+        carry = buf[:, final:]
+        block_start, block = start, buf[:, :final]
+        yield from _clip(block, block_start, emitted, n)
+        emitted = max(emitted, min(n, block_start + final))
+        if progress is not None:
+            progress(min(n, emitted), n)
+    if carry is not None:
+        yield from _clip(carry, total * hop + origin0, emitted, n)
+
+
+def _clip(block: np.ndarray, start: int, emitted: int, n: int) -> Iterator[np.ndarray]:
+    a = max(start, emitted, 0)
+    b = min(start + block.shape[1], n)
+    if b > a:
+        yield block[:, a - start : b - start]
+
+
+def collect(blocks: Iterator[np.ndarray]) -> np.ndarray:
+    """Concatenate streamed blocks (tests and short signals)."""
+    parts = list(blocks)
+    return np.concatenate(parts, axis=1) if parts else np.zeros((1, 0))
