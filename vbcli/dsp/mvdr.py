@@ -4,8 +4,9 @@ For each STFT frame ``t`` and bin ``f``: far-field steering vector
 ``d_c = exp(-j 2 pi f tau_c)`` from the AOI (``tau_c`` from
 vbcli.geometry.planar_delays, positive = lags the reference), noise
 covariance ``R`` updated recursively, ``R <- a R + (1 - a) x x^H``, only in
-frames the voice-activity detector (vbcli.dsp.vad, on the reference
-channel) marks as silent, diagonal loading ``R + delta tr(R)/C I``, and
+frames the voice-activity detector (vbcli.dsp.vad, on the energy of the
+delay-and-sum beam toward the AOI, which lifts the target over off-axis
+noise) marks as silent, diagonal loading ``R + delta tr(R)/C I``, and
 
     w = R^-1 d / (d^H R^-1 d),      y = w^H x
 
@@ -32,7 +33,7 @@ from vbcli.dsp.vad import EnergyVad, VadConfig
 class MvdrConfig:
     frame_len: int = 512  # samples (32 ms at 16 kHz), hop = frame_len / 2
     forget_s: float = 1.0  # time constant of the noise covariance (s)
-    loading: float = 1e-2  # diagonal loading, fraction of tr(R)/C
+    loading: float = 0.1  # diagonal loading, fraction of tr(R)/C
     vad: VadConfig = field(default_factory=VadConfig)
 
 
@@ -56,13 +57,14 @@ def mvdr(
     frame_rate = reader.sample_rate / hop
     alpha = float(np.exp(-1.0 / (cfg.forget_s * frame_rate)))
     vad = EnergyVad(frame_rate, cfg.vad)
-    ref = _reference(reader, delays_fn)
     eye = np.eye(n_ch)
     state = {"R": np.broadcast_to(eye * 1e-10, (framing.n_bins, n_ch, n_ch)).astype(np.complex128)}
 
     def fn(spec: np.ndarray, frames: np.ndarray) -> np.ndarray:
         x = spec.transpose(1, 2, 0).astype(np.complex128)  # (B, F, C)
-        speech = vad.update(np.mean(np.abs(x[:, :, ref]) ** 2, axis=1))
+        d = steering_phase(-delays_fn(frames * hop), nfft, "complex128").transpose(0, 2, 1)  # (B, F, C)
+        ds = np.sum(x * d.conj(), axis=-1) / n_ch  # delay-and-sum toward the AOI (B, F)
+        speech = vad.update(np.mean(np.abs(ds) ** 2, axis=1))
         if noise_mask is not None:
             noise_mask.append(~speech)
         outer = x[:, :, :, None] * x[:, :, None, :].conj()  # (B, F, C, C)
@@ -75,7 +77,6 @@ def mvdr(
         state["R"] = r
         trace = np.real(np.trace(covs, axis1=2, axis2=3))[..., None, None] / n_ch
         loaded = covs + cfg.loading * trace * eye + 1e-12 * eye
-        d = steering_phase(-delays_fn(frames * hop), nfft, "complex128").transpose(0, 2, 1)  # (B, F, C)
         rinv_d = np.linalg.solve(loaded, d[..., None])[..., 0]
         w = rinv_d / np.sum(d.conj() * rinv_d, axis=-1, keepdims=True)
         beam = np.sum(w.conj() * x, axis=-1)  # (B, F)
@@ -85,9 +86,3 @@ def mvdr(
         return out
 
     return process(reader, framing, fn, batch=128, progress=progress)
-
-
-def _reference(reader: Reader, delays_fn: Callable[[np.ndarray], np.ndarray]) -> int:
-    """The channel whose delay is zero (the geometry's reference microphone)."""
-    d = np.abs(np.asarray(delays_fn(np.array([0]))))[0]
-    return int(np.argmin(d))

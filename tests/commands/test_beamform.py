@@ -1,0 +1,176 @@
+import io
+import json
+
+import numpy as np
+import pytest
+import soundfile as sf
+from click.testing import CliRunner
+
+from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
+from vbcli.audio import read_audio, write_audio
+from vbcli.cli import cli
+from vbcli.geometry import KINECT
+from vbcli.take import (
+    TABLES,
+    AudioStream,
+    ReferencesStream,
+    Source,
+    TableStream,
+    Take,
+    TruthStream,
+    create_take,
+    file_ref,
+    new_manifest,
+    write_manifest,
+    write_table,
+)
+
+BASE = 1_700_000_000_000_000_000
+AOI_DEG = 30.0
+
+
+def aoi_table(n_s, aoi=AOI_DEG, states=None):
+    stamps = np.arange(0, n_s, 1 / 30)
+    k = len(stamps)
+    return {
+        "stamp_ns": BASE + (stamps * 1e9).astype(np.int64),
+        "aoi_deg": np.full(k, aoi),
+        "confidence": np.ones(k),
+        "state": np.array(states or ["tracked"] * k, dtype=object),
+        "box_x_px": np.full(k, np.nan), "box_y_px": np.full(k, np.nan),
+        "box_w_px": np.full(k, np.nan), "box_h_px": np.full(k, np.nan),
+    }
+
+
+def make_take(path, seconds=2.0, with_aoi=True, channels=4):
+    rng = np.random.default_rng(18)
+    n = int(seconds * FS)
+    t = np.arange(n) / FS
+    s = 0.2 * bandlimited_noise(rng, n) * (np.sin(2 * np.pi * 1.0 * t) > -0.3)
+    x = plane_wave(s, AOI_DEG) + 0.1 * rng.standard_normal((4, n))
+    with create_take(path) as tmp:
+        write_audio(tmp / "audio.wav", x[:channels], FS, "PCM_16")
+        (tmp / "truth").mkdir()
+        write_audio(tmp / "truth/clean.wav", s, FS, "FLOAT")
+        (tmp / "refs").mkdir()
+        (tmp / "refs/text").write_text("u1 hello\n")
+        (tmp / "refs/segments").write_text(f"u1 rec 0.10 {seconds - 0.1:.2f}\n")
+        audio = AudioStream(file_ref(tmp, "audio.wav"), FS, channels, n, "PCM_16", BASE)
+        clean = AudioStream(file_ref(tmp, "truth/clean.wav"), FS, 1, n, "FLOAT", BASE)
+        m = new_manifest(KINECT, Source(kind="simulation"), BASE)
+        streams = {"audio": audio, "truth": TruthStream(clean=clean),
+                   "references": ReferencesStream(file_ref(tmp, "refs/text"), 1, file_ref(tmp, "refs/segments"))}
+        if with_aoi:
+            rows = write_table(tmp / "aoi.csv", TABLES["aoi"], aoi_table(seconds))
+            streams["aoi"] = TableStream(file_ref(tmp, "aoi.csv"), "aoi", rows, TABLES["aoi"].header_for(), "track")
+        write_manifest(tmp, m.with_streams(**streams))
+    return path
+
+
+@pytest.fixture()
+def take(tmp_path):
+    return make_take(tmp_path / "take")
+
+
+def invoke(*args, input=None):
+    return CliRunner().invoke(cli, [str(a) for a in args], input=input)
+
+
+def test_default_output_is_stored_and_registered(take):
+    res = invoke("beamform", take, "--method", "ds-aoi")
+    assert res.exit_code == 0, res.output
+    t = Take.open(take)
+    beam = t.manifest.streams.beams["ds-aoi"]
+    assert beam.method == "ds-aoi" and beam.samples == 2 * FS and beam.sample_format == "PCM_16"
+    assert (take / "beams/ds-aoi.wav").is_file()
+    side = json.loads((take / "beams/ds-aoi.json").read_text())
+    assert side["parameters"]["window_ms"] == 50.0
+    assert np.allclose(side["windows"]["aoi_deg"], AOI_DEG)
+    assert t.manifest.provenance[-1].command == "beamform"
+    # a second method keeps the first
+    assert invoke("beamform", take, "--method", "ds", "--angle", "-20", "--format", "float").exit_code == 0
+    beams = Take.open(take).manifest.streams.beams
+    assert sorted(beams) == ["ds", "ds-aoi"] and beams["ds"].sample_format == "FLOAT"
+
+
+def test_existing_beam_needs_overwrite(take):
+    assert invoke("beamform", take, "-m", "ref").exit_code == 0
+    res = invoke("beamform", take, "-m", "ref")
+    assert res.exit_code == 1 and "output exists" in res.output and "--overwrite" in res.output
+    assert invoke("beamform", take, "-m", "ref", "--overwrite").exit_code == 0
+
+
+def test_output_file_and_stdout(take, tmp_path):
+    out = tmp_path / "o.wav"
+    assert invoke("beamform", take, "-m", "ds-aoi", "-o", out).exit_code == 0
+    assert out.is_file() and (tmp_path / "o.json").is_file()
+    assert Take.open(take).manifest.streams.beams == {}
+    res = CliRunner().invoke(cli, ["beamform", str(take), "-m", "ds-aoi", "-o", "-"])
+    assert res.exit_code == 0
+    y, rate = sf.read(io.BytesIO(res.stdout_bytes))
+    ref, _ = read_audio(out)
+    assert rate == FS and np.array_equal(y, ref[0])
+
+
+def test_aoi_from_stdin_steers(tmp_path):
+    take = make_take(tmp_path / "t", with_aoi=False)
+    res = invoke("beamform", take, "-m", "ds-aoi")
+    assert res.exit_code == 1
+    assert "needs an AOI timeline" in res.output and f"vbeam track {take}" in res.output
+    write_table(tmp_path / "a.csv", TABLES["aoi"], aoi_table(2.0, aoi=-10.0))
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", "-", input=(tmp_path / "a.csv").read_text())
+    assert res.exit_code == 0, res.output
+    side = json.loads((take / "beams/ds-aoi.json").read_text())
+    assert np.allclose(side["windows"]["aoi_deg"], -10.0)
+
+
+def test_bad_aoi_values_are_reported(take, tmp_path):
+    table = aoi_table(2.0)
+    table["aoi_deg"][5] = 120.0
+    write_table(tmp_path / "bad.csv", TABLES["aoi"], table)
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "bad.csv")
+    assert res.exit_code == 1 and "line 7: aoi_deg 120 deg is outside -90..+90 deg" in res.output
+    assert not (take / "beams").exists()
+
+
+def test_usage_errors_exit_2(take):
+    assert invoke("beamform", take).exit_code == 2
+    res = invoke("beamform", take, "-m", "nope")
+    assert res.exit_code == 2 and "nope" in res.output
+    res = invoke("beamform", take, "-m", "ds", "--angle", "100")
+    assert res.exit_code == 2 and "--angle" in res.output
+    res = invoke("beamform", take, "-m", "ds", "--kaldi")
+    assert res.exit_code == 2 and "beamformit" in res.output
+    res = invoke("beamform", take, take, "-m", "ds", "-o", "x.wav")
+    assert res.exit_code == 2 and "single TAKE" in res.output
+
+
+def test_geometry_mismatch_and_short_audio(tmp_path):
+    take = make_take(tmp_path / "t2", channels=2)
+    res = invoke("beamform", take, "-m", "ds")
+    assert res.exit_code == 1 and "2 audio channels but geometry 'kinect' has 4" in res.output
+    short = make_take(tmp_path / "t3", seconds=0.01)
+    res = invoke("beamform", short, "-m", "ds")
+    assert res.exit_code == 1 and "shorter than one analysis window" in res.output
+    assert not (short / "beams").exists()
+
+
+def test_jobs_and_eval_table(tmp_path):
+    takes = [make_take(tmp_path / f"t{i}") for i in range(2)]
+    res = invoke("beamform", *takes, "-m", "ds-aoi", "--jobs", "2")
+    assert res.exit_code == 0, res.output
+    assert all("ds-aoi" in Take.open(t).manifest.streams.beams for t in takes)
+    assert invoke("beamform", takes[0], "-m", "ref").exit_code == 0
+    res = invoke("beamform", takes[0], "--eval")
+    assert res.exit_code == 0, res.output
+    assert "SI-SDR (dB)" in res.output and "PESQ (MOS-LQO)" in res.output and "STOI (0..1)" in res.output
+    rows = {line.split()[1]: line.split() for line in res.output.splitlines()[2:]}
+    assert set(rows) == {"(input", "ds-aoi", "ref"}
+    assert float(rows["ds-aoi"][2]) > float(rows["ref"][2]) + 3  # the beam beats the lone microphone
+
+
+def test_eval_without_clean_reference(take):
+    t = Take.open(take)
+    t.update(lambda m: m.with_streams(truth=None))
+    res = invoke("beamform", take, "--eval")
+    assert res.exit_code == 1 and "no clean reference" in res.output

@@ -1,0 +1,94 @@
+import json
+
+import numpy as np
+import pytest
+
+from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
+from vbcli.audio import read_audio, write_audio
+from vbcli.dsp.aoi import AoiTrack
+from vbcli.dsp.methods import BEAMFORMERS, BeamJob, BeamParams, beamform
+from vbcli.errors import BeamformError, OutputExistsError
+from vbcli.geometry import KINECT, ArrayGeometry, planar_delays
+
+
+@pytest.fixture(scope="module")
+def wave(tmp_path_factory):
+    rng = np.random.default_rng(17)
+    s = 0.2 * bandlimited_noise(rng, 2 * FS)
+    noise = 0.2 * rng.standard_normal((4, 2 * FS))
+    path = tmp_path_factory.mktemp("m") / "in.wav"
+    write_audio(path, plane_wave(s, 40.0) + noise, FS, "FLOAT")
+    return path, s, noise
+
+
+def gain_db(y, s, noise_ref):
+    e = (y - s)[3000:-3000]
+    return 10 * np.log10(np.mean(noise_ref[3000:-3000] ** 2) / np.mean(e**2))
+
+
+@pytest.mark.parametrize("name,expect_db", [("ref", 0.0), ("ds", 6.02), ("ds-aoi", 6.02), ("mvdr-aoi", 6.02)])
+def test_each_method_on_a_plane_wave_in_white_noise(tmp_path, wave, name, expect_db):
+    path, s, noise = wave
+    job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams(angle_deg=40.0))
+    out = beamform(name, job, tmp_path / "b.wav", "FLOAT", sidecar=tmp_path / "b.json")
+    y, rate = read_audio(tmp_path / "b.wav")
+    assert rate == FS and y.shape == (1, 2 * FS)
+    assert gain_db(y[0], s, noise[0]) == pytest.approx(expect_db, abs=0.4)
+    side = json.loads((tmp_path / "b.json").read_text())
+    assert side["schema"] == "vbeam.beam" and side["method"] == name and side["sample_rate_hz"] == FS
+    delays = np.array(side["windows"]["delays_samples"])
+    weights = np.array(side["windows"]["weights"])
+    assert delays.shape == weights.shape and len(side["windows"]["start_sample"]) == len(delays)
+    if name != "ref":
+        assert np.allclose(delays[0], planar_delays(KINECT, 40.0) * FS, atol=1e-4)
+        assert np.allclose(side["windows"]["aoi_deg"], 40.0)
+    assert out.n_samples == 2 * FS
+
+
+def test_ref_copies_the_chosen_channel_exactly(tmp_path, wave):
+    path, _, _ = wave
+    x, _ = read_audio(path)
+    job = BeamJob(path, KINECT, None, BeamParams(channel=2))
+    beamform("ref", job, tmp_path / "r.wav", "FLOAT")
+    y, _ = read_audio(tmp_path / "r.wav")
+    assert np.array_equal(y[0].astype(np.float32), x[2].astype(np.float32))
+
+
+def test_postfilter_runs_after_every_method(tmp_path, wave):
+    path, s, noise = wave
+    for name in ("ref", "ds", "ds-aoi", "mvdr-aoi"):
+        job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams(angle_deg=40.0, postfilter=True))
+        beamform(name, job, tmp_path / f"{name}.wav", "FLOAT", sidecar=tmp_path / f"{name}.json")
+        y, _ = read_audio(tmp_path / f"{name}.wav")
+        assert y.shape == (1, 2 * FS) and np.isfinite(y).all()
+        assert json.loads((tmp_path / f"{name}.json").read_text())["parameters"]["postfilter"] is True
+
+
+def test_bad_inputs_leave_no_output(tmp_path, wave):
+    path, _, _ = wave
+    two = ArrayGeometry("two", ((0.05, 0, 0), (-0.05, 0, 0)), ("a", "b"))
+    with pytest.raises(BeamformError, match="4 audio channels but geometry 'two' has 2"):
+        beamform("ds", BeamJob(path, two, None, BeamParams()), tmp_path / "x.wav", sidecar=tmp_path / "x.json")
+    with pytest.raises(BeamformError, match="vbeam track"):
+        beamform("ds-aoi", BeamJob(path, KINECT, None, BeamParams()), tmp_path / "x.wav")
+    short = tmp_path / "short.wav"
+    write_audio(short, np.zeros((4, 100)), FS)
+    with pytest.raises(BeamformError, match="shorter than one analysis window"):
+        beamform("ds", BeamJob(short, KINECT, None, BeamParams()), tmp_path / "x.wav")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.wav"]
+
+
+def test_existing_output_needs_overwrite(tmp_path, wave):
+    path, _, _ = wave
+    (tmp_path / "b.wav").write_bytes(b"keep")
+    job = BeamJob(path, KINECT, None, BeamParams())
+    with pytest.raises(OutputExistsError):
+        beamform("ds", job, tmp_path / "b.wav", sidecar=tmp_path / "b.json")
+    assert (tmp_path / "b.wav").read_bytes() == b"keep" and not (tmp_path / "b.json").exists()
+    beamform("ds", job, tmp_path / "b.wav", sidecar=tmp_path / "b.json", overwrite=True)
+    assert read_audio(tmp_path / "b.wav")[0].shape == (1, 2 * FS)
+
+
+def test_registry_entries_describe_themselves():
+    for name, method in BEAMFORMERS.items():
+        assert method.name == name and method.description
