@@ -1,5 +1,4 @@
 import numpy as np
-import pytest
 
 from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
 from vbcli.dsp.aoi import AoiTrack
