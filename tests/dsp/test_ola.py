@@ -1,20 +1,24 @@
 import numpy as np
 import pytest
 
-from vbcli.dsp.ola import ArrayReader, Framing, collect, periodic_hann, process
+from vbcli.dsp.ola import ArrayReader, Framing, collect, periodic_hann, process, taper_window
 
 
-def test_periodic_hann_halves_sum_to_one():
+def test_windows_sum_to_one_at_their_hop():
     w = periodic_hann(200)
     assert np.allclose(w[:100] + w[100:], 1.0)
+    assert np.allclose(taper_window(200, 100), w)
+    t = taper_window(130, 100)  # 30-sample crossfades
+    assert np.allclose(t[100:] + t[:30], 1.0) and np.all(t[30:101] == 1.0)
 
 
-@pytest.mark.parametrize("analysis,pad", [("hann", 0), ("hann", 13), ("sqrt-hann", 0)])
+@pytest.mark.parametrize("analysis,length,pad", [("taper", 100, 0), ("taper", 100, 13), ("taper", 60, 7),
+                                                 ("sqrt-hann", 100, 0)])
 @pytest.mark.parametrize("batch", [1, 3, 256])
-def test_pass_through_is_identity(analysis, pad, batch):
+def test_pass_through_is_identity(analysis, length, pad, batch):
     rng = np.random.default_rng(1)
     x = rng.standard_normal((2, 1234))
-    framing = Framing(hop=50, frame_len=100, pad=pad, analysis=analysis, dtype="float64")
+    framing = Framing(hop=50, frame_len=length, pad=pad, analysis=analysis, dtype="float64")
     y = collect(process(ArrayReader(x, 16000), framing, lambda spec, t: spec, batch=batch))
     assert y.shape == x.shape
     assert np.max(np.abs(y - x)) < 1e-12

@@ -2,12 +2,15 @@
 
 The steering (delays and weights per channel) is set once per analysis
 window of ``hop`` samples (50 ms by default, as in the paper).  Window
-``t`` is steered exactly at sample ``t * hop``; between ``t * hop`` and
-``(t + 1) * hop`` the output crossfades from steering ``t`` to ``t + 1``:
-each frame of ``2 hop`` samples is Hann-windowed, aligned in the frequency
-domain (exact fractional delays, zero-padded so nothing wraps) and the
-frames overlap-add with complementary windows, so a steering change makes
-neither a click nor zipper noise, and a constant steering is exact.
+``t`` is centred on sample ``t * hop``, where its steering is evaluated,
+and covers ``[t hop - hop/2, t hop + hop/2)``.  Each frame of
+``hop + crossfade`` samples is windowed (flat top, ``sin^2`` edges),
+aligned in the frequency domain (exact fractional delays, zero-padded so
+nothing wraps) and the frames overlap-add with complementary windows: at
+each window boundary the output crossfades over ``crossfade`` samples from
+one steering to the next, so a steering change makes neither a click nor
+zipper noise, and a constant steering is exact.  ``crossfade = hop`` gives
+Hann frames (the smoothest, twice the FFT work of ``hop / 4``).
 
 ``y(n) = sum_c w_c(n) x_c(n + tau_c(n))`` with ``tau_c`` the arrival delay
 of channel ``c`` relative to the reference microphone in samples (positive
@@ -33,13 +36,15 @@ SteeringFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 class DasSteering:
     """The per-window steering that was applied (for the sidecar)."""
 
-    start_sample: np.ndarray  # (T,)
+    start_sample: np.ndarray  # (T,) the sample where each window's steering holds exactly (t * hop)
     delays: np.ndarray  # (T, C) samples
     weights: np.ndarray  # (T, C)
 
 
-def framing_for(hop: int, max_delay: float) -> Framing:
-    return Framing(hop=hop, frame_len=2 * hop, pad=int(np.ceil(max_delay)) + 16, analysis="hann")
+def framing_for(hop: int, max_delay: float, crossfade: int | None = None) -> Framing:
+    """Frames of ``hop + crossfade`` samples (default crossfade: ``hop``, i.e. Hann frames)."""
+    xf = hop if crossfade is None else int(np.clip(crossfade, 1, hop))
+    return Framing(hop=hop, frame_len=hop + xf, pad=int(np.ceil(max_delay)) + 16, analysis="taper")
 
 
 def delay_and_sum(
@@ -47,6 +52,7 @@ def delay_and_sum(
     hop: int,
     steering: SteeringFn,
     max_delay: float,
+    crossfade: int | None = None,
     aligned: bool = False,
     record: list[DasSteering] | None = None,
     progress: Callable[[float, float | None], None] | None = None,
@@ -55,20 +61,27 @@ def delay_and_sum(
 
     With ``aligned`` rows ``1..C`` are the time-aligned, weighted channels
     ``w_c x_c(n + tau_c)`` whose sum is row 0 (what a post-filter needs).
-    ``max_delay`` bounds ``|tau|`` in samples (sets the zero padding).
+    ``max_delay`` bounds ``|tau|`` in samples (sets the zero padding);
+    ``crossfade`` is the length in samples of the transition between two
+    windows' steerings (1 .. hop; default hop: Hann crossfades).
     ``record``, when given, receives the steering of every window.
     """
-    framing = framing_for(hop, max_delay)
+    framing = framing_for(hop, max_delay, crossfade)
     nfft = framing.nfft
 
     def fn(spec: np.ndarray, frames: np.ndarray) -> np.ndarray:
         delays, weights = steering(frames * hop)
         if record is not None:
             record.append(DasSteering(frames * hop, np.asarray(delays, float), np.asarray(weights, float)))
-        phase = steering_phase(delays, nfft)  # (B, C, F)
-        phase *= np.asarray(weights, dtype=np.float32)[:, :, None]
-        chans = spec * phase.transpose(1, 0, 2)  # (C, B, F)
-        beam = chans.sum(axis=0, keepdims=True)
+        # (C, B, F): weighted alignment of each channel
+        phase = steering_phase(np.asarray(delays).T, nfft, gains=np.asarray(weights).T)
+        if aligned:
+            chans = spec * phase
+            beam = chans.sum(axis=0, keepdims=True)
+        else:
+            beam = spec[0:1] * phase[0:1]
+            for c in range(1, spec.shape[0]):
+                beam += spec[c : c + 1] * phase[c : c + 1]
         return np.concatenate([beam, chans]) if aligned else beam
 
     return process(reader, framing, fn, progress=progress)

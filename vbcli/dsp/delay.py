@@ -12,15 +12,27 @@ import numpy as np
 import scipy.fft
 
 
-def steering_phase(delays: np.ndarray, nfft: int, dtype: str = "complex64") -> np.ndarray:
-    """``exp(+j 2 pi k tau / nfft)`` for ``delays`` (..., C) in samples -> (..., C, nfft // 2 + 1)."""
-    k = np.arange(nfft // 2 + 1, dtype=np.float64)
-    real = "float32" if dtype == "complex64" else "float64"
-    ang = ((2 * np.pi / nfft) * np.asarray(delays, dtype=np.float64)[..., None] * k).astype(real)
-    out = np.empty(ang.shape, dtype=dtype)
-    out.real = np.cos(ang)
-    out.imag = np.sin(ang)
-    return out
+def steering_phase(
+    delays: np.ndarray, nfft: int, dtype: str = "complex64", gains: np.ndarray | None = None
+) -> np.ndarray:
+    """``g exp(+j 2 pi k tau / nfft)`` for ``delays`` (...) in samples -> (..., nfft // 2 + 1).
+
+    ``gains`` (same shape as ``delays``, default 1) scale each row.
+
+    Computed as ``z^(S q) z^r`` (``k = S q + r``, ``z = exp(j 2 pi tau / nfft)``)
+    from two short tables of exact exponentials: one complex product per bin
+    instead of a cosine and a sine, with no error build-up.
+    """
+    n_bins = nfft // 2 + 1
+    step = 32
+    d = np.asarray(delays, dtype=np.float64)[..., None]
+    fine = np.exp((2j * np.pi / nfft) * d * np.arange(step))
+    if gains is not None:
+        fine *= np.asarray(gains, dtype=np.float64)[..., None]
+    fine = fine.astype(dtype)
+    coarse = np.exp((2j * np.pi * step / nfft) * d * np.arange(-(-n_bins // step))).astype(dtype)
+    out = coarse[..., :, None] * fine[..., None, :]
+    return out.reshape(*out.shape[:-2], -1)[..., :n_bins]
 
 
 def shift(signal: np.ndarray, delays: np.ndarray | float, pad: int | None = None) -> np.ndarray:

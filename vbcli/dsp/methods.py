@@ -42,6 +42,7 @@ class BeamParams:
     angle_deg: float = 0.0  # ds: steering angle (deg, + = left of the MRA)
     channel: int | None = None  # ref: 0-based channel (default: the geometry's reference)
     window_ms: float = 50.0  # ds/ds-aoi: steering update interval (ms)
+    crossfade_ms: float = 12.5  # ds/ds-aoi: transition between two windows' steerings (ms, <= window)
     c: float = DEFAULT_SPEED_OF_SOUND  # speed of sound (m/s)
     lost: LostPolicy = field(default_factory=LostPolicy)
     postfilter: bool = False
@@ -70,6 +71,7 @@ class BeamOutput:
     weights: np.ndarray  # (T, C)
     aoi_deg: np.ndarray | None = None  # (T,)
     extra_files: list[Path] = field(default_factory=list)
+    centre_sample: np.ndarray | None = None  # (T,) where each window's steering was evaluated
     notes: dict[str, Any] = field(default_factory=dict)
 
     def sidecar(self) -> dict[str, Any]:
@@ -78,6 +80,8 @@ class BeamOutput:
             "delays_samples": np.round(self.delays, 4).tolist(),
             "weights": np.round(self.weights, 4).tolist(),
         }
+        if self.centre_sample is not None:
+            windows["centre_sample"] = [int(v) for v in self.centre_sample]
         if self.aoi_deg is not None:
             windows["aoi_deg"] = np.round(self.aoi_deg, 3).tolist()
         return {
@@ -112,8 +116,8 @@ def _write_stream(wav: Path, rate: int, subtype: str, blocks: Iterator[np.ndarra
     with audio_writer(wav, rate, 1, subtype, overwrite=True) as handle:
         for block in blocks:
             out = block[0]
-            if subtype == "PCM_16":
-                out = np.clip(out, -1.0, 32767 / 32768)
+            if subtype == "PCM_16":  # the inverse of reading 16-bit PCM as x / 32768 (round trip exact)
+                out = np.clip(np.rint(out * 32768.0), -32768, 32767).astype(np.int16)
             handle.write(out)
             n += out.shape[0]
     return n
@@ -124,6 +128,10 @@ def _hop(job: BeamJob, rate: int) -> int:
     if hop < 1:
         raise BeamformError(f"window {job.params.window_ms} ms is shorter than one sample at {rate} Hz")
     return hop
+
+
+def _crossfade(job: BeamJob, rate: int, hop: int) -> int:
+    return int(np.clip(round(job.params.crossfade_ms * 1e-3 * rate), 1, hop))
 
 
 def _max_delay(geometry: ArrayGeometry, c: float, rate: int) -> float:
@@ -192,8 +200,9 @@ class Reference:
                 def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                     return np.tile(tau, (len(s), 1)), np.tile(onehot, (len(s), 1))
 
-                blocks = delay_and_sum(reader, _hop(job, rate), steer, 2 * _max_delay(job.geometry, job.params.c, rate),
-                                       aligned=True, progress=progress)
+                hop = _hop(job, rate)
+                blocks = delay_and_sum(reader, hop, steer, 2 * _max_delay(job.geometry, job.params.c, rate),
+                                       _crossfade(job, rate, hop), aligned=True, progress=progress)
             else:
                 blocks = _copy_channel(reader, ch, progress)
             n = _finish(blocks, job, reader, wav, subtype)
@@ -232,16 +241,20 @@ class DelayAndSum:
 
             record: list[DasSteering] = []
             blocks = delay_and_sum(reader, hop, steer, _max_delay(job.geometry, job.params.c, rate),
-                                   aligned=job.params.postfilter, record=record, progress=progress)
+                                   _crossfade(job, rate, hop), aligned=job.params.postfilter, record=record,
+                                   progress=progress)
             n = _finish(blocks, job, reader, wav, subtype)
         st = merge_steering(record)
-        params = {**_common_parameters(job), "window_ms": job.params.window_ms, "window_samples": hop}
+        params = {**_common_parameters(job), "window_ms": job.params.window_ms, "window_samples": hop,
+                  "crossfade_samples": _crossfade(job, rate, hop)}
         if fixed is not None:
             params["angle_deg"] = fixed
         else:
             params["lost"] = asdict(job.params.lost)
-        return BeamOutput(self.name, params, rate, n, st.start_sample, st.delays, st.weights,
-                          _angles(job, st.start_sample, fixed))
+        # window t is centred on sample t * hop (where its steering is evaluated)
+        starts = np.maximum(st.start_sample - hop // 2, 0)
+        return BeamOutput(self.name, params, rate, n, starts, st.delays, st.weights,
+                          _angles(job, st.start_sample, fixed), centre_sample=st.start_sample)
 
 
 @dataclass(frozen=True)
@@ -334,5 +347,5 @@ def beamform(
         tmp_wav = stack.enter_context(atomic_path(wav, overwrite))
         out = method.run(job, tmp_wav, subtype, progress)
         if tmp_json is not None:
-            write_text(tmp_json, json.dumps(out.sidecar(), indent=1) + "\n", overwrite=True)
+            write_text(tmp_json, json.dumps(out.sidecar(), separators=(",", ":")) + "\n", overwrite=True)
     return out

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from math import gcd
 
 import numpy as np
-import scipy.signal
 
 from vbcli.errors import BeamformError
 
@@ -43,6 +42,8 @@ def si_sdr(estimate: np.ndarray, reference: np.ndarray) -> float:
 
 def best_lag(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> int:
     """Lag ``L`` (samples, |L| <= max_lag) maximising ``sum_n e(n + L) r(n)``: the beam lags by ``L``."""
+    import scipy.signal
+
     n = min(len(estimate), len(reference))
     corr = scipy.signal.correlate(estimate[:n], reference[:n], mode="full", method="fft")
     mid = n - 1
@@ -82,6 +83,7 @@ def score(
     speech parts (concatenated).  The alignment lag is found on the whole
     signals.
     """
+    import scipy.signal
     from pesq import pesq as pesq_fn
     from pystoi import stoi as stoi_fn
 

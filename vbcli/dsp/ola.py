@@ -2,9 +2,9 @@
 
 One engine serves every frequency-domain method (delay-and-sum, MVDR, the
 post-filter).  Frame ``t`` (``t = 0 .. ceil(N / hop)``) is centred on sample
-``t * hop`` and spans ``frame_len`` samples; it is zero-padded by ``pad``
-samples on each side before its FFT (``nfft >= frame_len + 2 pad``) so that
-shifts of up to ``pad`` samples do not wrap.  The processed spectra are
+``t * hop`` and spans ``frame_len`` samples; it is zero-padded by at least
+``pad`` samples on each side before its FFT (``nfft >= frame_len + 2 pad``)
+so that shifts of up to ``pad`` samples do not wrap.  The processed spectra are
 inverse-transformed, multiplied by the synthesis window and overlap-added.
 Frames are handled ``batch`` at a time, so memory is flat in the length of
 the recording; output comes out in order, sample-aligned with the input.
@@ -51,10 +51,15 @@ class ArrayReader:
 
 
 class FileReader:
-    """A ``Reader`` over an audio file, read on demand (use as a context manager)."""
+    """A ``Reader`` over an audio file, read on demand (use as a context manager).
 
-    def __init__(self, path: str | Path) -> None:
+    Samples come as ``dtype`` (float32 by default: exact for 16-bit audio,
+    and what the frame engine computes in).
+    """
+
+    def __init__(self, path: str | Path, dtype: str = "float32") -> None:
         self.path = Path(path)
+        self.dtype = dtype
         try:
             self._handle = sf.SoundFile(str(self.path))
         except (RuntimeError, sf.LibsndfileError) as exc:
@@ -62,14 +67,21 @@ class FileReader:
         self.n_samples = int(self._handle.frames)
         self.channels = int(self._handle.channels)
         self.sample_rate = int(self._handle.samplerate)
+        self._pcm16 = self._handle.subtype == "PCM_16"
 
     def read(self, start: int, stop: int) -> np.ndarray:
-        out = np.zeros((self.channels, stop - start))
+        out = np.zeros((self.channels, stop - start), dtype=self.dtype)
         a, b = max(start, 0), min(stop, self.n_samples)
         if b > a:
             self._handle.seek(a)
-            data = self._handle.read(b - a, dtype="float64", always_2d=True)
-            out[:, a - start : a - start + data.shape[0]] = data.T
+            if self._pcm16:  # libsndfile's own float scaling of 16-bit PCM, done faster here
+                raw = self._handle.read(b - a, dtype="int16", always_2d=True)
+                view = out[:, a - start : a - start + raw.shape[0]]
+                view[...] = raw.T
+                view *= 1.0 / 32768
+            else:
+                data = self._handle.read(b - a, dtype=self.dtype, always_2d=True)
+                out[:, a - start : a - start + data.shape[0]] = data.T
         return out
 
     def close(self) -> None:
@@ -87,19 +99,45 @@ def periodic_hann(n: int) -> np.ndarray:
     return 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(n) / n)
 
 
+def taper_window(length: int, hop: int) -> np.ndarray:
+    """Flat top with ``sin^2`` edges of ``length - hop`` samples: copies ``hop`` apart sum to 1.
+
+    ``length == 2 hop`` gives the periodic Hann window.
+    """
+    xf = length - hop
+    if not 0 < xf <= hop:
+        raise ValueError(f"frame of {length} samples cannot overlap-add at hop {hop}")
+    w = np.ones(length)
+    rise = np.sin(np.pi * np.arange(xf) / (2 * xf)) ** 2
+    w[:xf] = rise
+    w[length - xf + 1 :] = rise[1:][::-1]
+    return w
+
+
 @dataclass(frozen=True)
 class Framing:
-    """Frame layout: ``frame_len`` samples every ``hop``, padded by ``pad`` each side to ``nfft``."""
+    """Frame layout: ``frame_len`` samples every ``hop``, padded by at least ``pad`` each side.
+
+    ``analysis``: ``"taper"`` (analysis window only: flat top, ``sin^2``
+    crossfades of ``frame_len - hop`` samples) or ``"sqrt-hann"`` (square
+    root of the periodic Hann window for analysis and synthesis,
+    ``frame_len == 2 hop``).
+    """
 
     hop: int
     frame_len: int
     pad: int = 0
-    analysis: str = "hann"  # "hann": periodic Hann; "sqrt-hann": its square root (with synthesis)
+    analysis: str = "taper"
     dtype: str = "float32"
 
     @property
     def nfft(self) -> int:
         return int(scipy.fft.next_fast_len(self.frame_len + 2 * self.pad, real=True))
+
+    @property
+    def offset(self) -> int:
+        """Zeros before the frame inside the FFT buffer."""
+        return (self.nfft - self.frame_len) // 2
 
     @property
     def n_bins(self) -> int:
@@ -109,12 +147,11 @@ class Framing:
         return -(-n_samples // self.hop) + 1
 
     def windows(self) -> tuple[np.ndarray, np.ndarray | None]:
-        hann = periodic_hann(self.frame_len)
-        if self.analysis == "hann":
-            return hann.astype(self.dtype), None
-        root = np.sqrt(hann)
+        if self.analysis == "taper":
+            return taper_window(self.frame_len, self.hop).astype(self.dtype), None
+        root = np.sqrt(periodic_hann(self.frame_len))
         synth = np.zeros(self.nfft)
-        synth[self.pad : self.pad + self.frame_len] = root
+        synth[self.offset : self.offset + self.frame_len] = root
         return root.astype(self.dtype), synth.astype(self.dtype)
 
     def bin_freqs(self, sample_rate: int) -> np.ndarray:
@@ -135,33 +172,32 @@ def process(
 ) -> Iterator[np.ndarray]:
     """Run ``fn`` over every frame of ``reader``; yield ``(K, n)`` output blocks covering ``[0, N)``.
 
-    The hop-``H`` frames with the analysis window (Hann, or sqrt-Hann
-    paired with a sqrt-Hann synthesis window) overlap-add to unity when
-    ``frame_len == 2 H``, so an ``fn`` that passes one channel through
-    returns the input unchanged.
+    The frames' windows overlap-add to unity, so an ``fn`` that passes one
+    channel through returns the input unchanged.
     """
     n = reader.n_samples
-    hop, length, pad, nfft = framing.hop, framing.frame_len, framing.pad, framing.nfft
+    hop, length, pad, nfft = framing.hop, framing.frame_len, framing.offset, framing.nfft
     half = length // 2
     ana, synth = framing.windows()
     total = framing.n_frames(n)
     carry: np.ndarray | None = None
     emitted = 0  # next output sample index to emit
     origin0 = -half - pad  # output position of frame 0's first FFT sample
+    frames_buf = np.zeros((reader.channels, batch, nfft), dtype=framing.dtype)  # padding stays zero
     for t0 in range(0, total, batch):
         t1 = min(total, t0 + batch)
         b = t1 - t0
         chunk = reader.read(t0 * hop - half, (t1 - 1) * hop + half)
         segs = np.lib.stride_tricks.sliding_window_view(chunk, length, axis=1)[:, ::hop][:, :b]
-        frames = np.zeros((reader.channels, b, nfft), dtype=framing.dtype)
-        frames[:, :, pad : pad + length] = segs * ana
+        frames = frames_buf[:, :b]
+        np.multiply(segs, ana, out=frames[:, :, pad : pad + length], casting="same_kind")
         spec = scipy.fft.rfft(frames, axis=-1, workers=1)
         out_spec = fn(spec, np.arange(t0, t1))
         out = scipy.fft.irfft(out_spec, n=nfft, axis=-1, workers=1)
         if synth is not None:
             out *= synth
         k = out.shape[0]
-        buf = np.zeros((k, (b - 1) * hop + nfft), dtype=np.float64)
+        buf = np.zeros((k, (b - 1) * hop + nfft), dtype=out.dtype)
         for i in range(b):
             buf[:, i * hop : i * hop + nfft] += out[:, i]
         if carry is not None:

@@ -21,7 +21,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 
 from vbcli.dsp.ola import Framing, process
 
@@ -78,11 +77,13 @@ def postfilter(
         auto = np.sum(np.abs(a) ** 2, axis=0)  # (B, F)
         cross = 0.5 * (np.abs(np.sum(a, axis=0)) ** 2 - auto)
         both = np.stack([auto, cross]).astype(np.float64)  # (2, B, F)
-        zi = state["zi"]
-        if zi is None:
-            zi = (both[:, :1, :] * alpha).astype(np.float64)
-        sm, zf = scipy.signal.lfilter([1 - alpha], [1, -alpha], both, axis=1, zi=zi)
-        state["zi"] = zf
+        prev = state["zi"]
+        acc = both[:, 0, :].copy() if prev is None else prev
+        sm = np.empty_like(both)
+        for i in range(both.shape[1]):
+            acc = alpha * acc + (1 - alpha) * both[:, i, :]
+            sm[:, i, :] = acc
+        state["zi"] = acc
         h = (2.0 / (channels - 1)) * sm[1] / np.maximum(sm[0], 1e-20)
         h = np.clip(h, cfg.floor, 1.0)
         if gains is not None:
