@@ -1,0 +1,190 @@
+"""From audio and references to a score document (schema ``vbeam.score`` 1.0).
+
+``evaluate`` cuts the audio (by segments, else by energy), decodes every
+utterance (or reads the hypotheses of the ``hyp`` decoder), scores with the
+one normalisation and adds the bootstrap interval.  ``score_document``
+turns the result into the JSON stored as ``scores/<system>.json``;
+``read_score`` reads it back for ``compare`` and ``report``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vbcli import __version__
+from vbcli.asr.decoders import DecoderSpec, check_decoder, decode_cuts
+from vbcli.asr.normalise import Normalisation
+from vbcli.asr.refs import Utterance, match_hypotheses, read_hypotheses
+from vbcli.asr.scoring import Score, UttScore, score_utterances
+from vbcli.asr.segment import AudioSource, cut_by_energy, cut_by_segments
+from vbcli.asr.stats import Interval, bootstrap_ci
+from vbcli.errors import SchemaVersionError, ScoreError, UsageError
+from vbcli.progress import Progress
+
+LOG = logging.getLogger("vbcli.asr.evaluate")
+
+SCHEMA_NAME = "vbeam.score"
+SCHEMA_VERSION = "1.0"
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    score: Score
+    ci: Interval
+    segmentation: str  # "segments", "energy" or "none" (hypothesis file)
+    reliable: bool
+    collar_s: float
+    missing_hypotheses: tuple[str, ...] = ()
+
+
+def evaluate(
+    refs: list[Utterance],
+    spec: DecoderSpec,
+    source: AudioSource | None = None,
+    collar_s: float = 0.1,
+    jobs: int = 1,
+    normalisation: Normalisation | None = None,
+    resamples: int = 1000,
+    seed: int = 0,
+    progress: Progress | None = None,
+) -> Evaluation:
+    """Decode and score ``source`` against ``refs`` (or score ``spec.hyp`` when the decoder is ``hyp``)."""
+    info = check_decoder(spec)
+    missing: list[str] = []
+    if not info.needs_audio:
+        hyps, missing = match_hypotheses(refs, read_hypotheses(str(spec.hyp)), str(spec.hyp))
+        segmentation, reliable = "none", True
+        if missing:
+            LOG.warning("%d reference utterance(s) have no hypothesis in %s, scored as empty: %s",
+                        len(missing), spec.hyp, ", ".join(missing[:10]))
+    else:
+        if source is None:
+            raise UsageError(f"the {spec.name} decoder needs audio to decode")
+        timed = all(u.start_s is not None for u in refs)
+        if timed:
+            cuts = cut_by_segments(refs, source.rate, source.samples, collar_s, source.name)
+            segmentation, reliable = "segments", True
+        else:
+            LOG.warning("no segments: cutting %s by energy and matching %d references in order (less reliable)",
+                        source.name, len(refs))
+            cuts = cut_by_energy(source, refs, collar_s)
+            segmentation, reliable = "energy", False
+            refs = [
+                Utterance(u.id, u.spk, u.text, c.start / source.rate, c.stop / source.rate, u.rec)
+                for u, c in zip(refs, cuts, strict=True)
+            ]
+        hyps = decode_cuts(spec, source, cuts, jobs, progress)
+    norm = normalisation or Normalisation()
+    score = score_utterances(refs, hyps, norm)
+    errors = np.array([u.errors for u in score.utterances])
+    n = np.array([u.n for u in score.utterances])
+    ci = bootstrap_ci(errors, n, resamples=resamples, seed=seed)
+    return Evaluation(score, ci, segmentation, reliable, collar_s, tuple(missing))
+
+
+def _utt_dict(u: UttScore, details: bool) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "id": u.id, "spk": u.spk, "ref": u.ref, "hyp": u.hyp, "n": u.n, "cor": u.cor,
+        "sub": u.sub, "del": u.dels, "ins": u.ins, "errors": u.errors,
+        "start_s": u.start_s, "end_s": u.end_s,
+    }
+    if details:
+        out["alignment"] = [list(step) for step in u.alignment]
+    return out
+
+
+def score_document(
+    ev: Evaluation,
+    system: str,
+    decoder: DecoderSpec,
+    normalisation: Normalisation,
+    condition: str = "",
+    audio: dict[str, Any] | None = None,
+    references: dict[str, Any] | None = None,
+    details: bool = False,
+) -> dict[str, Any]:
+    """The ``vbeam.score`` JSON document (docs/scoring.md)."""
+    t = ev.score.totals
+    return {
+        "schema": SCHEMA_NAME,
+        "version": SCHEMA_VERSION,
+        "vbeam_version": __version__,
+        "system": system,
+        "condition": condition,
+        "decoder": decoder.describe(),
+        "normalisation": normalisation.describe(),
+        "audio": audio or {},
+        "references": references or {},
+        "segmentation": ev.segmentation,
+        "collar_s": ev.collar_s,
+        "reliable": ev.reliable,
+        "totals": {
+            "utterances": t.utterances, "words": t.n, "cor": t.cor, "sub": t.sub, "del": t.dels,
+            "ins": t.ins, "errors": t.errors, "wer_percent": t.wer_percent,
+            "empty_references": t.empty_references, "empty_hypotheses": t.empty_hypotheses,
+            "missing_hypotheses": len(ev.missing_hypotheses),
+        },
+        "ci": {"level": ev.ci.level, "low_percent": ev.ci.low, "high_percent": ev.ci.high,
+               "method": "percentile bootstrap over utterances", "resamples": ev.ci.resamples, "seed": ev.ci.seed},
+        "speakers": [
+            {"spk": spk, "utterances": c.utterances, "words": c.n, "sub": c.sub, "del": c.dels, "ins": c.ins,
+             "errors": c.errors, "wer_percent": c.wer_percent}
+            for spk, c in ev.score.speakers.items()
+        ],
+        "utterances": [_utt_dict(u, details) for u in ev.score.utterances],
+    }
+
+
+@dataclass(frozen=True)
+class ScoreFile:
+    """A score document read back, with the arrays the statistics need."""
+
+    path: str
+    system: str
+    condition: str
+    wer_percent: float
+    ids: tuple[str, ...]
+    errors: np.ndarray
+    n: np.ndarray
+    ci_low: float
+    ci_high: float
+    reliable: bool
+    data: dict[str, Any] = field(default_factory=dict, repr=False)
+
+
+def read_score(path: str | os.PathLike[str]) -> ScoreFile:
+    """Read and check a ``vbeam.score`` JSON file."""
+    where = str(path)
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise ScoreError(f"{where}: score file not found") from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ScoreError(f"{where}: not a readable JSON score file: {exc}") from exc
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA_NAME:
+        raise ScoreError(f"{where}: not a vbeam score file (schema {SCHEMA_NAME!r} expected)",
+                         hint="make one with: vbeam score TAKE --beam NAME")
+    version = str(data.get("version", ""))
+    if version.split(".")[0] != SCHEMA_VERSION.split(".")[0]:
+        raise SchemaVersionError(f"{where}: score schema {version} is not {SCHEMA_VERSION.split('.')[0]}.x, "
+                                 f"which this vbeam {__version__} reads")
+    try:
+        utts = data["utterances"]
+        ids = tuple(str(u["id"]) for u in utts)
+        errors = np.array([int(u["errors"]) for u in utts], dtype=np.int64)
+        n = np.array([int(u["n"]) for u in utts], dtype=np.int64)
+        ci = data.get("ci", {})
+        return ScoreFile(
+            where, str(data["system"]), str(data.get("condition", "")), float(data["totals"]["wer_percent"]),
+            ids, errors, n, float(ci.get("low_percent", "nan")), float(ci.get("high_percent", "nan")),
+            bool(data.get("reliable", True)), data,
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ScoreError(f"{where}: score file lacks or mangles a field: {exc!r}") from exc

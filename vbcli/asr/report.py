@@ -1,0 +1,168 @@
+"""Methods x conditions: WER, change against a baseline, CI, significance; Markdown, CSV, PNG.
+
+Each score file is one cell: its ``condition`` (the take's name, e.g.
+``NST-1``) and its ``system`` (the beamforming method, e.g. ``ds-aoi``).
+In every condition each method is compared with the baseline method of
+the same condition (``vbcli.asr.compare``).  The bar chart follows the
+paper's Fig. 5: conditions on the x axis, one bar per method, WER in %.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from vbcli.asr.compare import compare_pair
+from vbcli.asr.evaluate import ScoreFile
+from vbcli.errors import ScoreError
+
+SIGNIFICANCE = 0.05
+
+
+@dataclass(frozen=True)
+class Cell:
+    condition: str
+    method: str
+    wer_percent: float
+    ci_low: float
+    ci_high: float
+    utterances: int
+    words: int
+    reliable: bool
+    rel_change_percent: float | None = None  # against the baseline of this condition
+    prob_better: float | None = None  # paired bootstrap P(method better than baseline)
+    p_mapsswe: float | None = None
+    p_sign: float | None = None
+
+    @property
+    def significant(self) -> bool:
+        return self.p_mapsswe is not None and self.p_mapsswe < SIGNIFICANCE
+
+
+@dataclass(frozen=True)
+class Report:
+    baseline: str
+    conditions: tuple[str, ...]
+    methods: tuple[str, ...]
+    cells: dict[tuple[str, str], Cell]
+
+
+def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resamples: int = 1000,
+                 seed: int = 0) -> Report:
+    """Group scores by (condition, method) and compare each method with the baseline."""
+    if not files:
+        raise ScoreError("no score files to report on")
+    by_key: dict[tuple[str, str], ScoreFile] = {}
+    for f in files:
+        key = (f.condition or "-", f.system)
+        if key in by_key:
+            raise ScoreError(f"two scores for condition {key[0]!r} and method {key[1]!r}: {by_key[key].path} and {f.path}")
+        by_key[key] = f
+    conditions = tuple(sorted({c for c, _ in by_key}))
+    others = sorted({m for _, m in by_key} - {baseline})
+    methods = tuple(([baseline] if any(m == baseline for _, m in by_key) else []) + others)
+    cells = {}
+    for (cond, method), f in by_key.items():
+        base = by_key.get((cond, baseline))
+        extra: dict[str, float | None] = {}
+        if base is not None and method != baseline:
+            comp = compare_pair(base, f, resamples, seed)
+            extra = {"rel_change_percent": comp.rel_change_percent, "prob_better": comp.bootstrap.prob_b_better,
+                     "p_mapsswe": comp.mapsswe.p_value, "p_sign": comp.sign.p_value}
+        cells[(cond, method)] = Cell(cond, method, f.wer_percent, f.ci_low, f.ci_high, len(f.ids),
+                                     int(f.n.sum()), f.reliable, **extra)  # type: ignore[arg-type]
+    return Report(baseline, conditions, methods, cells)
+
+
+def _fmt(value: float | None, spec: str, none: str = "") -> str:
+    return none if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+
+def report_markdown(rep: Report) -> str:
+    """One table per report: a row per method, a column per condition."""
+    lines = [
+        f"WER (%) with its 95 % bootstrap interval; change relative to `{rep.baseline}` in the same condition; "
+        f"`*`: MAPSSWE p < {SIGNIFICANCE}; P = paired-bootstrap probability of beating the baseline; "
+        "`(u)`: unreliable (energy segmentation).",
+        "",
+        "| method | " + " | ".join(rep.conditions) + " |",
+        "|---|" + "---|" * len(rep.conditions),
+    ]
+    for m in rep.methods:
+        row = [f"`{m}`"]
+        for c in rep.conditions:
+            cell = rep.cells.get((c, m))
+            if cell is None:
+                row.append("")
+                continue
+            text = f"{cell.wer_percent:.1f} [{_fmt(cell.ci_low, '.1f', '?')}, {_fmt(cell.ci_high, '.1f', '?')}]"
+            if cell.rel_change_percent is not None:
+                star = "*" if cell.significant else ""
+                text += f" {_fmt(cell.rel_change_percent, '+.1f', 'n/a')} %{star} P={_fmt(cell.prob_better, '.2f')}"
+            if not cell.reliable:
+                text += " (u)"
+            row.append(text)
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+CSV_COLUMNS = ("condition", "method", "wer_percent", "ci_low_percent", "ci_high_percent",
+               "rel_change_percent", "prob_better", "p_mapsswe", "p_sign", "utterances", "words", "reliable")
+
+
+def report_csv(rep: Report) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for c in rep.conditions:
+        for m in rep.methods:
+            cell = rep.cells.get((c, m))
+            if cell is None:
+                continue
+            writer.writerow([
+                c, m, f"{cell.wer_percent:.4f}", _fmt(cell.ci_low, ".4f", "nan"), _fmt(cell.ci_high, ".4f", "nan"),
+                _fmt(cell.rel_change_percent, ".4f"), _fmt(cell.prob_better, ".4f"), _fmt(cell.p_mapsswe, ".6g"),
+                _fmt(cell.p_sign, ".6g"), cell.utterances, cell.words, int(cell.reliable),
+            ])
+    return out.getvalue()
+
+
+def plot_report(rep: Report, path: str | os.PathLike[str], title: str = "") -> None:
+    """Grouped bar chart (the paper's Fig. 5): conditions on x, one bar per method, WER % with CI."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    conds, methods = rep.conditions, rep.methods
+    width = 0.8 / max(1, len(methods))
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.6 * len(conds) + 2), 4.0), dpi=120)
+    x = np.arange(len(conds))
+    top = 0.0
+    for j, m in enumerate(methods):
+        cells = [rep.cells.get((c, m)) for c in conds]
+        wers = np.array([cell.wer_percent if cell else np.nan for cell in cells])
+        low = np.array([cell.wer_percent - cell.ci_low if cell and not math.isnan(cell.ci_low) else 0 for cell in cells])
+        high = np.array([cell.ci_high - cell.wer_percent if cell and not math.isnan(cell.ci_high) else 0 for cell in cells])
+        pos = x - 0.4 + width * (j + 0.5)
+        bars = ax.bar(pos, wers, width, yerr=[low, high], capsize=3, label=m, edgecolor="black", linewidth=0.5)
+        for bar, w in zip(bars, wers, strict=True):
+            if not np.isnan(w):
+                ax.annotate(f"{w:.1f}", (bar.get_x() + bar.get_width() / 2, w), ha="center", va="bottom",
+                            fontsize=7, xytext=(0, 2), textcoords="offset points")
+        top = max(top, float(np.nanmax(wers + high)) if np.any(~np.isnan(wers)) else 0.0)
+    ax.set_xticks(x, conds)
+    ax.set_xlabel("condition")
+    ax.set_ylabel("WER (%)")
+    ax.set_ylim(0, max(1.0, top * 1.15))
+    ax.set_title(title or "WER by condition and method (95 % bootstrap CI)")
+    ax.legend(title="method", fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(str(path), format="png")
+    plt.close(fig)

@@ -1,0 +1,41 @@
+"""``vbeam compare A.json B.json ...``: is B better than the baseline A, and is it real?"""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from vbcli.asr.compare import compare_all, comparisons_json, format_comparisons
+from vbcli.commands._scoring import collect_scores
+from vbcli.commands.options import common_options, overwrite_option
+from vbcli.fsio import write_text
+
+
+def run(inputs: tuple[str, ...], output: str | None, resamples: int, seed: int, overwrite: bool) -> None:
+    comps = compare_all(collect_scores(inputs), resamples, seed)
+    if output is not None:
+        write_text(output, json.dumps(comparisons_json(comps), indent=2) + "\n", overwrite=overwrite)
+    if output != "-":
+        click.echo(format_comparisons(comps), nl=False)
+
+
+@click.command("compare")
+@click.argument("scores", nargs=-1, required=True, metavar="BASELINE.json SYSTEM.json...")
+@click.option("-o", "--output", metavar="FILE|-", help="Also write the comparison as JSON ('-': stdout).")
+@click.option("--bootstrap", "resamples", type=click.IntRange(min=100), default=1000, show_default=True,
+              help="Paired bootstrap resamples.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")
+@overwrite_option
+@common_options
+def command(scores: tuple[str, ...], output: str | None, resamples: int, seed: int, overwrite: bool) -> None:
+    """Compare systems scored on the same utterances against the first (the baseline).
+
+    Per system: relative WER change (%, negative = better), the paired-bootstrap
+    probability that it beats the baseline (Bisani & Ney 2004, as Kaldi's
+    compute-wer-bootci) with the 95 % interval of the WER difference
+    (percentage points), and two matched-pairs tests with two-sided p-values:
+    MAPSSWE (utterances as segments, as sclite) and a sign test on
+    per-utterance errors.
+    """
+    run(scores, output, resamples, seed, overwrite)

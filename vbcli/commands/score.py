@@ -1,0 +1,168 @@
+"""``vbeam score``: decode audio, measure WER against references, and say whether a difference is real."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import click
+
+from vbcli.asr.decoders import DECODERS, DecoderSpec, check_decoder
+from vbcli.asr.evaluate import Evaluation, evaluate, score_document
+from vbcli.asr.normalise import Normalisation
+from vbcli.asr.scoring import format_pra, trn_lines
+from vbcli.asr.segment import AudioSource
+from vbcli.commands import compare as compare_cmd
+from vbcli.commands import report as report_cmd
+from vbcli.commands._scoring import load_references, resolve_audio, store_score
+from vbcli.commands.options import (
+    choice_of,
+    common_options,
+    jobs_option,
+    overwrite_option,
+    progress,
+    resolve_jobs,
+)
+from vbcli.errors import UsageError
+from vbcli.fsio import check_writable, write_text
+from vbcli.take import SCORES_DIR, Take
+
+LOG = logging.getLogger("vbcli.commands.score")
+
+
+def format_summary(doc: dict, ev: Evaluation) -> str:
+    t = doc["totals"]
+    ci = doc["ci"]
+    lines = [
+        f"system {doc['system']}  decoder {doc['decoder']['name']}  segmentation {doc['segmentation']}"
+        + ("" if doc["reliable"] else "  (UNRELIABLE: no segments, energy segmentation)"),
+        f"WER {t['wer_percent']:.2f} %  (95 % CI {ci['low_percent']:.2f} - {ci['high_percent']:.2f} %)  "
+        f"N {t['words']} words  S {t['sub']}  D {t['del']}  I {t['ins']}  "
+        f"utterances {t['utterances']}  empty references {t['empty_references']}  "
+        f"empty hypotheses {t['empty_hypotheses']}",
+        "",
+        f"{'speaker':<16} {'utts':>5} {'words':>6} {'sub':>5} {'del':>5} {'ins':>5} {'WER %':>7}",
+    ]
+    for s in doc["speakers"]:
+        lines.append(f"{s['spk']:<16} {s['utterances']:>5} {s['words']:>6} {s['sub']:>5} {s['del']:>5} "
+                     f"{s['ins']:>5} {s['wer_percent']:7.2f}")
+    return "\n".join(lines) + "\n"
+
+
+@click.command("score")
+@click.argument("inputs", nargs=-1, metavar="[TAKE | AUDIO.wav | - | SCORE.json...]")
+@click.option("--beam", metavar="NAME", help="Score the take's beams/NAME.wav (e.g. ds-aoi).")
+@click.option("--channel", type=click.IntRange(min=1), help="Score channel N (1-based) of the take's audio.wav or the WAV.")
+@click.option("--refs", metavar="PATH", help="References: a Kaldi directory (text, segments, utt2spk), a Kaldi "
+              "text file, or an STM file (*.stm). Default: the take's refs/.")
+@click.option("--segments", type=click.Path(dir_okay=False), help="Kaldi segments file (utt rec start end, seconds).")
+@click.option("--utt2spk", type=click.Path(dir_okay=False), help="Kaldi utt2spk file.")
+@click.option("--no-segments", is_flag=True, help="Ignore segments: energy segmentation, marked unreliable.")
+@click.option("--collar", type=click.FloatRange(min=0), default=0.1, show_default=True,
+              help="Seconds added before and after each segment (clipped to the audio).")
+@click.option("--decoder", type=choice_of(DECODERS), default="pocketsphinx", show_default=True,
+              help="Speech decoder.")
+@click.option("--hmm", type=click.Path(), help="pocketsphinx: acoustic model directory.")
+@click.option("--lm", type=click.Path(), help="pocketsphinx: language model file.")
+@click.option("--dict", "dictionary", type=click.Path(), help="pocketsphinx: pronunciation dictionary.")
+@click.option("--jsgf", type=click.Path(), help="pocketsphinx: JSGF grammar (instead of --lm).")
+@click.option("--model", type=click.Path(), help="vosk / faster-whisper: local model directory.")
+@click.option("--command", "command_template", metavar="TEMPLATE",
+              help="command decoder: e.g. 'mydecoder {wav}', prints the transcript on stdout.")
+@click.option("--hyp", type=click.Path(), help="hyp decoder: hypothesis file (Kaldi 'utt words' or trn).")
+@click.option("--system", help="System name (default: the beam name, chN, or the file's stem).")
+@click.option("--condition", help="Condition name for reports (default: the take's directory name).")
+@click.option("--spell-numbers", is_flag=True, help="Normalisation: spell digits out as words.")
+@click.option("--details", is_flag=True, help="Per-utterance alignments: in the JSON and printed (.pra style).")
+@click.option("--trn", "trn_dir", type=click.Path(file_okay=False), help="Write ref.trn and hyp.trn (for sclite) here.")
+@click.option("-o", "--output", metavar="FILE|-", help="Write the score JSON here ('-': stdout). "
+              "A take's score is always stored as scores/<system>.json.")
+@click.option("--bootstrap", "resamples", type=click.IntRange(min=100), default=1000, show_default=True,
+              help="Bootstrap resamples.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")
+@click.option("--compare", "do_compare", is_flag=True, help="Compare score JSONs (the first is the baseline), "
+              "as vbeam compare.")
+@click.option("--report", "do_report", is_flag=True, help="Report on score JSONs or takes, as vbeam report "
+              "(Markdown on stdout, or -o DIR for report.md, report.csv, wer.png).")
+@click.option("--baseline", default="beamformit", show_default=True, help="--report: the baseline method.")
+@overwrite_option
+@jobs_option(0)
+@common_options
+def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs: str | None,
+            segments: str | None, utt2spk: str | None, no_segments: bool, collar: float, decoder: str,
+            hmm: str | None, lm: str | None, dictionary: str | None, jsgf: str | None, model: str | None,
+            command_template: str | None, hyp: str | None, system: str | None, condition: str | None,
+            spell_numbers: bool, details: bool, trn_dir: str | None, output: str | None, resamples: int,
+            seed: int, do_compare: bool, do_report: bool, baseline: str, overwrite: bool, jobs: int) -> None:
+    """Decode AUDIO (a take's beam or channel, a WAV, or - for a WAV on stdin) and score it.
+
+    \b
+    vbeam score TAKE --beam ds-aoi          scores beams/ds-aoi.wav against refs/, stores scores/ds-aoi.json
+    vbeam score TAKE --channel 1            a raw channel of audio.wav
+    vbeam score AUDIO.wav --refs DIR -o result.json
+    vbeam score TAKE --decoder hyp --hyp hyp.txt --system kaldi
+    vbeam score --compare A.json B.json     (as vbeam compare)
+    vbeam score --report TAKE1 TAKE2 -o out (as vbeam report)
+
+    WER is 100 (S+D+I)/N in percent after one normalisation of reference and
+    hypothesis alike (docs/scoring.md); the 95 % interval is a bootstrap over
+    utterances.
+    """
+    if do_compare and do_report:
+        raise UsageError("give either --compare or --report")
+    if do_compare:
+        compare_cmd.run(inputs, output, resamples, seed, overwrite)
+        return
+    if do_report:
+        report_cmd.run(inputs, baseline, output, resamples, seed, overwrite)
+        return
+    spec = DecoderSpec(decoder, hmm, lm, dictionary, jsgf, model, command_template, hyp)
+    info = check_decoder(spec)
+    if len(inputs) > 1:
+        raise UsageError(f"score takes one TAKE or AUDIO, got {len(inputs)}", hint="did you mean --compare?")
+    if not inputs and info.needs_audio:
+        raise UsageError("give a TAKE, an AUDIO file or - (a WAV on stdin)")
+    source = None
+    take = None
+    default_system = Path(hyp).stem if hyp else "hyp"
+    audio_meta: dict = {}
+    if inputs:
+        target = inputs[0]
+        if info.needs_audio or beam or channel:
+            choice = resolve_audio(target, beam, channel)
+            take, default_system = choice.take, choice.system
+            source = AudioSource(choice.path, choice.channel)
+            audio_meta = {"path": source.name, "channel": source.channel + 1, "sha256": source.sha256,
+                          "sample_rate_hz": source.rate, "samples": source.samples}
+        else:
+            take = Take.open(target)
+    name = system or default_system
+    cond = condition if condition is not None else (take.path.name if take is not None else "")
+    if take is not None:
+        check_writable(take.file(f"{SCORES_DIR}/{name}.json"), overwrite)
+    if output not in (None, "-"):
+        check_writable(Path(str(output)), overwrite)
+    utts, ref_paths = load_references(take, refs, segments, utt2spk, use_segments=not no_segments)
+    norm = Normalisation(spell_numbers)
+    with progress("decode", "s") as bar:
+        ev = evaluate(utts, spec, source, collar, resolve_jobs(jobs), norm, resamples, seed, bar)
+    doc = score_document(ev, name, spec, norm, cond, audio_meta, ref_paths, details)
+    text = json.dumps(doc, indent=2) + "\n"
+    if take is not None:
+        params = {"decoder": spec.describe(), "collar_s": collar, "spell_numbers": spell_numbers,
+                  "segmentation": ev.segmentation, "resamples": resamples, "seed": seed}
+        inputs_hashed = [p for p in [audio_meta.get("path"), hyp, *ref_paths.values()] if p]
+        where = store_score(take, name, doc, overwrite, params, inputs_hashed)
+        LOG.info("stored %s", where)
+    if output is not None:
+        write_text(output, text, overwrite=overwrite)
+    if trn_dir is not None:
+        ref_trn, hyp_trn = trn_lines(ev.score.utterances)
+        write_text(Path(trn_dir) / "ref.trn", ref_trn, overwrite=overwrite)
+        write_text(Path(trn_dir) / "hyp.trn", hyp_trn, overwrite=overwrite)
+    if output != "-":
+        click.echo(format_summary(doc, ev), nl=False)
+        if details:
+            click.echo("")
+            click.echo(format_pra(ev.score.utterances), nl=False)
