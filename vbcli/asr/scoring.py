@@ -1,9 +1,16 @@
 """Word error rate with jiwer 4: totals, per-utterance alignments, per-speaker table.
 
 ``score_utterances`` normalises every reference and hypothesis with the
-same ``Normalisation`` and aligns them with ``jiwer.process_words`` (a
-Levenshtein alignment with unit costs).  WER is in percent:
-``100 * (S + D + I) / N``.  An empty reference is scored as jiwer 4 does:
+same ``Normalisation`` and scores them with ``jiwer.process_words`` (a
+Levenshtein alignment with unit costs): N, the errors and the WER are
+jiwer's.  WER is in percent: ``100 * (S + D + I) / N``.
+
+Several alignments can have the fewest errors (``a b`` -> ``b c`` is two
+substitutions, or a deletion and an insertion).  jiwer picks one; NIST
+sclite, whose costs are 4 for a substitution and 3 for an insertion or a
+deletion, picks the one with the fewest substitutions.  ``align`` makes the
+same choice among the shortest alignments, so the S/D/I split equals
+sclite's while the error count stays jiwer's (checked for every utterance).  An empty reference is scored as jiwer 4 does:
 its words are all insertions, and a corpus whose references are all empty
 has ``WER = 100 * I``.
 """
@@ -17,9 +24,6 @@ import jiwer
 
 from vbcli.asr.normalise import Normalisation
 from vbcli.asr.refs import Utterance
-
-# Alignment operations, as in sclite's .pra "Eval" line (C is blank there).
-OPS = {"equal": "C", "substitute": "S", "delete": "D", "insert": "I"}
 
 
 @dataclass(frozen=True)
@@ -104,23 +108,19 @@ def score_utterances(
     out = jiwer.process_words(ref_text, hyp_text)
     utts = []
     for u, ref_words, hyp_words, chunks in zip(refs, out.references, out.hypotheses, out.alignments, strict=True):
-        counts = {"C": 0, "S": 0, "D": 0, "I": 0}
-        align: list[tuple[str, str, str]] = []
-        for c in chunks:
-            op = OPS[c.type]
-            rw = ref_words[c.ref_start_idx : c.ref_end_idx]
-            hw = hyp_words[c.hyp_start_idx : c.hyp_end_idx]
-            if op == "D":
-                align.extend((op, r, "") for r in rw)
-            elif op == "I":
-                align.extend((op, "", h) for h in hw)
-            else:
-                align.extend((op, r, h) for r, h in zip(rw, hw, strict=True))
-            counts[op] += len(hw) if op == "I" else len(rw)
+        jiwer_errors = sum(
+            (c.hyp_end_idx - c.hyp_start_idx) if c.type == "insert" else (c.ref_end_idx - c.ref_start_idx)
+            for c in chunks
+            if c.type != "equal"
+        )
+        steps = align(ref_words, hyp_words)
+        counts = {op: sum(1 for s in steps if s[0] == op) for op in "CSDI"}
+        if counts["S"] + counts["D"] + counts["I"] != jiwer_errors:  # pragma: no cover - a bug if ever
+            raise RuntimeError(f"{u.id}: alignment has {counts} but jiwer counts {jiwer_errors} errors")
         utts.append(
             UttScore(
                 u.id, u.spk, " ".join(ref_words), " ".join(hyp_words), len(ref_words),
-                counts["C"], counts["S"], counts["D"], counts["I"], u.start_s, u.end_s, tuple(align),
+                counts["C"], counts["S"], counts["D"], counts["I"], u.start_s, u.end_s, tuple(steps),
             )
         )
     by_spk: dict[str, list[UttScore]] = {}
@@ -132,6 +132,45 @@ def score_utterances(
         {spk: Counts.of(group) for spk, group in sorted(by_spk.items())},
         100.0 * float(out.wer),
     )
+
+
+_EDIT = 1 << 20  # the cost of any error; a substitution costs one more (the tie-break)
+
+
+def align(ref: Sequence[str], hyp: Sequence[str]) -> list[tuple[str, str, str]]:
+    """A shortest word alignment, with the fewest substitutions among the shortest.
+
+    Returns ``(op, ref word, hyp word)`` steps, op in C/S/D/I (``""`` for the
+    missing side).  O(len(ref) * len(hyp)) time and memory.
+    """
+    n, m = len(ref), len(hyp)
+    cost = [[0] * (m + 1) for _ in range(n + 1)]
+    for i in range(1, n + 1):
+        cost[i][0] = i * _EDIT
+    for j in range(1, m + 1):
+        cost[0][j] = j * _EDIT
+    for i in range(1, n + 1):
+        row, prev, r = cost[i], cost[i - 1], ref[i - 1]
+        for j in range(1, m + 1):
+            diag = prev[j - 1] + (0 if r == hyp[j - 1] else _EDIT + 1)
+            row[j] = min(diag, prev[j] + _EDIT, row[j - 1] + _EDIT)
+    steps: list[tuple[str, str, str]] = []
+    i, j = n, m
+    while i or j:
+        if i and j:
+            same = ref[i - 1] == hyp[j - 1]
+            if cost[i][j] == cost[i - 1][j - 1] + (0 if same else _EDIT + 1):
+                steps.append(("C" if same else "S", ref[i - 1], hyp[j - 1]))
+                i, j = i - 1, j - 1
+                continue
+        if i and cost[i][j] == cost[i - 1][j] + _EDIT:
+            steps.append(("D", ref[i - 1], ""))
+            i -= 1
+        else:
+            steps.append(("I", "", hyp[j - 1]))
+            j -= 1
+    steps.reverse()
+    return steps
 
 
 def format_pra(utts: Sequence[UttScore]) -> str:
