@@ -77,7 +77,8 @@ def test_parallel_decoding_gives_the_same_transcripts(corpus_wav):
     cuts = [Cut(u.id, int(u.start_s * 16000), int(u.end_s * 16000)) for u in refs]
     one = decode_cuts(DecoderSpec(), source, cuts, jobs=1)
     two = decode_cuts(DecoderSpec(), source, cuts, jobs=2)
-    assert one == two and all(one)
+    backwards = decode_cuts(DecoderSpec(), source, cuts[::-1], jobs=1)[::-1]
+    assert one == two == backwards and all(one)
 
 
 def test_energy_segmentation_finds_the_sentences(corpus_wav):

@@ -5,8 +5,9 @@ Every decoder turns one utterance (16 kHz mono int16) into a transcript.
 
 * ``pocketsphinx``: CMU PocketSphinx 5 with its bundled US English
   acoustic model, language model and dictionary, or ``hmm``/``lm``/``dict``/
-  ``jsgf`` given; the cepstral mean is reset before every utterance so that
-  results do not depend on the order (or the worker) of decoding;
+  ``jsgf`` given; the feature front end (noise and cepstral-mean estimates)
+  is reset before every utterance, so that results do not depend on the
+  order (or the worker) of decoding;
 * ``vosk`` and ``faster-whisper``: when the package is importable and a
   local ``model`` directory exists (nothing is ever downloaded);
 * ``command``: any external program through a template whose ``{wav}`` is
@@ -137,11 +138,9 @@ class PocketSphinxDecoder:
             self._decoder = pocketsphinx.Decoder(**kwargs)
         except (RuntimeError, ValueError) as exc:
             raise DecoderError(f"pocketsphinx cannot load its model ({paths}): {exc}") from exc
-        self._cmn = self._decoder.get_cmn(False)
-
     def decode(self, pcm: np.ndarray) -> str:
         d = self._decoder
-        d.set_cmn(self._cmn)
+        d.reinit_feat()  # forget the previous utterance's noise and cepstral-mean estimates
         d.start_utt()
         d.process_raw(np.ascontiguousarray(pcm, dtype="<i2").tobytes(), no_search=False, full_utt=True)
         d.end_utt()

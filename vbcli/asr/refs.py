@@ -149,9 +149,8 @@ def read_hypotheses(path: str | os.PathLike[str]) -> dict[str, str]:
     trn = bool(body) and all(_TRN_LINE.match(line) for _, line in body)
     out: dict[str, str] = {}
     for lineno, line in body:
-        if trn:
-            m = _TRN_LINE.match(line)
-            assert m is not None
+        m = _TRN_LINE.match(line) if trn else None
+        if m is not None:
             utt, words = m.group(2), m.group(1)
         else:
             utt, _, words = line.strip().partition(" ")

@@ -151,10 +151,10 @@ def plot_report(rep: Report, path: str | os.PathLike[str], title: str = "") -> N
         high = np.array([cell.ci_high - cell.wer_percent if cell and not math.isnan(cell.ci_high) else 0 for cell in cells])
         pos = x - 0.4 + width * (j + 0.5)
         bars = ax.bar(pos, wers, width, yerr=[low, high], capsize=3, label=m, edgecolor="black", linewidth=0.5)
-        for bar, w in zip(bars, wers, strict=True):
+        for bar, w, up in zip(bars, wers, high, strict=True):
             if not np.isnan(w):
-                ax.annotate(f"{w:.1f}", (bar.get_x() + bar.get_width() / 2, w), ha="center", va="bottom",
-                            fontsize=7, xytext=(0, 2), textcoords="offset points")
+                ax.annotate(f"{w:.1f}", (bar.get_x() + bar.get_width() / 2, w + up), ha="center", va="bottom",
+                            fontsize=7, xytext=(0, 3), textcoords="offset points")
         top = max(top, float(np.nanmax(wers + high)) if np.any(~np.isnan(wers)) else 0.0)
     ax.set_xticks(x, conds)
     ax.set_xlabel("condition")
