@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -58,6 +59,13 @@ HARVARD = [
 ]
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the decoding workers)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def corpus(workdir: Path, seconds: float, rate: int = 16000):
     flite = shutil.which("flite")
     if flite is None:
@@ -93,12 +101,15 @@ def main() -> int:
               f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}", flush=True)
         walls = {}
         for jobs in (1, 2):
+            cpu0 = _cpu_s()
             hyps, wall = timed(lambda jobs=jobs: decode_cuts(DecoderSpec(), source, cuts, jobs=jobs))
+            cpu = _cpu_s() - cpu0
             walls[jobs] = wall
             wer = score_utterances(refs, hyps).totals.wer_percent
             report("score", f"pocketsphinx, {jobs} job{'s' if jobs > 1 else ''}", speech_s, wall,
-                   f"{wall / speech_s:.3f} s per s of audio  WER {wer:.2f} %")
-        print(f"# speed-up with 2 jobs: {walls[1] / walls[2]:.2f}x", flush=True)
+                   f"{wall / speech_s:.3f} s wall and {cpu / speech_s:.3f} s CPU per s of audio  WER {wer:.2f} %")
+        print(f"# speed-up with 2 jobs: {walls[1] / walls[2]:.2f}x (load average {os.getloadavg()[0]:.2f})",
+              flush=True)
     return 0
 
 
