@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+import click
 
 from vbcli.asr.evaluate import ScoreFile, read_score
 from vbcli.asr.refs import Utterance, build_references, read_stm
@@ -21,6 +24,14 @@ from vbcli.take import SCORES_DIR, ScoreStream, Take, is_take, provenance
 from vbcli.takecheck import read_kaldi_map, read_segments
 
 LOG = logging.getLogger("vbcli.commands.score")
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def bootstrap_options(func: F) -> F:
+    """``--bootstrap N`` resamples and ``--seed``, shared by score, compare and report."""
+    func = click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")(func)
+    return click.option("--bootstrap", "resamples", type=click.IntRange(min=100), default=1000,
+                        show_default=True, help="Bootstrap resamples.")(func)
 
 
 @dataclass(frozen=True)

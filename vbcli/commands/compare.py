@@ -7,7 +7,7 @@ import json
 import click
 
 from vbcli.asr.compare import compare_all, comparisons_json, format_comparisons
-from vbcli.commands._scoring import collect_scores
+from vbcli.commands._scoring import bootstrap_options, collect_scores
 from vbcli.commands.options import common_options, overwrite_option
 from vbcli.fsio import write_text
 
@@ -23,9 +23,7 @@ def run(inputs: tuple[str, ...], output: str | None, resamples: int, seed: int, 
 @click.command("compare")
 @click.argument("scores", nargs=-1, required=True, metavar="BASELINE.json SYSTEM.json...")
 @click.option("-o", "--output", metavar="FILE|-", help="Also write the comparison as JSON ('-': stdout).")
-@click.option("--bootstrap", "resamples", type=click.IntRange(min=100), default=1000, show_default=True,
-              help="Paired bootstrap resamples.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")
+@bootstrap_options
 @overwrite_option
 @common_options
 def command(scores: tuple[str, ...], output: str | None, resamples: int, seed: int, overwrite: bool) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from vbcli.asr.report import build_report, plot_report, report_csv, report_markdown
-from vbcli.commands._scoring import collect_scores
+from vbcli.commands._scoring import bootstrap_options, collect_scores
 from vbcli.commands.options import common_options, overwrite_option
 from vbcli.fsio import atomic_path, check_writable, write_text
 
@@ -39,9 +39,7 @@ def run(inputs: tuple[str, ...], baseline: str, output: str | None, resamples: i
 @click.option("--baseline", default="beamformit", show_default=True,
               help="Method the others are compared with, in each condition.")
 @click.option("-o", "--output", metavar="DIR", help="Write report.md, report.csv and wer.png here.")
-@click.option("--bootstrap", "resamples", type=click.IntRange(min=100), default=1000, show_default=True,
-              help="Paired bootstrap resamples.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")
+@bootstrap_options
 @overwrite_option
 @common_options
 def command(inputs: tuple[str, ...], baseline: str, output: str | None, resamples: int, seed: int,

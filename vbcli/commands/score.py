@@ -15,7 +15,7 @@ from vbcli.asr.scoring import format_pra, trn_lines
 from vbcli.asr.segment import AudioSource
 from vbcli.commands import compare as compare_cmd
 from vbcli.commands import report as report_cmd
-from vbcli.commands._scoring import load_references, resolve_audio, store_score
+from vbcli.commands._scoring import bootstrap_options, load_references, resolve_audio, store_score
 from vbcli.commands.options import (
     choice_of,
     common_options,
@@ -78,9 +78,7 @@ def format_summary(doc: dict, ev: Evaluation) -> str:
 @click.option("--trn", "trn_dir", type=click.Path(file_okay=False), help="Write ref.trn and hyp.trn (for sclite) here.")
 @click.option("-o", "--output", metavar="FILE|-", help="Write the score JSON here ('-': stdout). "
               "A take's score is always stored as scores/<system>.json.")
-@click.option("--bootstrap", "resamples", type=click.IntRange(min=100), default=1000, show_default=True,
-              help="Bootstrap resamples.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the bootstrap.")
+@bootstrap_options
 @click.option("--compare", "do_compare", is_flag=True, help="Compare score JSONs (the first is the baseline), "
               "as vbeam compare.")
 @click.option("--report", "do_report", is_flag=True, help="Report on score JSONs or takes, as vbeam report "
