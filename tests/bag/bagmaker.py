@@ -1,0 +1,131 @@
+"""Build small ROS bags for the extract tests with vbcli.bag.writer.BagWriter."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vbcli.bag import types as T
+from vbcli.bag.writer import BagWriter
+
+T0 = 1_700_000_000_000_000_000  # ROS time of the first audio sample (ns)
+
+
+@dataclass
+class Spec:
+    fmt: str = "ros1"
+    channels: int = 4
+    rate: int = 16000
+    sample_format: str = "S16LE"
+    chunk: int = 1024  # samples per message
+    chunks: int = 40
+    drop: tuple[int, ...] = ()  # chunk indices left out of the bag (gaps)
+    repeat: tuple[int, ...] = ()  # chunk indices written twice (overlap)
+    stamped: bool = True  # AudioDataStamped (header) or AudioData (receive time)
+    info: bool = True  # write AudioInfo
+    per_channel: bool = False  # one topic per channel: /audio/channel0..N-1
+    frames: int = 0  # camera frames at 10 Hz
+    raw_images: str | None = None  # None: CompressedImage jpeg; else an Image encoding
+    joints: int = 0  # JointState messages at 50 Hz
+    tf: int = 0  # /tf odom->base_link messages at 20 Hz
+    stamp_end: bool = False  # stamps mark the chunk's last sample + 1 (driver style)
+    seed: int = 0
+    audio_topic: str = "/kinect/audio"
+    extra: dict = field(default_factory=dict)
+
+
+def signal(spec: Spec) -> np.ndarray:
+    """The full (chunks * chunk, channels) signal, before drops: distinct per channel."""
+    rng = np.random.default_rng(spec.seed)
+    n = spec.chunks * spec.chunk
+    if spec.sample_format == "F32LE":
+        return rng.uniform(-0.9, 0.9, (n, spec.channels)).astype(np.float32)
+    if spec.sample_format == "S32LE":
+        return rng.integers(-(2**31), 2**31 - 1, (n, spec.channels), dtype=np.int64).astype(np.int32)
+    x = rng.integers(-20000, 20000, (n, spec.channels)).astype(np.int16)
+    x[:, :] += (np.arange(spec.channels) * 1000).astype(np.int16)  # channel fingerprint
+    return x
+
+
+def chunk_ns(spec: Spec, i: int) -> int:
+    return T0 + round(i * spec.chunk * 1e9 / spec.rate)
+
+
+def jpeg(i: int, w: int = 64, h: int = 48) -> bytes:
+    img = np.full((h, w, 3), (i * 7) % 255, np.uint8)
+    cv2.putText(img, str(i), (5, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2)
+    ok, buf = cv2.imencode(".jpg", img)
+    assert ok
+    return buf.tobytes()
+
+
+def raw_image(i: int, encoding: str, w: int = 32, h: int = 24) -> np.ndarray:
+    rng = np.random.default_rng(i)
+    if encoding in ("rgb8", "bgr8"):
+        return rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    if encoding == "mono8":
+        return rng.integers(0, 256, (h, w), dtype=np.uint8)
+    if encoding in ("16UC1", "mono16"):
+        return rng.integers(0, 65536, (h, w), dtype=np.uint16)
+    if encoding == "32FC1":
+        return rng.uniform(0, 10, (h, w)).astype(np.float32)
+    raise ValueError(encoding)
+
+
+def write_bag(path: Path, spec: Spec) -> np.ndarray:
+    """Write the bag; returns the signal it carries (drops included, as (samples, channels))."""
+    sig = signal(spec)
+    with BagWriter(path, spec.fmt, overwrite=True) as bag:
+        m = bag.msgs
+        if spec.info:
+            ch = 1 if spec.per_channel else spec.channels
+            bag.write("/audio_info", T.AUDIO_INFO, T0 - 1000, m.audio_info(ch, spec.rate, spec.sample_format))
+        events = []
+        for i in range(spec.chunks):
+            if i in spec.drop:
+                continue
+            for _rep in range(2 if i in spec.repeat else 1):
+                events.append(("audio", chunk_ns(spec, i), i))
+        for k in range(spec.frames):
+            events.append(("frame", T0 + k * 100_000_000, k))
+        for k in range(spec.joints):
+            events.append(("joint", T0 + k * 20_000_000, k))
+        for k in range(spec.tf):
+            events.append(("tf", T0 + k * 50_000_000, k))
+        events.sort(key=lambda e: (e[1], e[0]))
+        if spec.frames:
+            bag.write("/camera/rgb/camera_info", T.CAMERA_INFO, T0,
+                      m.camera_info(T0, "camera_rgb_optical_frame", 64, 48, 525.0, 526.0, 31.5, 23.5,
+                                    (0.1, -0.2, 0.0, 0.0, 0.01)))
+        for kind, t, i in events:
+            if kind == "audio":
+                block = sig[i * spec.chunk:(i + 1) * spec.chunk]
+                stamp = t + round(spec.chunk * 1e9 / spec.rate) if spec.stamp_end else t
+                recv = stamp + 2_000_000
+                lanes = [block[:, c:c + 1] for c in range(spec.channels)] if spec.per_channel else [block]
+                for c, lane in enumerate(lanes):
+                    topic = f"/audio/channel{c}" if spec.per_channel else spec.audio_topic
+                    payload = np.ascontiguousarray(lane).tobytes()
+                    if spec.stamped:
+                        bag.write(topic, T.AUDIO_DATA_STAMPED, recv, m.audio_data_stamped(stamp, payload))
+                    else:
+                        bag.write(topic, T.AUDIO_DATA, stamp, m.audio_data(payload))
+            elif kind == "frame":
+                if spec.raw_images:
+                    bag.write("/camera/rgb/image_raw", T.IMAGE, t + 5_000_000,
+                              m.image(t, "camera_rgb_optical_frame", raw_image(i, spec.raw_images),
+                                      spec.raw_images))
+                else:
+                    bag.write("/camera/rgb/image_raw/compressed", T.COMPRESSED_IMAGE, t + 5_000_000,
+                              m.compressed_image(t, "camera_rgb_optical_frame", jpeg(i)))
+            elif kind == "joint":
+                bag.write("/joint_states", T.JOINT_STATE, t + 1_000_000,
+                          m.joint_state(t, ["torso_lift_joint", "head_pan_joint", "head_tilt_joint"],
+                                        [0.1, 0.01 * i, -0.002 * i]))
+            elif kind == "tf":
+                bag.write("/tf", T.TF_MESSAGE, t + 1_000_000, m.tf(t, "odom", "base_link", 0.01 * i, 0.5, 0.0,
+                                                                    0.02 * i))
+    return sig

@@ -1,0 +1,351 @@
+"""Round trips: bags written with BagWriter come back out of extract_bag exactly."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import cv2
+import lameenc
+import numpy as np
+import pytest
+import soundfile as sf
+
+from tests.bag.bagmaker import T0, Spec, chunk_ns, jpeg, raw_image, write_bag
+from vbcli.bag import types as T
+from vbcli.bag.extract import ExtractOptions, extract_bag, list_bag
+from vbcli.bag.writer import BagWriter
+from vbcli.errors import AudioFormatError, BagError, OutputExistsError, UsageError
+from vbcli.take import TABLES, Gap, Take, read_table
+from vbcli.takecheck import validate_take
+
+FORMATS = ["ros1", "ros2-sqlite3", "ros2-mcap"]
+
+
+def bag_path(tmp: Path, fmt: str, name: str = "rec") -> Path:
+    return tmp / (f"{name}.bag" if fmt == "ros1" else name)
+
+
+def read_wav(take: Path, dtype: str = "int16") -> np.ndarray:
+    data, _ = sf.read(str(take / "audio.wav"), dtype=dtype, always_2d=True)
+    return data
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_four_channels_sample_exact_with_gaps_frames_joints(tmp_path: Path, fmt: str) -> None:
+    spec = Spec(fmt=fmt, drop=(3, 10, 11), frames=6, joints=12, tf=5)
+    bag = bag_path(tmp_path, fmt)
+    sig = write_bag(bag, spec)
+    res = extract_bag([bag], tmp_path / "take")
+    m = res.manifest
+    a = m.streams.audio
+    assert a is not None and a.channels == 4 and a.sample_rate_hz == 16000 and a.sample_format == "PCM_16"
+    expected = sig.copy()
+    for i in spec.drop:
+        expected[i * spec.chunk:(i + 1) * spec.chunk] = 0
+    out = read_wav(tmp_path / "take")
+    assert out.shape == expected.shape
+    np.testing.assert_array_equal(out, expected)  # sample-exact, channels in order
+    assert a.gaps == (
+        Gap("gap", 3 * 1024, 1024, chunk_ns(spec, 4)),
+        Gap("gap", 10 * 1024, 2048, chunk_ns(spec, 12)),
+    )
+    assert m.time_base_ns == T0 == a.start_ns
+    assert m.source.stamps == "header"
+    assert m.geometry["name"] == "kinect"
+    take = Take.open(tmp_path / "take")
+    frames = read_table(take.file("frames.csv"), TABLES["frames"])
+    assert list(frames["stamp_ns"]) == [T0 + k * 100_000_000 for k in range(6)]
+    assert (take.file(frames["file"][2])).read_bytes() == jpeg(2)
+    assert m.streams.frames is not None and (m.streams.frames.width, m.streams.frames.height) == (64, 48)
+    joints = take.read_table(m.streams.joints)  # type: ignore[arg-type]
+    assert list(joints) == ["stamp_ns", "head_pan_joint_rad", "head_tilt_joint_rad"]
+    assert list(joints["stamp_ns"]) == [T0 + k * 20_000_000 for k in range(12)]
+    np.testing.assert_allclose(joints["head_pan_joint_rad"], 0.01 * np.arange(12))
+    pose = take.read_table(m.streams.base_pose)  # type: ignore[arg-type]
+    np.testing.assert_allclose(pose["x_m"], 0.01 * np.arange(5))
+    np.testing.assert_allclose(pose["yaw_rad"], 0.02 * np.arange(5))
+    intr = take.intrinsics()
+    assert intr is not None and (intr.fx, intr.fy, intr.cx, intr.cy) == (525.0, 526.0, 31.5, 23.5)
+    assert intr.distortion == (0.1, -0.2, 0.0, 0.0, 0.01)
+    assert validate_take(tmp_path / "take") == []
+
+
+def test_overlap_is_trimmed_and_recorded(tmp_path: Path) -> None:
+    spec = Spec(repeat=(5,), chunks=12)
+    sig = write_bag(tmp_path / "r.bag", spec)
+    a = extract_bag([tmp_path / "r.bag"], tmp_path / "t").manifest.streams.audio
+    assert a is not None
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert a.gaps == (Gap("overlap", 6 * 1024, 1024, chunk_ns(spec, 5)),)
+
+
+def test_jitter_within_tolerance_is_ignored(tmp_path: Path) -> None:
+    rate, chunk = 16000, 512
+    rng = np.random.default_rng(3)
+    sig = rng.integers(-3000, 3000, (chunk * 20, 2)).astype(np.int16)
+    with BagWriter(tmp_path / "j.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(2, rate))
+        for i in range(20):
+            jitter = int(rng.integers(-3_000_000, 3_000_000))  # +-3 ms < half a chunk (16 ms)
+            t = T0 + round(i * chunk * 1e9 / rate) + (jitter if i else 0)
+            bag.write("/a", T.AUDIO_DATA_STAMPED, t + 10, bag.msgs.audio_data_stamped(t, sig[i * chunk:(i + 1) * chunk].tobytes()))
+    a = extract_bag([tmp_path / "j.bag"], tmp_path / "t", ExtractOptions(geometry=None)).manifest.streams.audio
+    assert a is not None and a.gaps == ()
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+
+
+def test_end_stamps(tmp_path: Path) -> None:
+    spec = Spec(stamp_end=True, drop=(4,), chunks=10)
+    write_bag(tmp_path / "e.bag", spec)
+    m = extract_bag([tmp_path / "e.bag"], tmp_path / "t", ExtractOptions(audio_stamp="end")).manifest
+    assert m.time_base_ns == T0
+    assert m.streams.audio is not None and m.streams.audio.gaps == (Gap("gap", 4096, 1024, chunk_ns(spec, 6)),)
+
+
+def test_backwards_stamps_are_an_error(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "b.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(1, 16000))
+        for i, t in enumerate([T0, T0 + 64_000_000, T0 + 20_000_000]):
+            bag.write("/a", T.AUDIO_DATA_STAMPED, T0 + i, bag.msgs.audio_data_stamped(t, bytes(2048)))
+    with pytest.raises(BagError, match=r"go backwards at message 3"):
+        extract_bag([tmp_path / "b.bag"], tmp_path / "t")
+    assert not (tmp_path / "t").exists()
+    assert not list(tmp_path.glob(".t.partial*"))
+
+
+@pytest.mark.parametrize(("channels", "sample_format"), [(1, "S16LE"), (2, "S16LE"), (2, "S32LE"), (3, "F32LE")])
+def test_unstamped_pcm_44k(tmp_path: Path, channels: int, sample_format: str) -> None:
+    spec = Spec(channels=channels, rate=44100, sample_format=sample_format, stamped=False, chunk=441, chunks=30,
+                drop=(7,))
+    sig = write_bag(tmp_path / "m.bag", spec)
+    m = extract_bag([tmp_path / "m.bag"], tmp_path / "t").manifest
+    a = m.streams.audio
+    assert a is not None and (a.channels, a.sample_rate_hz) == (channels, 44100)
+    assert m.source.stamps == "receive"
+    assert a.sample_format == {"S16LE": "PCM_16", "S32LE": "PCM_32", "F32LE": "FLOAT"}[sample_format]
+    expected = sig.copy()
+    expected[7 * 441:8 * 441] = 0
+    dtype = {"S16LE": "int16", "S32LE": "int32", "F32LE": "float32"}[sample_format]
+    np.testing.assert_array_equal(read_wav(tmp_path / "t", dtype), expected)
+    assert [(g.start_sample, g.length_samples) for g in a.gaps] == [(7 * 441, 441)]
+
+
+def test_per_channel_topics_in_numeric_order(tmp_path: Path) -> None:
+    spec = Spec(channels=11, per_channel=True, chunks=8, chunk=256, drop=(3,))
+    sig = write_bag(tmp_path / "p.bag", spec)
+    m = extract_bag([tmp_path / "p.bag"], tmp_path / "t", ExtractOptions(audio_topic="audio/channel*")).manifest
+    expected = sig.copy()
+    expected[3 * 256:4 * 256] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)  # channel10 after channel9
+    assert m.source.topics["ch11"] == "/audio/channel10"
+    assert m.geometry["name"] == "unknown"
+    assert m.streams.audio is not None and [(g.start_sample, g.length_samples) for g in m.streams.audio.gaps] == [(768, 256)]
+    # the same topics are found without the option
+    m2 = extract_bag([tmp_path / "p.bag"], tmp_path / "t2").manifest
+    assert m2.source.topics["ch2"] == "/audio/channel1"
+
+
+def test_no_audio_info_needs_options(tmp_path: Path) -> None:
+    spec = Spec(info=False, chunks=6)
+    sig = write_bag(tmp_path / "n.bag", spec)
+    with pytest.raises(UsageError, match="no AudioInfo") as err:
+        extract_bag([tmp_path / "n.bag"], tmp_path / "t")
+    assert "--audio-format --channels --rate" in str(err.value)
+    opts = ExtractOptions(audio_format="S16LE", channels=4, rate=16000)
+    m = extract_bag([tmp_path / "n.bag"], tmp_path / "t", opts).manifest
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert m.streams.audio is not None and "--audio-format" in m.source.notes
+
+
+def test_payload_size_disagrees_with_audio_info(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "s.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(4, 16000))
+        bag.write("/a", T.AUDIO_DATA_STAMPED, T0, bag.msgs.audio_data_stamped(T0, bytes(8 * 100 + 6)))
+    with pytest.raises(AudioFormatError, match=r"806 bytes is not a whole number of frames of 4 channels x 2 bytes"):
+        extract_bag([tmp_path / "s.bag"], tmp_path / "t")
+
+
+def test_unknown_sample_format(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "u.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(1, 16000, sample_format="S12LE"))
+        bag.write("/a", T.AUDIO_DATA_STAMPED, T0, bag.msgs.audio_data_stamped(T0, bytes(64)))
+    with pytest.raises(AudioFormatError, match="unknown audio sample format 'S12LE'"):
+        extract_bag([tmp_path / "u.bag"], tmp_path / "t")
+
+
+@pytest.mark.parametrize("channels", [1, 2])
+def test_mp3_audio_data(tmp_path: Path, channels: int) -> None:
+    rate = 16000 if channels == 1 else 44100
+    t = np.arange(rate * 2) / rate
+    tone = (8000 * np.sin(2 * np.pi * 440 * t)).astype(np.int16)
+    pcm = np.repeat(tone[:, None], channels, axis=1)
+    enc = lameenc.Encoder()
+    enc.set_bit_rate(64 if channels == 1 else 128)
+    enc.set_in_sample_rate(rate)
+    enc.set_channels(channels)
+    enc.set_quality(2)
+    step = rate // 10
+    with BagWriter(tmp_path / "mp3.bag") as bag:
+        bag.write("/audio/audio_info", T.AUDIO_INFO, T0,
+                  bag.msgs.audio_info(channels, rate, coding_format="mp3", bitrate=64000))
+        for i in range(0, len(pcm), step):
+            data = enc.encode(pcm[i:i + step].tobytes())
+            if data:
+                bag.write("/audio/audio", T.AUDIO_DATA, T0 + i * 10**9 // rate, bag.msgs.audio_data(bytes(data)))
+        bag.write("/audio/audio", T.AUDIO_DATA, T0 + 2 * 10**9, bag.msgs.audio_data(bytes(enc.flush())))
+    m = extract_bag([tmp_path / "mp3.bag"], tmp_path / "t").manifest
+    a = m.streams.audio
+    assert a is not None and (a.channels, a.sample_rate_hz) == (channels, rate)
+    out = read_wav(tmp_path / "t").astype(float)
+    assert abs(len(out) - len(pcm)) < 3000  # encoder delay and padding
+    spec = np.abs(np.fft.rfft(out[:, 0]))
+    assert abs(np.argmax(spec) * rate / len(out) - 440) < 5
+    assert np.sqrt(np.mean(out**2)) == pytest.approx(8000 / np.sqrt(2), rel=0.1)
+    assert "MP3" in m.source.notes
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "mono8", "16UC1", "32FC1"])
+def test_raw_images_lossless(tmp_path: Path, encoding: str) -> None:
+    write_bag(tmp_path / "i.bag", Spec(chunks=4, frames=3, raw_images=encoding))
+    m = extract_bag([tmp_path / "i.bag"], tmp_path / "t").manifest
+    take = Take.open(tmp_path / "t")
+    frames = read_table(take.file("frames.csv"), TABLES["frames"])
+    img = cv2.imread(str(take.file(frames["file"][1])), cv2.IMREAD_UNCHANGED)
+    want = raw_image(1, encoding)
+    if encoding == "rgb8":
+        want = want[..., ::-1]  # stored so that cv2 reads BGR
+    np.testing.assert_array_equal(img, want)
+    assert m.streams.frames is not None
+    assert m.streams.frames.encoding == ("tiff" if encoding == "32FC1" else "png")
+
+
+def test_thinning(tmp_path: Path) -> None:
+    write_bag(tmp_path / "f.bag", Spec(chunks=4, frames=20))
+    every = extract_bag([tmp_path / "f.bag"], tmp_path / "a", ExtractOptions(every=3)).manifest.streams.frames
+    assert every is not None and every.count == 7
+    fps = extract_bag([tmp_path / "f.bag"], tmp_path / "b", ExtractOptions(max_fps=4)).manifest.streams.frames
+    stamps = read_table(tmp_path / "b" / "frames.csv", TABLES["frames"])["stamp_ns"]
+    assert fps is not None and fps.count == 8
+    slots = (stamps - stamps[0]) // 250_000_000  # at most one frame per 1/max_fps slot
+    assert list(slots) == list(range(8))
+
+
+def test_start_end_cut_audio_and_sidecar(tmp_path: Path) -> None:
+    spec = Spec(chunks=50, frames=20)
+    sig = write_bag(tmp_path / "sim.bag", spec)
+    truth = tmp_path / "sim.truth"
+    truth.mkdir()
+    (truth / "text").write_text("spk-a hello there\nspk-b good bye\n")
+    (truth / "segments").write_text("spk-a sim 0.10 0.90\nspk-b sim 1.60 2.40\n")
+    (truth / "utt2spk").write_text("spk-a spk\nspk-b spk\n")
+    rows = {"stamp_ns": [T0 + k * 100_000_000 for k in range(32)], "aoi_deg": [float(k) for k in range(32)],
+            "head_pan_rad": [0.0] * 32, "in_view": [1] * 32}
+    from vbcli.take import write_table
+
+    write_table(truth / "truth_aoi.csv", TABLES["truth_aoi"], rows)
+    clean = np.arange(len(sig), dtype=np.int16)[:, None]
+    sf.write(str(truth / "clean.wav"), clean, 16000, subtype="PCM_16")
+    (truth / "scene.json").write_text('{"room": [6, 5, 3]}')
+    # the whole bag: the sidecar comes as it is
+    m = extract_bag([tmp_path / "sim.bag"], tmp_path / "all").manifest
+    assert m.streams.references is not None and m.streams.references.utterances == 2
+    assert (tmp_path / "all/refs/segments").read_text() == (truth / "segments").read_text()
+    assert m.streams.truth is not None and m.streams.truth.clean is not None
+    # from 1.0 s to 2.5 s of the bag (the bag starts 1 us before the audio, at the AudioInfo)
+    m = extract_bag([tmp_path / "sim.bag"], tmp_path / "cut", ExtractOptions(start_s=1.0, end_s=2.5)).manifest
+    a = m.streams.audio
+    assert a is not None
+    first = int(np.ceil((1.0e9 - 1000) * 16000 / 1e9 / 1024))  # first chunk received at or after 1 s
+    assert m.time_base_ns == chunk_ns(spec, first)
+    shift = first * 1024
+    out = read_wav(tmp_path / "cut")
+    np.testing.assert_array_equal(out, sig[shift:shift + len(out)])
+    segs = (tmp_path / "cut/refs/segments").read_text().split()
+    assert segs[0] == "spk-b" and float(segs[2]) == pytest.approx(1.6 - shift / 16000, abs=1e-4)
+    assert (tmp_path / "cut/refs/text").read_text() == "spk-b good bye\n"
+    c, _ = sf.read(str(tmp_path / "cut/truth/clean.wav"), dtype="int16")
+    np.testing.assert_array_equal(c, clean[shift:shift + len(out), 0])
+    tab = read_table(tmp_path / "cut/truth/truth_aoi.csv", TABLES["truth_aoi"])
+    assert tab["stamp_ns"][0] >= m.time_base_ns and tab["stamp_ns"][-1] <= m.time_base_ns + a.duration_s * 1e9
+    frames = read_table(tmp_path / "cut/frames.csv", TABLES["frames"])
+    assert frames["stamp_ns"][0] == T0 + 10 * 100_000_000  # frames keep their own stamps
+    assert validate_take(tmp_path / "cut") == []
+
+
+def test_truncated_ros1_bag(tmp_path: Path) -> None:
+    spec = Spec(chunks=400, chunk=1024)
+    sig = write_bag(tmp_path / "full.bag", spec)
+    data = (tmp_path / "full.bag").read_bytes()
+    (tmp_path / "cut.bag").write_bytes(data[: int(len(data) * 0.6)])
+    with pytest.raises(BagError, match=r"(?s)reading stopped at byte \d+.*--allow-truncated") as err:
+        extract_bag([tmp_path / "cut.bag"], tmp_path / "t")
+    assert "messages read" in str(err.value)
+    assert validate_take(tmp_path / "t") == []  # the readable part, complete as far as it goes
+    m = extract_bag([tmp_path / "cut.bag"], tmp_path / "t2", ExtractOptions(allow_truncated=True)).manifest
+    out = read_wav(tmp_path / "t2")
+    assert 0.4 * len(sig) < len(out) < 0.65 * len(sig)
+    np.testing.assert_array_equal(out, sig[: len(out)])
+    assert "truncated" in m.source.notes
+
+
+def test_empty_and_missing(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "empty.bag"):
+        pass
+    with pytest.raises(BagError, match="empty"):
+        extract_bag([tmp_path / "empty.bag"], tmp_path / "t")
+    write_bag(tmp_path / "x.bag", Spec(chunks=3))
+    with pytest.raises(BagError, match=r"(?s)topic /nope is not in the bag; it has:\n.*/kinect/audio"):
+        extract_bag([tmp_path / "x.bag"], tmp_path / "t", ExtractOptions(audio_topic="/nope"))
+    with pytest.raises(BagError, match="bag not found"):
+        extract_bag([tmp_path / "none.bag"], tmp_path / "t")
+
+
+def test_ambiguous_audio_topics(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "two.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(1, 16000))
+        for topic in ("/left/audio", "/right/audio"):
+            bag.write(topic, T.AUDIO_DATA_STAMPED, T0, bag.msgs.audio_data_stamped(T0, bytes(64)))
+    with pytest.raises(UsageError, match=r"2 audio topics.*/left/audio, /right/audio") as err:
+        extract_bag([tmp_path / "two.bag"], tmp_path / "t")
+    assert "--audio-topic" in str(err.value)
+    m = extract_bag([tmp_path / "two.bag"], tmp_path / "t", ExtractOptions(audio_topic="/right/audio")).manifest
+    assert m.source.topics["audio"] == "/right/audio"
+
+
+def test_existing_output_kept(tmp_path: Path) -> None:
+    write_bag(tmp_path / "x.bag", Spec(chunks=3))
+    (tmp_path / "t").mkdir()
+    (tmp_path / "t" / "keep").write_text("mine")
+    with pytest.raises(OutputExistsError):
+        extract_bag([tmp_path / "x.bag"], tmp_path / "t")
+    assert (tmp_path / "t" / "keep").read_text() == "mine"
+    extract_bag([tmp_path / "x.bag"], tmp_path / "t", overwrite=True)
+    assert not (tmp_path / "t" / "keep").exists()
+
+
+def test_list_bag(tmp_path: Path) -> None:
+    write_bag(tmp_path / "l", Spec(fmt="ros2-mcap", chunks=20, frames=3))
+    info = list_bag([tmp_path / "l"])
+    topics = {t["topic"]: t for t in info["topics"]}
+    assert topics["/kinect/audio"]["count"] == 20
+    assert topics["/kinect/audio"]["type"] == "audio_common_msgs/msg/AudioDataStamped"
+    assert topics["/camera/rgb/image_raw/compressed"]["count"] == 3
+    assert info["duration_s"] == pytest.approx(19 * 0.064 + 0.002, abs=2e-3)
+
+
+def test_channel_order_reorders_geometry(tmp_path: Path) -> None:
+    write_bag(tmp_path / "x.bag", Spec(chunks=3))
+    m = extract_bag([tmp_path / "x.bag"], tmp_path / "t", ExtractOptions(channel_order="4,3,2,1")).manifest
+    assert m.geometry["channel_names"] == ["ch4", "ch3", "ch2", "ch1"]
+    assert m.geometry["mics_m"][0][0] == pytest.approx(-0.113)
+    assert m.streams.audio is not None and m.streams.audio.channel_names == ("ch4", "ch3", "ch2", "ch1")
+
+
+def test_mp3_decoder_reads_a_stream_from_memory() -> None:
+    enc = lameenc.Encoder()
+    enc.set_in_sample_rate(16000)
+    enc.set_channels(1)
+    data = enc.encode(np.zeros(16000, np.int16).tobytes()) + enc.flush()
+    pcm, rate = sf.read(io.BytesIO(bytes(data)), dtype="int16")
+    assert rate == 16000 and len(pcm) >= 16000

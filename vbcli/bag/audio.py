@@ -1,0 +1,230 @@
+"""Audio from bag messages: sample formats, the sample clock (gaps, overlaps) and assembly.
+
+The sample clock rules: the take's audio is the concatenation of the chunks'
+samples, and a chunk's stamp only decides whether samples are missing
+before it (a *gap*, filled with zeros) or whether it repeats audio already
+written (an *overlap*, trimmed).  Stamp jitter within the tolerance is
+ignored, so the audio is never resampled or shifted by jitter.  A stamp
+earlier than the previous chunk's stamp is an error (``BagError``): it means
+a clock jump or mixed-up recordings, which no trimming can repair.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from vbcli.errors import AudioFormatError, BagError
+from vbcli.take import Gap
+
+# ROS sample_format -> (numpy dtype of one sample, soundfile subtype, bytes per sample)
+SAMPLE_FORMATS: dict[str, tuple[str, str, int]] = {
+    "S16LE": ("<i2", "PCM_16", 2),
+    "S16BE": (">i2", "PCM_16", 2),
+    "S24LE": ("<i4", "PCM_24", 3),
+    "S32LE": ("<i4", "PCM_32", 4),
+    "S32BE": (">i4", "PCM_32", 4),
+    "F32LE": ("<f4", "FLOAT", 4),
+    "F32BE": (">f4", "FLOAT", 4),
+    "F64LE": ("<f8", "DOUBLE", 8),
+}
+WAVE_CODINGS = ("wave", "wav", "pcm", "raw", "")
+CODINGS = ("wave", "mp3")
+
+StampAt = Literal["first", "end"]
+
+
+@dataclass(frozen=True)
+class AudioFormat:
+    """What the bytes of an audio payload are: interleaved PCM or an MP3 stream."""
+
+    channels: int
+    rate: int  # Hz
+    sample_format: str  # S16LE, S32LE, F32LE... (for mp3: the decoded format, S16LE)
+    coding: Literal["wave", "mp3"] = "wave"
+    origin: str = ""  # where the format came from: an AudioInfo topic or the options
+
+    def __post_init__(self) -> None:
+        if self.sample_format not in SAMPLE_FORMATS:
+            raise AudioFormatError(
+                f"unknown audio sample format {self.sample_format!r} ({self.origin or 'format'})",
+                hint=f"supported: {', '.join(SAMPLE_FORMATS)}; or give --audio-format",
+            )
+        if self.channels < 1 or self.rate < 1:
+            raise AudioFormatError(
+                f"audio format from {self.origin or 'options'}: {self.channels} channels at {self.rate} Hz "
+                "is not usable", hint="give --channels N --rate HZ",
+            )
+
+    @property
+    def sample_bytes(self) -> int:
+        return SAMPLE_FORMATS[self.sample_format][2]
+
+    @property
+    def frame_bytes(self) -> int:
+        return self.sample_bytes * self.channels
+
+    @property
+    def subtype(self) -> str:
+        return "PCM_16" if self.coding == "mp3" else SAMPLE_FORMATS[self.sample_format][1]
+
+    def describe(self) -> str:
+        if self.coding == "mp3":
+            return f"MP3, {self.channels} ch, {self.rate} Hz"
+        return f"{self.sample_format}, {self.channels} ch, {self.rate} Hz"
+
+    def decode(self, payload: bytes | np.ndarray, where: str) -> np.ndarray:
+        """Interleaved PCM bytes -> ``(frames, channels)`` samples (int16/int32/float), exact."""
+        buf = np.asarray(payload, dtype=np.uint8) if not isinstance(payload, bytes) else np.frombuffer(payload, np.uint8)
+        if buf.size % self.frame_bytes:
+            raise AudioFormatError(
+                f"{where}: payload of {buf.size} bytes is not a whole number of frames of "
+                f"{self.channels} channels x {self.sample_bytes} bytes ({self.describe()}, from {self.origin})",
+                hint="the AudioInfo (or --channels/--audio-format) disagrees with the data; "
+                "give the right --audio-format/--channels",
+            )
+        dtype, _, width = SAMPLE_FORMATS[self.sample_format]
+        if width == 3:
+            b = buf.reshape(-1, 3).astype(np.int32)
+            samples = (b[:, 0] << 8) | (b[:, 1] << 16) | (b[:, 2] << 24)  # left-aligned in int32
+        else:
+            samples = buf.view(dtype)
+            if samples.dtype.byteorder == ">":
+                samples = samples.astype(samples.dtype.newbyteorder("="))
+        return samples.reshape(-1, self.channels)
+
+
+def format_from_info(msg: Any, topic: str) -> AudioFormat:
+    """An ``audio_common_msgs/AudioInfo`` message -> ``AudioFormat``."""
+    coding = str(msg.coding_format).strip().lower()
+    if coding in WAVE_CODINGS:
+        coding = "wave"
+    if coding not in CODINGS:
+        raise AudioFormatError(
+            f"{topic}: AudioInfo coding_format {msg.coding_format!r} is not supported",
+            hint="supported: wave (interleaved PCM) and mp3",
+        )
+    fmt = str(msg.sample_format).strip().upper() or "S16LE"
+    return AudioFormat(int(msg.channels), int(msg.sample_rate), fmt, coding,  # type: ignore[arg-type]
+                       origin=f"AudioInfo on {topic}")
+
+
+class SampleClock:
+    """Places chunks of one audio stream on its sample clock, finding gaps and overlaps.
+
+    ``base_ns`` is the ROS time of sample 0.  For a chunk of ``n`` samples
+    whose first sample is stamped ``t``, its expected position is
+    ``p = round((t - base_ns) * rate / 1e9)``; with ``written`` samples out
+    so far, ``p - written > tolerance`` is a gap (zeros), ``written - p >
+    tolerance`` an overlap (the chunk's first samples are dropped).
+    """
+
+    def __init__(self, rate: int, base_ns: int, tolerance: int | None, stamp_at: StampAt, where: str) -> None:
+        self.rate = rate
+        self.base_ns = base_ns
+        self.tolerance = tolerance
+        self.stamp_at = stamp_at
+        self.where = where
+        self.written = 0
+        self.gaps: list[Gap] = []
+        self._prev_stamp: int | None = None
+        self._count = 0
+
+    def first_sample_ns(self, stamp_ns: int, n: int) -> int:
+        return stamp_ns - round(n * 1e9 / self.rate) if self.stamp_at == "end" else stamp_ns
+
+    def place(self, stamp_ns: int, n: int) -> tuple[int, int]:
+        """(zeros to write before the chunk, samples to drop from its start); updates the count."""
+        self._count += 1
+        if self._prev_stamp is not None and stamp_ns < self._prev_stamp:
+            raise BagError(
+                f"{self.where}: audio stamps go backwards at message {self._count} "
+                f"({self._prev_stamp} ns -> {stamp_ns} ns, {(stamp_ns - self._prev_stamp) / 1e6:.3f} ms)",
+                hint="the recording's clock jumped or two recordings are mixed; cut the bag with "
+                "--start/--end, or use the bag receive times with --stamps receive",
+            )
+        self._prev_stamp = stamp_ns
+        tol = self.tolerance if self.tolerance is not None else max(1, n // 2)
+        pos = round((self.first_sample_ns(stamp_ns, n) - self.base_ns) * self.rate / 1e9)
+        delta = pos - self.written
+        zeros = trim = 0
+        if delta > tol:
+            zeros = delta
+            self.gaps.append(Gap("gap", self.written, delta, stamp_ns))
+        elif -delta > tol:
+            trim = min(-delta, n)
+            self.gaps.append(Gap("overlap", self.written, trim, stamp_ns))
+        self.written += zeros + n - trim
+        return zeros, trim
+
+
+class Assembler:
+    """Collects per-channel sample streams and writes the frames all channels have.
+
+    For one interleaved topic there is one "lane" of ``channels`` columns;
+    for per-channel topics one lane per topic (mono).  ``sink`` receives
+    ``(frames, channels)`` arrays in order.
+    """
+
+    def __init__(self, lanes: int, dtype: np.dtype[Any], sink: Callable[[np.ndarray], None]) -> None:
+        self.lanes = lanes
+        self.dtype = dtype
+        self.sink = sink
+        self.buffers: list[list[np.ndarray]] = [[] for _ in range(lanes)]
+        self.lengths = [0] * lanes
+        self.total = 0
+
+    def push(self, lane: int, zeros: int, samples: np.ndarray) -> None:
+        if zeros:
+            self.buffers[lane].append(np.zeros((zeros, samples.shape[1]), dtype=self.dtype))
+            self.lengths[lane] += zeros
+        if len(samples):
+            self.buffers[lane].append(samples)
+            self.lengths[lane] += len(samples)
+        self._flush(min(self.lengths))
+
+    def _flush(self, n: int) -> None:
+        if n <= 0:
+            return
+        parts = []
+        for lane in range(self.lanes):
+            data = np.concatenate(self.buffers[lane]) if len(self.buffers[lane]) > 1 else self.buffers[lane][0]
+            parts.append(data[:n])
+            rest = data[n:]
+            self.buffers[lane] = [rest] if len(rest) else []
+            self.lengths[lane] -= n
+        self.sink(parts[0] if self.lanes == 1 else np.concatenate(parts, axis=1))
+        self.total += n
+
+    def finish(self) -> list[int]:
+        """Pad the shorter lanes with zeros at the end; returns each lane's padding (samples)."""
+        longest = max(self.lengths)
+        pads = []
+        for lane in range(self.lanes):
+            pad = longest - self.lengths[lane]
+            pads.append(pad)
+            if pad:
+                width = self.buffers[lane][0].shape[1] if self.buffers[lane] else 1
+                self.buffers[lane].append(np.zeros((pad, width), dtype=self.dtype))
+                self.lengths[lane] += pad
+        self._flush(longest)
+        return pads
+
+
+def channel_number(topic: str) -> int | None:
+    """The last number in a topic name: ``/audio/channel3`` -> 3."""
+    digits = ""
+    for ch in reversed(topic):
+        if ch.isdigit():
+            digits = ch + digits
+        elif digits:
+            break
+    return int(digits) if digits else None
+
+
+def samples_for(duration_ns: int, rate: int) -> int:
+    return int(math.floor(duration_ns * rate / 1e9 + 1e-9))

@@ -1,0 +1,807 @@
+"""Bags (and plain recordings) -> takes: the library behind ``vbeam extract``.
+
+One pass over the bag: every needed connection is read at once in time
+order and each message is handled as it arrives: audio chunks are placed on
+the sample clock (``vbcli.bag.audio``) and streamed into ``audio.wav``,
+frames are written as they come, joints and the base pose are streamed into
+their CSV tables.  Memory stays flat in the bag's size.  Only the first
+AudioInfo message, and the first audio message of each audio topic (for the
+time base), are looked up before the pass.
+
+Timing (docs/format.md): ``time_base_ns`` is the ROS time of audio sample 0;
+audio follows its sample clock (gaps -> zeros, overlaps -> trimmed, each
+recorded in the manifest); frames, joints and poses keep their own stamps,
+so audio and video are never shifted against each other.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import fnmatch
+import logging
+import math
+import os
+import re
+from collections.abc import Sequence
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import soundfile as sf
+
+from vbcli.audio import audio_writer, iter_blocks
+from vbcli.bag.audio import (
+    SAMPLE_FORMATS,
+    Assembler,
+    AudioFormat,
+    SampleClock,
+    StampAt,
+    channel_number,
+    format_from_info,
+)
+from vbcli.bag.frames import FrameWriter
+from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
+from vbcli.bag.source import BagSource, Stop, open_bag
+from vbcli.bag.types import (
+    AUDIO_DATA,
+    AUDIO_DATA_STAMPED,
+    AUDIO_INFO,
+    CAMERA_INFO,
+    COMPRESSED_IMAGE,
+    IMAGE,
+    JOINT_STATE,
+    TF_MESSAGE,
+)
+from vbcli.errors import AudioFormatError, BagError, GeometryError, UsageError
+from vbcli.fsio import sha256_file, write_text
+from vbcli.geometry import (
+    KINECT,
+    ArrayGeometry,
+    CameraIntrinsics,
+    load_geometry,
+    parse_channel_order,
+)
+from vbcli.progress import Progress
+from vbcli.take import (
+    AUDIO_FILE,
+    BASE_POSE_FILE,
+    CAMERA_FILE,
+    FRAMES_DIR,
+    FRAMES_INDEX,
+    JOINTS_FILE,
+    TABLES,
+    AudioStream,
+    CameraStream,
+    FramesStream,
+    Gap,
+    Manifest,
+    Source,
+    SourceFile,
+    TableStream,
+    create_take,
+    file_ref,
+    new_manifest,
+    provenance,
+    truth_dir_for,
+    write_manifest,
+)
+
+LOG = logging.getLogger("vbcli.bag")
+
+AUDIO_TYPES = (AUDIO_DATA_STAMPED, AUDIO_DATA)
+IMAGE_TYPES = (COMPRESSED_IMAGE, IMAGE)
+HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
+ODOM_FRAMES = ("odom", "odom_combined")
+BASE_FRAMES = ("base_link", "base_footprint")
+NONE = "none"  # a topic option set to this skips the stream
+
+
+@dataclass(frozen=True)
+class ExtractOptions:
+    """What to take from the bag and how; ``None`` topics are auto-detected."""
+
+    audio_topic: str | None = None  # a topic, or a glob matching one topic per channel
+    audio_info_topic: str | None = None
+    image_topic: str | None = None
+    camera_info_topic: str | None = None
+    joint_topic: str | None = None
+    tf_topic: str | None = None
+    joints: str | None = None  # comma list, "all", or None (head joints when present)
+    start_s: float | None = None  # seconds from the bag's start
+    end_s: float | None = None
+    audio_format: str | None = None  # S16LE, S32LE, F32LE..., or mp3
+    channels: int | None = None
+    rate: int | None = None
+    audio_stamp: StampAt = "first"  # which sample a chunk's stamp marks
+    stamps: Literal["auto", "header", "receive"] = "auto"
+    gap_tolerance_ms: float | None = None  # default: half a chunk
+    every: int = 1
+    max_fps: float | None = None
+    geometry: str | None = None  # preset name or file; default kinect for 4 channels
+    channel_order: str | None = None
+    refs: Path | None = None
+    truth: Path | None = None
+    allow_truncated: bool = False
+
+    def parameters(self) -> dict[str, Any]:
+        return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(self).items()}
+
+
+@dataclass
+class Result:
+    """What extraction produced (for the command's summary)."""
+
+    path: Path
+    manifest: Manifest
+    stopped: Stop | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- listing
+
+
+def list_bag(paths: Sequence[str | os.PathLike[str]]) -> dict[str, Any]:
+    """Topics, types, message counts, duration (s) and mean rates (Hz) of a bag."""
+    with open_bag(paths) as src:
+        duration = src.duration_s
+        return {
+            "bag": [str(p) for p in paths],
+            "format": src.fmt + (" (index missing: read by scanning)" if src.recovered else ""),
+            "start_ns": src.start_ns,
+            "duration_s": round(duration, 3),
+            "messages": sum(t.count for t in src.topics()),
+            "topics": [t.to_dict(duration) for t in src.topics()],
+            "stopped": src.stopped.describe(src.start_ns) if src.stopped else None,
+        }
+
+
+def format_listing(info: dict[str, Any]) -> str:
+    lines = [f"bag       {', '.join(info['bag'])} ({info['format']})",
+             f"duration  {info['duration_s']:.3f} s, {info['messages']} messages, start {info['start_ns']} ns"]
+    width = max([len(t["topic"]) for t in info["topics"]] + [5])
+    twidth = max([len(t["type"]) for t in info["topics"]] + [4])
+    lines.append(f"{'topic':<{width}}  {'type':<{twidth}}  {'count':>8}  {'rate':>10}")
+    for t in info["topics"]:
+        rate = f"{t['rate_hz']:.2f} Hz" if t["rate_hz"] is not None else "-"
+        lines.append(f"{t['topic']:<{width}}  {t['type']:<{twidth}}  {t['count']:>8}  {rate:>10}")
+    if info.get("stopped"):
+        lines.append(f"warning   {info['stopped']}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- topic choice
+
+
+def _topic_table(src: BagSource) -> str:
+    return "\n".join(f"  {t.topic}  [{t.msgtype}, {t.count} messages]" for t in src.topics())
+
+
+def _norm(topic: str) -> str:
+    return topic if topic.startswith("/") else "/" + topic
+
+
+def _conns_by_topic(src: BagSource) -> dict[str, list[Any]]:
+    out: dict[str, list[Any]] = {}
+    for conn in src.connections:
+        out.setdefault(conn.topic, []).append(conn)
+    return out
+
+
+def _pick(src: BagSource, option: str | None, types: Sequence[str], role: str, flag: str,
+          prefer: Sequence[str] = (), required: bool = False) -> str | None:
+    """The topic for ``role``: the option's, the only candidate, a preferred one, or an error."""
+    topics = _conns_by_topic(src)
+    if option == NONE:
+        return None
+    if option is not None:
+        name = _norm(option)
+        if name not in topics:
+            raise BagError(f"{src.name}: topic {name} is not in the bag; it has:\n{_topic_table(src)}",
+                           hint=f"choose one of the topics above with {flag}")
+        msgtype = topics[name][0].msgtype
+        if msgtype not in types:
+            raise BagError(f"{src.name}: topic {name} carries {msgtype}, not {' or '.join(types)}",
+                           hint=f"choose a {role} topic with {flag}")
+        return name
+    cands = sorted(t for t, conns in topics.items() if conns[0].msgtype in types)
+    if not cands:
+        if required:
+            raise BagError(f"{src.name}: no {role} topic ({' or '.join(types)}) in the bag; it has:\n"
+                           f"{_topic_table(src)}", hint=f"name the topic with {flag}")
+        return None
+    if len(cands) == 1:
+        return cands[0]
+    for p in prefer:
+        if p in cands:
+            return p
+    raise UsageError(
+        f"{src.name}: {len(cands)} {role} topics, cannot choose: {', '.join(cands)}",
+        hint=f"name one with {flag} TOPIC (or {flag} none to skip)",
+    )
+
+
+def _pick_audio(src: BagSource, option: str | None) -> list[str]:
+    """One interleaved audio topic, or several per-channel topics in channel order."""
+    topics = _conns_by_topic(src)
+    audio = sorted(t for t, c in topics.items() if c[0].msgtype in AUDIO_TYPES)
+    if option == NONE:
+        return []
+    if option is not None and any(ch in option for ch in "*?["):
+        pattern = _norm(option)
+        chosen = [t for t in audio if fnmatch.fnmatchcase(t, pattern)]
+        if not chosen:
+            raise BagError(f"{src.name}: no audio topic matches {pattern}; the bag has:\n{_topic_table(src)}",
+                           hint="give --audio-topic a topic or a glob such as 'audio/channel*'")
+        return _channel_sorted(chosen, src)
+    if option is not None:
+        return [t for t in [_pick(src, option, AUDIO_TYPES, "audio", "--audio-topic")] if t]
+    if not audio:
+        return []
+    if len(audio) == 1:
+        return audio
+    # Per-channel topics: all candidates ``<prefix><n>`` with one prefix.
+    prefixes = {re.sub(r"\d+$", "", t) for t in audio}
+    if len(prefixes) == 1 and all(channel_number(t) is not None and re.search(r"\d+$", t) for t in audio):
+        LOG.info("audio: %d per-channel topics %s*", len(audio), prefixes.pop())
+        return _channel_sorted(audio, src)
+    # audio_capture publishes the same audio as AudioData and AudioDataStamped: take the stamped one.
+    stamped = [t for t in audio if topics[t][0].msgtype == AUDIO_DATA_STAMPED]
+    if len(stamped) == 1 and len(audio) == 2:
+        return stamped
+    raise UsageError(
+        f"{src.name}: {len(audio)} audio topics, cannot choose: {', '.join(audio)}",
+        hint="name one with --audio-topic TOPIC, or a glob for one topic per channel "
+        "(--audio-topic 'audio/channel*')",
+    )
+
+
+def _channel_sorted(topics: list[str], src: BagSource) -> list[str]:
+    if len(topics) == 1:
+        return topics
+    numbers = {t: channel_number(t) for t in topics}
+    unnumbered = [t for t, n in numbers.items() if n is None]
+    if unnumbered:
+        raise BagError(f"{src.name}: per-channel audio topics need a channel number in the name: "
+                       f"{', '.join(unnumbered)}")
+    if len(set(numbers.values())) != len(topics):
+        raise BagError(f"{src.name}: per-channel audio topics repeat a channel number: {', '.join(topics)}")
+    return sorted(topics, key=lambda t: numbers[t])  # type: ignore[arg-type,return-value]
+
+
+def _pick_info(src: BagSource, option: str | None, audio: list[str]) -> str | None:
+    topics = _conns_by_topic(src)
+    if option is not None:
+        return _pick(src, option, (AUDIO_INFO,), "AudioInfo", "--audio-info-topic")
+    cands = sorted(t for t, c in topics.items() if c[0].msgtype == AUDIO_INFO)
+    if len(cands) <= 1 or not audio:
+        return cands[0] if cands else None
+    # The AudioInfo in the audio topic's namespace (audio_capture: /audio/audio + /audio/audio_info).
+    ref = audio[0]
+    best = sorted(cands, key=lambda t: -len(os.path.commonprefix([t, ref])))
+    if len(os.path.commonprefix([best[0], ref])) > len(os.path.commonprefix([best[1], ref])):
+        return best[0]
+    raise UsageError(f"{src.name}: {len(cands)} AudioInfo topics, cannot choose: {', '.join(cands)}",
+                     hint="name one with --audio-info-topic TOPIC")
+
+
+def _image_preference(src: BagSource) -> list[str]:
+    """``X`` and ``X/compressed`` are the same frames: prefer the compressed (as recorded)."""
+    topics = _conns_by_topic(src)
+    imgs = [t for t, c in topics.items() if c[0].msgtype in IMAGE_TYPES]
+    pairs = [t for t in imgs if t.endswith("/compressed") and t.removesuffix("/compressed") in imgs]
+    if len(pairs) == 1 and len(imgs) == 2:
+        return pairs
+    return []
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _stamp(msg: Any) -> int:
+    st = msg.header.stamp
+    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+def _first(src: BagSource, conn: Any, start: int | None, stop: int | None) -> tuple[int, bytes] | None:
+    gen = src.messages([conn], start=start, stop=stop)
+    try:
+        for _c, t, raw in gen:
+            return t, raw
+    finally:
+        gen.close()
+    return None
+
+
+def _audio_payload(msg: Any, msgtype: str) -> np.ndarray:
+    return msg.audio.data if msgtype == AUDIO_DATA_STAMPED else msg.data
+
+
+def resolve_geometry(spec: str | None, channel_order: str | None, channels: int) -> ArrayGeometry:
+    """The array geometry for ``channels`` audio channels (``--geometry``, ``--channel-order``)."""
+    if spec is not None:
+        geo = load_geometry(spec)
+    elif channels in (0, KINECT.n_mics):
+        geo = KINECT
+    else:
+        LOG.warning("no --geometry for %d-channel audio: microphone positions recorded as unknown", channels)
+        geo = ArrayGeometry(
+            name="unknown", mics_m=((0.0, 0.0, 0.0),) * channels,
+            channel_names=tuple(f"ch{i + 1}" for i in range(channels)),
+            note="microphone positions unknown: extract with --geometry FILE to beamform",
+        )
+    if channels and geo.n_mics != channels:
+        raise GeometryError(
+            f"the audio has {channels} channels, geometry {geo.name!r} has {geo.n_mics} microphones",
+            hint="give --geometry FILE describing this array (docs/format.md)",
+        )
+    if channel_order:
+        geo = geo.reordered(parse_channel_order(channel_order, geo.n_mics))
+    return geo
+
+
+def _source_files(paths: Sequence[Path]) -> list[SourceFile]:
+    out = []
+    for p in paths:
+        files = sorted(x for x in p.iterdir() if x.is_file()) if p.is_dir() else [p]
+        for f in files:
+            out.append(SourceFile(str(f), sha256_file(f), f.stat().st_size))
+    return out
+
+
+def _provenance(params: dict[str, Any], files: list[SourceFile]) -> Any:
+    entry = provenance("extract", params)
+    return dataclasses.replace(entry, inputs={f.path: f.sha256 for f in files})
+
+
+class _Table:
+    """A CSV table streamed row by row (the take is in a temporary directory until complete)."""
+
+    def __init__(self, path: Path, table: str, extra: Sequence[str], where: str) -> None:
+        self.path = path
+        self.table = table
+        self.columns = TABLES[table].header_for(extra)
+        self.where = where
+        self._handle = open(path, "w", encoding="utf-8", newline="")  # noqa: SIM115 (closed by close())
+        self._csv = csv.writer(self._handle, lineterminator="\n")
+        self._csv.writerow(self.columns)
+        self.rows = 0
+        self.dropped = 0
+        self._last: int | None = None
+
+    def add(self, stamp_ns: int, values: Sequence[float]) -> None:
+        if self._last is not None and stamp_ns < self._last:
+            self.dropped += 1
+            if self.dropped == 1:
+                LOG.warning("%s: stamp %d ns goes backwards (previous %d ns); dropping such rows",
+                            self.where, stamp_ns, self._last)
+            return
+        self._last = stamp_ns
+        self._csv.writerow([str(int(stamp_ns))] + ["nan" if v != v else repr(float(v)) for v in values])
+        self.rows += 1
+
+    def close(self) -> None:
+        self._handle.close()
+
+    def stream(self, root: Path) -> TableStream:
+        return TableStream(file_ref(root, self.path.name), self.table, self.rows, tuple(self.columns), "extract")
+
+
+def _yaw(q: Any) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _intrinsics(msg: Any) -> dict[str, Any]:
+    k = getattr(msg, "k", None)
+    if k is None:
+        k = msg.K
+    d = getattr(msg, "d", None)
+    if d is None:
+        d = msg.D
+    intr = CameraIntrinsics(
+        width=int(msg.width), height=int(msg.height), fx=float(k[0]), fy=float(k[4]), cx=float(k[2]),
+        cy=float(k[5]), distortion_model=str(msg.distortion_model) or "plumb_bob",
+        distortion=tuple(float(v) for v in d),
+    )
+    return {**intr.to_dict(), "frame_id": str(msg.header.frame_id)}
+
+
+# --------------------------------------------------------------------------- the audio format
+
+
+def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, audio: list[str]) -> AudioFormat:
+    conns = _conns_by_topic(src)
+    base: AudioFormat | None = None
+    if info_topic is not None:
+        first = _first(src, conns[info_topic][0], None, None)
+        if first is not None:
+            base = format_from_info(src.deserialize(first[1], AUDIO_INFO), info_topic)
+    given = {"audio_format": opts.audio_format, "channels": opts.channels, "rate": opts.rate}
+    if base is None:
+        coding = "mp3" if (opts.audio_format or "").lower() == "mp3" else "wave"
+        missing = [f"--{k.replace('_', '-')}" for k, v in given.items() if v is None]
+        channels = opts.channels if opts.channels is not None else (len(audio) if len(audio) > 1 else None)
+        if coding == "mp3":
+            # an MP3 stream states its own rate and channels
+            return AudioFormat(channels or 1, opts.rate or 1, "S16LE", "mp3", origin="--audio-format mp3")
+        if channels is not None and "--channels" in missing:
+            missing.remove("--channels")
+        if missing:
+            raise UsageError(
+                f"{src.name}: audio topic {audio[0]} has no AudioInfo in the bag, so its sample format is unknown",
+                hint=f"give {' '.join(missing)} (e.g. --audio-format S16LE --channels 4 --rate 16000; "
+                f"formats: {', '.join(SAMPLE_FORMATS)} or mp3)",
+            )
+        return AudioFormat(int(channels or 1), int(opts.rate or 0), str(opts.audio_format).upper(),
+                           origin="--audio-format/--channels/--rate")
+    fmt = base
+    if opts.audio_format is not None:
+        if opts.audio_format.lower() == "mp3":
+            fmt = dataclasses.replace(fmt, coding="mp3", sample_format="S16LE")
+        else:
+            fmt = dataclasses.replace(fmt, coding="wave", sample_format=opts.audio_format.upper())
+    if opts.channels is not None:
+        fmt = dataclasses.replace(fmt, channels=opts.channels)
+    if opts.rate is not None:
+        fmt = dataclasses.replace(fmt, rate=opts.rate)
+    if fmt != base:
+        fmt = dataclasses.replace(fmt, origin=f"{base.origin} overridden by the options")
+        LOG.warning("audio format from the options (%s) replaces %s (%s)", fmt.describe(), base.origin,
+                    base.describe())
+    return fmt
+
+
+# --------------------------------------------------------------------------- extraction
+
+
+class _AudioState:
+    """The audio side of the pass: lanes (topics), clocks and the writer."""
+
+    def __init__(self, fmt: AudioFormat, topics: list[str], msgtype: str, base_ns: int, opts: ExtractOptions,
+                 sink: Any, spool: Any) -> None:
+        self.fmt = fmt
+        self.topics = topics
+        self.lane_fmt = fmt
+        if len(topics) > 1:
+            if fmt.coding == "mp3":
+                raise AudioFormatError("per-channel MP3 topics are not supported",
+                                       hint="extract one channel topic at a time with --audio-topic")
+            if fmt.channels not in (1, len(topics)):
+                raise AudioFormatError(
+                    f"{len(topics)} per-channel audio topics but the format says {fmt.channels} channels "
+                    f"({fmt.origin})", hint="each per-channel topic must carry mono audio")
+            self.lane_fmt = dataclasses.replace(fmt, channels=1)
+        self.channels = len(topics) if len(topics) > 1 else fmt.channels
+        tol = None if opts.gap_tolerance_ms is None else round(opts.gap_tolerance_ms * fmt.rate / 1000)
+        self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t) for t in topics]
+        dtype = np.dtype(SAMPLE_FORMATS[fmt.sample_format][0]).newbyteorder("=")
+        self.assembler = Assembler(len(topics), dtype, sink)
+        self.spool = spool
+        self.messages = 0
+        self.msgtype = msgtype
+        self.last_stamp = [0] * len(topics)
+
+    def add(self, lane: int, stamp_ns: int, payload: np.ndarray) -> None:
+        self.messages += 1
+        if self.fmt.coding == "mp3":
+            self.spool.write(np.asarray(payload, dtype=np.uint8).tobytes())
+            return
+        where = f"{self.topics[lane]} message {self.clocks[lane]._count + 1}"
+        samples = self.lane_fmt.decode(payload, where)
+        zeros, trim = self.clocks[lane].place(stamp_ns, len(samples))
+        self.assembler.push(lane, zeros, samples[trim:])
+        self.last_stamp[lane] = stamp_ns
+
+    def finish(self) -> list[Gap]:
+        gaps: set[Gap] = set()
+        if self.fmt.coding != "mp3":
+            lengths = list(self.assembler.lengths)
+            pads = self.assembler.finish()
+            for lane, pad in enumerate(pads):
+                if pad:
+                    start = self.assembler.total - pad
+                    gaps.add(Gap("gap", start, pad, self.last_stamp[lane]))
+            del lengths
+            for clock in self.clocks:
+                gaps.update(clock.gaps)
+        return sorted(gaps, key=lambda g: (g.start_sample, g.kind))
+
+
+def extract_bag(
+    bags: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    opts: ExtractOptions = ExtractOptions(),
+    overwrite: bool = False,
+    progress: Progress | None = None,
+    argv_params: dict[str, Any] | None = None,
+) -> Result:
+    """Extract one recording (one ROS 2 bag or ROS 1 bag files) into the take ``out``."""
+    paths = [Path(b) for b in bags]
+    with ExitStack() as stack:
+        src = stack.enter_context(open_bag(paths))
+        if not src.connections or not any(t.count for t in src.topics()):
+            raise BagError(f"{src.name}: the bag is empty (no messages)"
+                           + (f"; {src.stopped.describe()}" if src.stopped else ""))
+        conns = _conns_by_topic(src)
+        audio = _pick_audio(src, opts.audio_topic)
+        info_topic = _pick_info(src, opts.audio_info_topic, audio) if audio else None
+        image = _pick(src, opts.image_topic, IMAGE_TYPES, "image", "--image-topic", prefer=_image_preference(src))
+        caminfo_prefer = [image.rsplit("/", 2)[0] + "/camera_info"] if image and image.count("/") > 1 else []
+        if image and image.endswith("/compressed"):
+            caminfo_prefer.insert(0, image.rsplit("/", 3)[0] + "/camera_info")
+        caminfo = _pick(src, opts.camera_info_topic, (CAMERA_INFO,), "camera info", "--camera-info-topic",
+                        prefer=caminfo_prefer)
+        joint = _pick(src, opts.joint_topic, (JOINT_STATE,), "joint state", "--joint-topic",
+                      prefer=["/joint_states"])
+        tf = _pick(src, opts.tf_topic, (TF_MESSAGE,), "tf", "--tf-topic", prefer=["/tf"])
+        if not audio and opts.audio_topic != NONE:
+            LOG.warning("%s: no audio topic (AudioData/AudioDataStamped): the take has no audio", src.name)
+
+        start = src.start_ns + round(opts.start_s * 1e9) if opts.start_s is not None else None
+        stop = src.start_ns + round(opts.end_s * 1e9) if opts.end_s is not None else None
+        if start is not None and stop is not None and stop <= start:
+            raise UsageError(f"--end {opts.end_s} s is not after --start {opts.start_s} s")
+
+        audio_type = conns[audio[0]][0].msgtype if audio else ""
+        for t in audio:
+            if conns[t][0].msgtype != audio_type:
+                raise BagError(f"{src.name}: per-channel audio topics mix {audio_type} and {conns[t][0].msgtype}")
+        use_header = opts.stamps != "receive" and audio_type != AUDIO_DATA
+        if opts.stamps == "header" and audio_type == AUDIO_DATA:
+            raise UsageError(f"{audio[0]}: AudioData has no header stamp", hint="use --stamps receive or auto")
+        frame_header = opts.stamps != "receive"
+
+        fmt = _audio_format(src, opts, info_topic, audio) if audio else None
+
+        def first_sample_ns(got: tuple[int, bytes]) -> int:
+            """ROS time of the first sample of an audio message (receive time, raw bytes)."""
+            t, raw = got
+            msg = src.deserialize(raw, audio_type)
+            stamp = _stamp(msg) if use_header else t
+            if opts.audio_stamp == "end" and fmt is not None and fmt.coding != "mp3":
+                lane_channels = 1 if len(audio) > 1 else fmt.channels
+                n = len(_audio_payload(msg, audio_type)) // (fmt.sample_bytes * lane_channels)
+                stamp -= round(n * 1e9 / fmt.rate)
+            return stamp
+
+        # Time base: the earliest first sample over the audio topics in the window;
+        # origin: the first sample of the whole bag (references and truth are relative to it).
+        base_ns: int | None = None
+        origin_ns: int | None = None
+        if audio and fmt is not None:
+            firsts = [first_sample_ns(got) for t in audio
+                      if (got := _first(src, conns[t][0], start, stop)) is not None]
+            base_ns = min(firsts) if firsts else None
+            whole = _first(src, conns[audio[0]][0], None, None) if start is not None else None
+            origin_ns = first_sample_ns(whole) if whole is not None else base_ns
+
+        files = _source_files(paths)
+        params = opts.parameters() | (argv_params or {})
+        take = stack.enter_context(create_take(out, overwrite))
+        result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, image, caminfo, joint, tf,
+                           start, stop, base_ns, use_header, frame_header, progress)
+        geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
+        streams: dict[str, Any] = result["streams"]
+        time_base = base_ns if base_ns is not None and streams.get("audio") else result["first_ns"]
+        if streams.get("audio") is not None:
+            streams["audio"] = dataclasses.replace(streams["audio"], channel_names=geometry.channel_names)
+        # references and ground truth
+        refs_src = opts.refs
+        truth_src = opts.truth
+        auto = truth_dir_for(paths[0])
+        if refs_src is None and truth_src is None and auto.is_dir():
+            LOG.info("references and truth from %s", auto)
+            refs_src = auto if find_references(auto) else None
+            truth_src = auto if has_truth(auto) else None
+        audio_stream = streams.get("audio")
+        if (refs_src or truth_src) and audio_stream is not None and origin_ns is not None:
+            window = Window((time_base - origin_ns) / 1e9, audio_stream.duration_s, time_base,
+                            audio_stream.sample_rate_hz)
+            if refs_src:
+                streams["references"] = import_references(Path(refs_src), take, window)
+            if truth_src:
+                streams["truth"] = import_truth(Path(truth_src), take, window)
+        elif refs_src or truth_src:
+            LOG.warning("references/truth need the audio to align with; left out")
+        notes = list(result["notes"])
+        if src.stopped:
+            notes.append("truncated: " + src.stopped.describe(src.start_ns))
+        topics = {k: v for k, v in (("audio", ",".join(audio)), ("audio_info", info_topic), ("image", image),
+                                    ("camera_info", caminfo), ("joints", joint), ("tf", tf)) if v}
+        if len(audio) > 1:
+            topics.update({name: t for name, t in zip(geometry.channel_names, audio, strict=True)})
+            notes.append("channel order: " + ", ".join(f"{n}={t}" for n, t in
+                                                        zip(geometry.channel_names, audio, strict=True)))
+        source = Source(kind="rosbag", files=tuple(files), topics=topics,
+                        stamps=("header" if use_header else "receive") if audio else
+                        ("header" if frame_header else "receive"), notes="; ".join(notes))
+        manifest = new_manifest(geometry, source, time_base or 0).with_streams(**streams)
+        manifest = manifest.with_provenance(_provenance(params, files))
+        write_manifest(take, manifest)
+    final = Result(Path(out), manifest, src.stopped)
+    if src.stopped and not opts.allow_truncated:
+        raise BagError(
+            f"the bag is truncated or corrupt: {src.stopped.describe(src.start_ns)}; the readable part was "
+            f"extracted into {out}",
+            hint="pass --allow-truncated to accept the readable part (exit status 0)",
+        )
+    return final
+
+
+def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat | None, audio: list[str],
+              audio_type: str, info_topic: str | None, image: str | None, caminfo: str | None,
+              joint: str | None, tf: str | None, start: int | None, stop: int | None, base_ns: int | None,
+              use_header: bool, frame_header: bool, progress: Progress | None) -> dict[str, Any]:
+    conns = _conns_by_topic(src)
+    lanes = {c.id: i for i, t in enumerate(audio) for c in conns[t]}
+    roles: dict[int, str] = {c.id: "audio" for t in audio for c in conns[t]}
+    for role, topic in (("image", image), ("caminfo", caminfo), ("joint", joint), ("tf", tf)):
+        if topic:
+            roles.update({c.id: role for c in conns[topic]})
+    wanted = [c for c in src.connections if c.id in roles]
+    notes: list[str] = []
+    streams: dict[str, Any] = {}
+    with ExitStack() as stack:
+        audio_state: _AudioState | None = None
+        handle: sf.SoundFile | None = None
+        spool = None
+        if fmt is not None and audio and base_ns is not None:
+            if fmt.coding == "mp3":
+                spool = stack.enter_context(open(take / ".audio.mp3.partial", "wb"))
+                sink = None
+            else:
+                channels = len(audio) if len(audio) > 1 else fmt.channels
+                handle = stack.enter_context(audio_writer(take / AUDIO_FILE, fmt.rate, channels, fmt.subtype))
+
+                def sink(block: np.ndarray, _h: sf.SoundFile = handle) -> None:
+                    _h.write(block)
+            audio_state = _AudioState(fmt, audio, audio_type, base_ns, opts, sink, spool)
+        frames = FrameWriter(take, image, opts.every, opts.max_fps) if image else None
+        if frames:
+            stack.callback(frames.close)
+        camera: dict[str, Any] | None = None
+        joints_table: _Table | None = None
+        joint_names: list[str] = []
+        pose_table: _Table | None = None
+        pose_pair: tuple[str, str] | None = None
+        first_ns: int | None = None
+        t0 = start if start is not None else src.start_ns
+        total = ((stop if stop is not None else src.end_ns) - t0) / 1e9
+        for conn, t, raw in src.messages(wanted, start=start, stop=stop):
+            role = roles[conn.id]
+            if role == "audio":
+                if audio_state is not None:
+                    msg = src.deserialize(raw, audio_type)
+                    stamp = _stamp(msg) if use_header else t
+                    audio_state.add(lanes[conn.id], stamp, _audio_payload(msg, audio_type))
+            elif role == "image" and frames is not None:
+                msg = src.deserialize(raw, conn.msgtype)
+                stamp = _stamp(msg) if frame_header else t
+                if frames.wants(stamp):
+                    frames.add(stamp, msg, conn.msgtype)
+                    first_ns = stamp if first_ns is None else first_ns
+            elif role == "caminfo":
+                if camera is None:
+                    camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
+            elif role == "joint":
+                msg = src.deserialize(raw, JOINT_STATE)
+                names = [str(n) for n in msg.name]
+                if joints_table is None:
+                    joint_names = _choose_joints(opts.joints, names, joint or "")
+                    joints_table = _Table(take / JOINTS_FILE, "joints", [f"{n}_rad" for n in joint_names],
+                                          joint or "")
+                    stack.callback(joints_table.close)
+                index = {n: i for i, n in enumerate(names)}
+                pos = msg.position
+                values = [float(pos[index[n]]) if n in index and index[n] < len(pos) else math.nan
+                          for n in joint_names]
+                joints_table.add(_stamp(msg) if frame_header else t, values)
+            elif role == "tf":
+                msg = src.deserialize(raw, TF_MESSAGE)
+                for tr in msg.transforms:
+                    parent = str(tr.header.frame_id).lstrip("/")
+                    child = str(tr.child_frame_id).lstrip("/")
+                    if pose_pair is None and parent in ODOM_FRAMES and child in BASE_FRAMES:
+                        pose_pair = (parent, child)
+                        pose_table = _Table(take / BASE_POSE_FILE, "base_pose", [], f"{tf} {parent}->{child}")
+                        stack.callback(pose_table.close)
+                    if pose_table is not None and (parent, child) == pose_pair:
+                        tt = tr.transform
+                        pose_table.add(_stamp(tr) if frame_header else t,
+                                       [float(tt.translation.x), float(tt.translation.y), _yaw(tt.rotation)])
+            if progress is not None:
+                progress(max(0.0, (t - t0) / 1e9), total)
+        # --- audio
+        channels = 0
+        if audio_state is not None:
+            if fmt is not None and fmt.coding == "mp3":
+                assert spool is not None
+                spool.close()
+                channels, rate, samples = _decode_mp3(take / ".audio.mp3.partial", take / AUDIO_FILE, fmt)
+                (take / ".audio.mp3.partial").unlink()
+                gaps: list[Gap] = []
+                notes.append("audio decoded from MP3 (packet gaps are not detected in MP3 streams)")
+                subtype = "PCM_16"
+            else:
+                gaps = audio_state.finish()
+                assert handle is not None
+                channels, rate = audio_state.channels, audio_state.fmt.rate
+                samples, subtype = audio_state.assembler.total, audio_state.fmt.subtype
+            stack.pop_all().close()  # close writers: audio.wav is renamed into place
+            if audio_state.messages:
+                streams["audio"] = AudioStream(
+                    file=file_ref(take, AUDIO_FILE), sample_rate_hz=rate, channels=channels, samples=samples,
+                    sample_format=subtype, start_ns=base_ns or 0, gaps=tuple(gaps), made_by="extract",
+                )
+                n_gaps = sum(1 for g in gaps if g.kind == "gap")
+                if gaps:
+                    LOG.warning("audio: %d gaps (%d samples zero-filled), %d overlaps (%d samples trimmed)",
+                                n_gaps, sum(g.length_samples for g in gaps if g.kind == "gap"),
+                                len(gaps) - n_gaps, sum(g.length_samples for g in gaps if g.kind == "overlap"))
+                notes.append(f"audio: {audio_state.fmt.describe()} from {audio_state.fmt.origin}; chunk stamps "
+                             f"mark the {opts.audio_stamp} sample")
+        else:
+            stack.pop_all().close()
+    if frames is not None:
+        frames.close()
+        if frames.count:
+            streams["frames"] = FramesStream(
+                index=file_ref(take, FRAMES_INDEX), directory=FRAMES_DIR, count=frames.count,
+                width=frames.width, height=frames.height, encoding=frames.encoding, made_by="extract",
+            )
+            notes.append(f"frames: {frames.count} of {frames.received} from {image} ({frames.ros_encoding})")
+            if frames.dropped:
+                notes.append(f"frames: {frames.dropped} dropped (stamp not increasing)")
+        else:
+            LOG.warning("%s: no frames in the extracted span", image)
+    if camera is not None:
+        write_text(take / CAMERA_FILE, _json(camera))
+        streams["camera"] = CameraStream(file_ref(take, CAMERA_FILE), made_by="extract")
+    if joints_table is not None:
+        joints_table.close()
+        streams["joints"] = joints_table.stream(take)
+    if pose_table is not None:
+        pose_table.close()
+        streams["base_pose"] = pose_table.stream(take)
+    elif tf:
+        LOG.info("%s: no odom -> base_link transform; no base pose", tf)
+    return {"streams": streams, "channels": channels, "notes": notes, "first_ns": first_ns or 0}
+
+
+def _json(data: dict[str, Any]) -> str:
+    import json
+
+    return json.dumps(data, indent=2) + "\n"
+
+
+def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str]:
+    if option is None:
+        head = [n for n in HEAD_JOINTS if n in names]
+        return head or names
+    if option.strip().lower() == "all":
+        return names
+    wanted = [n.strip() for n in option.split(",") if n.strip()]
+    missing = [n for n in wanted if n not in names]
+    if missing:
+        raise BagError(f"{topic}: joints {', '.join(missing)} are not in the JointState messages; they have: "
+                       f"{', '.join(names)}", hint="choose from them with --joints NAME,NAME or --joints all")
+    return wanted
+
+
+def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat) -> tuple[int, int, int]:
+    """Decode the concatenated MP3 packets into ``out`` (PCM_16), in blocks."""
+    try:
+        info = sf.info(str(spool))
+    except (RuntimeError, sf.LibsndfileError) as exc:
+        raise AudioFormatError(f"the MP3 audio ({fmt.origin}) cannot be decoded: {exc}") from exc
+    if fmt.origin.startswith("AudioInfo") and (info.samplerate != fmt.rate or info.channels != fmt.channels):
+        LOG.warning("MP3 stream is %d ch at %d Hz, %s says %d ch at %d Hz: using the stream's", info.channels,
+                    info.samplerate, fmt.origin, fmt.channels, fmt.rate)
+    samples = 0
+    with audio_writer(out, info.samplerate, info.channels, "PCM_16") as handle:
+        for block in iter_blocks(spool, 1 << 16, dtype="int16"):
+            handle.write(block.T)
+            samples += block.shape[1]
+    return info.channels, info.samplerate, samples

@@ -1,0 +1,176 @@
+"""Camera frames from bag messages: written as recorded (CompressedImage) or losslessly (Image).
+
+* ``sensor_msgs/CompressedImage``: the bytes are written unchanged
+  (``frames/000000.jpg`` or ``.png``, from the data's magic bytes, else the
+  ``format`` string).
+* ``sensor_msgs/Image``: 8- and 16-bit encodings become PNG (rgb8/rgba8
+  are stored as PNG colour so ``cv2.imread`` gives the right BGR image;
+  mono8, mono16, 16UC1, Bayer mosaics as grey), float and signed encodings
+  (32FC1 depth, 16SC1...) become TIFF, which keeps float32 and int16 exactly.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import logging
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from vbcli.errors import BagError
+from vbcli.take import FRAMES_DIR, FRAMES_INDEX, TABLES
+
+LOG = logging.getLogger("vbcli.bag")
+
+# ROS image encoding -> (dtype, channels, colour order or "")
+RAW_ENCODINGS: dict[str, tuple[str, int, str]] = {
+    "rgb8": ("u1", 3, "rgb"), "bgr8": ("u1", 3, "bgr"), "rgba8": ("u1", 4, "rgba"), "bgra8": ("u1", 4, "bgra"),
+    "rgb16": ("u2", 3, "rgb"), "bgr16": ("u2", 3, "bgr"),
+    "mono8": ("u1", 1, ""), "mono16": ("u2", 1, ""),
+    "8UC1": ("u1", 1, ""), "8UC3": ("u1", 3, "bgr"), "8UC4": ("u1", 4, "bgra"),
+    "16UC1": ("u2", 1, ""), "16SC1": ("i2", 1, ""), "32SC1": ("i4", 1, ""),
+    "32FC1": ("f4", 1, ""), "64FC1": ("f8", 1, ""),
+    "bayer_rggb8": ("u1", 1, ""), "bayer_bggr8": ("u1", 1, ""), "bayer_gbrg8": ("u1", 1, ""),
+    "bayer_grbg8": ("u1", 1, ""), "bayer_rggb16": ("u2", 1, ""), "bayer_bggr16": ("u2", 1, ""),
+    "bayer_gbrg16": ("u2", 1, ""), "bayer_grbg16": ("u2", 1, ""),
+}
+PNG_FLAGS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+
+
+def image_array(msg: Any, where: str) -> np.ndarray:
+    """A ``sensor_msgs/Image`` -> ``(height, width[, channels])`` array in OpenCV channel order."""
+    enc = str(msg.encoding)
+    if enc not in RAW_ENCODINGS:
+        raise BagError(f"{where}: image encoding {enc!r} is not supported",
+                       hint=f"supported: {', '.join(RAW_ENCODINGS)}")
+    dtype, chans, order = RAW_ENCODINGS[enc]
+    dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    row = w * chans * dt.itemsize
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if step < row or data.size < h * step:
+        raise BagError(f"{where}: {enc} image {w}x{h} with step {step} needs {h * step} bytes, has {data.size}")
+    arr = data[: h * step].reshape(h, step)[:, :row].copy().view(dt).astype(dt.newbyteorder("="))
+    arr = arr.reshape(h, w, chans) if chans > 1 else arr.reshape(h, w)
+    if order == "rgb":
+        arr = arr[..., ::-1]
+    elif order == "rgba":
+        arr = arr[..., [2, 1, 0, 3]]
+    return np.ascontiguousarray(arr)
+
+
+def _compressed_ext(data: np.ndarray, fmt: str, where: str) -> str:
+    head = bytes(data[:8])
+    if head.startswith(b"\xff\xd8"):
+        return "jpg"
+    if head.startswith(b"\x89PNG"):
+        return "png"
+    low = fmt.lower()
+    if "jpeg" in low or "jpg" in low:
+        return "jpg"
+    if "png" in low:
+        return "png"
+    raise BagError(f"{where}: compressed image format {fmt!r} is not JPEG or PNG",
+                   hint="vbeam writes CompressedImage bytes as they are and reads JPEG/PNG frames")
+
+
+class FrameWriter:
+    """Writes kept frames into ``root/frames`` and indexes them in ``root/frames.csv``.
+
+    Thinning: ``every`` keeps frames 0, N, 2N... of those received;
+    ``max_fps`` keeps at most one frame per ``1/max_fps`` slot of stamp time.
+    Frames whose stamp does not increase are dropped (the index must be
+    strictly increasing) and counted in ``dropped``.
+    """
+
+    def __init__(self, root: Path, topic: str, every: int = 1, max_fps: float | None = None) -> None:
+        self.root = root
+        self.topic = topic
+        self.every = max(1, every)
+        self.period_ns = int(1e9 / max_fps) if max_fps else 0
+        (root / FRAMES_DIR).mkdir(exist_ok=True)
+        self._handle = open(root / FRAMES_INDEX, "w", encoding="utf-8", newline="")  # noqa: SIM115 (close())
+        self._csv = csv.writer(self._handle, lineterminator="\n")
+        self._csv.writerow(TABLES["frames"].header_for())
+        self.received = 0
+        self.count = 0
+        self.dropped = 0
+        self.width = 0
+        self.height = 0
+        self.encoding = ""
+        self.ros_encoding = ""
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self._slot: int | None = None
+
+    def wants(self, stamp_ns: int) -> bool:
+        """Thinning decision for the next received frame (counts it as received)."""
+        index = self.received
+        self.received += 1
+        if index % self.every:
+            return False
+        if self.period_ns:
+            slot = 0 if self.first_ns is None else (stamp_ns - self.first_ns) // self.period_ns
+            if self._slot is not None and slot <= self._slot:
+                return False
+        if self.last_ns is not None and stamp_ns <= self.last_ns:
+            self.dropped += 1
+            if self.dropped == 1:
+                LOG.warning("%s: frame stamp %d ns does not increase (previous %d ns); dropping such frames",
+                            self.topic, stamp_ns, self.last_ns)
+            return False
+        return True
+
+    def add(self, stamp_ns: int, msg: Any, msgtype: str) -> None:
+        """Write a kept ``Image``/``CompressedImage`` message."""
+        where = f"{self.topic} frame {self.received - 1}"
+        if msgtype.endswith("CompressedImage"):
+            data = np.asarray(msg.data, dtype=np.uint8)
+            ext = _compressed_ext(data, str(msg.format), where)
+            shape = None
+            if not self.encoding:
+                img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+                if img is None:
+                    raise BagError(f"{where}: the {ext} data cannot be decoded")
+                shape = img.shape[:2]
+            self.add_bytes(stamp_ns, data.tobytes(), ext, shape, str(msg.format))
+        else:
+            self.add_array(stamp_ns, image_array(msg, where), str(msg.encoding))
+
+    def add_array(self, stamp_ns: int, arr: np.ndarray, label: str) -> None:
+        """Write a decoded image (OpenCV channel order) losslessly: PNG, or TIFF for float/signed."""
+        ext = "png" if arr.dtype in (np.uint8, np.uint16) else "tiff"
+        ok, buf = cv2.imencode(f".{ext}", arr, PNG_FLAGS if ext == "png" else [])
+        if not ok:
+            raise BagError(f"{self.topic}: cannot encode a {label} image as {ext}")
+        self.add_bytes(stamp_ns, buf.tobytes(), ext, arr.shape[:2], label)
+
+    def add_bytes(self, stamp_ns: int, payload: bytes, ext: str, shape: tuple[int, ...] | None,
+                  label: str) -> None:
+        """Write an encoded frame as it is; ``shape`` (height, width) is needed for the first one."""
+        if not self.encoding:
+            if shape is None:
+                img = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_UNCHANGED)
+                if img is None:
+                    raise BagError(f"{self.topic}: frame {self.count} cannot be decoded as {ext}")
+                shape = img.shape[:2]
+            self.height, self.width = int(shape[0]), int(shape[1])
+            self.ros_encoding = label
+            self.encoding = {"jpg": "jpeg", "jpeg": "jpeg", "tif": "tiff"}.get(ext, ext)
+        rel = f"{FRAMES_DIR}/{self.count:06d}.{ext}"
+        with open(self.root / rel, "wb") as out:
+            out.write(payload)
+        self._csv.writerow([self.count, stamp_ns, rel, hashlib.sha256(payload).hexdigest()])
+        if self.first_ns is None:
+            self.first_ns = stamp_ns
+        if self.period_ns:
+            self._slot = (stamp_ns - self.first_ns) // self.period_ns
+        self.last_ns = stamp_ns
+        self.count += 1
+
+    def close(self) -> None:
+        if not self._handle.closed:
+            self._handle.close()

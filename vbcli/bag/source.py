@@ -1,0 +1,407 @@
+"""Reading ROS bags (ROS 1 ``.bag``, ROS 2 sqlite3 and mcap) with rosbags, no ROS install.
+
+``open_bag`` returns a ``BagSource``: the connections, a typestore built from
+the definitions stored in the bag (``vbcli.bag.types`` fills in for ROS 2
+bags without definitions), and ``messages()`` yielding ``(connection,
+receive time ns, raw bytes)`` in time order.
+
+A ROS 1 bag whose index is missing or damaged (a recorder that died, a copy
+cut short) cannot be opened by rosbags; ``open_bag`` then falls back to a
+sequential scan of its chunks (``Ros1Scan``) that yields every complete
+message and records where the file stopped (``BagSource.stopped``).  Errors
+while iterating any bag are caught the same way: the messages read so far
+stand and ``stopped`` says where reading ended.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import struct
+from collections import defaultdict
+from collections.abc import Generator, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.interfaces import (
+    Connection,
+    ConnectionExtRosbag1,
+    MessageDefinition,
+    MessageDefinitionFormat,
+)
+from rosbags.rosbag1.reader import decompressors
+from rosbags.typesys import get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+from vbcli.bag.types import typestore_for
+from vbcli.errors import BagError
+
+LOG = logging.getLogger("vbcli.bag")
+
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Where reading a damaged bag ended."""
+
+    path: str
+    reason: str
+    offset_bytes: int | None  # byte offset in the file (ROS 1 scan), None when unknown
+    last_ns: int | None  # receive time of the last message read
+    messages: int  # messages read before the stop
+
+    def describe(self, start_ns: int | None = None) -> str:
+        where = f" at byte {self.offset_bytes}" if self.offset_bytes is not None else ""
+        when = ""
+        if self.last_ns is not None:
+            rel = f" ({(self.last_ns - start_ns) / 1e9:.3f} s into the bag)" if start_ns is not None else ""
+            when = f"; last message read at {self.last_ns} ns{rel}"
+        return f"{self.path}: reading stopped{where}: {self.reason}; {self.messages} messages read{when}"
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    topic: str
+    msgtype: str
+    count: int
+
+    def to_dict(self, duration_s: float) -> dict[str, Any]:
+        return {"topic": self.topic, "type": self.msgtype, "count": self.count,
+                "rate_hz": round(self.count / duration_s, 3) if duration_s > 0 else None}
+
+
+def bag_format(path: Path) -> str:
+    """``ros1``, ``ros2-sqlite3`` or ``ros2-mcap`` from the path (a ROS 2 bag may be its directory)."""
+    if path.is_dir():
+        if any(path.glob("*.mcap")):
+            return "ros2-mcap"
+        if any(path.glob("*.db3")):
+            return "ros2-sqlite3"
+        raise BagError(f"{path}: a directory without .mcap or .db3 files is not a ROS 2 bag")
+    if path.suffix == ".bag":
+        return "ros1"
+    if path.suffix == ".mcap":
+        return "ros2-mcap"
+    if path.suffix == ".db3":
+        return "ros2-sqlite3"
+    raise BagError(
+        f"{path}: not a ROS bag (expected a .bag file or a ROS 2 bag directory)",
+        hint="for a plain recording pass a .wav/.flac file",
+    )
+
+
+class BagSource:
+    """One opened recording (several ROS 1 files are read as one, like rosbags' AnyReader)."""
+
+    def __init__(self, paths: Sequence[Path], fmt: str) -> None:
+        self.paths = list(paths)
+        self.fmt = fmt
+        self.connections: list[Connection] = []
+        self.typestore: Typestore = get_typestore_empty()
+        self.start_ns = 0
+        self.end_ns = 0
+        self.stopped: Stop | None = None
+        self.recovered = False  # True: read by the sequential ROS 1 scan (index missing)
+
+    @property
+    def name(self) -> str:
+        return ", ".join(str(p) for p in self.paths)
+
+    def topics(self) -> list[TopicSummary]:
+        counts: dict[str, int] = defaultdict(int)
+        types: dict[str, str] = {}
+        for conn in self.connections:
+            counts[conn.topic] += conn.msgcount
+            types[conn.topic] = conn.msgtype
+        return [TopicSummary(t, types[t], counts[t]) for t in sorted(counts)]
+
+    @property
+    def duration_s(self) -> float:
+        return max(0, self.end_ns - self.start_ns) / 1e9
+
+    def deserialize(self, raw: bytes, msgtype: str) -> Any:
+        try:
+            if self.fmt == "ros1":
+                return self.typestore.deserialize_ros1(raw, msgtype)
+            return self.typestore.deserialize_cdr(raw, msgtype)
+        except Exception as exc:  # rosbags raises several types for corrupt payloads
+            raise BagError(f"{self.name}: a {msgtype} message cannot be decoded: {exc}") from exc
+
+    def messages(self, connections: Sequence[Connection], start: int | None = None,
+                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> BagSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def get_typestore_empty() -> Typestore:
+    from rosbags.typesys import Stores
+
+    return get_typestore(Stores.EMPTY)
+
+
+class AnySource(BagSource):
+    """A bag read through rosbags' AnyReader."""
+
+    def __init__(self, paths: Sequence[Path], fmt: str) -> None:
+        super().__init__(paths, fmt)
+        store = typestore_for("ros1" if fmt == "ros1" else "ros2")
+        try:
+            self.reader = AnyReader(list(paths), default_typestore=store)
+            self.reader.open()
+        except AnyReaderError as exc:
+            raise BagError(f"{self.name}: cannot open the bag: {exc}") from exc
+        self.connections = list(self.reader.connections)
+        self.typestore = self.reader.typestore
+        if self.connections and self.reader.message_count:
+            self.start_ns = self.reader.start_time
+            self.end_ns = self.reader.end_time
+
+    def messages(self, connections: Sequence[Connection], start: int | None = None,
+                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+        count = 0
+        last: int | None = None
+        try:
+            for conn, stamp, raw in self.reader.messages(connections=list(connections), start=start, stop=stop):
+                count += 1
+                last = stamp
+                yield conn, stamp, raw
+        except (AnyReaderError, OSError, ValueError, KeyError, struct.error, EOFError, RuntimeError) as exc:
+            if isinstance(exc, GeneratorExit):  # pragma: no cover
+                raise
+            self.stopped = Stop(self.name, f"{type(exc).__name__}: {exc}", None, last, count)
+            LOG.warning("%s", self.stopped.describe(self.start_ns))
+
+    def close(self) -> None:
+        self.reader.close()
+
+
+# --------------------------------------------------------------------------- ROS 1 recovery
+
+
+def _read_header(data: bytes, pos: int) -> tuple[dict[str, bytes], int]:
+    """A ROS 1 record header at ``pos`` -> (fields, position after it)."""
+    (size,) = struct.unpack_from("<I", data, pos)
+    pos += 4
+    end = pos + size
+    if end > len(data):
+        raise EOFError("record header runs past the end")
+    fields: dict[str, bytes] = {}
+    while pos < end:
+        (flen,) = struct.unpack_from("<I", data, pos)
+        pos += 4
+        name, _, value = data[pos:pos + flen].partition(b"=")
+        fields[name.decode()] = value
+        pos += flen
+    return fields, end
+
+
+def _time(value: bytes) -> int:
+    sec, nsec = struct.unpack("<II", value)
+    return sec * 1_000_000_000 + nsec
+
+
+class Ros1Scan(BagSource):
+    """Sequential reader for a ROS 1 bag without a usable index (truncated or never closed).
+
+    Reads chunk after chunk from the start; the connection records inside
+    the chunks give the topics and definitions.  The first pass (at open)
+    collects connections and counts and finds where the file stops; the
+    second (``messages``) yields the complete messages up to there.
+    """
+
+    def __init__(self, path: Path) -> None:
+        super().__init__([path], "ros1")
+        self.recovered = True
+        self.path = path
+        self._conns: dict[int, Connection] = {}
+        counts: dict[int, int] = defaultdict(int)
+        first: int | None = None
+        last: int | None = None
+        total = 0
+        for kind, item in self._records(collect=True):
+            if kind == "msg":
+                conn_id, stamp, _ = item
+                counts[conn_id] += 1
+                total += 1
+                first = stamp if first is None else min(first, stamp)
+                last = stamp if last is None else max(last, stamp)
+        self.connections = [c._replace(msgcount=counts[c.id]) for c in self._conns.values()]
+        self.start_ns = first or 0
+        self.end_ns = (last + 1) if last is not None else 0
+        types: dict[str, Any] = {}
+        for conn in self.connections:
+            if conn.msgdef.data:
+                types.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        store = get_typestore_empty()
+        fallback = typestore_for("ros1")
+        missing = {c.msgtype for c in self.connections} - set(types)
+        types.update({k: v for k, v in fallback.fielddefs.items() if k in missing or k not in types})
+        store.register(types)
+        self.typestore = store
+        self._scan_stop = self._stop_info
+        self._total = total
+
+    def _records(self, collect: bool) -> Iterator[tuple[str, Any]]:
+        """Records in file order: ("msg", (conn, time, raw)); stops at the first incomplete one."""
+        self._stop_info: Stop | None = None
+        size = os.path.getsize(self.path)
+        count = 0
+        last: int | None = None
+        with open(self.path, "rb") as handle:
+            if handle.read(len(ROS1_MAGIC)) != ROS1_MAGIC:
+                raise BagError(f"{self.path}: not a ROS 1 bag (file magic is not {ROS1_MAGIC!r})")
+            pos = handle.tell()
+            while pos < size:
+                try:
+                    fields, data, cut = _read_record(handle)
+                except EOFError as exc:
+                    self._stop_info = Stop(str(self.path), f"file ends inside a record ({exc})", pos, last, count)
+                    return
+                op = fields.get("op", b"\0")[0]
+                if op == 5:  # chunk
+                    compression = fields.get("compression", b"none").decode()
+                    try:
+                        raw = data if cut and compression == "none" else decompressors[compression](data)
+                    except Exception as exc:
+                        self._stop_info = Stop(str(self.path), f"chunk cannot be decompressed ({exc})", pos, last, count)
+                        return
+                    for item in self._chunk_records(raw, collect):
+                        count += 1
+                        last = item[1]
+                        yield "msg", item
+                if cut:
+                    self._stop_info = Stop(
+                        str(self.path), f"file ends inside a record (op {op}, {cut})", handle.tell(), last, count
+                    )
+                    return
+                elif op == 7 and collect:
+                    self._add_connection(fields, data)
+                elif op == 2:
+                    item = (struct.unpack("<I", fields["conn"])[0], _time(fields["time"]), data)
+                    count += 1
+                    last = item[1]
+                    yield "msg", item
+                pos = handle.tell()
+        self._stop_info = None
+
+    def _chunk_records(self, raw: bytes, collect: bool) -> Iterator[tuple[int, int, bytes]]:
+        """Complete records of a chunk's data (a cut chunk ends at its last complete record)."""
+        pos = 0
+        while pos + 4 <= len(raw):
+            try:
+                fields, pos = _read_header(raw, pos)
+                (dlen,) = struct.unpack_from("<I", raw, pos)
+            except (EOFError, struct.error):
+                return
+            pos += 4
+            if pos + dlen > len(raw):
+                return
+            data = raw[pos:pos + dlen]
+            pos += dlen
+            op = fields.get("op", b"\0")[0]
+            if op == 7:
+                if collect:
+                    self._add_connection(fields, data)
+            elif op == 2:
+                yield struct.unpack("<I", fields["conn"])[0], _time(fields["time"]), data
+
+    def _add_connection(self, fields: dict[str, bytes], data: bytes) -> None:
+        conn_id = struct.unpack("<I", fields["conn"])[0]
+        if conn_id in self._conns:
+            return
+        info, _ = _read_header(struct.pack("<I", len(data)) + data, 0)
+        topic = fields["topic"].decode()
+        msgtype = info["type"].decode()
+        if "/msg/" not in msgtype:
+            pkg, _, name = msgtype.partition("/")
+            msgtype = f"{pkg}/msg/{name}"
+        msgdef = MessageDefinition(MessageDefinitionFormat.MSG, info.get("message_definition", b"").decode())
+        self._conns[conn_id] = Connection(
+            conn_id, topic if topic.startswith("/") else "/" + topic, msgtype, msgdef,
+            info.get("md5sum", b"").decode(), 0, ConnectionExtRosbag1(None, None), self,
+        )
+
+    def messages(self, connections: Sequence[Connection], start: int | None = None,
+                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+        wanted = {c.id: c for c in (connections or self.connections)}
+        for _kind, (conn_id, stamp, raw) in self._records(collect=False):
+            conn = wanted.get(conn_id)
+            if conn is None or (start is not None and stamp < start) or (stop is not None and stamp >= stop):
+                continue
+            yield conn, stamp, raw
+        self.stopped = self._stop_info
+
+
+def _read_record(handle: BinaryIO) -> tuple[dict[str, bytes], bytes, str]:
+    """The next record: (header fields, data, "" or what was cut off when the file ends inside its data)."""
+    head = handle.read(4)
+    if len(head) < 4:
+        raise EOFError("header length cut off")
+    (hlen,) = struct.unpack("<I", head)
+    hdr = handle.read(hlen)
+    if len(hdr) < hlen:
+        raise EOFError("header cut off")
+    fields, _ = _read_header(head + hdr, 0)
+    dhead = handle.read(4)
+    if len(dhead) < 4:
+        raise EOFError("data length cut off")
+    (dlen,) = struct.unpack("<I", dhead)
+    data = handle.read(dlen)
+    cut = f"data cut off after {len(data)} of {dlen} bytes" if len(data) < dlen else ""
+    return fields, data, cut
+
+
+# --------------------------------------------------------------------------- open
+
+
+def open_bag(paths: Sequence[str | os.PathLike[str]]) -> BagSource:
+    """Open one ROS 2 bag or one or more ROS 1 bags; a ROS 1 bag without an index is scanned."""
+    items = [Path(p) for p in paths]
+    missing = [str(p) for p in items if not p.exists()]
+    if missing:
+        raise BagError(f"bag not found: {', '.join(missing)}")
+    fmts = {bag_format(p) for p in items}
+    if len(fmts) > 1 or (len(items) > 1 and fmts != {"ros1"}):
+        raise BagError(
+            f"cannot read {', '.join(map(str, items))} as one recording",
+            hint="give several ROS 1 .bag files, or one ROS 2 bag",
+        )
+    fmt = fmts.pop()
+    for p in items:
+        if p.is_file() and p.stat().st_size == 0:
+            raise BagError(f"{p}: the bag is empty (0 bytes)")
+    target: list[Path] = items
+    if fmt != "ros1":
+        target = [_ros2_target(items[0])]
+    try:
+        return AnySource(target, fmt)
+    except BagError as exc:
+        if fmt == "ros1" and len(items) == 1 and _has_ros1_magic(items[0]):
+            LOG.warning("%s; scanning the file sequentially", exc.message)
+            scan = Ros1Scan(items[0])
+            scan.stopped = scan._scan_stop
+            return scan
+        raise
+
+
+def _ros2_target(path: Path) -> Path:
+    """rosbags reads a ROS 2 bag from its directory, or a lone .mcap/.db3 file without metadata."""
+    if path.is_file() and (path.parent / "metadata.yaml").is_file():
+        return path.parent
+    return path
+
+
+def _has_ros1_magic(path: Path) -> bool:
+    with open(path, "rb") as handle:
+        return handle.read(len(ROS1_MAGIC)) == ROS1_MAGIC
