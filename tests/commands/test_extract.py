@@ -1,0 +1,121 @@
+"""``vbeam extract`` through the CLI: exit codes and messages."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import soundfile as sf
+from click.testing import CliRunner
+
+from tests.bag.bagmaker import T0, Spec, jpeg, write_bag
+from vbcli.bag import types as T
+from vbcli.bag.writer import BagWriter
+from vbcli.cli import cli
+from vbcli.take import TABLES, Take, read_table
+from vbcli.takecheck import validate_take
+
+
+def run(*args: object) -> object:
+    return CliRunner().invoke(cli, ["extract", *map(str, args)])
+
+
+def test_extract_and_list(tmp_path: Path) -> None:
+    bag = tmp_path / "r"
+    write_bag(bag, Spec(fmt="ros2-sqlite3", chunks=10, frames=3, joints=4))
+    res = run(bag, "-o", tmp_path / "take")
+    assert res.exit_code == 0, res.output
+    assert "audio     audio.wav: 4 ch, 16000 Hz" in res.output
+    assert validate_take(tmp_path / "take") == []
+    res = run("--list", bag)
+    assert res.exit_code == 0
+    assert "/kinect/audio" in res.output and "AudioDataStamped" in res.output and "Hz" in res.output
+    res = run("--list", "--json", bag)
+    info = json.loads(res.output)
+    assert {t["topic"]: t["count"] for t in info["topics"]}["/joint_states"] == 4
+
+
+def test_exit_codes_and_messages(tmp_path: Path) -> None:
+    bag = tmp_path / "r.bag"
+    write_bag(bag, Spec(chunks=4, info=False))
+    res = run(bag, "-o", tmp_path / "t")
+    assert res.exit_code == 2 and "no AudioInfo" in res.output and "--audio-format" in res.output
+    res = run(bag, "-o", tmp_path / "t", "--audio-format", "S16LE", "--channels", "4", "--rate", "16000")
+    assert res.exit_code == 0, res.output
+    res = run(bag, "-o", tmp_path / "t", "--audio-format", "S16LE", "--channels", "4", "--rate", "16000")
+    assert res.exit_code == 1 and "output exists" in res.output and "--overwrite" in res.output
+    res = run(bag, "-o", tmp_path / "u", "--audio-topic", "/missing")
+    assert res.exit_code == 1 and "/missing is not in the bag" in res.output and "/kinect/audio" in res.output
+    res = run(bag)
+    assert res.exit_code == 2 and "-o TAKE" in res.output
+    res = run(tmp_path / "nothing.bag", "-o", tmp_path / "v")
+    assert res.exit_code == 1 and "bag not found" in res.output
+    assert "Traceback" not in res.output
+
+
+def test_truncated_exit_status(tmp_path: Path) -> None:
+    write_bag(tmp_path / "full.bag", Spec(chunks=300))
+    data = (tmp_path / "full.bag").read_bytes()
+    (tmp_path / "cut.bag").write_bytes(data[: len(data) // 2])
+    res = run(tmp_path / "cut.bag", "-o", tmp_path / "t")
+    assert res.exit_code == 1 and "reading stopped at byte" in res.output and "--allow-truncated" in res.output
+    res = run(tmp_path / "cut.bag", "-o", tmp_path / "t2", "--allow-truncated")
+    assert res.exit_code == 0 and "reading stopped" in res.output
+
+
+def test_ambiguous_images(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "i.bag") as bag:
+        for topic in ("/cam_a/image/compressed", "/cam_b/image/compressed"):
+            bag.write(topic, T.COMPRESSED_IMAGE, T0, bag.msgs.compressed_image(T0, "cam", jpeg(0)))
+    res = run(tmp_path / "i.bag", "-o", tmp_path / "t")
+    assert res.exit_code == 2 and "2 image topics" in res.output and "--image-topic" in res.output
+    res = run(tmp_path / "i.bag", "-o", tmp_path / "t", "--image-topic", "/cam_b/image/compressed")
+    assert res.exit_code == 0, res.output
+
+
+def test_plain_recording_with_frames_and_refs(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    audio = rng.uniform(-0.5, 0.5, (16000, 4)).astype(np.float32)
+    sf.write(str(tmp_path / "rec.wav"), audio, 16000, subtype="FLOAT")
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(4):
+        (frames / f"img{i:03d}.jpg").write_bytes(jpeg(i))
+    refs = tmp_path / "refs"
+    refs.mkdir()
+    (refs / "text").write_text("a-1 hello\n")
+    (refs / "segments").write_text("a-1 rec 0.1 0.5\n")
+    res = run(tmp_path / "rec.wav", "-o", tmp_path / "t", "--geometry", "kinect", "--channel-order", "4,3,2,1",
+              "--frames", frames, "--fps", "10", "--refs", refs)
+    assert res.exit_code == 0, res.output
+    take = Take.open(tmp_path / "t")
+    out, _ = sf.read(str(take.file("audio.wav")), dtype="float32")
+    np.testing.assert_array_equal(out, audio)
+    m = take.manifest
+    assert m.streams.audio is not None and m.streams.audio.sample_format == "FLOAT"
+    assert m.geometry["channel_names"] == ["ch4", "ch3", "ch2", "ch1"]
+    idx = read_table(take.file("frames.csv"), TABLES["frames"])
+    assert list(idx["stamp_ns"]) == [0, 100_000_000, 200_000_000, 300_000_000]
+    assert take.file(idx["file"][3]).read_bytes() == jpeg(3)
+    assert m.streams.references is not None and m.streams.references.utterances == 1
+    assert validate_take(tmp_path / "t") == []
+    res = run(tmp_path / "rec.wav", "-o", tmp_path / "t2", "--frames", frames)
+    assert res.exit_code == 2 and "--fps" in res.output
+
+
+def test_plain_recording_with_video(tmp_path: Path) -> None:
+    sf.write(str(tmp_path / "rec.wav"), np.zeros((8000, 2), np.int16), 16000, subtype="PCM_16")
+    writer = cv2.VideoWriter(str(tmp_path / "v.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (32, 24))
+    for i in range(6):
+        writer.write(np.full((24, 32, 3), 40 * i, np.uint8))
+    writer.release()
+    res = run(tmp_path / "rec.wav", "-o", tmp_path / "t", "--video", tmp_path / "v.avi", "--start-ns", T0)
+    assert res.exit_code == 0, res.output
+    take = Take.open(tmp_path / "t")
+    idx = read_table(take.file("frames.csv"), TABLES["frames"])
+    assert list(idx["stamp_ns"]) == [T0 + k * 200_000_000 for k in range(6)]
+    img = cv2.imread(str(take.file(idx["file"][5])))
+    assert abs(int(img.mean()) - 200) <= 3
+    assert take.manifest.time_base_ns == T0 and take.manifest.geometry["name"] == "unknown"
