@@ -24,6 +24,7 @@ import math
 import os
 import re
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -456,6 +457,28 @@ def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, 
 # --------------------------------------------------------------------------- extraction
 
 
+class _BlockSink:
+    """Collects audio blocks and writes them about once a second (fewer, larger writes)."""
+
+    def __init__(self, handle: sf.SoundFile, block: int) -> None:
+        self.handle = handle
+        self.block = block
+        self.parts: list[np.ndarray] = []
+        self.size = 0
+
+    def __call__(self, data: np.ndarray) -> None:
+        self.parts.append(data)
+        self.size += len(data)
+        if self.size >= self.block:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.parts:
+            self.handle.write(np.concatenate(self.parts) if len(self.parts) > 1 else self.parts[0])
+        self.parts = []
+        self.size = 0
+
+
 class _AudioState:
     """The audio side of the pass: lanes (topics), clocks and the writer."""
 
@@ -577,7 +600,9 @@ def extract_bag(
             whole = _first(src, conns[audio[0]][0], None, None) if start is not None else None
             origin_ns = first_sample_ns(whole) if whole is not None else base_ns
 
-        files = _source_files(paths)
+        # The bag is hashed in a thread while the pass reads it (hashlib releases the GIL).
+        hasher = stack.enter_context(ThreadPoolExecutor(max_workers=1, thread_name_prefix="vbeam-hash"))
+        files_future = hasher.submit(_source_files, paths)
         params = opts.parameters() | (argv_params or {})
         take = stack.enter_context(create_take(out, overwrite))
         result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, image, caminfo, joint, tf,
@@ -605,6 +630,7 @@ def extract_bag(
                 streams["truth"] = import_truth(Path(truth_src), take, window)
         elif refs_src or truth_src:
             LOG.warning("references/truth need the audio to align with; left out")
+        files = files_future.result()
         notes = list(result["notes"])
         if src.stopped:
             notes.append("truncated: " + src.stopped.describe(src.start_ns))
@@ -654,9 +680,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
             else:
                 channels = len(audio) if len(audio) > 1 else fmt.channels
                 handle = stack.enter_context(audio_writer(take / AUDIO_FILE, fmt.rate, channels, fmt.subtype))
-
-                def sink(block: np.ndarray, _h: sf.SoundFile = handle) -> None:
-                    _h.write(block)
+                sink = _BlockSink(handle, fmt.rate)
             audio_state = _AudioState(fmt, audio, audio_type, base_ns, opts, sink, spool)
         frames = FrameWriter(take, image, opts.every, opts.max_fps) if image else None
         if frames:
@@ -726,7 +750,8 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 subtype = "PCM_16"
             else:
                 gaps = audio_state.finish()
-                assert handle is not None
+                assert isinstance(sink, _BlockSink)
+                sink.flush()
                 channels, rate = audio_state.channels, audio_state.fmt.rate
                 samples, subtype = audio_state.assembler.total, audio_state.fmt.subtype
             stack.pop_all().close()  # close writers: audio.wav is renamed into place

@@ -14,6 +14,8 @@ from __future__ import annotations
 import csv
 import hashlib
 import logging
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +88,8 @@ class FrameWriter:
     strictly increasing) and counted in ``dropped``.
     """
 
+    MAX_PENDING = 32  # frames queued for the writer thread (bounds memory)
+
     def __init__(self, root: Path, topic: str, every: int = 1, max_fps: float | None = None) -> None:
         self.root = root
         self.topic = topic
@@ -105,6 +109,9 @@ class FrameWriter:
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self._slot: int | None = None
+        # One writer thread: frames are hashed and written in order while the bag is read.
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vbeam-frames")
+        self._pending: deque[Future[None]] = deque()
 
     def wants(self, stamp_ns: int) -> bool:
         """Thinning decision for the next received frame (counts it as received)."""
@@ -136,7 +143,7 @@ class FrameWriter:
                 if img is None:
                     raise BagError(f"{where}: the {ext} data cannot be decoded")
                 shape = img.shape[:2]
-            self.add_bytes(stamp_ns, data.tobytes(), ext, shape, str(msg.format))
+            self.add_bytes(stamp_ns, data.data, ext, shape, str(msg.format))
         else:
             self.add_array(stamp_ns, image_array(msg, where), str(msg.encoding))
 
@@ -148,7 +155,7 @@ class FrameWriter:
             raise BagError(f"{self.topic}: cannot encode a {label} image as {ext}")
         self.add_bytes(stamp_ns, buf.tobytes(), ext, arr.shape[:2], label)
 
-    def add_bytes(self, stamp_ns: int, payload: bytes, ext: str, shape: tuple[int, ...] | None,
+    def add_bytes(self, stamp_ns: int, payload: bytes | memoryview, ext: str, shape: tuple[int, ...] | None,
                   label: str) -> None:
         """Write an encoded frame as it is; ``shape`` (height, width) is needed for the first one."""
         if not self.encoding:
@@ -161,9 +168,9 @@ class FrameWriter:
             self.ros_encoding = label
             self.encoding = {"jpg": "jpeg", "jpeg": "jpeg", "tif": "tiff"}.get(ext, ext)
         rel = f"{FRAMES_DIR}/{self.count:06d}.{ext}"
-        with open(self.root / rel, "wb") as out:
-            out.write(payload)
-        self._csv.writerow([self.count, stamp_ns, rel, hashlib.sha256(payload).hexdigest()])
+        self._pending.append(self._pool.submit(self._write, self.count, stamp_ns, rel, payload))
+        while len(self._pending) > self.MAX_PENDING or (self._pending and self._pending[0].done()):
+            self._pending.popleft().result()  # re-raises a failed write
         if self.first_ns is None:
             self.first_ns = stamp_ns
         if self.period_ns:
@@ -171,6 +178,19 @@ class FrameWriter:
         self.last_ns = stamp_ns
         self.count += 1
 
+    def _write(self, index: int, stamp_ns: int, rel: str, payload: bytes | memoryview) -> None:
+        """Hash and write one frame (worker thread; hashlib and file writes release the GIL)."""
+        digest = hashlib.sha256(payload).hexdigest()
+        with open(self.root / rel, "wb") as out:
+            out.write(payload)
+        self._csv.writerow([index, stamp_ns, rel, digest])
+
     def close(self) -> None:
-        if not self._handle.closed:
-            self._handle.close()
+        """Wait for the pending writes (raising the first failure) and close the index."""
+        try:
+            while self._pending:
+                self._pending.popleft().result()
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            if not self._handle.closed:
+                self._handle.close()

@@ -1,0 +1,193 @@
+"""Benchmark ``vbeam extract`` against plain rosbags iteration over the same bag (the floor).
+
+    python benchmarks/bench_extract.py [--gb 2.0] [--format ros1] [--keep]
+
+Generates a bag of about ``--gb`` GB in /tmp with BagWriter: 4-channel
+16 kHz S16LE AudioDataStamped (1024-sample chunks) + AudioInfo, 640x480 JPEG
+CompressedImage frames at 30 fps with CameraInfo, JointState at 100 Hz.
+Then, each in its own process (so peak memory is per run):
+
+* floor: ``AnyReader.messages`` over the same topics + ``deserialize`` of each message;
+* extract: ``vbcli.bag.extract.extract_bag`` into a take in /tmp (frames written,
+  hashed and indexed, audio streamed to WAV, joints to CSV, source hashed).
+
+Prints wall times, throughput in MB/s of bag, the ratio extract/floor and the
+peak resident memory of each process.  The bag and the take are deleted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from common import peak_rss_mb, single_thread  # noqa: E402
+
+
+def cpu_s() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+T0 = 1_700_000_000_000_000_000
+
+
+def make_bag(path: Path, gb: float, fmt: str) -> dict[str, float]:
+    import cv2
+    import numpy as np
+
+    from vbcli.bag import types as T
+    from vbcli.bag.writer import BagWriter
+
+    rng = np.random.default_rng(0)
+    jpegs = []
+    for _ in range(8):
+        img = cv2.GaussianBlur(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), (3, 3), 0)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        jpegs.append(buf.tobytes())
+    frame_bytes = sum(map(len, jpegs)) / len(jpegs)
+    audio_rate = 16000 * 4 * 2  # bytes/s
+    seconds = gb * 1e9 / (30 * frame_bytes + audio_rate)
+    chunk = 1024
+    audio = rng.integers(-3000, 3000, (chunk, 4)).astype(np.int16).tobytes()
+    n_audio = int(seconds * 16000 / chunk)
+    n_frames = int(seconds * 30)
+    n_joints = int(seconds * 100)
+    events = sorted(
+        [(T0 + round(i * chunk * 1e9 / 16000), 0, i) for i in range(n_audio)]
+        + [(T0 + round(k * 1e9 / 30), 1, k) for k in range(n_frames)]
+        + [(T0 + k * 10_000_000, 2, k) for k in range(n_joints)]
+    )
+    with BagWriter(path, fmt, overwrite=True) as bag:
+        m = bag.msgs
+        bag.write("/kinect/audio_info", T.AUDIO_INFO, T0, m.audio_info(4, 16000))
+        bag.write("/kinect/rgb/camera_info", T.CAMERA_INFO, T0,
+                  m.camera_info(T0, "rgb", 640, 480, 525.0, 525.0, 319.5, 239.5))
+        for t, kind, i in events:
+            if kind == 0:
+                bag.write("/kinect/audio", T.AUDIO_DATA_STAMPED, t + 1_000_000, m.audio_data_stamped(t, audio))
+            elif kind == 1:
+                bag.write("/kinect/rgb/image_raw/compressed", T.COMPRESSED_IMAGE, t + 3_000_000,
+                          m.compressed_image(t, "rgb", jpegs[i % len(jpegs)]))
+            else:
+                bag.write("/joint_states", T.JOINT_STATE, t + 500_000,
+                          m.joint_state(t, ["head_pan_joint", "head_tilt_joint"], [0.001 * i, 0.0]))
+    return {"seconds": seconds, "frames": n_frames, "audio_msgs": n_audio}
+
+
+def bag_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) if path.is_dir() else path.stat().st_size
+
+
+def run_floor(bag: Path) -> dict[str, float]:
+    from rosbags.highlevel import AnyReader
+
+    from vbcli.bag.types import typestore_for
+
+    topics = {"/kinect/audio", "/kinect/audio_info", "/kinect/rgb/image_raw/compressed",
+              "/kinect/rgb/camera_info", "/joint_states"}
+    start, cpu0 = time.perf_counter(), cpu_s()
+    n = 0
+    store = typestore_for("ros1" if bag.suffix == ".bag" else "ros2")
+    with AnyReader([bag], default_typestore=store) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, _t, raw in reader.messages(connections=conns):
+            reader.deserialize(raw, conn.msgtype)
+            n += 1
+    return {"wall_s": time.perf_counter() - start, "cpu_s": cpu_s() - cpu0, "messages": n, "peak_mb": peak_rss_mb()}
+
+
+def run_hash(bag: Path) -> dict[str, float]:
+    from vbcli.fsio import sha256_file
+
+    start, cpu0 = time.perf_counter(), cpu_s()
+    for f in ([bag] if bag.is_file() else sorted(bag.iterdir())):
+        sha256_file(f)
+    return {"wall_s": time.perf_counter() - start, "cpu_s": cpu_s() - cpu0, "peak_mb": peak_rss_mb()}
+
+
+def run_extract(bag: Path, out: Path) -> dict[str, float]:
+    from vbcli.bag.extract import extract_bag
+
+    start, cpu0 = time.perf_counter(), cpu_s()
+    res = extract_bag([bag], out, overwrite=True)
+    wall = time.perf_counter() - start
+    s = res.manifest.streams
+    return {"wall_s": wall, "cpu_s": cpu_s() - cpu0, "frames": s.frames.count if s.frames else 0,
+            "audio_s": s.audio.duration_s if s.audio else 0.0, "peak_mb": peak_rss_mb()}
+
+
+def child(stage: str, bag: Path, out: Path | None = None) -> dict[str, float]:
+    cmd = [sys.executable, __file__, "--stage", stage, "--bag", str(bag)] + (["--out", str(out)] if out else [])
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    single_thread()
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--gb", type=float, default=2.0)
+    ap.add_argument("--format", default="ros1", choices=["ros1", "ros2-sqlite3", "ros2-mcap"])
+    ap.add_argument("--stage", choices=["make", "floor", "extract", "hash"])
+    ap.add_argument("--bag", type=Path)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--keep", action="store_true", help="keep the generated bag (for reruns with --bag)")
+    args = ap.parse_args()
+    if args.stage == "floor":
+        print(json.dumps(run_floor(args.bag)))
+        return 0
+    if args.stage == "make":
+        print(json.dumps(make_bag(args.bag, args.gb, args.format)))
+        return 0
+    if args.stage == "hash":
+        print(json.dumps(run_hash(args.bag)))
+        return 0
+    if args.stage == "extract":
+        print(json.dumps(run_extract(args.bag, args.out)))
+        return 0
+    work = Path(tempfile.mkdtemp(prefix="vbeam-bench-extract-", dir="/tmp"))
+    try:
+        bag = args.bag or work / ("big.bag" if args.format == "ros1" else "big")
+        if args.bag is None:
+            t = time.perf_counter()
+            # in a child, so that this process stays small: Linux carries the peak RSS across exec
+            meta = json.loads(subprocess.run(
+                [sys.executable, __file__, "--stage", "make", "--bag", str(bag), "--gb", str(args.gb),
+                 "--format", args.format], capture_output=True, text=True, check=True).stdout.splitlines()[-1])
+            print(f"generated {bag} in {time.perf_counter() - t:.1f} s: {meta['seconds']:.0f} s of recording, "
+                  f"{meta['frames']} frames", flush=True)
+        size_mb = bag_bytes(bag) / 1e6
+        child("floor", bag)  # warm the page cache, as for both runs below
+        floor = child("floor", bag)
+        ext = child("extract", bag, work / "take")
+        floor2 = child("floor", bag)
+        hashed = child("hash", bag)
+        fl = min((floor, floor2), key=lambda r: r["wall_s"])
+        print(f"bag       {size_mb:8.1f} MB ({args.format})")
+        for name, r, what in (("floor", fl, "AnyReader.messages + deserialize"),
+                              ("sha256", hashed, "hashing the bag file once (part of extract)"),
+                              ("extract", ext, f"{ext.get('frames', 0):.0f} frames, {ext.get('audio_s', 0):.1f} s audio")):
+            print(f"{name:<9} {r['wall_s']:8.2f} s wall  {r['cpu_s']:7.2f} s cpu  {size_mb / r['wall_s']:8.1f} MB/s  "
+                  f"peak {r['peak_mb']:7.1f} MB  ({what})")
+        print(f"ratio     {100 * fl['wall_s'] / ext['wall_s']:8.1f} % of the floor's throughput by wall time, "
+              f"{100 * fl['cpu_s'] / ext['cpu_s']:.1f} % by CPU time (target >= 80 %); peak target <= 300 MB")
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+        else:
+            print(f"kept {work}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
