@@ -349,3 +349,33 @@ def test_mp3_decoder_reads_a_stream_from_memory() -> None:
     data = enc.encode(np.zeros(16000, np.int16).tobytes()) + enc.flush()
     pcm, rate = sf.read(io.BytesIO(bytes(data)), dtype="int16")
     assert rate == 16000 and len(pcm) >= 16000
+
+
+ODAS_FRAME = "odas_ros/msg/AudioFrame"
+ODAS_DEF = "string format\nuint32 channel_count\nuint32 sampling_frequency\nuint32 frame_sample_count\nuint8[] data\n"
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
+def test_odas_frames_from_definitions_in_the_bag(tmp_path: Path, fmt: str) -> None:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg(ODAS_DEF, ODAS_FRAME))  # only the writer knows the type
+    writer = BagWriter(bag_path(tmp_path, fmt), fmt)
+    writer.store = store
+    rng = np.random.default_rng(5)
+    sig = rng.integers(-30000, 30000, (256 * 10, 4)).astype(np.int16)
+    frame = store.types[ODAS_FRAME]
+    with writer as bag:
+        for i in range(10):
+            if i == 6:
+                continue
+            msg = frame(format="signed_16", channel_count=4, sampling_frequency=16000, frame_sample_count=256,
+                        data=np.frombuffer(sig[i * 256:(i + 1) * 256].tobytes(), np.uint8))
+            bag.write("/odas/raw", ODAS_FRAME, T0 + i * 16_000_000, msg)
+    m = extract_bag([bag_path(tmp_path, fmt)], tmp_path / "t").manifest
+    expected = sig.copy()
+    expected[6 * 256:7 * 256] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
+    assert m.source.stamps == "receive"
+    assert m.streams.audio is not None and [(g.start_sample, g.length_samples) for g in m.streams.audio.gaps] == [(1536, 256)]

@@ -113,6 +113,19 @@ def format_from_info(msg: Any, topic: str) -> AudioFormat:
                        origin=f"AudioInfo on {topic}")
 
 
+# ODAS / audio_utils style format names -> ROS sample formats
+FRAME_FORMATS = {"signed_16": "S16LE", "signed_24": "S24LE", "signed_32": "S32LE", "float": "F32LE",
+                 "double": "F64LE", "s16": "S16LE", "s24": "S24LE", "s32": "S32LE", "f32": "F32LE", "f64": "F64LE"}
+
+
+def format_from_frame(msg: Any, topic: str) -> AudioFormat:
+    """A self-describing audio frame (``format, channel_count, sampling_frequency, data``) -> format."""
+    name = str(msg.format).strip()
+    fmt = FRAME_FORMATS.get(name.lower(), name.upper())
+    return AudioFormat(int(msg.channel_count), int(msg.sampling_frequency), fmt,
+                       origin=f"the {type(msg).__name__} messages on {topic}")
+
+
 class SampleClock:
     """Places chunks of one audio stream on its sample clock, finding gaps and overlaps.
 

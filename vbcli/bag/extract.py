@@ -41,6 +41,7 @@ from vbcli.bag.audio import (
     SampleClock,
     StampAt,
     channel_number,
+    format_from_frame,
     format_from_info,
 )
 from vbcli.bag.frames import FrameWriter
@@ -227,7 +228,7 @@ def _pick(src: BagSource, option: str | None, types: Sequence[str], role: str, f
 def _pick_audio(src: BagSource, option: str | None) -> list[str]:
     """One interleaved audio topic, or several per-channel topics in channel order."""
     topics = _conns_by_topic(src)
-    audio = sorted(t for t, c in topics.items() if c[0].msgtype in AUDIO_TYPES)
+    audio = sorted(t for t, c in topics.items() if _is_audio(src, c[0].msgtype))
     if option == NONE:
         return []
     if option is not None and any(ch in option for ch in "*?["):
@@ -238,7 +239,8 @@ def _pick_audio(src: BagSource, option: str | None) -> list[str]:
                            hint="give --audio-topic a topic or a glob such as 'audio/channel*'")
         return _channel_sorted(chosen, src)
     if option is not None:
-        return [t for t in [_pick(src, option, AUDIO_TYPES, "audio", "--audio-topic")] if t]
+        types = AUDIO_TYPES + tuple({c.msgtype for c in src.connections if _is_audio(src, c.msgtype)})
+        return [t for t in [_pick(src, option, types, "audio", "--audio-topic")] if t]
     if not audio:
         return []
     if len(audio) == 1:
@@ -314,6 +316,19 @@ def _first(src: BagSource, conn: Any, start: int | None, stop: int | None) -> tu
     finally:
         gen.close()
     return None
+
+
+def _fields(src: BagSource, msgtype: str) -> set[str]:
+    fielddefs = src.typestore.fielddefs.get(msgtype)
+    return {name for name, _ in fielddefs[1]} if fielddefs else set()
+
+
+def _is_audio(src: BagSource, msgtype: str) -> bool:
+    """audio_common_msgs AudioData(Stamped), or a frame that states its own format (ODAS AudioFrame)."""
+    if msgtype in AUDIO_TYPES:
+        return True
+    names = _fields(src, msgtype)
+    return {"data", "format"} <= names and bool(names & {"channel_count"}) and bool(names & {"sampling_frequency"})
 
 
 def _audio_payload(msg: Any, msgtype: str) -> np.ndarray:
@@ -415,7 +430,12 @@ def _intrinsics(msg: Any) -> dict[str, Any]:
 def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, audio: list[str]) -> AudioFormat:
     conns = _conns_by_topic(src)
     base: AudioFormat | None = None
-    if info_topic is not None:
+    audio_type = conns[audio[0]][0].msgtype
+    if audio_type not in AUDIO_TYPES:  # a self-describing frame (ODAS AudioFrame...)
+        first = _first(src, conns[audio[0]][0], None, None)
+        if first is not None:
+            base = format_from_frame(src.deserialize(first[1], audio_type), audio[0])
+    elif info_topic is not None:
         first = _first(src, conns[info_topic][0], None, None)
         if first is not None:
             base = format_from_info(src.deserialize(first[1], AUDIO_INFO), info_topic)
@@ -571,9 +591,10 @@ def extract_bag(
         for t in audio:
             if conns[t][0].msgtype != audio_type:
                 raise BagError(f"{src.name}: per-channel audio topics mix {audio_type} and {conns[t][0].msgtype}")
-        use_header = opts.stamps != "receive" and audio_type != AUDIO_DATA
-        if opts.stamps == "header" and audio_type == AUDIO_DATA:
-            raise UsageError(f"{audio[0]}: AudioData has no header stamp", hint="use --stamps receive or auto")
+        has_header = bool(audio) and "header" in _fields(src, audio_type)
+        use_header = opts.stamps != "receive" and has_header
+        if opts.stamps == "header" and audio and not has_header:
+            raise UsageError(f"{audio[0]}: {audio_type} has no header stamp", hint="use --stamps receive or auto")
         frame_header = opts.stamps != "receive"
 
         fmt = _audio_format(src, opts, info_topic, audio) if audio else None
