@@ -160,7 +160,13 @@ class AnySource(BagSource):
             self.reader = AnyReader(list(paths), default_typestore=store)
             self.reader.open()
         except AnyReaderError as exc:
-            raise BagError(f"{self.name}: cannot open the bag: {exc}") from exc
+            hint = {
+                "ros2-mcap": "the file may be truncated or corrupt; 'mcap recover IN -o OUT' (mcap CLI) rebuilds "
+                "a readable file from what is left",
+                "ros2-sqlite3": "the database may be truncated or corrupt; sqlite3's '.recover' can salvage the "
+                "rows, then 'ros2 bag reindex' rebuilds metadata.yaml",
+            }.get(fmt)
+            raise BagError(f"{self.name}: cannot open the bag: {exc}", hint=hint) from exc
         self.connections = list(self.reader.connections)
         self.typestore = self.reader.typestore
         if self.connections and self.reader.message_count:
@@ -177,8 +183,6 @@ class AnySource(BagSource):
                 last = stamp
                 yield conn, stamp, raw
         except (AnyReaderError, OSError, ValueError, KeyError, struct.error, EOFError, RuntimeError) as exc:
-            if isinstance(exc, GeneratorExit):  # pragma: no cover
-                raise
             self.stopped = Stop(self.name, f"{type(exc).__name__}: {exc}", None, last, count)
             LOG.warning("%s", self.stopped.describe(self.start_ns))
 
