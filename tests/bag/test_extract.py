@@ -117,7 +117,7 @@ def test_backwards_stamps_are_an_error(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("channels", "sample_format"), [(1, "S16LE"), (2, "S16LE"), (2, "S32LE"), (3, "F32LE")])
 def test_unstamped_pcm_44k(tmp_path: Path, channels: int, sample_format: str) -> None:
     spec = Spec(channels=channels, rate=44100, sample_format=sample_format, stamped=False, chunk=441, chunks=30,
-                drop=(7,))
+                drop=(7, 8, 9, 10, 11, 12))  # 60 ms: more than the 50 ms jitter allowed for receive times
     sig = write_bag(tmp_path / "m.bag", spec)
     m = extract_bag([tmp_path / "m.bag"], tmp_path / "t").manifest
     a = m.streams.audio
@@ -125,10 +125,10 @@ def test_unstamped_pcm_44k(tmp_path: Path, channels: int, sample_format: str) ->
     assert m.source.stamps == "receive"
     assert a.sample_format == {"S16LE": "PCM_16", "S32LE": "PCM_32", "F32LE": "FLOAT"}[sample_format]
     expected = sig.copy()
-    expected[7 * 441:8 * 441] = 0
+    expected[7 * 441:13 * 441] = 0
     dtype = {"S16LE": "int16", "S32LE": "int32", "F32LE": "float32"}[sample_format]
     np.testing.assert_array_equal(read_wav(tmp_path / "t", dtype), expected)
-    assert [(g.start_sample, g.length_samples) for g in a.gaps] == [(7 * 441, 441)]
+    assert [(g.start_sample, g.length_samples) for g in a.gaps] == [(7 * 441, 6 * 441)]
 
 
 def test_per_channel_topics_in_numeric_order(tmp_path: Path) -> None:
@@ -364,18 +364,39 @@ def test_odas_frames_from_definitions_in_the_bag(tmp_path: Path, fmt: str) -> No
     writer = BagWriter(bag_path(tmp_path, fmt), fmt)
     writer.store = store
     rng = np.random.default_rng(5)
-    sig = rng.integers(-30000, 30000, (256 * 10, 4)).astype(np.int16)
+    sig = rng.integers(-30000, 30000, (1024 * 10, 4)).astype(np.int16)
     frame = store.types[ODAS_FRAME]
     with writer as bag:
         for i in range(10):
             if i == 6:
                 continue
-            msg = frame(format="signed_16", channel_count=4, sampling_frequency=16000, frame_sample_count=256,
-                        data=np.frombuffer(sig[i * 256:(i + 1) * 256].tobytes(), np.uint8))
-            bag.write("/odas/raw", ODAS_FRAME, T0 + i * 16_000_000, msg)
+            msg = frame(format="signed_16", channel_count=4, sampling_frequency=16000, frame_sample_count=1024,
+                        data=np.frombuffer(sig[i * 1024:(i + 1) * 1024].tobytes(), np.uint8))
+            bag.write("/odas/raw", ODAS_FRAME, T0 + i * 64_000_000, msg)
     m = extract_bag([bag_path(tmp_path, fmt)], tmp_path / "t").manifest
     expected = sig.copy()
-    expected[6 * 256:7 * 256] = 0
+    expected[6 * 1024:7 * 1024] = 0
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
     assert m.source.stamps == "receive"
-    assert m.streams.audio is not None and [(g.start_sample, g.length_samples) for g in m.streams.audio.gaps] == [(1536, 256)]
+    assert m.streams.audio is not None and [(g.start_sample, g.length_samples) for g in m.streams.audio.gaps] == [(6144, 1024)]
+
+
+def test_zero_header_stamps_fall_back_to_receive_times(tmp_path: Path) -> None:
+    sig = np.arange(1024 * 6 * 2, dtype=np.int16).reshape(-1, 2)
+    with BagWriter(tmp_path / "z.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(2, 16000))
+        for i in range(6):
+            bag.write("/a", T.AUDIO_DATA_STAMPED, T0 + i * 64_000_000,
+                      bag.msgs.audio_data_stamped(0, sig[i * 1024:(i + 1) * 1024].tobytes()))
+    m = extract_bag([tmp_path / "z.bag"], tmp_path / "t").manifest
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert m.source.stamps == "receive" and m.time_base_ns == T0
+
+
+def test_stamps_that_do_not_advance_are_refused(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "s.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(1, 16000))
+        for i in range(6):
+            bag.write("/a", T.AUDIO_DATA_STAMPED, T0 + i, bag.msgs.audio_data_stamped(T0 + i * 1000, bytes(2048)))
+    with pytest.raises(BagError, match="do not advance"):
+        extract_bag([tmp_path / "s.bag"], tmp_path / "t")

@@ -133,11 +133,15 @@ class SampleClock:
     whose first sample is stamped ``t``, its expected position is
     ``p = round((t - base_ns) * rate / 1e9)``; with ``written`` samples out
     so far, ``p - written > tolerance`` is a gap (zeros), ``written - p >
-    tolerance`` an overlap (the chunk's first samples are dropped).
+    tolerance`` an overlap (the chunk's first samples are dropped).  The
+    tolerance is half a chunk unless given, and at least ``min_tolerance``
+    (receive times jitter more than header stamps).
     """
 
-    def __init__(self, rate: int, base_ns: int, tolerance: int | None, stamp_at: StampAt, where: str) -> None:
+    def __init__(self, rate: int, base_ns: int, tolerance: int | None, stamp_at: StampAt, where: str,
+                 min_tolerance: int = 0) -> None:
         self.rate = rate
+        self.min_tolerance = min_tolerance
         self.base_ns = base_ns
         self.tolerance = tolerance
         self.stamp_at = stamp_at
@@ -146,6 +150,8 @@ class SampleClock:
         self.gaps: list[Gap] = []
         self._prev_stamp: int | None = None
         self._count = 0
+        self.received = 0  # samples in the chunks
+        self.trimmed = 0
 
     def first_sample_ns(self, stamp_ns: int, n: int) -> int:
         return stamp_ns - round(n * 1e9 / self.rate) if self.stamp_at == "end" else stamp_ns
@@ -161,7 +167,7 @@ class SampleClock:
                 "--start/--end, or use the bag receive times with --stamps receive",
             )
         self._prev_stamp = stamp_ns
-        tol = self.tolerance if self.tolerance is not None else max(1, n // 2)
+        tol = self.tolerance if self.tolerance is not None else max(1, n // 2, self.min_tolerance)
         pos = round((self.first_sample_ns(stamp_ns, n) - self.base_ns) * self.rate / 1e9)
         delta = pos - self.written
         zeros = trim = 0
@@ -171,6 +177,8 @@ class SampleClock:
         elif -delta > tol:
             trim = min(-delta, n)
             self.gaps.append(Gap("overlap", self.written, trim, stamp_ns))
+        self.received += n
+        self.trimmed += trim
         self.written += zeros + n - trim
         return zeros, trim
 

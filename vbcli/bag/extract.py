@@ -99,6 +99,7 @@ HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 ODOM_FRAMES = ("odom", "odom_combined")
 BASE_FRAMES = ("base_link", "base_footprint")
 NONE = "none"  # a topic option set to this skips the stream
+RECEIVE_TOLERANCE_S = 0.05  # least stamp jitter ignored with receive times (transport delays)
 
 
 @dataclass(frozen=True)
@@ -503,7 +504,7 @@ class _AudioState:
     """The audio side of the pass: lanes (topics), clocks and the writer."""
 
     def __init__(self, fmt: AudioFormat, topics: list[str], msgtype: str, base_ns: int, opts: ExtractOptions,
-                 sink: Any, spool: Any) -> None:
+                 sink: Any, spool: Any, header: bool) -> None:
         self.fmt = fmt
         self.topics = topics
         self.lane_fmt = fmt
@@ -518,7 +519,8 @@ class _AudioState:
             self.lane_fmt = dataclasses.replace(fmt, channels=1)
         self.channels = len(topics) if len(topics) > 1 else fmt.channels
         tol = None if opts.gap_tolerance_ms is None else round(opts.gap_tolerance_ms * fmt.rate / 1000)
-        self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t) for t in topics]
+        floor = 0 if header else round(RECEIVE_TOLERANCE_S * fmt.rate)
+        self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t, floor) for t in topics]
         dtype = np.dtype(SAMPLE_FORMATS[fmt.sample_format][0]).newbyteorder("=")
         self.assembler = Assembler(len(topics), dtype, sink)
         self.spool = spool
@@ -549,6 +551,12 @@ class _AudioState:
             del lengths
             for clock in self.clocks:
                 gaps.update(clock.gaps)
+                if clock.trimmed > 0.1 * clock.received:
+                    raise BagError(
+                        f"{clock.where}: {clock.trimmed} of {clock.received} samples overlap earlier audio by "
+                        "their stamps: the stamps do not advance with the samples",
+                        hint="check --rate and --audio-stamp, or use the bag receive times (--stamps receive)",
+                    )
         return sorted(gaps, key=lambda g: (g.start_sample, g.kind))
 
 
@@ -598,6 +606,13 @@ def extract_bag(
         frame_header = opts.stamps != "receive"
 
         fmt = _audio_format(src, opts, info_topic, audio) if audio else None
+        early_notes: list[str] = []
+        if use_header and opts.stamps == "auto":
+            got = _first(src, conns[audio[0]][0], start, stop)
+            if got is not None and _stamp(src.deserialize(got[1], audio_type)) == 0:
+                use_header = False
+                LOG.warning("%s: the audio header stamps are zero: using the bag receive times", audio[0])
+                early_notes.append("audio header stamps are zero: receive times used")
 
         def first_sample_ns(got: tuple[int, bytes]) -> int:
             """ROS time of the first sample of an audio message (receive time, raw bytes)."""
@@ -652,7 +667,7 @@ def extract_bag(
         elif refs_src or truth_src:
             LOG.warning("references/truth need the audio to align with; left out")
         files = files_future.result()
-        notes = list(result["notes"])
+        notes = early_notes + list(result["notes"])
         if src.stopped:
             notes.append("truncated: " + src.stopped.describe(src.start_ns))
         topics = {k: v for k, v in (("audio", ",".join(audio)), ("audio_info", info_topic), ("image", image),
@@ -702,7 +717,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 channels = len(audio) if len(audio) > 1 else fmt.channels
                 handle = stack.enter_context(audio_writer(take / AUDIO_FILE, fmt.rate, channels, fmt.subtype))
                 sink = _BlockSink(handle, fmt.rate)
-            audio_state = _AudioState(fmt, audio, audio_type, base_ns, opts, sink, spool)
+            audio_state = _AudioState(fmt, audio, audio_type, base_ns, opts, sink, spool, use_header)
         frames = FrameWriter(take, image, opts.every, opts.max_fps) if image else None
         if frames:
             stack.callback(frames.close)
