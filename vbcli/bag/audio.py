@@ -149,7 +149,7 @@ class SampleClock:
         self.written = 0
         self.gaps: list[Gap] = []
         self._prev_stamp: int | None = None
-        self._count = 0
+        self.messages = 0
         self.received = 0  # samples in the chunks
         self.trimmed = 0
 
@@ -158,10 +158,10 @@ class SampleClock:
 
     def place(self, stamp_ns: int, n: int) -> tuple[int, int]:
         """(zeros to write before the chunk, samples to drop from its start); updates the count."""
-        self._count += 1
+        self.messages += 1
         if self._prev_stamp is not None and stamp_ns < self._prev_stamp:
             raise BagError(
-                f"{self.where}: audio stamps go backwards at message {self._count} "
+                f"{self.where}: audio stamps go backwards at message {self.messages} "
                 f"({self._prev_stamp} ns -> {stamp_ns} ns, {(stamp_ns - self._prev_stamp) / 1e6:.3f} ms)",
                 hint="the recording's clock jumped or two recordings are mixed; cut the bag with "
                 "--start/--end, or use the bag receive times with --stamps receive",

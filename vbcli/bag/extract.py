@@ -533,7 +533,7 @@ class _AudioState:
         if self.fmt.coding == "mp3":
             self.spool.write(np.asarray(payload, dtype=np.uint8).tobytes())
             return
-        where = f"{self.topics[lane]} message {self.clocks[lane]._count + 1}"
+        where = f"{self.topics[lane]} message {self.clocks[lane].messages + 1}"
         samples = self.lane_fmt.decode(payload, where)
         zeros, trim = self.clocks[lane].place(stamp_ns, len(samples))
         self.assembler.push(lane, zeros, samples[trim:])
@@ -542,13 +542,11 @@ class _AudioState:
     def finish(self) -> list[Gap]:
         gaps: set[Gap] = set()
         if self.fmt.coding != "mp3":
-            lengths = list(self.assembler.lengths)
             pads = self.assembler.finish()
             for lane, pad in enumerate(pads):
                 if pad:
                     start = self.assembler.total - pad
                     gaps.add(Gap("gap", start, pad, self.last_stamp[lane]))
-            del lengths
             for clock in self.clocks:
                 gaps.update(clock.gaps)
                 if clock.trimmed > 0.1 * clock.received:

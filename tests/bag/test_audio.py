@@ -1,0 +1,87 @@
+"""The sample clock, sample formats and per-channel assembly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vbcli.bag.audio import Assembler, AudioFormat, SampleClock, channel_number
+from vbcli.errors import AudioFormatError, BagError
+
+RATE = 16000
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(64, 2048), st.lists(st.booleans(), min_size=2, max_size=40),
+       st.integers(-2_000_000, 2_000_000), st.integers(-20, 20))
+def test_clock_recovers_dropped_chunks(n: int, dropped: list[bool], base_offset: int, jitter_us: int) -> None:
+    """Chunks of n samples, some dropped: each run of k dropped chunks is one gap of k*n samples."""
+    dropped[0] = False
+    base = 1_700_000_000_000_000_000 + base_offset
+    clock = SampleClock(RATE, base, None, "first", "/a")
+    expected = []
+    run = 0
+    for i, gone in enumerate(dropped):
+        if gone:
+            run += 1
+            continue
+        if run:
+            expected.append(("gap", (i - run) * n, run * n))
+            run = 0
+        stamp = base + round(i * n * 1e9 / RATE) + (jitter_us * 1000 if i else 0)  # +-20 us of jitter
+        clock.place(stamp, n)
+    kept = len(dropped) - run  # trailing drops are not seen
+    assert clock.written == kept * n
+    assert [(g.kind, g.start_sample, g.length_samples) for g in clock.gaps] == expected
+
+
+def test_clock_overlap_and_backwards() -> None:
+    clock = SampleClock(RATE, 0, None, "first", "/a")
+    assert clock.place(0, 1000) == (0, 0)
+    assert clock.place(round(400 * 1e9 / RATE), 1000) == (0, 600)  # repeats 600 samples
+    assert clock.gaps[0].kind == "overlap" and clock.gaps[0].length_samples == 600
+    assert clock.written == 1400
+    assert clock.place(round(1400 * 1e9 / RATE) + 10_000_000, 1000) == (0, 0)  # 160 samples of jitter
+    with pytest.raises(BagError, match="backwards"):
+        clock.place(10, 1000)
+
+
+def test_clock_end_stamps() -> None:
+    clock = SampleClock(RATE, 0, None, "end", "/a")
+    assert clock.first_sample_ns(64_000_000, 1024) == 0
+
+
+def test_decode_formats() -> None:
+    x = np.array([[1, -2], [300, -32768]], np.int16)
+    assert np.array_equal(AudioFormat(2, RATE, "S16LE").decode(x.tobytes(), "m"), x)
+    assert np.array_equal(AudioFormat(2, RATE, "S16BE").decode(x.byteswap().tobytes(), "m"), x)
+    v = np.array([1, -1, 8388607, -8388608], np.int32)
+    packed = b"".join(int(s).to_bytes(3, "little", signed=True) for s in v)
+    assert np.array_equal(AudioFormat(1, RATE, "S24LE").decode(packed, "m")[:, 0], v << 8)
+    with pytest.raises(AudioFormatError, match="not a whole number of frames"):
+        AudioFormat(2, RATE, "S16LE").decode(b"\0" * 6, "m")
+    with pytest.raises(AudioFormatError, match="unknown audio sample format"):
+        AudioFormat(2, RATE, "U7")
+
+
+def test_assembler_aligns_lanes() -> None:
+    out: list[np.ndarray] = []
+    asm = Assembler(2, np.dtype(np.int16), out.append)
+    a = np.arange(10, dtype=np.int16)[:, None]
+    asm.push(0, 0, a[:6])
+    assert out == []  # lane 1 has nothing yet
+    asm.push(1, 2, a[:3])  # two zeros then 3 samples
+    asm.push(0, 0, a[6:])
+    assert asm.finish() == [0, 5]
+    got = np.concatenate(out)
+    assert got.shape == (10, 2)
+    assert np.array_equal(got[:, 0], a[:, 0])
+    assert np.array_equal(got[:, 1], [0, 0, 0, 1, 2, 0, 0, 0, 0, 0])
+
+
+def test_channel_number() -> None:
+    assert channel_number("/audio/channel12") == 12
+    assert channel_number("/mic3/raw") == 3
+    assert channel_number("/audio") is None
