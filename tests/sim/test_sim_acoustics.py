@@ -9,6 +9,8 @@ from vbcli.sim.acoustics import (
     TimeVaryingEarly,
     anchor_weights,
     build_rirs,
+    calibrated_absorption,
+    decay_time_s,
     image_sources,
 )
 
@@ -100,3 +102,20 @@ def test_cache_returns_the_same_spectrum() -> None:
     ac.early_spectrum((1, 0), lambda: mics + 0.01)
     ac.early_spectrum((2, 0), lambda: mics + 0.02)
     assert (0, 0) not in ac._cache  # least recently used dropped
+
+
+def test_calibrated_absorption_gives_the_requested_decay() -> None:
+    mic = (4.1, 1.7, 1.3)
+    alpha = calibrated_absorption(ROOM, 0.3, SRC, mic)
+    h = build_rirs(image_sources(ROOM, 0.3, SRC, absorption=alpha), np.array([mic]), 16000, 9600)[0]
+    assert decay_time_s(h, 16000) == pytest.approx(0.3, rel=0.02)
+    # inverse Sabine's absorption decays more slowly in the specular shoebox
+    h_sab = build_rirs(image_sources(ROOM, 0.3, SRC), np.array([mic]), 16000, 9600)[0]
+    assert decay_time_s(h_sab, 16000) > 0.33
+
+
+def test_decay_time_of_an_exponential() -> None:
+    fs = 16000
+    t = np.arange(fs) / fs
+    h = np.random.default_rng(0).standard_normal(fs) * 10 ** (-3 * t / 0.4)  # 60 dB in 0.4 s
+    assert decay_time_s(h, fs) == pytest.approx(0.4, rel=0.03)

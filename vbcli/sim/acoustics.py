@@ -56,22 +56,65 @@ class ImageSet:
 
 
 @functools.lru_cache(maxsize=8)
-def image_sources(room: tuple[float, float, float], rt60_s: float, source: tuple[float, float, float],
-                  max_order: int | None = None, fs: int = 16000) -> ImageSet:
-    """All image sources of ``source`` up to ``max_order`` (default: from inverse Sabine); cached, read-only."""
-    absorption, order = sabine(rt60_s, room)
-    shoebox = pra.ShoeBox(list(room), fs=fs, materials=pra.Material(absorption),
-                          max_order=order if max_order is None else max_order)
+def _images(room: tuple[float, float, float], max_order: int, source: tuple[float, float, float],
+            fs: int) -> tuple[np.ndarray, np.ndarray]:
+    """Image positions ``(3, n)`` and reflection orders ``(n,)`` (pyroomacoustics ISM; read-only, cached)."""
+    shoebox = pra.ShoeBox(list(room), fs=fs, materials=pra.Material(0.5), max_order=max_order)
     shoebox.add_source(list(source))
     # a microphone is needed for the model's visibility pass; all images of a shoebox are visible
     shoebox.add_microphone(np.array([room[0] / 2, room[1] / 2, room[2] / 2]))
     shoebox.image_source_model()
     src = shoebox.sources[0]
     positions = np.array(src.images, float)
-    damping = np.array(src.damping[0], float)
+    orders = np.array(src.orders, float)
     positions.setflags(write=False)
-    damping.setflags(write=False)
-    return ImageSet(positions, damping)
+    orders.setflags(write=False)
+    return positions, orders
+
+
+def image_sources(room: tuple[float, float, float], rt60_s: float, source: tuple[float, float, float],
+                  max_order: int | None = None, fs: int = 16000, absorption: float | None = None) -> ImageSet:
+    """All image sources of ``source`` up to ``max_order`` (default: inverse Sabine's order for ``rt60_s``).
+
+    All six surfaces have the energy absorption ``absorption`` (default: inverse Sabine's), so an
+    image of reflection order ``n`` has the damping ``sqrt(1 - absorption) ** n``.
+    """
+    sab_absorption, order = sabine(rt60_s, room)
+    alpha = sab_absorption if absorption is None else absorption
+    positions, orders = _images(room, order if max_order is None else max_order, source, fs)
+    return ImageSet(positions, np.sqrt(1.0 - alpha) ** orders)
+
+
+def decay_time_s(h: np.ndarray, fs: int, lo_db: float = -5.0, hi_db: float = -35.0) -> float:
+    """T30 (s): reverberation time from a line fit of the Schroeder decay between -5 and -35 dB."""
+    e = np.cumsum(h[::-1] ** 2)[::-1]
+    edc = 10 * np.log10(np.maximum(e / e[0], 1e-30))
+    sel = (edc <= lo_db) & (edc >= hi_db)
+    t = np.arange(len(h)) / fs
+    slope = np.polyfit(t[sel], edc[sel], 1)[0]
+    return float(-60.0 / slope)
+
+
+@functools.lru_cache(maxsize=8)
+def calibrated_absorption(room: tuple[float, float, float], rt60_s: float, source: tuple[float, float, float],
+                          mic: tuple[float, float, float], fs: int = 16000) -> float:
+    """Energy absorption for which the image-source response ``source -> mic`` has T30 = ``rt60_s``.
+
+    Inverse Sabine's absorption gives a longer T30 in a specular shoebox (0.76 s for 0.5 s in the
+    8 x 6 x 3 m room): the decay is bisected on the absorption instead (12 steps, < 0.5 % error).
+    """
+    lo, _ = sabine(rt60_s, room)
+    hi = min(0.95, 3 * lo)
+    m = np.array([mic], float)
+    length = int(2.0 * rt60_s * fs)
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        h = build_rirs(image_sources(room, rt60_s, source, fs=fs, absorption=mid), m, fs, length)[0]
+        if decay_time_s(h, fs) > rt60_s:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 def build_rirs(images: ImageSet, mics: np.ndarray, fs: int, length: int, c: float = 343.0) -> np.ndarray:
@@ -110,12 +153,13 @@ class SourceAcoustics:
 
     def __init__(self, room: tuple[float, float, float], rt60_s: float, source: tuple[float, float, float],
                  anchors: list[np.ndarray], fs: int, block: int, early_s: float = 0.05,
-                 late_s: float | None = None, c: float = 343.0, cache_size: int = 1024) -> None:
+                 late_s: float | None = None, c: float = 343.0, cache_size: int = 1024,
+                 absorption: float | None = None) -> None:
         self.fs = fs
         self.c = c
         self.block = block
         self.source = np.asarray(source, float)
-        full = image_sources(room, rt60_s, source, fs=fs)
+        full = image_sources(room, rt60_s, source, fs=fs, absorption=absorption)
         dist_src = np.linalg.norm(full.positions - self.source[:, None], axis=0)
         room_diag = float(np.linalg.norm(room))
         self.split = int(round(early_s * fs))
@@ -124,7 +168,7 @@ class SourceAcoustics:
         # images that can arrive before the end of the early part at any pose inside the room
         near = dist_src <= self.early_len / fs * c + room_diag
         self.early_images = ImageSet(full.positions[:, near], full.damping[near])
-        late_len = int(round((late_s if late_s is not None else 1.3 * rt60_s + 0.05) * fs))
+        late_len = int(round((late_s if late_s is not None else rt60_s + 0.05) * fs))
         self.late_len = max(late_len, self.early_len + 64)
         w_late = split_ramp(self.late_len, self.split, self.ramp)
         self.w_early = 1.0 - w_late[: self.early_len]

@@ -56,7 +56,9 @@ from vbcli.sim.acoustics import (
     TimeVaryingEarly,
     anchor_weights,
     build_rirs,
+    calibrated_absorption,
     image_sources,
+    sabine,
 )
 from vbcli.sim.camera import CameraRenderer
 from vbcli.sim.noise import RestaurantNoise, RobotNoise
@@ -95,7 +97,8 @@ class AcousticParams:
     grid_x_m: float = 0.01
     grid_pan_deg: float = 0.5
     anchors: int = 3
-    late_s: float | None = None  # default 1.3 * RT60 + 50 ms
+    late_s: float | None = None  # default RT60 + 50 ms (the tail is then 66 dB down)
+    calibrate_rt60: bool = True  # absorption such that the ISM's T30 is the RT60 (else inverse Sabine's)
 
 
 @dataclass(frozen=True)
@@ -131,6 +134,7 @@ class SimResult:
     rir_cache_misses: int
     detections: int = 0
     span_m: float = 0.0
+    absorption: float = 0.0
     timings_s: dict[str, float] = field(default_factory=dict)
 
 
@@ -228,15 +232,19 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
         np.linspace(-span / 2, span / 2, req.acoustics.anchors)
     anchor_mics = [mic_positions(scene, mics_local, float(dx), 0.0) for dx in anchor_dx]
     sources_xyz = [scene.target_xyz] + scene.noise_positions()
+    p2_mics = mic_positions(scene, mics_local, 0.0, 0.0)
+    rx, ry, rz = (float(v) for v in p2_mics[ref])
+    absorption = calibrated_absorption(scene.room_m, scene.rt60_s, scene.target_xyz, (rx, ry, rz), FS) \
+        if req.acoustics.calibrate_rt60 else sabine(scene.rt60_s, scene.room_m)[0]
+    late_s = req.acoustics.late_s if req.acoustics.late_s is not None else scene.rt60_s + 0.05
     acoustics = [SourceAcoustics(scene.room_m, scene.rt60_s, xyz, anchor_mics, FS, BLOCK, req.acoustics.early_s,
-                                 req.acoustics.late_s) for xyz in sources_xyz]
+                                 late_s, absorption=absorption) for xyz in sources_xyz]
     tv = TimeVaryingEarly(len(mics_local), acoustics[0].early_len, BLOCK, acoustics[0].nfft)
     late = [[StreamingFIR(a.late[k], SUPER) for k in range(len(anchor_dx))] for a in acoustics]
-    p2_mics = mic_positions(scene, mics_local, 0.0, 0.0)
     centre_p2, _ = array_pose(scene, 0.0, 0.0)
     rx, ry, rz = (float(v) for v in np.asarray(centre_p2) + np.asarray(scene.robot_noise_offset_m))
     robot_xyz = (rx, ry, rz)
-    robot_rir = build_rirs(image_sources(scene.room_m, scene.rt60_s, robot_xyz, fs=FS), p2_mics, FS,
+    robot_rir = build_rirs(image_sources(scene.room_m, scene.rt60_s, robot_xyz, fs=FS, absorption=absorption), p2_mics, FS,
                            acoustics[0].late_len)
     robot_fir = StreamingFIR(robot_rir, SUPER)
     h_speech = acoustics[0].early_rirs(p2_mics)[ref, : acoustics[0].split]
@@ -412,7 +420,8 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
                 head_fixed_mean_abs_aoi_deg=float(np.mean(np.abs(fixed_aoi))), snr_db=snr_check,
                 noise_gain=noise_gain, clipped_samples=clipped,
                 rir_cache_hits=sum(a.hits for a in acoustics), rir_cache_misses=sum(a.misses for a in acoustics),
-                detections=servo.state.detections if servo else 0, span_m=span, timings_s=timings,
+                detections=servo.state.detections if servo else 0, span_m=span, absorption=absorption,
+                timings_s=timings,
             )
             write_text(tdir / TRUTH_FILES["scene"], json.dumps(_scene_json(req, scene, result), indent=2) + "\n",
                        overwrite=True)
@@ -525,7 +534,7 @@ def _scene_json(req: SimRequest, scene: Scene, result: SimResult) -> dict[str, A
         "speech": req.speech_dir or "flite",
         "start_ns": START_NS, "sample_rate_hz": FS, "audio_chunk_frames": CHUNK,
         "audio_stamp": "ROS time of the chunk's first sample",
-        "scene": scene.to_dict(), "acoustics": asdict(req.acoustics), "servo": asdict(req.servo),
+        "scene": scene.to_dict(), "acoustics": {**asdict(req.acoustics), "energy_absorption": result.absorption}, "servo": asdict(req.servo),
         "rir_update_samples": BLOCK,
         "snr_definition": "speech image vs summed noise-loudspeaker images, power at the reference microphone "
                           "over the speech-active samples (union of segments); robot noise excluded",
