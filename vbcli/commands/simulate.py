@@ -38,7 +38,7 @@ def list_conditions() -> str:
 @click.option("-o", "--output", type=click.Path(dir_okay=True, path_type=Path), help="Output bag (ROS 1 file or ROS 2 folder).")
 @click.option("--format", "fmt", type=click.Choice(BAG_FORMATS), default="ros1", show_default=True, help="Bag format.")
 @click.option("--snr", type=float, default=None, help="Speech-to-noise ratio at the array in dB [default: 5].")
-@click.option("--rt60", type=click.FloatRange(min=0.1, max=2.0), default=None, help="Reverberation time in s [default: 0.5].")
+@click.option("--rt60", type=click.FloatRange(min=0.15, max=1.2), default=None, help="Reverberation time (T30) in s [default: 0.5].")
 @click.option("--fps", type=click.FloatRange(min=1, max=60), default=None, help="Camera frame rate in Hz [default: 15].")
 @click.option("--pause", type=click.FloatRange(min=0), default=None, help="Pause between utterances in s [default: 5].")
 @click.option("--speech", "speech_dir", type=click.Path(path_type=str), default=None,

@@ -37,13 +37,19 @@ import pyroomacoustics as pra
 from pyroomacoustics import libroom
 from scipy import fft as sfft
 
+from vbcli.errors import SimulationError
+
 FDL = 81  # pyroomacoustics' fractional delay filter length (samples)
 _FDL2 = FDL // 2
 
 
 def sabine(rt60_s: float, room: tuple[float, float, float]) -> tuple[float, int]:
     """Energy absorption coefficient and full image-source order for an RT60 (pyroomacoustics.inverse_sabine)."""
-    absorption, max_order = pra.inverse_sabine(rt60_s, list(room))
+    try:
+        absorption, max_order = pra.inverse_sabine(rt60_s, list(room))
+    except ValueError as exc:
+        raise SimulationError(f"RT60 {rt60_s} s is not possible in a {room} m room: {exc}",
+                              hint="ask for a longer --rt60") from exc
     return float(absorption), int(max_order)
 
 
@@ -101,13 +107,13 @@ def calibrated_absorption(room: tuple[float, float, float], rt60_s: float, sourc
     """Energy absorption for which the image-source response ``source -> mic`` has T30 = ``rt60_s``.
 
     Inverse Sabine's absorption gives a longer T30 in a specular shoebox (0.76 s for 0.5 s in the
-    8 x 6 x 3 m room): the decay is bisected on the absorption instead (12 steps, < 0.5 % error).
+    8 x 6 x 3 m room; shorter below about 0.25 s): the absorption is bisected instead (14 steps).
     """
-    lo, _ = sabine(rt60_s, room)
-    hi = min(0.95, 3 * lo)
+    sab, _ = sabine(rt60_s, room)
+    lo, hi = max(0.01, 0.3 * sab), min(0.99, 3.0 * sab)  # T30 falls monotonically with the absorption
     m = np.array([mic], float)
     length = int(2.0 * rt60_s * fs)
-    for _ in range(12):
+    for _ in range(14):
         mid = 0.5 * (lo + hi)
         h = build_rirs(image_sources(room, rt60_s, source, fs=fs, absorption=mid), m, fs, length)[0]
         if decay_time_s(h, fs) > rt60_s:
