@@ -183,7 +183,8 @@ def _load_detector(name: str = "sign") -> Detector:
         ) from exc
     factory = DETECTORS.get(name)
     if factory is None:
-        raise SimulationError(f"detector {name!r} not found; available: {sorted(DETECTORS)}")
+        raise SimulationError(f"the servo needs a {name!r} detector, but `vbeam track` has only {sorted(DETECTORS)}",
+                              hint="use --target sign with the VbST conditions")
     return factory()  # type: ignore[no-any-return]
 
 
@@ -206,7 +207,8 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
     bag_path.parent.mkdir(parents=True, exist_ok=True)
     servo: HeadServo | None = None
     if scene.head_servo:
-        servo = HeadServo(detector if detector is not None else _load_detector(), req.servo, KINECT_RGB)
+        servo = HeadServo(detector if detector is not None else _load_detector(scene.target_marker), req.servo,
+                          KINECT_RGB)
 
     seeds = np.random.SeedSequence(req.seed).spawn(6)
     rng_speech, rng_noise, rng_robot, rng_cam, rng_babble, _ = (np.random.default_rng(s) for s in seeds)
