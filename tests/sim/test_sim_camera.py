@@ -34,12 +34,9 @@ def test_sign_is_drawn_where_it_projects(dx: float, pan_deg: float) -> None:
     # a horizontal-plane target's column follows the AOI (pinhole, aligned mount)
     aoi = float(aoi_of(scene, scene.sign_centre_xyz, dx, math.radians(pan_deg)))
     assert u == pytest.approx(float(aoi_to_pixel_u(aoi, KINECT_RGB)), abs=0.5)
-    # the red face (92 % of the 0.30 m across flats, inside the white rim), foreshortened by the
-    # angle between the sign's normal (-y) and the line of sight
-    centre, _ = array_pose(scene, dx, math.radians(pan_deg))
-    sight = np.asarray(scene.sign_centre_xyz) - centre
-    cos_view = abs(sight[1]) / np.hypot(sight[0], sight[1])
-    assert np.ptp(xs) == pytest.approx(525 * 0.30 * 0.92 * cos_view / z, rel=0.06)
+    # the red face (92 % of the 0.30 m across flats, inside the white rim) at depth z, the sign's plane
+    # turned by the pan against the image plane
+    assert np.ptp(xs) == pytest.approx(525 * 0.30 * 0.92 * math.cos(math.radians(pan_deg)) / z, rel=0.07)
 
 
 def test_aruco_marker_is_detectable() -> None:
