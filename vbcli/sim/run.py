@@ -27,6 +27,7 @@ import heapq
 import json
 import logging
 import math
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
@@ -65,9 +66,9 @@ from vbcli.sim.noise import RestaurantNoise, RobotNoise
 from vbcli.sim.scene import CONDITIONS, Scene, aoi_of, array_pose, mic_positions
 from vbcli.sim.speech import (
     Utterance,
-    corpus_utterances,
     flite_say,
-    flite_utterances,
+    iter_corpus_utterances,
+    iter_flite_utterances,
     sentence_pool,
 )
 from vbcli.take import TABLES, TRUTH_FILES, truth_dir_for, write_table
@@ -157,15 +158,15 @@ class SpeechTrack:
         return out
 
 
-def _utterances(req: SimRequest, rng: np.random.Generator) -> list[Utterance]:
+def _utterances(req: SimRequest, rng: np.random.Generator) -> Iterator[Utterance]:
     if req.speech_dir:
-        return corpus_utterances(req.speech_dir, req.utterances, rng)
-    return flite_utterances(req.utterances, rng)
+        return iter_corpus_utterances(req.speech_dir, req.utterances, rng)
+    return iter_flite_utterances(req.utterances, rng)
 
 
 def _babble_voices(req: SimRequest, rng: np.random.Generator, speech: list[Utterance]) -> list[np.ndarray]:
     if req.speech_dir:
-        return [u.audio for u in speech]
+        return [np.asarray(u.audio, float) for u in speech[:24]]
     pool = sentence_pool()
     picks = rng.choice(len(pool), 12, replace=False)
     voices = ("slt", "rms", "awb", "kal16")
@@ -191,6 +192,19 @@ def _load_detector(name: str = "sign") -> Detector:
 def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None,
              detector: Detector | None = None, geometry: ArrayGeometry = KINECT) -> SimResult:
     """Simulate ``req`` and write its bag and truth folder; see the module docstring."""
+    bag_path = Path(req.output)
+    check_writable(bag_path, req.overwrite)
+    check_writable(truth_dir_for(bag_path), req.overwrite)
+    bag_path.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{bag_path.name}.sim-", dir=bag_path.parent))
+    try:
+        return _simulate(req, progress, detector, geometry, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, detector: Detector | None,
+              geometry: ArrayGeometry, work: Path) -> SimResult:
     import time
 
     timings: dict[str, float] = {}
@@ -202,9 +216,6 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
         scene = replace(scene, head_servo=False)
     bag_path = Path(req.output)
     truth = truth_dir_for(bag_path)
-    check_writable(bag_path, req.overwrite)
-    check_writable(truth, req.overwrite)
-    bag_path.parent.mkdir(parents=True, exist_ok=True)
     servo: HeadServo | None = None
     if scene.head_servo:
         servo = HeadServo(detector if detector is not None else _load_detector(scene.target_marker), req.servo,
@@ -212,7 +223,17 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
 
     seeds = np.random.SeedSequence(req.seed).spawn(6)
     rng_speech, rng_noise, rng_robot, rng_cam, rng_babble, _ = (np.random.default_rng(s) for s in seeds)
-    speech = _utterances(req, rng_speech)
+    # the speech material goes to a file beside the output, read back by memory map
+    lengths: list[int] = []
+    labels: list[tuple[str, str]] = []
+    with open(work / "speech.f32", "wb") as handle:
+        for u in _utterances(req, rng_speech):
+            handle.write(u.audio.astype(np.float32).tobytes())
+            labels.append((u.speaker, u.text))
+            lengths.append(len(u.audio))
+    store = np.memmap(work / "speech.f32", np.float32, "r")
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(int)
+    speech = [Utterance(spk, text, store[offsets[i]:offsets[i + 1]]) for i, (spk, text) in enumerate(labels)]
     timings["speech_synthesis"] = time.perf_counter() - t_start
 
     # ---- timeline
@@ -277,160 +298,154 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
     frame_period = 1.0 / scene.fps
     n_frames = int(math.floor((n_total / FS - 1e-9) / frame_period)) + 1
 
-    work = Path(tempfile.mkdtemp(prefix=f".{bag_path.name}.sim-", dir=bag_path.parent))
-    try:
-        spill_path = work / "audio.f32"
-        jpeg_path = work / "frames.jpg"
-        traj = np.zeros((n_super * SUPER // STEP + 2, 4))  # per 2 ms step: dx, v, pan, pan_rate
-        frame_offsets: list[tuple[int, int]] = []
-        p_s = 0.0
-        p_n = 0.0
-        t_cam = 0.0
-        t_audio = 0.0
-        carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]
-        pan, rate = 0.0, 0.0
-        next_frame = 0
-        steps_done = 0
-        with open(spill_path, "wb") as spill, open(jpeg_path, "wb") as jpegs:
-            for sb in range(n_super):
-                s = sb * SUPER
-                # dynamics up to and including sample s + SUPER
-                last_step = (s + SUPER) // STEP
-                while steps_done <= last_step:
-                    t = steps_done * STEP / FS
-                    if req.static_array:
-                        dx, v = req.static_dx_m, 0.0
-                    else:
-                        xs, vs = scene.motion.offset(np.array([t]), span)
-                        dx, v = float(xs[0]), float(vs[0])
-                    while next_frame < n_frames and next_frame * frame_period <= t + 0.5 * STEP / FS:
-                        tc = time.perf_counter()
-                        centre, yaw = array_pose(scene, dx, pan)
-                        omega = abs(rate) + abs(v) / scene.target_distance_m
-                        img = renderer.render(centre, float(yaw), omega, next_frame, rng_cam)
-                        data = renderer.encode(img)
-                        frame_offsets.append((jpegs.tell(), len(data)))
-                        jpegs.write(data)
-                        if servo is not None:
-                            seen = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-                            if seen is None:  # pragma: no cover
-                                raise SimulationError(f"frame {next_frame}: JPEG did not decode")
-                            servo.on_frame(next_frame * frame_period, seen)
-                        next_frame += 1
-                        t_cam += time.perf_counter() - tc
-                    traj[steps_done] = (dx, v, pan, rate)
+    spill_path = work / "audio.f32"
+    jpeg_path = work / "frames.jpg"
+    traj = np.zeros((n_super * SUPER // STEP + 2, 4))  # per 2 ms step: dx, v, pan, pan_rate
+    frame_offsets: list[tuple[int, int]] = []
+    p_s = 0.0
+    p_n = 0.0
+    t_cam = 0.0
+    t_audio = 0.0
+    carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]
+    pan, rate = 0.0, 0.0
+    next_frame = 0
+    steps_done = 0
+    with open(spill_path, "wb") as spill, open(jpeg_path, "wb") as jpegs:
+        for sb in range(n_super):
+            s = sb * SUPER
+            # dynamics up to and including sample s + SUPER
+            last_step = (s + SUPER) // STEP
+            while steps_done <= last_step:
+                t = steps_done * STEP / FS
+                if req.static_array:
+                    dx, v = req.static_dx_m, 0.0
+                else:
+                    xs, vs = scene.motion.offset(np.array([t]), span)
+                    dx, v = float(xs[0]), float(vs[0])
+                while next_frame < n_frames and next_frame * frame_period <= t + 0.5 * STEP / FS:
+                    tc = time.perf_counter()
+                    centre, yaw = array_pose(scene, dx, pan)
+                    omega = abs(rate) + abs(v) / scene.target_distance_m
+                    img = renderer.render(centre, float(yaw), omega, next_frame, rng_cam)
+                    data = renderer.encode(img)
+                    frame_offsets.append((jpegs.tell(), len(data)))
+                    jpegs.write(data)
                     if servo is not None:
-                        st = servo.step(t, STEP / FS)
-                        pan, rate = st.pan_rad, st.rate_rad_s
-                    steps_done += 1
-                ta = time.perf_counter()
-                out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tv, late, carry, anchor_dx,
-                                    track, noises, robot, robot_fir, req.acoustics)
-                speech_img, noise_img, robot_img = out
-                mask = _active_mask(s, SUPER, intervals)
-                p_s += float(np.sum(speech_img[ref, mask] ** 2))
-                p_n += float(np.sum(noise_img[ref, mask] ** 2))
-                block = np.concatenate([speech_img, noise_img, robot_img]).astype(np.float32)
-                spill.write(np.ascontiguousarray(block.T).tobytes())
-                t_audio += time.perf_counter() - ta
-                if progress:
-                    progress(min(s + SUPER, n_total), n_total)
-        timings["camera_and_servo"] = t_cam
-        timings["audio_render"] = t_audio
-        traj_arr = traj[:steps_done]
-        # exact levels: active speech at the reference mic at speech_level_dbfs, noise at the SNR below it
-        n_active = sum(min(b, n_total) - a for a, b in intervals)
-        speech_gain2 = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(p_s / max(n_active, 1)) if p_s > 0 else 1.0
-        p_s *= speech_gain2**2
-        noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
+                        seen = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                        if seen is None:  # pragma: no cover
+                            raise SimulationError(f"frame {next_frame}: JPEG did not decode")
+                        servo.on_frame(next_frame * frame_period, seen)
+                    next_frame += 1
+                    t_cam += time.perf_counter() - tc
+                traj[steps_done] = (dx, v, pan, rate)
+                if servo is not None:
+                    st = servo.step(t, STEP / FS)
+                    pan, rate = st.pan_rad, st.rate_rad_s
+                steps_done += 1
+            ta = time.perf_counter()
+            out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tv, late, carry, anchor_dx,
+                                track, noises, robot, robot_fir, req.acoustics)
+            speech_img, noise_img, robot_img = out
+            mask = _active_mask(s, SUPER, intervals)
+            p_s += float(np.sum(speech_img[ref, mask] ** 2))
+            p_n += float(np.sum(noise_img[ref, mask] ** 2))
+            block = np.concatenate([speech_img, noise_img, robot_img]).astype(np.float32)
+            spill.write(np.ascontiguousarray(block.T).tobytes())
+            t_audio += time.perf_counter() - ta
+            if progress:
+                progress(min(s + SUPER, n_total), n_total)
+    timings["camera_and_servo"] = t_cam
+    timings["audio_render"] = t_audio
+    traj_arr = traj[:steps_done]
+    # exact levels: active speech at the reference mic at speech_level_dbfs, noise at the SNR below it
+    n_active = sum(min(b, n_total) - a for a, b in intervals)
+    speech_gain2 = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(p_s / max(n_active, 1)) if p_s > 0 else 1.0
+    p_s *= speech_gain2**2
+    noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
 
-        # ---- truth tables at STATE_HZ
-        n_state = int(math.floor((n_total / FS) * STATE_HZ)) + 1
-        t_state = np.arange(n_state) / STATE_HZ
-        idx = np.minimum(np.round(t_state * FS / STEP).astype(int), len(traj_arr) - 1)
-        st_dx, st_v, st_pan, st_rate = (traj_arr[idx, k] for k in range(4))
-        aoi = aoi_of(scene, scene.target_xyz, st_dx, st_pan)
-        fixed_aoi = aoi_of(scene, scene.target_xyz, st_dx, np.zeros_like(st_pan))
-        centres, yaws = array_pose(scene, st_dx, st_pan)
-        in_view = np.array([renderer.in_view(c, float(y)) for c, y in zip(centres, yaws, strict=True)], int)
-        stamp_ns = START_NS + np.round(t_state * 1e9).astype(np.int64)
-        speech_rows = np.zeros(n_state, bool)
-        for a, b in intervals:
-            speech_rows |= (t_state * FS >= a) & (t_state * FS < b)
-        truth_aoi_cols: dict[str, Any] = {
-            "stamp_ns": stamp_ns, "aoi_deg": aoi, "head_pan_rad": st_pan, "in_view": in_view,
-            "head_fixed_aoi_deg": fixed_aoi, "head_pan_rate_rad": st_rate,
-        }
-        for k, pos in enumerate(scene.noise_positions()):
-            truth_aoi_cols[f"noise{k + 1}_aoi_deg"] = aoi_of(scene, pos, st_dx, st_pan)
-        positions_cols: dict[str, Any] = {
-            "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
-            "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
-            "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
-        }
-        for name, xyz in [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]:
-            for axis, val in zip("xyz", xyz, strict=True):
-                positions_cols[f"{name}_{axis}_m"] = np.full(n_state, float(val))
-        mean_aoi = float(np.mean(np.abs(aoi)))
-        mean_aoi_speech = float(np.mean(np.abs(aoi[speech_rows]))) if np.any(speech_rows) else float("nan")
+    # ---- truth tables at STATE_HZ
+    n_state = int(math.floor((n_total / FS) * STATE_HZ)) + 1
+    t_state = np.arange(n_state) / STATE_HZ
+    idx = np.minimum(np.round(t_state * FS / STEP).astype(int), len(traj_arr) - 1)
+    st_dx, st_v, st_pan, st_rate = (traj_arr[idx, k] for k in range(4))
+    aoi = aoi_of(scene, scene.target_xyz, st_dx, st_pan)
+    fixed_aoi = aoi_of(scene, scene.target_xyz, st_dx, np.zeros_like(st_pan))
+    centres, yaws = array_pose(scene, st_dx, st_pan)
+    in_view = np.array([renderer.in_view(c, float(y)) for c, y in zip(centres, yaws, strict=True)], int)
+    stamp_ns = START_NS + np.round(t_state * 1e9).astype(np.int64)
+    speech_rows = np.zeros(n_state, bool)
+    for a, b in intervals:
+        speech_rows |= (t_state * FS >= a) & (t_state * FS < b)
+    truth_aoi_cols: dict[str, Any] = {
+        "stamp_ns": stamp_ns, "aoi_deg": aoi, "head_pan_rad": st_pan, "in_view": in_view,
+        "head_fixed_aoi_deg": fixed_aoi, "head_pan_rate_rad": st_rate,
+    }
+    for k, pos in enumerate(scene.noise_positions()):
+        truth_aoi_cols[f"noise{k + 1}_aoi_deg"] = aoi_of(scene, pos, st_dx, st_pan)
+    positions_cols: dict[str, Any] = {
+        "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
+        "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
+        "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
+    }
+    for name, xyz in [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]:
+        for axis, val in zip("xyz", xyz, strict=True):
+            positions_cols[f"{name}_{axis}_m"] = np.full(n_state, float(val))
+    mean_aoi = float(np.mean(np.abs(aoi)))
+    mean_aoi_speech = float(np.mean(np.abs(aoi[speech_rows]))) if np.any(speech_rows) else float("nan")
 
-        # ---- pass 2: the bag
-        t2 = time.perf_counter()
-        clipped = 0
-        with atomic_dir(truth, req.overwrite) as tdir, BagWriter(bag_path, req.fmt, req.overwrite) as bag:
-            m = bag.msgs
-            n_ch = len(mics_local)
-            with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
-                    audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean:
-                for stamp, kind, k in _events(n_total, n_frames, scene.fps, n_state):
-                    if kind == 0:
-                        raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
-                        raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
-                        mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
-                        q = np.round(mix * 32768.0)
-                        clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
-                        pcm = np.clip(q, -32768, 32767).astype("<i2")
-                        bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
-                        clean.write(speech_gain2 * raw[:, ref])
-                    elif kind == 1:
-                        bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
-                    elif kind == 2:
-                        off, size = frame_offsets[k]
-                        jpegs.seek(off)
-                        data = jpegs.read(size)
-                        bag.write(TOPIC_IMAGE, COMPRESSED_IMAGE, stamp, m.compressed_image(stamp, CAMERA_FRAME, data))
-                        bag.write(TOPIC_CAMINFO, CAMERA_INFO, stamp, m.camera_info(
-                            stamp, CAMERA_FRAME, KINECT_RGB.width, KINECT_RGB.height, KINECT_RGB.fx, KINECT_RGB.fy,
-                            KINECT_RGB.cx, KINECT_RGB.cy))
-                    else:
-                        dx, v, pn, pr = float(st_dx[k]), float(st_v[k]), float(st_pan[k]), float(st_rate[k])
-                        names = ["head_pan_joint", "head_tilt_joint", *BASE_JOINTS]
-                        bag.write("/joint_states", JOINT_STATE, stamp, m.joint_state(
-                            stamp, names, [pn, 0.0] + [-math.pi / 2] * 4, [pr, 0.0] + [0.0] * 4))
-                        # odom -> base_link: odom at P1's start pose; the base drives sideways (+x room = -y base)
-                        bag.write("/tf", TF_MESSAGE, stamp, m.tf(stamp, "odom", "base_link", 0.0,
-                                                                 -(dx - float(st_dx[0])), 0.0, 0.0))
-            _write_refs(tdir, segments)
-            write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
-            write_table(tdir / TRUTH_FILES["positions"], TABLES["positions"], positions_cols, overwrite=True)
-            snr_check = 10 * math.log10(p_s / (noise_gain**2 * p_n)) if p_n > 0 and noise_gain > 0 else float("inf")
-            timings["bag_write"] = time.perf_counter() - t2
-            timings["total"] = time.perf_counter() - t_start
-            result = SimResult(
-                bag=bag_path, truth_dir=truth, duration_s=n_total / FS, utterances=len(speech), frames=n_frames,
-                mean_abs_aoi_deg=mean_aoi, mean_abs_aoi_speech_deg=mean_aoi_speech,
-                head_fixed_mean_abs_aoi_deg=float(np.mean(np.abs(fixed_aoi))), snr_db=snr_check,
-                noise_gain=noise_gain, clipped_samples=clipped,
-                rir_cache_hits=sum(a.hits for a in acoustics), rir_cache_misses=sum(a.misses for a in acoustics),
-                detections=servo.state.detections if servo else 0, span_m=span, absorption=absorption,
-                timings_s=timings,
-            )
-            write_text(tdir / TRUTH_FILES["scene"], json.dumps(_scene_json(req, scene, result), indent=2) + "\n",
-                       overwrite=True)
-    finally:
-        for f in work.glob("*"):
-            f.unlink()
-        work.rmdir()
+    # ---- pass 2: the bag
+    t2 = time.perf_counter()
+    clipped = 0
+    with atomic_dir(truth, req.overwrite) as tdir, BagWriter(bag_path, req.fmt, req.overwrite) as bag:
+        m = bag.msgs
+        n_ch = len(mics_local)
+        with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
+                audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean:
+            for stamp, kind, k in _events(n_total, n_frames, scene.fps, n_state):
+                if kind == 0:
+                    raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
+                    raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
+                    mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
+                    q = np.round(mix * 32768.0)
+                    clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
+                    pcm = np.clip(q, -32768, 32767).astype("<i2")
+                    bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
+                    clean.write(speech_gain2 * raw[:, ref])
+                elif kind == 1:
+                    bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
+                elif kind == 2:
+                    off, size = frame_offsets[k]
+                    jpegs.seek(off)
+                    data = jpegs.read(size)
+                    bag.write(TOPIC_IMAGE, COMPRESSED_IMAGE, stamp, m.compressed_image(stamp, CAMERA_FRAME, data))
+                    bag.write(TOPIC_CAMINFO, CAMERA_INFO, stamp, m.camera_info(
+                        stamp, CAMERA_FRAME, KINECT_RGB.width, KINECT_RGB.height, KINECT_RGB.fx, KINECT_RGB.fy,
+                        KINECT_RGB.cx, KINECT_RGB.cy))
+                else:
+                    dx, v, pn, pr = float(st_dx[k]), float(st_v[k]), float(st_pan[k]), float(st_rate[k])
+                    names = ["head_pan_joint", "head_tilt_joint", *BASE_JOINTS]
+                    bag.write("/joint_states", JOINT_STATE, stamp, m.joint_state(
+                        stamp, names, [pn, 0.0] + [-math.pi / 2] * 4, [pr, 0.0] + [0.0] * 4))
+                    # odom -> base_link: odom at P1's start pose; the base drives sideways (+x room = -y base)
+                    bag.write("/tf", TF_MESSAGE, stamp, m.tf(stamp, "odom", "base_link", 0.0,
+                                                             -(dx - float(st_dx[0])), 0.0, 0.0))
+        _write_refs(tdir, segments)
+        write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
+        write_table(tdir / TRUTH_FILES["positions"], TABLES["positions"], positions_cols, overwrite=True)
+        snr_check = 10 * math.log10(p_s / (noise_gain**2 * p_n)) if p_n > 0 and noise_gain > 0 else float("inf")
+        timings["bag_write"] = time.perf_counter() - t2
+        timings["total"] = time.perf_counter() - t_start
+        result = SimResult(
+            bag=bag_path, truth_dir=truth, duration_s=n_total / FS, utterances=len(speech), frames=n_frames,
+            mean_abs_aoi_deg=mean_aoi, mean_abs_aoi_speech_deg=mean_aoi_speech,
+            head_fixed_mean_abs_aoi_deg=float(np.mean(np.abs(fixed_aoi))), snr_db=snr_check,
+            noise_gain=noise_gain, clipped_samples=clipped,
+            rir_cache_hits=sum(a.hits for a in acoustics), rir_cache_misses=sum(a.misses for a in acoustics),
+            detections=servo.state.detections if servo else 0, span_m=span, absorption=absorption,
+            timings_s=timings,
+        )
+        write_text(tdir / TRUTH_FILES["scene"], json.dumps(_scene_json(req, scene, result), indent=2) + "\n",
+                   overwrite=True)
     if clipped:
         LOG.warning("%d audio samples clipped at full scale", clipped)
     return result

@@ -12,6 +12,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from importlib import resources
@@ -96,18 +97,22 @@ def _flite_cached(text: str, voice: str) -> np.ndarray:
     return normalise(to_16k(audio[:, 0], rate))
 
 
-def flite_utterances(n: int, rng: np.random.Generator, voices: tuple[str, ...] = FLITE_VOICES) -> list[Utterance]:
+def iter_flite_utterances(n: int, rng: np.random.Generator,
+                          voices: tuple[str, ...] = FLITE_VOICES) -> Iterator[Utterance]:
     """``n`` sentences drawn from the pool without repetition (cycling when n > pool), voices in turn."""
+    flite_path()
     pool = sentence_pool()
     order: list[int] = []
     while len(order) < n:
         order += list(rng.permutation(len(pool)))
-    out = []
     for i in range(n):
         sentence = pool[order[i]]
         voice = voices[i % len(voices)]
-        out.append(Utterance(voice.replace("-", "_"), reference_words(sentence), flite_say(sentence, voice)))
-    return out
+        yield Utterance(voice.replace("-", "_"), reference_words(sentence), flite_say(sentence, voice))
+
+
+def flite_utterances(n: int, rng: np.random.Generator, voices: tuple[str, ...] = FLITE_VOICES) -> list[Utterance]:
+    return list(iter_flite_utterances(n, rng, voices))
 
 
 AUDIO_EXT = (".wav", ".flac", ".ogg", ".mp3")
@@ -133,6 +138,10 @@ def _kv(path: Path) -> dict[str, str]:
 
 
 def corpus_utterances(folder: str | os.PathLike[str], n: int, rng: np.random.Generator) -> list[Utterance]:
+    return list(iter_corpus_utterances(folder, n, rng))
+
+
+def iter_corpus_utterances(folder: str | os.PathLike[str], n: int, rng: np.random.Generator) -> Iterator[Utterance]:
     """``n`` utterances from a Kaldi data dir (``wav.scp`` + ``text`` [+ ``utt2spk``]) or a
     LibriSpeech-style tree (``<spk>/<chapter>/<id>.flac`` + ``*.trans.txt``)."""
     root = Path(folder)
@@ -156,18 +165,23 @@ def corpus_utterances(folder: str | os.PathLike[str], n: int, rng: np.random.Gen
                     if path.is_file():
                         items.append((utt.split("-")[0], words, path))
                         break
-    usable: list[Utterance] = []
+    usable: list[tuple[str, str, Path]] = []  # cycled (re-read) when the corpus has fewer than n
     for i in rng.permutation(len(items)) if items else []:
         speaker, words, path = items[int(i)]
         audio = _read_mono(path)
         if audio is not None:
-            usable.append(Utterance(re.sub(r"[^A-Za-z0-9_]", "_", speaker), reference_words(words), audio))
+            usable.append((re.sub(r"[^A-Za-z0-9_]", "_", speaker), reference_words(words), path))
+            yield Utterance(usable[-1][0], usable[-1][1], audio)
         if len(usable) >= n:
-            break
+            return
     if not usable:
         raise UsageError(
             f"--speech {root}: no usable audio with transcripts found",
             hint="expected wav.scp (utt path) + text (utt words) with readable wav/flac files, "
             "or LibriSpeech folders <spk>/<chapter>/<utt>.flac with <spk>-<chapter>.trans.txt",
         )
-    return [usable[i % len(usable)] for i in range(n)]
+    for i in range(len(usable), n):
+        speaker, words, path = usable[i % len(usable)]
+        audio = _read_mono(path)
+        if audio is not None:
+            yield Utterance(speaker, words, audio)
