@@ -83,7 +83,7 @@ def flite_say(text: str, voice: str) -> np.ndarray:
     return _flite_cached(text, voice).copy()
 
 
-@functools.lru_cache(maxsize=512)
+@functools.lru_cache(maxsize=64)
 def _flite_cached(text: str, voice: str) -> np.ndarray:
     exe = flite_path()
     with tempfile.TemporaryDirectory(prefix="vbeam-flite-") as tmp:
