@@ -14,6 +14,7 @@ scaled by speed) and a quieter head-motor whine following the pan rate.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -36,10 +37,27 @@ def _take_loop(loop: np.ndarray, start: int, n: int) -> np.ndarray:
     return loop[idx]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Event:
+    """A dish or cutlery hit: its parameters only; the waveform is synthesised when rendered."""
+
     start: int  # sample index
-    wave: np.ndarray
+    length: int
+    freqs_hz: tuple[float, ...]
+    taus_s: tuple[float, ...]
+    amps: tuple[float, ...]
+    phases: tuple[float, ...]
+    gain: float
+    click_seed: int
+
+    def wave(self) -> np.ndarray:
+        tt = np.arange(self.length) / FS
+        w = np.zeros(self.length)
+        for f0, tau, a, ph in zip(self.freqs_hz, self.taus_s, self.amps, self.phases, strict=True):
+            w += a * np.sin(2 * math.pi * f0 * tt + ph) * np.exp(-tt / tau)
+        n = min(48, self.length)
+        w[:n] += 1.5 * np.random.default_rng(self.click_seed).standard_normal(n) * np.hanning(n)
+        return w * self.gain
 
 
 class RestaurantNoise:
@@ -71,6 +89,7 @@ class RestaurantNoise:
         self.mod_f = rng.uniform(0.02, 0.15, 3)
         self.mod_p = rng.uniform(0, 2 * math.pi, 3)
         self.events = self._dishes(rng, duration_s)
+        self.starts = [ev.start for ev in self.events]
 
     @staticmethod
     def _dishes(rng: np.random.Generator, duration_s: float, rate_hz: float = 1.2) -> list[Event]:
@@ -78,16 +97,12 @@ class RestaurantNoise:
         t = float(rng.exponential(1 / rate_hz))
         while t < duration_s:
             n = int(rng.uniform(0.08, 0.25) * FS)
-            tt = np.arange(n) / FS
-            wave = np.zeros(n)
-            for _ in range(int(rng.integers(3, 7))):
-                f0 = rng.uniform(1800, 7500)
-                tau = rng.uniform(0.012, 0.08)
-                wave += rng.uniform(0.3, 1.0) * np.sin(2 * math.pi * f0 * tt + rng.uniform(0, 6.3)) * np.exp(-tt / tau)
-            click = rng.standard_normal(min(48, n)) * np.hanning(min(48, n))
-            wave[: len(click)] += 1.5 * click
-            wave *= 10 ** (rng.uniform(-14, 6) / 20) * 1.2
-            events.append(Event(int(t * FS), wave))
+            k = int(rng.integers(3, 7))
+            events.append(Event(
+                int(t * FS), n, tuple(rng.uniform(1800, 7500, k)), tuple(rng.uniform(0.012, 0.08, k)),
+                tuple(rng.uniform(0.3, 1.0, k)), tuple(rng.uniform(0, 6.3, k)),
+                float(10 ** (rng.uniform(-14, 6) / 20) * 1.2), int(rng.integers(2**31)),
+            ))
             if rng.random() < 0.3:  # cutlery: a quick second hit
                 t += float(rng.uniform(0.05, 0.2))
             else:
@@ -100,14 +115,15 @@ class RestaurantNoise:
         out = _take_loop(self.babble, start + self.babble_offset, n) * 10 ** (level_db / 20)
         out += 0.25 * _take_loop(self.vent, start, n)
         end = start + n
-        for ev in self.events:
+        first = bisect.bisect_left(self.starts, start - FS)  # events last < 1 s
+        for ev in self.events[first:]:
             if ev.start >= end:
                 break
-            stop = ev.start + len(ev.wave)
+            stop = ev.start + ev.length
             if stop <= start:
                 continue
             a, b = max(start, ev.start), min(end, stop)
-            out[a - start:b - start] += ev.wave[a - ev.start:b - ev.start]
+            out[a - start:b - start] += ev.wave()[a - ev.start:b - ev.start]
         return out
 
 
