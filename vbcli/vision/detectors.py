@@ -11,10 +11,10 @@ from collections.abc import Callable
 from typing import Any
 
 from vbcli.vision.detection import Detection, Detector
-from vbcli.vision.sign import SignDetector, make_sign
+from vbcli.vision.sign import SignDetector
 
 DETECTORS: dict[str, Callable[..., Detector]] = {
-    "sign": make_sign,
+    "sign": SignDetector,
 }
 
 

@@ -323,7 +323,3 @@ def _inside(a: Detection, b: Detection, share: float = 0.8) -> bool:
     ix = max(0.0, min(a.x + a.w, b.x + b.w) - max(a.x, b.x))
     iy = max(0.0, min(a.y + a.h, b.y + b.h) - max(a.y, b.y))
     return ix * iy >= share * a.w * a.h
-
-
-def make_sign(**options: float) -> SignDetector:
-    return SignDetector(**options)  # type: ignore[arg-type]

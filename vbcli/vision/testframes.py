@@ -6,10 +6,16 @@ so that a detector's centre error can be measured against the exact value.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+from collections.abc import Callable
+from pathlib import Path
 
 import cv2
 import numpy as np
+
+from vbcli.geometry import KINECT_RGB, CameraIntrinsics
 
 SIGN_BGR = (32, 16, 200)  # the plate's face, RGB (200, 16, 32)
 _SHIFT = 4
@@ -110,3 +116,145 @@ def lighting(img: np.ndarray, gain: float = 1.0, cast_bgr: tuple[float, float, f
 def occlude(img: np.ndarray, x0: float, y0: float, x1: float, y1: float, bgr: tuple[int, int, int] = (90, 90, 90)) -> None:
     """Cover a rectangle (an object in front of the target) in place."""
     cv2.rectangle(img, (int(x0), int(y0)), (int(x1), int(y1)), bgr, -1)
+
+
+# --------------------------------------------------------------------------- takes
+
+
+def aoi_to_pixel(aoi_deg: float, v: float, intr: CameraIntrinsics) -> tuple[float, float]:
+    """Undistorted pixel ``(u, v)`` on row ``v`` whose AOI (aligned mount) is ``aoi_deg``."""
+    y = (v - intr.cy) / intr.fy
+    x = -math.tan(math.radians(aoi_deg)) * math.sqrt(1.0 + y * y)
+    return intr.cx + intr.fx * x, v
+
+
+def distort_pixel(u: float, v: float, intr: CameraIntrinsics) -> tuple[float, float]:
+    """Where an undistorted pixel lands in the recorded (distorted) image."""
+    if not any(intr.distortion):
+        return u, v
+    ray = np.array([[(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0]])
+    pts, _ = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), intr.matrix, np.asarray(intr.distortion))
+    return float(pts[0, 0, 0]), float(pts[0, 0, 1])
+
+
+def render_take(
+    path: str | os.PathLike[str],
+    aoi_deg: np.ndarray,
+    fps: float = 30.0,
+    target: str = "sign",
+    size_px: float | np.ndarray = 60.0,
+    rows_px: float | np.ndarray | None = None,
+    intr: CameraIntrinsics | None = None,
+    head_pan_rad: np.ndarray | None = None,
+    encoding: str = "jpg",
+    seed: int = 0,
+    degrade: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
+    marker_id: int = 7,
+    time_base_ns: int = 1_700_000_000_000_000_000,
+    hidden: np.ndarray | None = None,
+    write_camera: bool = True,
+) -> Path:
+    """Build a take whose frames show ``target`` (``sign`` or ``aruco``) at AOI ``aoi_deg[i]``.
+
+    Writes frames (``frames/NNNNNN.jpg``), ``frames.csv``, ``camera.json``,
+    ``truth/truth_aoi.csv`` (and ``joints.csv`` with ``head_pan_rad``).
+    ``hidden[i]`` true leaves the target out of frame ``i`` (in_view 0).
+    """
+    from vbcli.geometry import KINECT
+    from vbcli.take import (
+        CAMERA_FILE,
+        FRAMES_DIR,
+        FRAMES_INDEX,
+        JOINTS_FILE,
+        TABLES,
+        CameraStream,
+        FramesStream,
+        Source,
+        TableStream,
+        TruthStream,
+        create_take,
+        file_ref,
+        new_manifest,
+        write_manifest,
+        write_table,
+    )
+
+    intr = intr or KINECT_RGB
+    rng = np.random.default_rng(seed)
+    n = len(aoi_deg)
+    stamps = time_base_ns + np.round(np.arange(n) * 1e9 / fps).astype(np.int64)
+    sizes = np.broadcast_to(np.asarray(size_px, dtype=float), (n,))
+    rows = np.broadcast_to(np.asarray(intr.cy if rows_px is None else rows_px, dtype=float), (n,))
+    hide = np.zeros(n, bool) if hidden is None else np.asarray(hidden, bool)
+    bg = background(rng, intr.width, intr.height)
+    with create_take(path) as root:
+        (root / FRAMES_DIR).mkdir()
+        files, hashes, in_view = [], [], []
+        for i in range(n):
+            img = bg.copy()
+            if rng.random() < 0.5:  # a little camera shake in the background
+                img = np.roll(img, int(rng.integers(-3, 4)), axis=1)
+            u, v = distort_pixel(*aoi_to_pixel(float(aoi_deg[i]), float(rows[i]), intr), intr)
+            half = sizes[i] / 2
+            visible = not hide[i] and -0.3 * half < u < intr.width + 0.3 * half
+            if not hide[i]:
+                if target == "sign":
+                    draw_sign(img, u, v, sizes[i])
+                else:
+                    draw_marker(img, u, v, sizes[i], marker_id)
+            if degrade is not None:
+                img = degrade(img, rng)
+            name = f"{FRAMES_DIR}/{i:06d}.{encoding}"
+            params = [cv2.IMWRITE_JPEG_QUALITY, 85] if encoding == "jpg" else []
+            cv2.imwrite(str(root / name), img, params)
+            files.append(name)
+            hashes.append(file_ref(root, name).sha256)
+            in_view.append(int(visible and 0 <= u < intr.width))
+        write_table(root / FRAMES_INDEX, TABLES["frames"],
+                    {"index": np.arange(n), "stamp_ns": stamps, "file": files, "sha256": hashes})
+        cam = dict(intr.to_dict(), frame_id="head_mount_kinect_rgb_optical_frame")
+        if write_camera:
+            (root / CAMERA_FILE).write_text(json.dumps(cam), encoding="utf-8")
+        pan = np.zeros(n) if head_pan_rad is None else np.asarray(head_pan_rad, dtype=float)
+        (root / "truth").mkdir()
+        truth_cols = ("stamp_ns", "aoi_deg", "head_pan_rad", "in_view")
+        write_table(root / "truth/truth_aoi.csv", TABLES["truth_aoi"],
+                    dict(zip(truth_cols, (stamps, np.asarray(aoi_deg, float), pan, np.array(in_view)), strict=True)))
+        manifest = new_manifest(KINECT, Source(kind="simulation", stamps="header"), int(stamps[0]))
+        streams: dict[str, object] = {
+            "frames": FramesStream(index=file_ref(root, FRAMES_INDEX), directory=FRAMES_DIR, count=n,
+                                   width=intr.width, height=intr.height,
+                                   encoding="jpeg" if encoding == "jpg" else encoding, made_by="test"),
+            "truth": TruthStream(aoi=TableStream(file_ref(root, "truth/truth_aoi.csv"), "truth_aoi", n,
+                                                 truth_cols, "test"), made_by="test"),
+        }
+        if write_camera:
+            streams["camera"] = CameraStream(file_ref(root, CAMERA_FILE), made_by="test")
+        if head_pan_rad is not None:
+            write_table(root / JOINTS_FILE, TABLES["joints"], {"stamp_ns": stamps, "head_pan_joint_rad": pan})
+            streams["joints"] = TableStream(file_ref(root, JOINTS_FILE), "joints", n,
+                                            ("stamp_ns", "head_pan_joint_rad"), "test")
+        write_manifest(root, manifest.with_streams(**streams))
+    return Path(path)
+
+
+def draw_marker(img: np.ndarray, cx: float, cy: float, size_px: float, marker_id: int = 7,
+                dictionary: int = cv2.aruco.DICT_4X4_50) -> None:
+    """Draw an ArUco marker (with a white quiet zone) centred at ``(cx, cy)``, sub-pixel placed."""
+    dic = cv2.aruco.getPredefinedDictionary(dictionary)
+    side = 240
+    marker = cv2.aruco.generateImageMarker(dic, marker_id, side)
+    pad = side // 6
+    tile = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+    tile = cv2.cvtColor(tile, cv2.COLOR_GRAY2BGR)
+    full = size_px * tile.shape[0] / side  # size_px is the black square's side
+    scale = full / tile.shape[0]
+    # map tile pixel centres so that the tile's centre lands on (cx, cy)
+    c = (tile.shape[0] - 1) / 2
+    m = np.array([[scale, 0, cx - scale * c], [0, scale, cy - scale * c]], dtype=np.float64)
+    warped = cv2.warpAffine(tile, m, (img.shape[1], img.shape[0]), flags=cv2.INTER_AREA,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+    cover = cv2.warpAffine(np.full(tile.shape[:2], 255, np.uint8), m, (img.shape[1], img.shape[0]),
+                           flags=cv2.INTER_LINEAR)
+    alpha = (cover.astype(np.float32) / 255.0)[..., None]
+    img[:] = (alpha * warped + (1 - alpha) * img).astype(np.uint8)
