@@ -10,11 +10,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from vbcli.vision.aruco import ArucoDetector
 from vbcli.vision.detection import Detection, Detector
 from vbcli.vision.sign import SignDetector
 
 DETECTORS: dict[str, Callable[..., Detector]] = {
     "sign": SignDetector,
+    "aruco": ArucoDetector,
 }
 
 
