@@ -302,6 +302,7 @@ def test_config_file_parsing(tmp_path):
         "do_use_uem_file = 0\n"
         "do_adapt_weights = 1\n"
         "do_write_sph_files = 1\n"
+        "do_compute_skew = 0\n"
         "\n"
         "reference_channel=2\n"
     )
@@ -313,6 +314,9 @@ def test_config_file_parsing(tmp_path):
     with pytest.raises(UsageError, match="unknown BeamformIt option 'window_sise'") as info:
         BeamformItConfig.from_file(bad)
     assert "window_size" in str(info.value) and "delays_margin" in str(info.value)
+    bad.write_text("do_compute_skew = 1\n")
+    with pytest.raises(UsageError, match="not implemented"):
+        BeamformItConfig.from_file(bad)
     bad.write_text("window_size = long\n")
     with pytest.raises(UsageError, match="not a number"):
         BeamformItConfig.from_file(bad)

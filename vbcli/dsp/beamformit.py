@@ -140,6 +140,13 @@ class BeamformItConfig:
                     f"{origin}:{lineno}: expected 'name = value', got {raw.strip()!r}",
                     hint="BeamformIt config lines look like 'window_size = 500'",
                 )
+            if name in UNSUPPORTED_TOOL_OPTIONS:
+                if value.strip() not in ("0", "0.0"):
+                    raise UsageError(
+                        f"{origin}:{lineno}: {name} = {value} is not implemented by vbeam's BeamformIt",
+                        hint=f"remove the line or set {name} = 0",
+                    )
+                continue
             if name in IGNORED_TOOL_OPTIONS:
                 LOG.info("%s:%d: tool option %s ignored (no effect on the beamformed signal)", origin, lineno, name)
                 continue
@@ -165,9 +172,11 @@ IGNORED_TOOL_OPTIONS = frozenset(
         "show_id", "result_dir", "channels_file", "source_dir", "config_file", "print_features",
         "print_level", "do_use_uem_file", "do_write_sph_files", "output_format", "output_second_wav",
         "do_delays_padding", "extra_delays_padding", "do_signal_quality", "do_indiv_channels",
-        "delay_variance", "ovl_variance", "skew_margin", "ref_adapt_ratio",
+        "delay_variance", "ovl_variance", "skew_margin", "ref_adapt_ratio", "do_output_overlap",
     }
 )
+#: Tool options accepted only at 0 (their features are not implemented).
+UNSUPPORTED_TOOL_OPTIONS = frozenset({"do_compute_skew", "do_output_residual"})
 
 
 @dataclass(frozen=True)
