@@ -197,6 +197,14 @@ def test_reference_scores_match_slow_loop():
     assert scores == pytest.approx(pair.sum(axis=1) / 3, abs=1e-5)
 
 
+def test_identical_channels_tie_to_the_lowest_index():
+    rng = np.random.default_rng(8)
+    x = np.tile(rng.standard_normal(8000 * 3), (3, 1))
+    scores = bf.reference_scores(bf._ArraySource(x, 8000), 30)
+    assert scores[0] == scores[1] == scores[2] > 0
+    assert bf.choose_reference(scores) == 0
+
+
 def test_reference_ties_and_zero_scores():
     assert bf.choose_reference(np.array([0.2, 0.5, 0.5])) == 1
     assert bf.choose_reference(np.zeros(3)) == 0
@@ -389,6 +397,24 @@ def test_joint_viterbi_blocks_for_many_channels():
     assert bf._blocks(8) == [(0, 4), (4, 4)]
     assert bf._blocks(12) == [(0, 4), (4, 4), (8, 4)]
     assert bf._combinations(3)[5].tolist() == [1, 0, 1]
+
+
+def test_joint_viterbi_leaves_the_last_channel_out_of_the_transition():
+    # two channels: reference 0 and channel 1.  Channel 1 jumps 0 -> 20 -> 0 in slot 1, which
+    # a transition over channel 1 would punish; the tool sums transitions over channel 0 only
+    # (a constant here), so the emissions alone decide.
+    delays = np.zeros((3, 2, 4), int)
+    delays[:, 1, 0] = 2
+    delays[:, 1, 1] = [0, 20, 0]
+    values = np.zeros((3, 2, 4), np.float32)
+    values[:, 0, 0] = 1
+    values[:, 1, :2] = [[0.5, 0.4], [0.3, 0.6], [0.5, 0.4]]
+    slot = bf.viterbi_joint(delays, values, 25.0)
+    assert slot[:, 1].tolist() == [0, 1, 0]
+    assert slot[:, 0].tolist() == [0, 0, 0]
+    # the same lattice with the channels swapped (channel 1 first) is smoothed by the transition
+    swapped = bf.viterbi_joint(delays[:, ::-1], values[:, ::-1], 25.0)
+    assert swapped[:, 0].tolist() == [0, 0, 0]
 
 
 def test_joint_viterbi_blocks_keep_the_tool_write_back():

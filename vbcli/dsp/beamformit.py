@@ -13,6 +13,21 @@ whole samples, ``d_c`` of channel ``c`` against the reference ``r`` means
 ``vbcli.geometry.planar_delays``.  Frame ``k`` analyses samples
 ``[k*S, k*S + W)``; hop ``k`` sums the ``2*S`` samples from ``k*S + d_c(k)``.
 
+Besides the spec, these details of the tool's source are reproduced: the
+output scale also takes the maximum of a short last segment when ``n`` is
+not a multiple of the number of segments; the N-best search ignores maxima
+at or below -1; the Viterbi backtrace stops at frame 1, so frame 0 keeps
+its previous slot when its last segment starts there; with more than five
+channels the joint pass runs in blocks and writes the last frame's
+combination back over every frame; a hop that starts before the file reads
+leading zeros but measures energies and cross-products over the first
+``R`` (samples read) buffer samples, and the last hop reads to the end of
+the file (so the output has the input's length).  The gain ramp is exact
+(the tool accumulates it in float32: up to 2e-5 of the gain apart, under one
+16-bit LSB).
+Not implemented: the dynamic reference (``do_compute_reference = 2``), the
+continuity filter (``do_acoustic_modelling = 2``), skew and UEM handling.
+
 Memory stays flat in the input length: the signal is read in pieces (the
 reference search, the scale segments, batches of frames for the GCC pass and
 batches of hops for the sum pass); only per-frame arrays of shape
