@@ -57,7 +57,7 @@ def main(argv: list[str]) -> int:
     for seconds in durations:
         wav = make_input(Path(f"/tmp/vbeam_bench_bfit_{seconds}s.wav"), seconds)
         out = Path(f"/tmp/vbeam_bench_bfit_{seconds}s_out.wav")
-        repeats = 3 if seconds <= 600 else 1  # best of 3: the machine is shared
+        repeats = 5 if seconds <= 600 else 1  # best of 5: the machine is shared
         for name, cfg in (("default", BeamformItConfig()), ("kaldi", BeamformItConfig.kaldi())):
             best = (float("inf"), 0.0)
             for _ in range(repeats):
