@@ -50,7 +50,7 @@ def spectra(frames: np.ndarray, nfft: int, normalise: bool = True) -> np.ndarray
     win = _hamming_cached(frames.shape[-1])
     padded = np.zeros(frames.shape[:-1] + (nfft,), dtype=np.float32)
     np.multiply(frames, win, out=padded[..., : frames.shape[-1]], casting="unsafe")
-    spec = scipy.fft.rfft(padded, axis=-1, workers=1)
+    spec = scipy.fft.rfft(padded, axis=-1, workers=1, overwrite_x=True)
     if normalise:
         _unit(spec)
     return spec
