@@ -89,6 +89,7 @@ def test_sum_pass_matches_the_tool_loop_with_edges():
     delays = rng.integers(-20, 21, (T, C))
     delays[:, 0] = 0
     delays[0, 1] = -7  # reads before the file start
+    delays[T - 2, 2] = 620  # a block of the hop before the last runs past the end of the file
     noise = rng.random((T, C)) < 0.2
     noise[:, 0] = False
     for cfg in (BeamformItConfig(), BeamformItConfig(do_avoid_bad_frames=1, bad_frames_ratio=2), BeamformItConfig(do_adapt_weights=0)):
