@@ -291,7 +291,7 @@ def test_config_file_parsing(tmp_path):
     path.write_text(
         "# Kaldi's conf/beamformit.cfg\n"
         "scroll_size = 250\n"
-        "window_size = 500   # ms\n"
+        "window_size = 500 ms  # the tool reads the first word\n"
         "nbest_amount = 4\n"
         "do_noise_threshold = 1\n"
         "noise_percent = 10\n"
@@ -306,6 +306,7 @@ def test_config_file_parsing(tmp_path):
         "do_compute_skew = 0\n"
         "\n"
         "reference_channel=2\n"
+        "delays_margin 30\n"
     )
     cfg = BeamformItConfig.from_file(path)
     assert cfg == BeamformItConfig.kaldi().replace(trans_weight_nbest=25.5, reference_channel=2)
@@ -315,6 +316,9 @@ def test_config_file_parsing(tmp_path):
     with pytest.raises(UsageError, match="unknown BeamformIt option 'window_sise'") as info:
         BeamformItConfig.from_file(bad)
     assert "window_size" in str(info.value) and "delays_margin" in str(info.value)
+    bad.write_text("window_size =\n")
+    with pytest.raises(UsageError, match="expected 'name = value'"):
+        BeamformItConfig.from_file(bad)
     bad.write_text("do_compute_skew = 1\n")
     with pytest.raises(UsageError, match="not implemented"):
         BeamformItConfig.from_file(bad)

@@ -148,9 +148,11 @@ class BeamformItConfig:
             line = raw.split("#", 1)[0].strip()
             if not line:
                 continue
-            name, sep, value = line.partition("=")
-            name, value = name.strip(), value.strip()
-            if not sep or not name or not value:
+            # as the tool: the name runs to the first ' ' or '=', the value is the next word
+            cut = min((i for i in (line.find(" "), line.find("=")) if i >= 0), default=len(line))
+            name, rest = line[:cut], line[cut:].lstrip(" =\t")
+            value = rest.split()[0] if rest.split() else ""
+            if not name or not value:
                 raise UsageError(
                     f"{origin}:{lineno}: expected 'name = value', got {raw.strip()!r}",
                     hint="BeamformIt config lines look like 'window_size = 500'",
