@@ -608,17 +608,30 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
     with np.errstate(divide="ignore"):
         logv = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), 0.0)
     best = np.zeros((T, chans), dtype=np.int64)
+    frames = np.arange(T)
     for offset, size in _blocks(chans):
         K = 1 << size
-        combo = np.repeat(best[:, None, :], K, axis=1)  # (T, K, C)
-        combo[:, :, offset : offset + size] = _combinations(size)[None]
-        emission = np.take_along_axis(logv, combo.transpose(0, 2, 1), axis=2).sum(axis=1)  # (T, K)
+        bits = _combinations(size)  # (K, size)
+        inside = np.zeros(chans, bool)
+        inside[offset : offset + size] = True
+        emission = np.zeros((T, K))
+        for j in range(size):
+            emission += logv[:, offset + j, :][:, bits[:, j]]
+        emission += np.where(inside, 0.0, logv[frames[:, None], np.arange(chans), best]).sum(axis=1)[:, None]
 
-        def trans(k0: int, k1: int, combo: np.ndarray = combo, K: int = K) -> np.ndarray:
+        def combos(
+            k0: int, k1: int, bits: np.ndarray = bits, offset: int = offset, K: int = K, fixed: np.ndarray = best
+        ) -> np.ndarray:
+            """The state's slot per channel for frames k0..k1-1: ``(k1 - k0, K, C)``."""
+            out = np.repeat(fixed[k0:k1, None, :], K, axis=1)
+            out[:, :, offset : offset + bits.shape[1]] = bits[None]
+            return out
+
+        def trans(k0: int, k1: int, combos: Callable[[int, int], np.ndarray] = combos, K: int = K) -> np.ndarray:
             if chans == 1:  # a single channel leaves no channel in the transition sum
                 return np.zeros((k1 - k0, 1, K, K))
             pair = _transitions(delays[k0 - 1 : k1 - 1, : chans - 1], delays[k0:k1, : chans - 1])
-            cur = combo[k0:k1, :, : chans - 1]  # the current frame's combinations, for both ends
+            cur = combos(k0, k1)[:, :, : chans - 1]  # the current frame's combinations, for both ends
             t = np.arange(k1 - k0)[:, None, None]
             out = np.zeros((k1 - k0, K, K))
             for c in range(chans - 1):
@@ -629,7 +642,7 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
         state = backtrace(R, F, np.full((T, 1), -1))[:, 0]
         # the tool writes the last frame's combination of the state back to every frame, so
         # with several blocks the channels outside this block take their last-frame slot
-        chosen = combo[T - 1][np.maximum(state, 0)]
+        chosen = combos(T - 1, T)[0][np.maximum(state, 0)]
         best = np.where((state >= 0)[:, None], chosen, best)
     return best
 
