@@ -174,3 +174,26 @@ def test_eval_without_clean_reference(take):
     t.update(lambda m: m.with_streams(truth=None))
     res = invoke("beamform", take, "--eval")
     assert res.exit_code == 1 and "no clean reference" in res.output
+
+
+def test_beamformit_with_kaldi_and_config(take, tmp_path):
+    res = invoke("beamform", take, "-m", "beamformit", "--kaldi")
+    assert res.exit_code == 0, res.output
+    beam = Take.open(take).manifest.streams.beams["beamformit"]
+    assert [f.path for f in beam.extra_files] == [f"beams/beamformit.{e}" for e in ("del", "del2", "weat", "info")]
+    side = json.loads((take / "beams/beamformit.json").read_text())
+    assert side["parameters"]["config"]["do_noise_threshold"] == 1
+    cfg = tmp_path / "bf.cfg"
+    cfg.write_text("# BeamformIt style\nwindow_size = 300\nscroll_size = 150\n")
+    res = invoke("beamform", take, "-m", "beamformit-aoi", "--config", cfg, "--fractional")
+    assert res.exit_code == 0, res.output
+    side = json.loads((take / "beams/beamformit-aoi.json").read_text())
+    assert side["parameters"]["config"]["window_size"] == 300 and side["parameters"]["fractional"] is True
+    assert np.diff(side["windows"]["start_sample"])[0] == 150 * FS // 1000
+    bad = tmp_path / "bad.cfg"
+    bad.write_text("window_size = -5\n")
+    res = invoke("beamform", take, "-m", "beamformit", "--config", bad, "--name", "x")
+    assert res.exit_code == 2 and "window_size" in res.output
+    assert not (take / "beams/x.wav").exists()
+    res = invoke("beamform", take, "-m", "beamformit", "--kaldi", "--config", cfg)
+    assert res.exit_code == 2 and "not both" in res.output

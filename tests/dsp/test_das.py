@@ -69,15 +69,20 @@ def output_snr_db(sig_in, noise_in, track, s, crossfade=None):
     return 10 * np.log10(np.sum(s[EDGE:-EDGE] ** 2) / (np.sum(e**2) + np.sum(y_noise[EDGE:-EDGE] ** 2)))
 
 
-@pytest.mark.parametrize("crossfade", [None, 200])
-def test_moving_source_followed_by_the_aoi_timeline_loses_under_half_a_db(crossfade):
+@pytest.fixture(scope="module")
+def sweep():
     rng = np.random.default_rng(7)
     n = 3 * FS
     s = bandlimited_noise(rng, n)
     noise = rng.standard_normal((4, n))  # 0 dB input SNR per microphone
     t = np.arange(n) / FS
     aoi = -45.0 + 30.0 * t  # 30 deg/s sweep, -45 -> +45 deg
-    moving = moving_plane_wave(s, aoi)
+    return s, noise, moving_plane_wave(s, aoi)
+
+
+@pytest.mark.parametrize("crossfade", [None, 200])
+def test_moving_source_followed_by_the_aoi_timeline_loses_under_half_a_db(crossfade, sweep):
+    s, noise, moving = sweep
     stamps = np.arange(0, 3.0, 1 / 30)  # a 30 fps tracker
     table = {"stamp_ns": (stamps * 1e9).astype(np.int64), "aoi_deg": -45.0 + 30.0 * stamps,
              "confidence": np.ones(len(stamps)), "state": np.array(["tracked"] * len(stamps), dtype=object)}

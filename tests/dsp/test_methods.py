@@ -56,7 +56,7 @@ def test_ref_copies_the_chosen_channel_exactly(tmp_path, wave):
 
 def test_postfilter_runs_after_every_method(tmp_path, wave):
     path, s, noise = wave
-    for name in ("ref", "ds", "ds-aoi", "mvdr-aoi"):
+    for name in ("ref", "ds", "ds-aoi", "mvdr-aoi", "beamformit-aoi"):
         job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams(angle_deg=40.0, postfilter=True))
         beamform(name, job, tmp_path / f"{name}.wav", "FLOAT", sidecar=tmp_path / f"{name}.json")
         y, _ = read_audio(tmp_path / f"{name}.wav")
@@ -92,3 +92,40 @@ def test_existing_output_needs_overwrite(tmp_path, wave):
 def test_registry_entries_describe_themselves():
     for name, method in BEAMFORMERS.items():
         assert method.name == name and method.description
+
+
+@pytest.mark.parametrize("fractional", [False, True])
+def test_beamformit_aoi_uses_the_timeline_delays(tmp_path, wave, fractional):
+    path, s, noise = wave
+    job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams(fractional=fractional))
+    out = beamform("beamformit-aoi", job, tmp_path / "b.wav", "FLOAT", sidecar=tmp_path / "b.json")
+    ref = out.tool_result.reference
+    tau = planar_delays(KINECT, 40.0) * FS
+    want = tau - tau[ref] if fractional else np.rint(tau - tau[ref])
+    side = json.loads((tmp_path / "b.json").read_text())
+    assert np.allclose(side["windows"]["delays_samples"], want, atol=1e-4)
+    assert np.allclose(side["windows"]["aoi_deg"], 40.0)
+    assert [p.name for p in out.extra_files] == ["b.del", "b.del2", "b.weat", "b.info"]
+    assert all((tmp_path / p.name).is_file() for p in out.extra_files)
+    # white-noise gain against the signal as heard at BeamformIt's reference microphone
+    y, _ = read_audio(tmp_path / "b.wav")
+    s_ref = plane_wave(s, 40.0)[ref]
+    core = slice(6000, -6000)
+    a = (y[0][core] @ s_ref[core]) / (s_ref[core] @ s_ref[core])
+    resid = y[0][core] - a * s_ref[core]
+    gain = 10 * np.log10(a**2 * np.mean(noise[ref][core] ** 2) / np.mean(resid**2))
+    if fractional:
+        assert gain == pytest.approx(10 * np.log10(4), abs=0.5)
+    else:
+        assert 2.0 < gain < 10 * np.log10(4) + 0.5  # whole-sample rounding costs at high frequencies
+
+
+def test_beamformit_blind_writes_the_tool_files(tmp_path, wave):
+    path, _, _ = wave
+    job = BeamJob(path, KINECT, None, BeamParams())
+    out = beamform("beamformit", job, tmp_path / "bf.wav", "PCM_16", sidecar=tmp_path / "bf.json")
+    lines = (tmp_path / "bf.del").read_text().splitlines()
+    assert lines[0].startswith("0 ->") and len(lines) >= out.tool_result.n_frames
+    side = json.loads((tmp_path / "bf.json").read_text())
+    assert np.array_equal(np.array(side["windows"]["delays_samples"]), out.tool_result.delays)
+    assert side["parameters"]["config"]["window_size"] == 500

@@ -28,11 +28,12 @@ from vbcli.dsp.postfilter import PostfilterConfig, postfilter
 from vbcli.errors import BeamformError
 from vbcli.fsio import atomic_path, write_text
 from vbcli.geometry import DEFAULT_SPEED_OF_SOUND, ArrayGeometry, planar_delays
+from vbcli.progress import Progress
 
 SIDECAR_SCHEMA = "vbeam.beam"
 SIDECAR_VERSION = "1.0"
 
-ProgressFn = Callable[[float, float | None], None]
+ProgressFn = Progress
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class BeamOutput:
     aoi_deg: np.ndarray | None = None  # (T,)
     extra_files: list[Path] = field(default_factory=list)
     centre_sample: np.ndarray | None = None  # (T,) where each window's steering was evaluated
+    tool_result: Any = None  # BeamformIt's decisions (for its .del/.del2/.weat files)
     notes: dict[str, Any] = field(default_factory=dict)
 
     def sidecar(self) -> dict[str, Any]:
@@ -286,12 +288,83 @@ class MvdrAoi:
                                  "noise_fraction": float(noise.mean()) if noise.size else 0.0})
 
 
+@dataclass(frozen=True)
+class BeamformItMethod:
+    """BeamformIt (``beamformit``) or B+AOI (``beamformit-aoi``: delays from the AOI timeline)."""
+
+    name: str
+    description: str
+    needs_aoi: bool
+
+    def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
+        from vbcli.dsp.beamformit import BeamformItConfig, beamformit
+
+        cfg = job.params.bfit_config or BeamformItConfig()
+        delays_fn = _delays_fn(job, _rate(job.audio), None) if self.needs_aoi else None
+        fractional = bool(job.params.fractional and self.needs_aoi)
+        if job.params.postfilter:
+            with atomic_path(wav.with_name(wav.stem + "-bfit.wav"), overwrite=True) as raw:
+                result = beamformit(job.audio, raw, cfg, subtype="FLOAT", overwrite=True, delays_fn=delays_fn,
+                                    fractional=fractional, progress=progress)
+                _postfilter_bfit(job, raw, result, wav, subtype)
+        else:
+            result = beamformit(job.audio, wav, cfg, subtype=subtype, overwrite=True, delays_fn=delays_fn,
+                                fractional=fractional, progress=progress)
+        delays = result.fractional_delays if result.fractional_delays is not None else result.delays
+        params = {**_common_parameters(job), "config": asdict(cfg), "reference_channel": result.reference + 1,
+                  "gain": result.gain}
+        if self.needs_aoi:
+            params["fractional"] = fractional
+            params["lost"] = asdict(job.params.lost)
+        fs = result.sample_rate
+        centres = result.frame_starts + int(cfg.window_size * fs // 1000) // 2
+        return BeamOutput(self.name, params, fs, result.n_samples, result.frame_starts,
+                          np.asarray(delays, float), np.asarray(result.weights, float),
+                          job.aoi.at(centres) if (self.needs_aoi and job.aoi) else None,
+                          tool_result=result,
+                          notes={"windows": "BeamformIt frames: frame k analyses [start, start + window) and "
+                                            "its delays and weights sum the hop centred at start + scroll"})
+
+
+def _rate(path: Path) -> int:
+    with FileReader(path) as reader:
+        return reader.sample_rate
+
+
+def _postfilter_bfit(job: BeamJob, raw: Path, result: Any, wav: Path, subtype: str) -> None:
+    """Post-filter BeamformIt's output ``raw`` with its channels aligned by its own delays and weights."""
+    scroll = int(result.scroll_size_ms * result.sample_rate // 1000)
+    delays = np.asarray(result.fractional_delays if result.fractional_delays is not None else result.delays, float)
+    weights = np.asarray(result.weights, float)
+    weights = weights / np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+
+    def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = np.clip(s // scroll - 1, 0, len(delays) - 1)  # hop k of the tool is centred at (k + 1) * scroll
+        return delays[k], weights[k]
+
+    with FileReader(job.audio) as reader, FileReader(raw) as beam:
+        aligned = delay_and_sum(reader, scroll, steer, float(np.max(np.abs(delays))) + 1.0, aligned=True)
+
+        def with_beam() -> Iterator[np.ndarray]:
+            pos = 0
+            for block in aligned:
+                block[0] = beam.read(pos, pos + block.shape[1])[0]
+                pos += block.shape[1]
+                yield block
+
+        _finish(with_beam(), job, reader, wav, subtype)
+
+
 BEAMFORMERS: dict[str, Beamformer] = {
     "ref": Reference(),
     "ds": DelayAndSum("ds", "delay-and-sum steered to a fixed --angle (default 0 deg = the MRA)", False),
     "ds-aoi": DelayAndSum("ds-aoi", "the paper's D&S+AOI: delay-and-sum following the AOI timeline, "
                                     "updated every 50 ms window", True),
     "mvdr-aoi": MvdrAoi(),
+    "beamformit": BeamformItMethod("beamformit", "BeamformIt re-implemented faithfully (blind weighted "
+                                                 "delay-and-sum; --config FILE, --kaldi)", False),
+    "beamformit-aoi": BeamformItMethod("beamformit-aoi", "the paper's B+AOI: BeamformIt with the AOI "
+                                                         "timeline's delays (whole samples; --fractional)", True),
 }
 
 
@@ -309,8 +382,8 @@ def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
             hint="pass --geometry FILE with one microphone per channel",
         )
     window = max(_hop(job, rate), 1)
-    if method.name.startswith("beamformit"):
-        window = int(round(0.5 * rate))
+    if isinstance(method, BeamformItMethod):
+        window = int(getattr(job.params.bfit_config, "window_size", 500) * rate // 1000)
     if n < window:
         raise BeamformError(
             f"{job.audio}: the audio is {n} samples ({n / rate * 1e3:.1f} ms), shorter than one "
@@ -346,6 +419,11 @@ def beamform(
         tmp_json = stack.enter_context(atomic_path(sidecar, overwrite)) if sidecar is not None else None
         tmp_wav = stack.enter_context(atomic_path(wav, overwrite))
         out = method.run(job, tmp_wav, subtype, progress)
+        if out.tool_result is not None:
+            from vbcli.dsp.beamformit import write_tool_files
+
+            stem = Path(wav).with_suffix("")
+            out.extra_files = write_tool_files(out.tool_result, stem, overwrite)
         if tmp_json is not None:
             write_text(tmp_json, json.dumps(out.sidecar(), separators=(",", ":")) + "\n", overwrite=True)
     return out
