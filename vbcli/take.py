@@ -16,6 +16,7 @@ import csv
 import dataclasses
 import datetime as _dt
 import fcntl
+import itertools
 import json
 import os
 import sys
@@ -564,11 +565,11 @@ def read_table(
         raise TakeError(f"{name}: file not found") from exc
     except (OSError, UnicodeDecodeError) as exc:
         raise TakeError(f"{name}: cannot read: {exc}") from exc
-    rows = list(csv.reader(lines))
+    rows = csv.reader(lines)
     expected = [c.name for c in schema.columns]
-    if not rows:
+    header = next(rows, None)
+    if header is None:
         raise TakeError(f"{name}: empty file, expected the header {','.join(expected)}")
-    header = rows[0]
     extra = header[len(expected) :]
     if header[: len(expected)] != expected or any(
         not h.endswith(schema.extra_suffixes) or not schema.extra_suffixes for h in extra
@@ -579,22 +580,29 @@ def read_table(
             hint=f"a {schema.name} table starts with {','.join(expected)}{allowed}",
         )
     kinds = {c.name: c.kind for c in schema.columns}
-    body = rows[1:]
+    parts: dict[str, list[np.ndarray]] = {col: [] for col in header}
+    first = 0  # index of the chunk's first body row (line first + 2)
+    # Parsed in chunks of rows so that a long timeline does not hold every row as Python strings.
+    while body := list(itertools.islice(rows, 4096)):
+        for j, col in enumerate(header):
+            kind = kinds.get(col, schema.extra_kind)
+            values = []
+            for i, row in enumerate(body, start=first):
+                if len(row) != len(header):
+                    raise TakeError(f"{name}: line {i + 2} has {len(row)} fields, expected {len(header)}")
+                try:
+                    values.append(kind(row[j]))
+                except ValueError as exc:
+                    raise TakeError(
+                        f"{name}: line {i + 2}, column {col}: {row[j]!r} is not {kind.__name__}"
+                    ) from exc
+            dtype = {int: np.int64, float: np.float64}.get(kind, object)
+            parts[col].append(np.array(values, dtype=dtype))
+        first += len(body)
     out: dict[str, np.ndarray] = {}
-    for j, col in enumerate(header):
-        kind = kinds.get(col, schema.extra_kind)
-        values = []
-        for i, row in enumerate(body):
-            if len(row) != len(header):
-                raise TakeError(f"{name}: line {i + 2} has {len(row)} fields, expected {len(header)}")
-            try:
-                values.append(kind(row[j]))
-            except ValueError as exc:
-                raise TakeError(
-                    f"{name}: line {i + 2}, column {col}: {row[j]!r} is not {kind.__name__}"
-                ) from exc
-        dtype = {int: np.int64, float: np.float64}.get(kind, object)
-        out[col] = np.array(values, dtype=dtype)
+    for col in header:
+        dtype = {int: np.int64, float: np.float64}.get(kinds.get(col, schema.extra_kind), object)
+        out[col] = np.concatenate(parts[col]) if parts[col] else np.array([], dtype=dtype)
     if check_monotonic and schema.monotonic and schema.monotonic in out:
         stamps = out[schema.monotonic]
         back = np.flatnonzero(np.diff(stamps) < 0)

@@ -15,7 +15,7 @@ import json
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TextIO
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from vbcli.dsp.mvdr import MvdrConfig, mvdr
 from vbcli.dsp.ola import FileReader, Reader
 from vbcli.dsp.postfilter import PostfilterConfig, postfilter
 from vbcli.errors import BeamformError
-from vbcli.fsio import atomic_path, write_text
+from vbcli.fsio import atomic_open, atomic_path
 from vbcli.geometry import DEFAULT_SPEED_OF_SOUND, ArrayGeometry, planar_delays
 from vbcli.progress import Progress
 
@@ -76,16 +76,19 @@ class BeamOutput:
     tool_result: Any = None  # BeamformIt's decisions (for its .del/.del2/.weat files)
     notes: dict[str, Any] = field(default_factory=dict)
 
-    def sidecar(self) -> dict[str, Any]:
-        windows: dict[str, Any] = {
-            "start_sample": [int(v) for v in self.start_sample],
-            "delays_samples": np.round(self.delays, 4).tolist(),
-            "weights": np.round(self.weights, 4).tolist(),
+    def window_arrays(self) -> dict[str, np.ndarray]:
+        arrays = {
+            "start_sample": np.asarray(self.start_sample, dtype=np.int64),
+            "delays_samples": np.round(np.asarray(self.delays, dtype=float), 4),
+            "weights": np.round(np.asarray(self.weights, dtype=float), 4),
         }
         if self.centre_sample is not None:
-            windows["centre_sample"] = [int(v) for v in self.centre_sample]
+            arrays["centre_sample"] = np.asarray(self.centre_sample, dtype=np.int64)
         if self.aoi_deg is not None:
-            windows["aoi_deg"] = np.round(self.aoi_deg, 3).tolist()
+            arrays["aoi_deg"] = np.round(np.asarray(self.aoi_deg, dtype=float), 3)
+        return arrays
+
+    def meta(self) -> dict[str, Any]:
         return {
             "schema": SIDECAR_SCHEMA,
             "version": SIDECAR_VERSION,
@@ -93,9 +96,19 @@ class BeamOutput:
             "parameters": self.parameters,
             "sample_rate_hz": self.sample_rate,
             "samples": self.n_samples,
-            "windows": windows,
             **({"notes": self.notes} if self.notes else {}),
         }
+
+    def write_sidecar(self, handle: TextIO) -> None:
+        """The JSON sidecar, with the window arrays written in chunks (memory flat in their length)."""
+        head = json.dumps(self.meta(), separators=(",", ":"))
+        handle.write(head[:-1] + ',"windows":{')
+        for i, (key, arr) in enumerate(self.window_arrays().items()):
+            handle.write(("," if i else "") + json.dumps(key) + ":[")
+            for a in range(0, len(arr), 8192):
+                handle.write(("," if a else "") + json.dumps(arr[a : a + 8192].tolist())[1:-1])
+            handle.write("]")
+        handle.write("}}\n")
 
 
 class Beamformer(Protocol):
@@ -425,5 +438,6 @@ def beamform(
             stem = Path(wav).with_suffix("")
             out.extra_files = write_tool_files(out.tool_result, stem, overwrite)
         if tmp_json is not None:
-            write_text(tmp_json, json.dumps(out.sidecar(), separators=(",", ":")) + "\n", overwrite=True)
+            with atomic_open(tmp_json, "w", overwrite=True) as handle:
+                out.write_sidecar(handle)  # type: ignore[arg-type]
     return out
