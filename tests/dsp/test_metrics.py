@@ -29,7 +29,18 @@ def test_best_lag_and_align_undo_a_delay():
     late = np.concatenate([np.zeros(7), ref[:-7]])
     assert best_lag(late, ref, 20) == 7
     back, lag = align(late, ref, 20)
-    assert lag == 7 and np.allclose(back[:-7], ref[:-7])
+    assert lag == 7 and np.allclose(back[:-7], ref[:-7], atol=1e-9)
+
+
+def test_align_finds_and_undoes_a_fractional_delay():
+    from tests.dsp.planewave import bandlimited_noise, delay_exact
+
+    rng = np.random.default_rng(19)
+    ref = bandlimited_noise(rng, 16000, hi=4000)
+    late = delay_exact(ref, np.array([3.3]))[0]
+    assert best_lag(late, ref, 20) == pytest.approx(3.3, abs=0.1)
+    back, _ = align(late, ref, 20)
+    assert si_sdr(back[100:-100], ref[100:-100]) > 25
 
 
 def speechlike(n, fs, rng):
@@ -47,7 +58,7 @@ def test_scores_rank_clean_above_noisy():
     ref = speechlike(3 * fs, fs, rng)
     clean = score(np.concatenate([np.zeros(5), ref[:-5]]), ref, fs)
     noisy = score(ref + 0.05 * rng.standard_normal(len(ref)), ref, fs)
-    assert clean.lag_samples == 5
+    assert clean.lag_samples == pytest.approx(5, abs=0.05)
     assert clean.pesq_mos > 4.0 and clean.stoi > 0.99 and clean.si_sdr_db > 30
     assert noisy.pesq_mos < clean.pesq_mos - 1 and noisy.stoi < clean.stoi and noisy.si_sdr_db < 10
     seg = score(ref, ref, fs, segments=[(0, fs), (2 * fs, 3 * fs)])

@@ -228,7 +228,7 @@ def format_eval(rows: list[EvalRow]) -> str:
     for r in rows:
         s = r.scores
         lines.append(f"{Path(r.take).name:<24} {r.beam:<18} {s.si_sdr_db:12.2f} {s.pesq_mos:15.2f} "
-                     f"{s.stoi:12.3f} {s.lag_samples:14d}")
+                     f"{s.stoi:12.3f} {s.lag_samples:14.2f}")
     return "\n".join(lines)
 
 

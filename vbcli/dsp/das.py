@@ -84,7 +84,8 @@ def delay_and_sum(
                 beam += spec[c : c + 1] * phase[c : c + 1]
         return np.concatenate([beam, chans]) if aligned else beam
 
-    return process(reader, framing, fn, progress=progress)
+    # with the aligned channels every block is C + 1 times larger: smaller batches keep memory low
+    return process(reader, framing, fn, batch=64 if aligned else 256, progress=progress)
 
 
 def merge_steering(parts: list[DasSteering]) -> DasSteering:

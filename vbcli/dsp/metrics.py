@@ -40,26 +40,47 @@ def si_sdr(estimate: np.ndarray, reference: np.ndarray) -> float:
     return float(10 * np.log10(max(float(target @ target), 1e-30) / max(float(noise @ noise), 1e-30)))
 
 
-def best_lag(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> int:
-    """Lag ``L`` (samples, |L| <= max_lag) maximising ``sum_n e(n + L) r(n)``: the beam lags by ``L``."""
+def best_lag(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> float:
+    """Lag ``L`` (samples, |L| <= max_lag) maximising ``sum_n e(n + L) r(n)``: the beam lags by ``L``.
+
+    The integer peak of the cross-correlation is refined to a fraction of a
+    sample by a parabola through it and its neighbours (beams aligned on
+    another microphone, like BeamformIt's, are off by fractional delays).
+    """
     import scipy.signal
 
     n = min(len(estimate), len(reference))
     corr = scipy.signal.correlate(estimate[:n], reference[:n], mode="full", method="fft")
     mid = n - 1
     lo, hi = max(0, mid - max_lag), min(len(corr), mid + max_lag + 1)
-    return int(np.argmax(corr[lo:hi]) + lo - mid)
+    k = int(np.argmax(corr[lo:hi]) + lo)
+    frac = 0.0
+    if lo < k < hi - 1:
+        a, b, c = corr[k - 1], corr[k], corr[k + 1]
+        den = a - 2 * b + c
+        if den < 0:
+            frac = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+    return float(k - mid) if abs(frac) < 0.05 else k - mid + frac  # whole-sample lags stay exact
 
 
-def align(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> tuple[np.ndarray, int]:
-    """``estimate`` shifted by its best lag (zero-filled), same length as ``reference``."""
+def align(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> tuple[np.ndarray, float]:
+    """``estimate`` advanced by its best (fractional) lag, same length as ``reference``."""
+    from vbcli.dsp.delay import shift
+
     lag = best_lag(estimate, reference, max_lag)
-    out = np.zeros(len(reference))
-    src = estimate[max(lag, 0) :]
-    dst0 = max(-lag, 0)
-    m = min(len(src), len(out) - dst0)
-    out[dst0 : dst0 + m] = src[:m]
-    return out, lag
+    n = len(reference)
+    est = np.zeros(n)
+    m = min(n, len(estimate))
+    est[:m] = estimate[:m]
+    if lag == int(lag):
+        whole = int(lag)
+        out = np.zeros(n)
+        if whole >= 0:
+            out[: n - whole] = est[whole:]
+        else:
+            out[-whole:] = est[: n + whole]
+        return out, lag
+    return shift(est[None], np.array([-lag]))[0], lag
 
 
 @dataclass(frozen=True)
@@ -67,7 +88,7 @@ class Scores:
     si_sdr_db: float
     pesq_mos: float
     stoi: float
-    lag_samples: int
+    lag_samples: float
 
 
 def score(

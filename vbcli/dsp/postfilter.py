@@ -45,11 +45,11 @@ class StreamReader:
         want = min(stop, self.n_samples)
         while self._start + self._buf.shape[1] < want:
             block = next(self._blocks)
-            self._buf = np.concatenate([self._buf, block], axis=1)
+            self._buf = np.concatenate([self._buf, block], axis=1) if self._buf.size else block
         keep = max(0, start - self._start)
         self._buf = self._buf[:, keep:]
         self._start += keep
-        out = np.zeros((self.channels, stop - start))
+        out = np.zeros((self.channels, stop - start), dtype=self._buf.dtype)
         a, b = max(start, self._start), min(stop, self._start + self._buf.shape[1])
         if b > a:
             out[:, a - start : b - start] = self._buf[:, a - self._start : b - self._start]
@@ -90,4 +90,4 @@ def postfilter(
             gains.append(h.astype(np.float32))
         return (h * y)[None]
 
-    return process(reader, framing, fn)
+    return process(reader, framing, fn, batch=128)
