@@ -149,6 +149,14 @@ def test_geometry_mismatch_and_short_audio(tmp_path):
     take = make_take(tmp_path / "t2", channels=2)
     res = invoke("beamform", take, "-m", "ds")
     assert res.exit_code == 1 and "2 audio channels but geometry 'kinect' has 4" in res.output
+    geo = tmp_path / "pair.json"
+    geo.write_text(json.dumps({"name": "pair", "mics_m": [[0.113, 0.02, 0], [-0.036, 0.02, 0]]}))
+    res = invoke("beamform", take, "-m", "ds-aoi", "--geometry", geo, "--c", "340")
+    assert res.exit_code == 0, res.output
+    side = json.loads((take / "beams/ds-aoi.json").read_text())
+    assert side["parameters"]["geometry"] == "pair" and side["parameters"]["c_m_s"] == 340.0
+    assert np.allclose(side["windows"]["delays_samples"][0], [0.0, -0.149 * np.sin(np.radians(AOI_DEG)) / 340 * FS],
+                       atol=1e-3)
     short = make_take(tmp_path / "t3", seconds=0.01)
     res = invoke("beamform", short, "-m", "ds")
     assert res.exit_code == 1 and "shorter than one analysis window" in res.output
