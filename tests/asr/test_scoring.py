@@ -121,3 +121,14 @@ def test_trn_export_gives_sclite_counts(tmp_path, seed):
     t = score.totals
     assert counts == {"utts": t.utterances, "n": t.n, "cor": t.cor, "sub": t.sub, "del": t.dels, "ins": t.ins,
                       "err": t.errors}
+
+
+def test_long_pairs_fall_back_to_jiwer_alignment(monkeypatch):
+    import vbcli.asr.scoring as scoring
+
+    refs, hyps = random_pairs(7, count=20)
+    exact = score_utterances(refs, hyps)
+    monkeypatch.setattr(scoring, "MAX_DP_CELLS", 0)
+    fallback = score_utterances(refs, hyps)
+    assert fallback.totals.errors == exact.totals.errors and fallback.totals.n == exact.totals.n
+    assert all(len(u.alignment) == u.cor + u.sub + u.dels + u.ins for u in fallback.utterances)

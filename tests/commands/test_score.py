@@ -200,3 +200,36 @@ def test_report(tmp_path):
     assert img.shape[0] > 100 and img.shape[1] > 100
     res = run("score", "--report", *files, "--baseline", "b-aoi")
     assert res.exit_code == 0 and "relative to `b-aoi`" in res.output
+
+
+def test_stm_references_and_spell_numbers(tmp_path):
+    wav = tmp_path / "x.wav"
+    sf.write(str(wav), np.zeros(3 * 16000), 16000, subtype="PCM_16")
+    stm = tmp_path / "r.stm"
+    stm.write_text("x 1 ann 0.5 1.5 The 2 cats.\nx 1 ann 2.0 2.8 <o> two cats\n")
+    two_cats = f"{sys.executable} -c \"print('the two cats')\" {{wav}}"
+    args = ["score", wav, "--refs", stm, "--decoder", "command", "--command", two_cats, "-j", "1", "-o", "-"]
+    plain = json.loads(run(*args).output)
+    assert [u["id"] for u in plain["utterances"]] == ["ann-x-0000050", "ann-x-0000200"]
+    assert plain["totals"]["errors"] == 2  # "2" is not "two"; "the" inserted in the second
+    spelled = json.loads(run(*args, "--spell-numbers").output)
+    assert spelled["totals"]["errors"] == 1 and spelled["normalisation"]["spell_numbers"] is True
+
+
+def test_no_segments_is_marked_unreliable(tmp_path):
+    rng = np.random.default_rng(1)
+    x = 0.001 * rng.standard_normal(4 * 16000)
+    for a, b in ((0.5, 1.2), (1.8, 2.4), (3.0, 3.6)):
+        i, j = int(a * 16000), int(b * 16000)
+        x[i:j] += 0.3 * np.sin(np.arange(j - i) * 0.2)
+    wav = tmp_path / "x.wav"
+    sf.write(str(wav), x, 16000, subtype="PCM_16")
+    write_refs(tmp_path / "refs", ROWS, segments=False)
+    res = run("score", wav, "--refs", tmp_path / "refs", "--decoder", "command", "--command", PRINT_THE,
+              "-j", "1", "-o", tmp_path / "s.json")
+    assert res.exit_code == 0 and "UNRELIABLE" in res.output
+    doc = json.loads((tmp_path / "s.json").read_text())
+    assert doc["reliable"] is False and doc["segmentation"] == "energy"
+    assert [round(u["start_s"], 1) for u in doc["utterances"]] == [0.4, 1.7, 2.9]  # 0.1 s collar
+    res = run("report", tmp_path / "s.json", "--baseline", "x")
+    assert res.exit_code == 0 and "(u)" in res.output and "| `x` |" in res.output

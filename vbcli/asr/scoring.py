@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import jiwer
 
@@ -113,7 +114,9 @@ def score_utterances(
             for c in chunks
             if c.type != "equal"
         )
-        steps = align(ref_words, hyp_words)
+        steps = align(ref_words, hyp_words) if len(ref_words) * len(hyp_words) <= MAX_DP_CELLS else _steps(
+            ref_words, hyp_words, chunks
+        )
         counts = {op: sum(1 for s in steps if s[0] == op) for op in "CSDI"}
         if counts["S"] + counts["D"] + counts["I"] != jiwer_errors:  # pragma: no cover - a bug if ever
             raise RuntimeError(f"{u.id}: alignment has {counts} but jiwer counts {jiwer_errors} errors")
@@ -132,6 +135,25 @@ def score_utterances(
         {spk: Counts.of(group) for spk, group in sorted(by_spk.items())},
         100.0 * float(out.wer),
     )
+
+
+MAX_DP_CELLS = 4_000_000  # longer pairs keep jiwer's own alignment (the pure-Python DP would be slow)
+
+
+def _steps(ref_words: Sequence[str], hyp_words: Sequence[str], chunks: Sequence[Any]) -> list[tuple[str, str, str]]:
+    """jiwer's alignment chunks as (op, ref word, hyp word) steps."""
+    steps: list[tuple[str, str, str]] = []
+    for c in chunks:
+        rw = ref_words[c.ref_start_idx : c.ref_end_idx]
+        hw = hyp_words[c.hyp_start_idx : c.hyp_end_idx]
+        if c.type == "delete":
+            steps.extend(("D", r, "") for r in rw)
+        elif c.type == "insert":
+            steps.extend(("I", "", h) for h in hw)
+        else:
+            op = "C" if c.type == "equal" else "S"
+            steps.extend((op, r, h) for r, h in zip(rw, hw, strict=True))
+    return steps
 
 
 _EDIT = 1 << 20  # the cost of any error; a substitution costs one more (the tie-break)

@@ -101,7 +101,7 @@ def load_references(
     if not use_segments:
         paths["segments"] = None
     for name, value in paths.items():
-        if value is not None and not Path(value).is_file():
+        if value is not None and not Path(value).exists():
             raise TakeError(f"{value}: reference {name} file not found")
     text = read_kaldi_map(Path(str(paths["text"])))
     segs = read_segments(Path(paths["segments"])) if paths["segments"] else None
