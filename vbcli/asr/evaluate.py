@@ -188,3 +188,24 @@ def read_score(path: str | os.PathLike[str]) -> ScoreFile:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ScoreError(f"{where}: score file lacks or mangles a field: {exc!r}") from exc
+
+
+def format_score(doc: dict[str, Any]) -> str:
+    """A score document as text: totals with the CI, then the per-speaker table."""
+    t = doc["totals"]
+    ci = doc["ci"]
+    lines = [
+        f"system {doc['system']}  decoder {doc['decoder']['name']}  segmentation {doc['segmentation']}"
+        + ("" if doc["reliable"] else "  (UNRELIABLE: no segments, energy segmentation)"),
+        f"WER {t['wer_percent']:.2f} %  (95 % CI {ci['low_percent']:.2f} - {ci['high_percent']:.2f} %)  "
+        f"N {t['words']} words  S {t['sub']}  D {t['del']}  I {t['ins']}  "
+        f"utterances {t['utterances']}  empty references {t['empty_references']}  "
+        f"empty hypotheses {t['empty_hypotheses']}"
+        + (f" ({t['missing_hypotheses']} missing from the hypothesis file)" if t.get("missing_hypotheses") else ""),
+        "",
+        f"{'speaker':<16} {'utts':>5} {'words':>6} {'sub':>5} {'del':>5} {'ins':>5} {'WER %':>7}",
+    ]
+    for s in doc["speakers"]:
+        lines.append(f"{s['spk']:<16} {s['utterances']:>5} {s['words']:>6} {s['sub']:>5} {s['del']:>5} "
+                     f"{s['ins']:>5} {s['wer_percent']:7.2f}")
+    return "\n".join(lines) + "\n"

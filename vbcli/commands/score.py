@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from vbcli.asr.decoders import DECODERS, DecoderSpec, check_decoder
-from vbcli.asr.evaluate import Evaluation, evaluate, score_document
+from vbcli.asr.evaluate import evaluate, format_score, score_document
 from vbcli.asr.normalise import Normalisation
 from vbcli.asr.scoring import format_pra, trn_lines
 from vbcli.asr.segment import AudioSource
@@ -29,25 +29,6 @@ from vbcli.fsio import check_writable, write_text
 from vbcli.take import SCORES_DIR, Take
 
 LOG = logging.getLogger("vbcli.commands.score")
-
-
-def format_summary(doc: dict, ev: Evaluation) -> str:
-    t = doc["totals"]
-    ci = doc["ci"]
-    lines = [
-        f"system {doc['system']}  decoder {doc['decoder']['name']}  segmentation {doc['segmentation']}"
-        + ("" if doc["reliable"] else "  (UNRELIABLE: no segments, energy segmentation)"),
-        f"WER {t['wer_percent']:.2f} %  (95 % CI {ci['low_percent']:.2f} - {ci['high_percent']:.2f} %)  "
-        f"N {t['words']} words  S {t['sub']}  D {t['del']}  I {t['ins']}  "
-        f"utterances {t['utterances']}  empty references {t['empty_references']}  "
-        f"empty hypotheses {t['empty_hypotheses']}",
-        "",
-        f"{'speaker':<16} {'utts':>5} {'words':>6} {'sub':>5} {'del':>5} {'ins':>5} {'WER %':>7}",
-    ]
-    for s in doc["speakers"]:
-        lines.append(f"{s['spk']:<16} {s['utterances']:>5} {s['words']:>6} {s['sub']:>5} {s['del']:>5} "
-                     f"{s['ins']:>5} {s['wer_percent']:7.2f}")
-    return "\n".join(lines) + "\n"
 
 
 @click.command("score")
@@ -124,7 +105,7 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
     source = None
     take = None
     default_system = Path(hyp).stem if hyp else "hyp"
-    audio_meta: dict = {}
+    audio_meta: dict[str, object] = {}
     if inputs:
         target = inputs[0]
         if info.needs_audio or beam or channel:
@@ -141,6 +122,9 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
         check_writable(take.file(f"{SCORES_DIR}/{name}.json"), overwrite)
     if output not in (None, "-"):
         check_writable(Path(str(output)), overwrite)
+    if trn_dir is not None:
+        for name_trn in ("ref.trn", "hyp.trn"):
+            check_writable(Path(trn_dir) / name_trn, overwrite)
     utts, ref_paths = load_references(take, refs, segments, utt2spk, use_segments=not no_segments)
     norm = Normalisation(spell_numbers)
     with progress("decode", "s") as bar:
@@ -160,7 +144,7 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
         write_text(Path(trn_dir) / "ref.trn", ref_trn, overwrite=overwrite)
         write_text(Path(trn_dir) / "hyp.trn", hyp_trn, overwrite=overwrite)
     if output != "-":
-        click.echo(format_summary(doc, ev), nl=False)
+        click.echo(format_score(doc), nl=False)
         if details:
             click.echo("")
             click.echo(format_pra(ev.score.utterances), nl=False)
