@@ -53,7 +53,11 @@ class Report:
 
 def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resamples: int = 1000,
                  seed: int = 0) -> Report:
-    """Group scores by (condition, method) and compare each method with the baseline."""
+    """Group scores by (condition, method) and compare each method with the baseline.
+
+    Conditions and methods keep the order in which they first appear (the
+    baseline method first), so the caller orders the table and the chart.
+    """
     if not files:
         raise ScoreError("no score files to report on")
     by_key: dict[tuple[str, str], ScoreFile] = {}
@@ -62,8 +66,8 @@ def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resam
         if key in by_key:
             raise ScoreError(f"two scores for condition {key[0]!r} and method {key[1]!r}: {by_key[key].path} and {f.path}")
         by_key[key] = f
-    conditions = tuple(sorted({c for c, _ in by_key}))
-    others = sorted({m for _, m in by_key} - {baseline})
+    conditions = tuple(dict.fromkeys(c for c, _ in by_key))  # in the order given
+    others = [m for m in dict.fromkeys(m for _, m in by_key) if m != baseline]
     methods = tuple(([baseline] if any(m == baseline for _, m in by_key) else []) + others)
     cells = {}
     for (cond, method), f in by_key.items():
