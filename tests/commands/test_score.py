@@ -187,7 +187,12 @@ def test_report(tmp_path):
             files.append(f)
     res = run("report", *files, "-o", tmp_path / "rep")
     assert res.exit_code == 0, res.output
-    assert "| `beamformit` |" in res.output and "VbST-1" in res.output
+    assert "| method | NST-1 | VbST-1 |" in res.output
+    assert res.output.index("| `beamformit` |") < res.output.index("| `b-aoi` |") < res.output.index("| `ds-aoi` |")
+    flipped = run("report", *files[3:], *files[:3])
+    assert "| method | VbST-1 | NST-1 |" in flipped.output
+    duplicate = run("report", files[0], files[0])
+    assert duplicate.exit_code == 1 and "two scores for condition 'NST-1' and method 'beamformit'" in duplicate.output
     rows = list(csv.DictReader(io.StringIO((tmp_path / "rep/report.csv").read_text())))
     assert len(rows) == 6
     cell = {(r["condition"], r["method"]): r for r in rows}
