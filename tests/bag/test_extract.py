@@ -400,3 +400,19 @@ def test_stamps_that_do_not_advance_are_refused(tmp_path: Path) -> None:
             bag.write("/a", T.AUDIO_DATA_STAMPED, T0 + i, bag.msgs.audio_data_stamped(T0 + i * 1000, bytes(2048)))
     with pytest.raises(BagError, match="do not advance"):
         extract_bag([tmp_path / "s.bag"], tmp_path / "t")
+
+
+def test_truncated_mcap_bag(tmp_path: Path) -> None:
+    spec = Spec(fmt="ros2-mcap", chunks=400, frames=40)
+    sig = write_bag(tmp_path / "full", spec)
+    mcap = tmp_path / "full" / "full.mcap"
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: int(len(data) * 0.6)])
+    with pytest.raises(BagError, match=r"(?s)reading stopped at byte \d+.*--allow-truncated"):
+        extract_bag([tmp_path / "full"], tmp_path / "t")
+    m = extract_bag([tmp_path / "full"], tmp_path / "t2", ExtractOptions(allow_truncated=True)).manifest
+    out = read_wav(tmp_path / "t2")
+    assert 0.3 * len(sig) < len(out) < 0.65 * len(sig)
+    np.testing.assert_array_equal(out, sig[: len(out)])
+    assert m.streams.frames is not None and m.streams.frames.count > 5
+    assert validate_take(tmp_path / "t2") == []

@@ -28,11 +28,12 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import (
     Connection,
     ConnectionExtRosbag1,
+    ConnectionExtRosbag2,
     MessageDefinition,
     MessageDefinitionFormat,
 )
 from rosbags.rosbag1.reader import decompressors
-from rosbags.typesys import get_types_from_msg, get_typestore
+from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from vbcli.bag.types import typestore_for
@@ -243,16 +244,7 @@ class Ros1Scan(BagSource):
         self.connections = [c._replace(msgcount=counts[c.id]) for c in self._conns.values()]
         self.start_ns = first or 0
         self.end_ns = (last + 1) if last is not None else 0
-        types: dict[str, Any] = {}
-        for conn in self.connections:
-            if conn.msgdef.data:
-                types.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
-        store = get_typestore_empty()
-        fallback = typestore_for("ros1")
-        missing = {c.msgtype for c in self.connections} - set(types)
-        types.update({k: v for k, v in fallback.fielddefs.items() if k in missing or k not in types})
-        store.register(types)
-        self.typestore = store
+        self.typestore = _store_from(self.connections, "ros1")
         self._scan_stop = self._stop_info
         self._total = total
 
@@ -347,6 +339,27 @@ class Ros1Scan(BagSource):
         self.stopped = self._stop_info
 
 
+def _store_from(connections: Sequence[Connection], ros: str) -> Typestore:
+    """A typestore from the definitions stored with the connections (as AnyReader builds it)."""
+    types: dict[str, Any] = {}
+    for conn in connections:
+        if not conn.msgdef.data:
+            continue
+        if conn.msgdef.format == MessageDefinitionFormat.MSG:
+            types.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        elif conn.msgdef.format == MessageDefinitionFormat.IDL:
+            sep = "=" * 80 + "\n"
+            parts = conn.msgdef.data.split(sep)[1:] if conn.msgdef.data.startswith(f"{sep}IDL: ") else [
+                "IDL: \n" + conn.msgdef.data]
+            for part in parts:
+                types.update(get_types_from_idl(part.split("\n", 1)[1]))
+    fallback = typestore_for("ros1" if ros == "ros1" else "ros2")
+    types.update({k: v for k, v in fallback.fielddefs.items() if k not in types})
+    store = get_typestore_empty()
+    store.register(types)
+    return store
+
+
 def _read_record(handle: BinaryIO) -> tuple[dict[str, bytes], bytes, str]:
     """The next record: (header fields, data, "" or what was cut off when the file ends inside its data)."""
     head = handle.read(4)
@@ -364,6 +377,142 @@ def _read_record(handle: BinaryIO) -> tuple[dict[str, bytes], bytes, str]:
     data = handle.read(dlen)
     cut = f"data cut off after {len(data)} of {dlen} bytes" if len(data) < dlen else ""
     return fields, data, cut
+
+
+# --------------------------------------------------------------------------- MCAP recovery
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class McapScan(BagSource):
+    """Sequential reader for an MCAP file without its summary and footer (a truncated recording).
+
+    Reads records from the start (schemas, channels, messages, chunks) and
+    stops at the first record the file does not hold completely; a cut
+    uncompressed chunk yields its complete messages.
+    """
+
+    def __init__(self, path: Path, name: Path) -> None:
+        super().__init__([name], "ros2-mcap")
+        self.recovered = True
+        self.path = path
+        self._schemas: dict[int, tuple[str, str, str]] = {}
+        self._conns: dict[int, Connection] = {}
+        counts: dict[int, int] = defaultdict(int)
+        first: int | None = None
+        last: int | None = None
+        for conn_id, stamp, _ in self._records(collect=True):
+            counts[conn_id] += 1
+            first = stamp if first is None else min(first, stamp)
+            last = stamp if last is None else max(last, stamp)
+        self.connections = [c._replace(msgcount=counts[c.id]) for c in self._conns.values()]
+        self.start_ns = first or 0
+        self.end_ns = (last + 1) if last is not None else 0
+        self.typestore = _store_from(self.connections, "ros2")
+        self.stopped = self._stop_info
+
+    def _records(self, collect: bool) -> Iterator[tuple[int, int, bytes]]:
+        """Messages (channel, log time, data) in file order, record by record (memory: one chunk)."""
+        self._stop_info: Stop | None = None
+        count = 0
+        last: int | None = None
+        with open(self.path, "rb") as handle:
+            if handle.read(8) != MCAP_MAGIC:
+                raise BagError(f"{self.path}: not an MCAP file (bad magic)")
+            while True:
+                pos = handle.tell()
+                head = handle.read(9)
+                if len(head) < 9:
+                    self._stop_info = Stop(str(self.path), "file ends between records", pos, last, count)
+                    return
+                op = head[0]
+                (length,) = struct.unpack_from("<Q", head, 1)
+                rec = handle.read(length)
+                cut = len(rec) < length
+                if op == 0x0F:  # data end: the summary follows, all messages were read
+                    return
+                if op == 0x06:
+                    inner = self._chunk(rec, cut)
+                    if inner is None:
+                        self._stop_info = Stop(str(self.path), "a chunk is cut off or cannot be decompressed",
+                                               pos, last, count)
+                        return
+                    items = self._parse(inner, collect)
+                elif not cut:
+                    items = self._parse(head + rec, collect)
+                else:
+                    items = iter(())
+                for item in items:
+                    count += 1
+                    last = item[1]
+                    yield item
+                if cut:
+                    self._stop_info = Stop(str(self.path), f"file ends inside a record (op 0x{op:02x})",
+                                           handle.tell(), last, count)
+                    return
+
+    @staticmethod
+    def _chunk(rec: bytes, cut: bool) -> bytes | None:
+        """The records of a chunk (a cut chunk: only when uncompressed), or None."""
+        if len(rec) < 32:
+            return None
+        size = struct.unpack_from("<Q", rec, 16)[0]
+        (clen,) = struct.unpack_from("<I", rec, 28)
+        compression = rec[32:32 + clen].decode()
+        off = 32 + clen + 8
+        payload = rec[off:]
+        if cut:
+            return payload if compression == "" else None
+        from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
+
+        try:
+            return bytes(DECOMPRESSORS[compression](payload, size))
+        except Exception:
+            return None
+
+    def _parse(self, data: bytes, collect: bool) -> Iterator[tuple[int, int, bytes]]:
+        pos = 0
+        while pos + 9 <= len(data):
+            op = data[pos]
+            (length,) = struct.unpack_from("<Q", data, pos + 1)
+            start = pos + 9
+            if start + length > len(data):
+                return
+            if op == 0x05:
+                channel, _seq, log_time = struct.unpack_from("<HIQ", data, start)
+                yield channel, log_time, data[start + 22:start + length]
+            elif collect and op == 0x03:
+                sid = struct.unpack_from("<H", data, start)[0]
+                name, p = _mcap_str(data, start + 2)
+                enc, p = _mcap_str(data, p)
+                (dlen,) = struct.unpack_from("<I", data, p)
+                self._schemas[sid] = (name, enc, data[p + 4:p + 4 + dlen].decode())
+            elif collect and op == 0x04:
+                cid, sid = struct.unpack_from("<HH", data, start)
+                topic, p = _mcap_str(data, start + 4)
+                menc, p = _mcap_str(data, p)
+                name, enc, text = self._schemas.get(sid, ("", "", ""))
+                fmt = {"ros2msg": MessageDefinitionFormat.MSG, "ros2idl": MessageDefinitionFormat.IDL,
+                       "omgidl": MessageDefinitionFormat.IDL}.get(enc, MessageDefinitionFormat.NONE)
+                if cid not in self._conns:
+                    self._conns[cid] = Connection(cid, topic, name, MessageDefinition(fmt, text), "", 0,
+                                                  ConnectionExtRosbag2(menc, []), self)
+            pos = start + length
+
+    def messages(self, connections: Sequence[Connection], start: int | None = None,
+                 stop: int | None = None) -> Iterator[tuple[Connection, int, bytes]]:
+        wanted = {c.id: c for c in (connections or self.connections)}
+        for conn_id, stamp, raw in self._records(collect=False):
+            conn = wanted.get(conn_id)
+            if conn is None or (start is not None and stamp < start) or (stop is not None and stamp >= stop):
+                continue
+            yield conn, stamp, raw
+        self.stopped = self._stop_info
+
+
+def _mcap_str(data: bytes, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", data, pos)
+    return data[pos + 4:pos + 4 + n].decode(), pos + 4 + n
 
 
 # --------------------------------------------------------------------------- open
@@ -391,11 +540,15 @@ def open_bag(paths: Sequence[str | os.PathLike[str]]) -> BagSource:
     try:
         return AnySource(target, fmt)
     except BagError as exc:
-        if fmt == "ros1" and len(items) == 1 and _has_ros1_magic(items[0]):
+        if fmt == "ros1" and len(items) == 1 and _has_magic(items[0], ROS1_MAGIC):
             LOG.warning("%s; scanning the file sequentially", exc.message)
             scan = Ros1Scan(items[0])
             scan.stopped = scan._scan_stop
             return scan
+        mcap = _mcap_file(items[0]) if fmt == "ros2-mcap" and len(items) == 1 else None
+        if mcap is not None and _has_magic(mcap, MCAP_MAGIC):
+            LOG.warning("%s; scanning the file sequentially", exc.message)
+            return McapScan(mcap, items[0])
         raise
 
 
@@ -406,6 +559,13 @@ def _ros2_target(path: Path) -> Path:
     return path
 
 
-def _has_ros1_magic(path: Path) -> bool:
+def _has_magic(path: Path, magic: bytes) -> bool:
     with open(path, "rb") as handle:
-        return handle.read(len(ROS1_MAGIC)) == ROS1_MAGIC
+        return handle.read(len(magic)) == magic
+
+
+def _mcap_file(path: Path) -> Path | None:
+    if path.is_file():
+        return path
+    files = sorted(path.glob("*.mcap"))
+    return files[0] if len(files) == 1 else None
