@@ -500,7 +500,7 @@ class McapScan(BagSource):
             pos = start + length
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Iterator[tuple[Connection, int, bytes]]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
         wanted = {c.id: c for c in (connections or self.connections)}
         for conn_id, stamp, raw in self._records(collect=False):
             conn = wanted.get(conn_id)
