@@ -416,3 +416,20 @@ def test_truncated_mcap_bag(tmp_path: Path) -> None:
     np.testing.assert_array_equal(out, sig[: len(out)])
     assert m.streams.frames is not None and m.streams.frames.count > 5
     assert validate_take(tmp_path / "t2") == []
+
+
+def test_audio_capture_layout_prefers_the_stamped_topic(tmp_path: Path) -> None:
+    """audio_capture publishes audio, audio_stamped and audio_info: the stamped copy is taken."""
+    sig = np.arange(512 * 8, dtype=np.int16)[:, None]
+    with BagWriter(tmp_path / "ac.bag") as bag:
+        bag.write("/audio/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(1, 16000))
+        for i in range(8):
+            t = T0 + i * 32_000_000
+            payload = sig[i * 512:(i + 1) * 512].tobytes()
+            bag.write("/audio/audio", T.AUDIO_DATA, t + 5_000_000, bag.msgs.audio_data(payload))
+            bag.write("/audio/audio_stamped", T.AUDIO_DATA_STAMPED, t + 5_000_000,
+                      bag.msgs.audio_data_stamped(t, payload))
+    m = extract_bag([tmp_path / "ac.bag"], tmp_path / "t").manifest
+    assert m.source.topics["audio"] == "/audio/audio_stamped" and m.source.stamps == "header"
+    assert m.time_base_ns == T0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
