@@ -433,3 +433,35 @@ def test_audio_capture_layout_prefers_the_stamped_topic(tmp_path: Path) -> None:
     assert m.source.topics["audio"] == "/audio/audio_stamped" and m.source.stamps == "header"
     assert m.time_base_ns == T0
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+
+
+HARK_VAL = "float32[] wavedata\n"
+HARK_WAVE = "std_msgs/Header header\nint32 count\nint32 nch\nint32 length\nint32 data_bytes\nhark_msgs/HarkWaveVal[] src\n"
+
+
+def test_hark_wave(tmp_path: Path) -> None:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg(HARK_VAL, "hark_msgs/msg/HarkWaveVal"))
+    store.register(get_types_from_msg(HARK_WAVE, "hark_msgs/msg/HarkWave"))
+    writer = BagWriter(tmp_path / "h.bag")
+    writer.store = store
+    sig = np.random.default_rng(2).integers(-32768, 32767, (512 * 6, 8)).astype(np.float32)
+    wave, val = store.types["hark_msgs/msg/HarkWave"], store.types["hark_msgs/msg/HarkWaveVal"]
+    with writer as bag:
+        for i in range(6):
+            if i == 3:
+                continue
+            t = T0 + i * 32_000_000
+            block = sig[i * 512:(i + 1) * 512]
+            msg = wave(header=bag.msgs.header(t, "mic"), count=i, nch=8, length=512, data_bytes=512 * 8 * 4,
+                       src=[val(wavedata=np.ascontiguousarray(block[:, c])) for c in range(8)])
+            bag.write("/HarkWave", "hark_msgs/msg/HarkWave", t, msg)
+    m = extract_bag([tmp_path / "h.bag"], tmp_path / "t").manifest
+    expected = sig / 32768
+    expected[3 * 512:4 * 512] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t", "float32"), expected)
+    a = m.streams.audio
+    assert a is not None and (a.channels, a.sample_rate_hz, a.sample_format) == (8, 16000, "FLOAT")
+    assert [(g.start_sample, g.length_samples) for g in a.gaps] == [(1536, 512)]

@@ -99,6 +99,8 @@ HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
 ODOM_FRAMES = ("odom", "odom_combined")
 BASE_FRAMES = ("base_link", "base_footprint")
 NONE = "none"  # a topic option set to this skips the stream
+HARK_RATE = 16000  # HarkWave does not carry its rate: HARK's default unless --rate
+HARK_SCALE = 32768.0
 RECEIVE_TOLERANCE_S = 0.05  # least stamp jitter ignored with receive times (transport delays)
 
 
@@ -325,15 +327,31 @@ def _fields(src: BagSource, msgtype: str) -> set[str]:
 
 
 def _is_audio(src: BagSource, msgtype: str) -> bool:
-    """audio_common_msgs AudioData(Stamped), or a frame that states its own format (ODAS AudioFrame)."""
+    """AudioData(Stamped), a frame that states its own format (ODAS AudioFrame), or HARK's HarkWave."""
     if msgtype in AUDIO_TYPES:
         return True
     names = _fields(src, msgtype)
-    return {"data", "format"} <= names and bool(names & {"channel_count"}) and bool(names & {"sampling_frequency"})
+    return ({"data", "format", "channel_count", "sampling_frequency"} <= names) or _is_hark(names)
+
+
+def _is_hark(names: set[str]) -> bool:
+    return {"nch", "length", "src"} <= names
 
 
 def _audio_payload(msg: Any, msgtype: str) -> np.ndarray:
-    return msg.audio.data if msgtype == AUDIO_DATA_STAMPED else msg.data
+    """The chunk's bytes (``uint8``), or for HarkWave its ``(frames, channels)`` float32 samples."""
+    if msgtype == AUDIO_DATA_STAMPED:
+        return msg.audio.data
+    if hasattr(msg, "src") and hasattr(msg, "nch"):
+        if not len(msg.src):
+            return np.zeros((0, int(msg.nch)), np.float32)
+        # HARK carries 16-bit-scaled floats, channel by channel: scale to [-1, 1) (exact: a power of 2)
+        return np.stack([np.asarray(v.wavedata, np.float32) for v in msg.src], axis=1) / np.float32(HARK_SCALE)
+    return msg.data
+
+
+def _chunk_frames(payload: np.ndarray, fmt: AudioFormat, lane_channels: int) -> int:
+    return payload.shape[0] if payload.ndim == 2 else len(payload) // (fmt.sample_bytes * lane_channels)
 
 
 def resolve_geometry(spec: str | None, channel_order: str | None, channels: int) -> ArrayGeometry:
@@ -432,7 +450,15 @@ def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, 
     conns = _conns_by_topic(src)
     base: AudioFormat | None = None
     audio_type = conns[audio[0]][0].msgtype
-    if audio_type not in AUDIO_TYPES:  # a self-describing frame (ODAS AudioFrame...)
+    if _is_hark(_fields(src, audio_type)):
+        first = _first(src, conns[audio[0]][0], None, None)
+        if first is not None:
+            msg = src.deserialize(first[1], audio_type)
+            base = AudioFormat(int(msg.nch), opts.rate or HARK_RATE, "F32LE",
+                               origin=f"HarkWave on {audio[0]} ({'--rate' if opts.rate else 'HARK default rate'}, "
+                               f"samples scaled by 1/{HARK_SCALE:g})")
+            return base
+    elif audio_type not in AUDIO_TYPES:  # a self-describing frame (ODAS AudioFrame...)
         first = _first(src, conns[audio[0]][0], None, None)
         if first is not None:
             base = format_from_frame(src.deserialize(first[1], audio_type), audio[0])
@@ -534,7 +560,7 @@ class _AudioState:
             self.spool.write(np.asarray(payload, dtype=np.uint8).tobytes())
             return
         where = f"{self.topics[lane]} message {self.clocks[lane].messages + 1}"
-        samples = self.lane_fmt.decode(payload, where)
+        samples = payload if payload.ndim == 2 else self.lane_fmt.decode(payload, where)
         zeros, trim = self.clocks[lane].place(stamp_ns, len(samples))
         self.assembler.push(lane, zeros, samples[trim:])
         self.last_stamp[lane] = stamp_ns
@@ -619,7 +645,7 @@ def extract_bag(
             stamp = _stamp(msg) if use_header else t
             if opts.audio_stamp == "end" and fmt is not None and fmt.coding != "mp3":
                 lane_channels = 1 if len(audio) > 1 else fmt.channels
-                n = len(_audio_payload(msg, audio_type)) // (fmt.sample_bytes * lane_channels)
+                n = _chunk_frames(_audio_payload(msg, audio_type), fmt, lane_channels)
                 stamp -= round(n * 1e9 / fmt.rate)
             return stamp
 
