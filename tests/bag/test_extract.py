@@ -465,3 +465,14 @@ def test_hark_wave(tmp_path: Path) -> None:
     a = m.streams.audio
     assert a is not None and (a.channels, a.sample_rate_hz, a.sample_format) == (8, 16000, "FLOAT")
     assert [(g.start_sample, g.length_samples) for g in a.gaps] == [(1536, 512)]
+
+
+def test_camera_info_beside_the_image_topic(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "c.bag") as bag:
+        for ns, fx in (("/kinect/rgb", 525.0), ("/kinect/depth", 570.0)):
+            bag.write(f"{ns}/camera_info", T.CAMERA_INFO, T0, bag.msgs.camera_info(T0, ns, 64, 48, fx, fx, 31.5, 23.5))
+        bag.write("/kinect/rgb/image_raw", T.IMAGE, T0, bag.msgs.image(T0, "rgb", raw_image(0, "rgb8"), "rgb8"))
+    m = extract_bag([tmp_path / "c.bag"], tmp_path / "t").manifest
+    assert m.source.topics["camera_info"] == "/kinect/rgb/camera_info"
+    intr = Take.open(tmp_path / "t").intrinsics()
+    assert intr is not None and intr.fx == 525.0

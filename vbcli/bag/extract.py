@@ -603,9 +603,8 @@ def extract_bag(
         audio = _pick_audio(src, opts.audio_topic)
         info_topic = _pick_info(src, opts.audio_info_topic, audio) if audio else None
         image = _pick(src, opts.image_topic, IMAGE_TYPES, "image", "--image-topic", prefer=_image_preference(src))
-        caminfo_prefer = [image.rsplit("/", 2)[0] + "/camera_info"] if image and image.count("/") > 1 else []
-        if image and image.endswith("/compressed"):
-            caminfo_prefer.insert(0, image.rsplit("/", 3)[0] + "/camera_info")
+        # the CameraInfo beside the image: /cam/rgb/image_raw[/compressed] -> /cam/rgb/camera_info
+        caminfo_prefer = [image.removesuffix("/compressed").rsplit("/", 1)[0] + "/camera_info"] if image else []
         caminfo = _pick(src, opts.camera_info_topic, (CAMERA_INFO,), "camera info", "--camera-info-topic",
                         prefer=caminfo_prefer)
         joint = _pick(src, opts.joint_topic, (JOINT_STATE,), "joint state", "--joint-topic",
