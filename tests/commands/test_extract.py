@@ -119,3 +119,34 @@ def test_plain_recording_with_video(tmp_path: Path) -> None:
     img = cv2.imread(str(take.file(idx["file"][5])))
     assert abs(int(img.mean()) - 200) <= 3
     assert take.manifest.time_base_ns == T0 and take.manifest.geometry["name"] == "unknown"
+
+
+def test_stm_refs_truth_dir_and_frames_named_by_stamp(tmp_path: Path) -> None:
+    bag = tmp_path / "r.bag"
+    write_bag(bag, Spec(chunks=40))
+    stm = tmp_path / "ref.stm"
+    stm.write_text(";; comment\nrec 1 spk1-a 0.20 0.90 <o,f0,male> hello world\n"
+                   "rec 1 inter_segment_gap 0.90 1.00\nrec 1 spk2-b 1.00 2.00 good morning\n")
+    truth = tmp_path / "truthdir"
+    truth.mkdir()
+    (truth / "scene.json").write_text('{"seed": 1}')
+    res = run(bag, "-o", tmp_path / "t", "--refs", stm, "--truth", truth)
+    assert res.exit_code == 0, res.output
+    take = Take.open(tmp_path / "t")
+    text = take.file("refs/text").read_text().splitlines()
+    assert text == ["spk1-rec-0000 hello world", "spk2-rec-0001 good morning"]
+    assert take.file("refs/segments").read_text().splitlines()[1] == "spk2-rec-0001 rec 1.0000 2.0000"
+    assert take.file("refs/utt2spk").read_text().splitlines()[0] == "spk1-rec-0000 spk1"
+    assert take.manifest.streams.truth is not None and take.manifest.streams.truth.scene is not None
+    assert validate_take(tmp_path / "t") == []
+    # a plain recording whose frames are named by their ROS time
+    sf.write(str(tmp_path / "rec.flac"), np.zeros((16000, 4), np.int16), 16000, subtype="PCM_16")
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for k in (2, 0, 1):
+        (frames / f"{T0 + k * 33_333_333}.jpg").write_bytes(jpeg(k))
+    res = run(tmp_path / "rec.flac", "-o", tmp_path / "p", "--frames", frames, "--start-ns", T0)
+    assert res.exit_code == 0, res.output
+    idx = read_table(tmp_path / "p" / "frames.csv", TABLES["frames"])
+    assert list(idx["stamp_ns"]) == [T0, T0 + 33_333_333, T0 + 66_666_666]
+    assert (tmp_path / "p" / idx["file"][1]).read_bytes() == jpeg(1)

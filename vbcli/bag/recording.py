@@ -77,15 +77,16 @@ def _frame_files(folder: Path) -> list[Path]:
     return files
 
 
-def _folder_stamps(files: Sequence[Path], fps: float | None, start_ns: int) -> list[int]:
+def _stamped_frames(files: Sequence[Path], fps: float | None, start_ns: int) -> list[tuple[Path, int]]:
+    """(file, stamp) in order: stamps from ``fps``, else from file names that are ROS times in ns."""
     if fps:
-        return [start_ns + round(i * 1e9 / fps) for i in range(len(files))]
+        return [(p, start_ns + round(i * 1e9 / fps)) for i, p in enumerate(files)]
     if all(re.fullmatch(r"\d+", p.stem) for p in files):
-        stamps = sorted(int(p.stem) for p in files)
-        if stamps[0] > 10**15 and start_ns == 0:
+        pairs = sorted(((p, int(p.stem)) for p in files), key=lambda x: x[1])
+        if pairs[0][1] > 10**15 and start_ns == 0:
             LOG.warning("frame names look like absolute ROS times but --start-ns is 0: give --start-ns, the "
                         "ROS time of the first audio sample, to align audio and frames")
-        return stamps
+        return pairs
     raise UsageError(f"--frames {files[0].parent}: cannot stamp the frames",
                      hint="give --fps N, or name the files by their ROS time in ns (1700000000123456789.jpg)")
 
@@ -135,7 +136,7 @@ def extract_recording(
             try:
                 if opts.frames_dir:
                     images = _frame_files(opts.frames_dir)
-                    for path, stamp in zip(images, _folder_stamps(images, opts.fps, opts.start_ns), strict=True):
+                    for path, stamp in _stamped_frames(images, opts.fps, opts.start_ns):
                         if frames.wants(stamp):
                             ext = path.suffix.lower().lstrip(".")
                             frames.add_bytes(stamp, path.read_bytes(), {"jpeg": "jpg", "tif": "tiff"}.get(ext, ext),
