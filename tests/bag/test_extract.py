@@ -476,3 +476,16 @@ def test_camera_info_beside_the_image_topic(tmp_path: Path) -> None:
     assert m.source.topics["camera_info"] == "/kinect/rgb/camera_info"
     intr = Take.open(tmp_path / "t").intrinsics()
     assert intr is not None and intr.fx == 525.0
+
+
+def test_split_ros1_bags_read_as_one(tmp_path: Path) -> None:
+    sig = np.random.default_rng(9).integers(-999, 999, (1024 * 10, 4)).astype(np.int16)
+    for part, chunks in (("a", range(0, 5)), ("b", range(5, 10))):
+        with BagWriter(tmp_path / f"rec_{part}.bag") as bag:
+            bag.write("/audio_info", T.AUDIO_INFO, T0 + chunks[0], bag.msgs.audio_info(4, 16000))
+            for i in chunks:
+                t = T0 + i * 64_000_000
+                bag.write("/a", T.AUDIO_DATA_STAMPED, t, bag.msgs.audio_data_stamped(t, sig[i * 1024:(i + 1) * 1024].tobytes()))
+    m = extract_bag([tmp_path / "rec_a.bag", tmp_path / "rec_b.bag"], tmp_path / "t").manifest
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert len(m.source.files) == 2 and m.streams.audio is not None and m.streams.audio.gaps == ()
