@@ -489,3 +489,10 @@ def test_split_ros1_bags_read_as_one(tmp_path: Path) -> None:
     m = extract_bag([tmp_path / "rec_a.bag", tmp_path / "rec_b.bag"], tmp_path / "t").manifest
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
     assert len(m.source.files) == 2 and m.streams.audio is not None and m.streams.audio.gaps == ()
+
+
+def test_nothing_in_the_span(tmp_path: Path) -> None:
+    write_bag(tmp_path / "x.bag", Spec(chunks=5))
+    with pytest.raises(BagError, match=r"nothing to extract between 50 s and 60 s"):
+        extract_bag([tmp_path / "x.bag"], tmp_path / "t", ExtractOptions(start_s=50, end_s=60))
+    assert not (tmp_path / "t").exists()

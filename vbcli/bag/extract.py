@@ -668,6 +668,14 @@ def extract_bag(
                            start, stop, base_ns, use_header, frame_header, progress)
         geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
         streams: dict[str, Any] = result["streams"]
+        if not any(streams.values()):
+            span = ""
+            if start is not None or stop is not None:
+                span = f" between {opts.start_s or 0:g} s and {opts.end_s if opts.end_s is not None else src.duration_s:g} s"
+            raise BagError(f"{src.name}: nothing to extract{span} (no audio, frames, camera info, joints or tf)",
+                           hint=f"the bag lasts {src.duration_s:.3f} s; see vbeam extract --list {src.paths[0]}")
+        if audio and streams.get("audio") is None:
+            LOG.warning("%s: no audio messages in the extracted span: the take has no audio", audio[0])
         time_base = base_ns if base_ns is not None and streams.get("audio") else result["first_ns"]
         if streams.get("audio") is not None:
             streams["audio"] = dataclasses.replace(streams["audio"], channel_names=geometry.channel_names)
