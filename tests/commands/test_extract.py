@@ -150,3 +150,12 @@ def test_stm_refs_truth_dir_and_frames_named_by_stamp(tmp_path: Path) -> None:
     idx = read_table(tmp_path / "p" / "frames.csv", TABLES["frames"])
     assert list(idx["stamp_ns"]) == [T0, T0 + 33_333_333, T0 + 66_666_666]
     assert (tmp_path / "p" / idx["file"][1]).read_bytes() == jpeg(1)
+
+
+def test_geometry_mismatch_is_a_usage_error(tmp_path: Path) -> None:
+    write_bag(tmp_path / "s.bag", Spec(channels=2, chunks=4))
+    res = run(tmp_path / "s.bag", "-o", tmp_path / "t", "--geometry", "kinect")
+    assert res.exit_code == 2 and "2 channels" in res.output and "4 microphones" in res.output
+    res = run(tmp_path / "s.bag", "-o", tmp_path / "t", "--channel-order", "1,1")
+    assert res.exit_code == 2 and "permutation" in res.output
+    assert not (tmp_path / "t").exists()

@@ -629,6 +629,9 @@ def extract_bag(
         frame_header = opts.stamps != "receive"
 
         fmt = _audio_format(src, opts, info_topic, audio) if audio else None
+        if fmt is None or fmt.coding != "mp3":  # check --geometry/--channel-order before the long pass
+            resolve_geometry(opts.geometry, opts.channel_order,
+                             0 if fmt is None else (len(audio) if len(audio) > 1 else fmt.channels))
         early_notes: list[str] = []
         if use_header and opts.stamps == "auto":
             got = _first(src, conns[audio[0]][0], start, stop)
