@@ -39,6 +39,12 @@ def cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 
+
+def sys_s() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_stime
+
 T0 = 1_700_000_000_000_000_000
 
 
@@ -96,7 +102,7 @@ def run_floor(bag: Path) -> dict[str, float]:
 
     topics = {"/kinect/audio", "/kinect/audio_info", "/kinect/rgb/image_raw/compressed",
               "/kinect/rgb/camera_info", "/joint_states"}
-    start, cpu0 = time.perf_counter(), cpu_s()
+    start, cpu0, sys0 = time.perf_counter(), cpu_s(), sys_s()
     n = 0
     store = typestore_for("ros1" if bag.suffix == ".bag" else "ros2")
     with AnyReader([bag], default_typestore=store) as reader:
@@ -104,26 +110,26 @@ def run_floor(bag: Path) -> dict[str, float]:
         for conn, _t, raw in reader.messages(connections=conns):
             reader.deserialize(raw, conn.msgtype)
             n += 1
-    return {"wall_s": time.perf_counter() - start, "cpu_s": cpu_s() - cpu0, "messages": n, "peak_mb": peak_rss_mb()}
+    return {"wall_s": time.perf_counter() - start, "cpu_s": cpu_s() - cpu0, "sys_s": sys_s() - sys0, "messages": n, "peak_mb": peak_rss_mb()}
 
 
 def run_hash(bag: Path) -> dict[str, float]:
     from vbcli.fsio import sha256_file
 
-    start, cpu0 = time.perf_counter(), cpu_s()
+    start, cpu0, sys0 = time.perf_counter(), cpu_s(), sys_s()
     for f in ([bag] if bag.is_file() else sorted(bag.iterdir())):
         sha256_file(f)
-    return {"wall_s": time.perf_counter() - start, "cpu_s": cpu_s() - cpu0, "peak_mb": peak_rss_mb()}
+    return {"wall_s": time.perf_counter() - start, "cpu_s": cpu_s() - cpu0, "sys_s": sys_s() - sys0, "peak_mb": peak_rss_mb()}
 
 
 def run_extract(bag: Path, out: Path) -> dict[str, float]:
     from vbcli.bag.extract import extract_bag
 
-    start, cpu0 = time.perf_counter(), cpu_s()
+    start, cpu0, sys0 = time.perf_counter(), cpu_s(), sys_s()
     res = extract_bag([bag], out, overwrite=True)
     wall = time.perf_counter() - start
     s = res.manifest.streams
-    return {"wall_s": wall, "cpu_s": cpu_s() - cpu0, "frames": s.frames.count if s.frames else 0,
+    return {"wall_s": wall, "cpu_s": cpu_s() - cpu0, "sys_s": sys_s() - sys0, "frames": s.frames.count if s.frames else 0,
             "audio_s": s.audio.duration_s if s.audio else 0.0, "peak_mb": peak_rss_mb()}
 
 
@@ -177,7 +183,8 @@ def main() -> int:
         for name, r, what in (("floor", fl, "AnyReader.messages + deserialize"),
                               ("sha256", hashed, "hashing the bag file once (part of extract)"),
                               ("extract", ext, f"{ext.get('frames', 0):.0f} frames, {ext.get('audio_s', 0):.1f} s audio")):
-            print(f"{name:<9} {r['wall_s']:8.2f} s wall  {r['cpu_s']:7.2f} s cpu  {size_mb / r['wall_s']:8.1f} MB/s  "
+            print(f"{name:<9} {r['wall_s']:8.2f} s wall  {r['cpu_s']:7.2f} s cpu ({r['sys_s']:5.2f} s kernel)  "
+                  f"{size_mb / r['wall_s']:8.1f} MB/s  "
                   f"peak {r['peak_mb']:7.1f} MB  ({what})")
         print(f"ratio     {100 * fl['wall_s'] / ext['wall_s']:8.1f} % of the floor's throughput by wall time, "
               f"{100 * fl['cpu_s'] / ext['cpu_s']:.1f} % by CPU time (target >= 80 %); peak target <= 300 MB")
