@@ -496,3 +496,17 @@ def test_nothing_in_the_span(tmp_path: Path) -> None:
     with pytest.raises(BagError, match=r"nothing to extract between 50 s and 60 s"):
         extract_bag([tmp_path / "x.bag"], tmp_path / "t", ExtractOptions(start_s=50, end_s=60))
     assert not (tmp_path / "t").exists()
+
+
+def test_joints_all_with_changing_name_order(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "j.bag") as bag:
+        m = bag.msgs
+        bag.write("/joint_states", T.JOINT_STATE, T0, m.joint_state(T0, ["a_joint", "b_joint"], [1.0, 2.0]))
+        bag.write("/joint_states", T.JOINT_STATE, T0 + 10, m.joint_state(T0 + 10, ["b_joint", "a_joint"], [3.0, 4.0]))
+        bag.write("/joint_states", T.JOINT_STATE, T0 + 20, m.joint_state(T0 + 20, ["b_joint"], [5.0]))
+    mf = extract_bag([tmp_path / "j.bag"], tmp_path / "t", ExtractOptions(joints="all")).manifest
+    tab = Take.open(tmp_path / "t").read_table(mf.streams.joints)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(tab["a_joint_rad"], [1.0, 4.0, np.nan])
+    np.testing.assert_array_equal(tab["b_joint_rad"], [2.0, 3.0, 5.0])
+    with pytest.raises(BagError, match=r"joints c_joint are not in the JointState messages"):
+        extract_bag([tmp_path / "j.bag"], tmp_path / "u", ExtractOptions(joints="a_joint,c_joint"))

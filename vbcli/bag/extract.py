@@ -758,6 +758,8 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
         camera: dict[str, Any] | None = None
         joints_table: _Table | None = None
         joint_names: list[str] = []
+        last_names: list[str] | None = None
+        picks: list[int] = []
         pose_table: _Table | None = None
         pose_pair: tuple[str, str] | None = None
         first_ns: int | None = None
@@ -781,16 +783,17 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                     camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
             elif role == "joint":
                 msg = src.deserialize(raw, JOINT_STATE)
-                names = [str(n) for n in msg.name]
                 if joints_table is None:
-                    joint_names = _choose_joints(opts.joints, names, joint or "")
+                    joint_names = _choose_joints(opts.joints, [str(n) for n in msg.name], joint or "")
                     joints_table = _Table(take / JOINTS_FILE, "joints", [f"{n}_rad" for n in joint_names],
                                           joint or "")
                     stack.callback(joints_table.close)
-                index = {n: i for i, n in enumerate(names)}
+                if msg.name != last_names:  # the name -> position index changes rarely: cache it
+                    last_names = list(msg.name)
+                    index = {n: i for i, n in enumerate(last_names)}
+                    picks = [index.get(n, -1) for n in joint_names]
                 pos = msg.position
-                values = [float(pos[index[n]]) if n in index and index[n] < len(pos) else math.nan
-                          for n in joint_names]
+                values = [float(pos[i]) if 0 <= i < len(pos) else math.nan for i in picks]
                 joints_table.add(_stamp(msg) if frame_header else t, values)
             elif role == "tf":
                 msg = src.deserialize(raw, TF_MESSAGE)
