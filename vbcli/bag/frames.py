@@ -88,7 +88,8 @@ class FrameWriter:
     strictly increasing) and counted in ``dropped``.
     """
 
-    MAX_PENDING = 32  # frames queued for the writer thread (bounds memory)
+    BATCH = 8  # frames handed to the writer thread at a time
+    MAX_PENDING = 4  # batches queued for the writer thread (bounds memory)
 
     def __init__(self, root: Path, topic: str, every: int = 1, max_fps: float | None = None) -> None:
         self.root = root
@@ -112,6 +113,7 @@ class FrameWriter:
         # One writer thread: frames are hashed and written in order while the bag is read.
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vbeam-frames")
         self._pending: deque[Future[None]] = deque()
+        self._batch: list[tuple[int, int, str, bytes | memoryview]] = []
 
     def wants(self, stamp_ns: int) -> bool:
         """Thinning decision for the next received frame (counts it as received)."""
@@ -168,9 +170,9 @@ class FrameWriter:
             self.ros_encoding = label
             self.encoding = {"jpg": "jpeg", "jpeg": "jpeg", "tif": "tiff"}.get(ext, ext)
         rel = f"{FRAMES_DIR}/{self.count:06d}.{ext}"
-        self._pending.append(self._pool.submit(self._write, self.count, stamp_ns, rel, payload))
-        while len(self._pending) > self.MAX_PENDING or (self._pending and self._pending[0].done()):
-            self._pending.popleft().result()  # re-raises a failed write
+        self._batch.append((self.count, stamp_ns, rel, payload))
+        if len(self._batch) >= self.BATCH:
+            self._submit()
         if self.first_ns is None:
             self.first_ns = stamp_ns
         if self.period_ns:
@@ -178,16 +180,25 @@ class FrameWriter:
         self.last_ns = stamp_ns
         self.count += 1
 
-    def _write(self, index: int, stamp_ns: int, rel: str, payload: bytes | memoryview) -> None:
-        """Hash and write one frame (worker thread; hashlib and file writes release the GIL)."""
-        digest = hashlib.sha256(payload).hexdigest()
-        with open(self.root / rel, "wb") as out:
-            out.write(payload)
-        self._csv.writerow([index, stamp_ns, rel, digest])
+    def _submit(self) -> None:
+        if self._batch:
+            self._pending.append(self._pool.submit(self._write, self._batch))
+            self._batch = []
+        while len(self._pending) > self.MAX_PENDING or (self._pending and self._pending[0].done()):
+            self._pending.popleft().result()  # re-raises a failed write
+
+    def _write(self, batch: list[tuple[int, int, str, bytes | memoryview]]) -> None:
+        """Hash and write frames (worker thread; hashlib and file writes release the GIL)."""
+        for index, stamp_ns, rel, payload in batch:
+            digest = hashlib.sha256(payload).hexdigest()
+            with open(self.root / rel, "wb") as out:
+                out.write(payload)
+            self._csv.writerow([index, stamp_ns, rel, digest])
 
     def close(self) -> None:
         """Wait for the pending writes (raising the first failure) and close the index."""
         try:
+            self._submit()
             while self._pending:
                 self._pending.popleft().result()
         finally:
