@@ -72,6 +72,17 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
 
     INPUTS are one ROS 2 bag (directory), one or more ROS 1 .bag files, or a
     plain recording (.wav/.flac) with --frames DIR or --video FILE.
+
+    \b
+    Timing: the audio follows its sample clock.  A chunk stamped later than
+    the samples so far by more than the tolerance (half a chunk; at least
+    50 ms with receive times) is preceded by zeros (a gap), one stamped
+    earlier is trimmed (an overlap); both are listed in take.json.  Audio
+    stamps that go backwards are an error.  Frames, joints and the base
+    pose keep their own stamps.  References and truth found beside a
+    simulator bag (BAG.truth/) are brought in and cut with --start/--end.
+    A truncated bag: the readable part is extracted, the stop is reported
+    and the exit status is 1 unless --allow-truncated.
     """
     plain = inputs[0].suffix.lower() in AUDIO_SUFFIXES
     if list_only:
