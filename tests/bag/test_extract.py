@@ -59,7 +59,7 @@ def test_four_channels_sample_exact_with_gaps_frames_joints(tmp_path: Path, fmt:
     assert (take.file(frames["file"][2])).read_bytes() == jpeg(2)
     assert m.streams.frames is not None and (m.streams.frames.width, m.streams.frames.height) == (64, 48)
     joints = take.read_table(m.streams.joints)  # type: ignore[arg-type]
-    assert list(joints) == ["stamp_ns", "head_pan_joint_rad", "head_tilt_joint_rad"]
+    assert list(joints) == ["stamp_ns", "head_pan_joint_rad", "head_tilt_joint_rad"]  # the head by default
     assert list(joints["stamp_ns"]) == [T0 + k * 20_000_000 for k in range(12)]
     np.testing.assert_allclose(joints["head_pan_joint_rad"], 0.01 * np.arange(12))
     pose = take.read_table(m.streams.base_pose)  # type: ignore[arg-type]
@@ -508,5 +508,9 @@ def test_joints_all_with_changing_name_order(tmp_path: Path) -> None:
     tab = Take.open(tmp_path / "t").read_table(mf.streams.joints)  # type: ignore[arg-type]
     np.testing.assert_array_equal(tab["a_joint_rad"], [1.0, 4.0, np.nan])
     np.testing.assert_array_equal(tab["b_joint_rad"], [2.0, 3.0, 5.0])
+    write_bag(tmp_path / "pr2.bag", Spec(chunks=2, joints=3))
+    cols = extract_bag([tmp_path / "pr2.bag"], tmp_path / "pr2", ExtractOptions(joints="all")).manifest.streams.joints
+    assert cols is not None and cols.columns == ("stamp_ns", "torso_lift_joint_m", "head_pan_joint_rad",
+                                                 "head_tilt_joint_rad")
     with pytest.raises(BagError, match=r"joints c_joint are not in the JointState messages"):
         extract_bag([tmp_path / "j.bag"], tmp_path / "u", ExtractOptions(joints="a_joint,c_joint"))

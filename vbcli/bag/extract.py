@@ -96,6 +96,8 @@ LOG = logging.getLogger("vbcli.bag")
 AUDIO_TYPES = (AUDIO_DATA_STAMPED, AUDIO_DATA)
 IMAGE_TYPES = (COMPRESSED_IMAGE, IMAGE)
 HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
+# JointState does not say which joints slide; these PR2 joints do (metres), all others are radians.
+PRISMATIC_JOINTS = frozenset({"torso_lift_joint", "l_gripper_joint", "r_gripper_joint"})
 ODOM_FRAMES = ("odom", "odom_combined")
 BASE_FRAMES = ("base_link", "base_footprint")
 NONE = "none"  # a topic option set to this skips the stream
@@ -785,7 +787,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 msg = src.deserialize(raw, JOINT_STATE)
                 if joints_table is None:
                     joint_names = _choose_joints(opts.joints, [str(n) for n in msg.name], joint or "")
-                    joints_table = _Table(take / JOINTS_FILE, "joints", [f"{n}_rad" for n in joint_names],
+                    joints_table = _Table(take / JOINTS_FILE, "joints", [_joint_column(n) for n in joint_names],
                                           joint or "")
                     stack.callback(joints_table.close)
                 if msg.name != last_names:  # the name -> position index changes rarely: cache it
@@ -872,6 +874,10 @@ def _json(data: dict[str, Any]) -> str:
     import json
 
     return json.dumps(data, indent=2) + "\n"
+
+
+def _joint_column(name: str) -> str:
+    return f"{name}_m" if name in PRISMATIC_JOINTS else f"{name}_rad"
 
 
 def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str]:
