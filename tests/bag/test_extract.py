@@ -59,7 +59,7 @@ def test_four_channels_sample_exact_with_gaps_frames_joints(tmp_path: Path, fmt:
     assert (take.file(frames["file"][2])).read_bytes() == jpeg(2)
     assert m.streams.frames is not None and (m.streams.frames.width, m.streams.frames.height) == (64, 48)
     joints = take.read_table(m.streams.joints)  # type: ignore[arg-type]
-    assert list(joints) == ["stamp_ns", "head_pan_joint_rad", "head_tilt_joint_rad"]
+    assert list(joints) == ["stamp_ns", "head_pan_joint_rad", "head_tilt_joint_rad"]  # the head by default
     assert list(joints["stamp_ns"]) == [T0 + k * 20_000_000 for k in range(12)]
     np.testing.assert_allclose(joints["head_pan_joint_rad"], 0.01 * np.arange(12))
     pose = take.read_table(m.streams.base_pose)  # type: ignore[arg-type]
@@ -400,3 +400,117 @@ def test_stamps_that_do_not_advance_are_refused(tmp_path: Path) -> None:
             bag.write("/a", T.AUDIO_DATA_STAMPED, T0 + i, bag.msgs.audio_data_stamped(T0 + i * 1000, bytes(2048)))
     with pytest.raises(BagError, match="do not advance"):
         extract_bag([tmp_path / "s.bag"], tmp_path / "t")
+
+
+def test_truncated_mcap_bag(tmp_path: Path) -> None:
+    spec = Spec(fmt="ros2-mcap", chunks=400, frames=40)
+    sig = write_bag(tmp_path / "full", spec)
+    mcap = tmp_path / "full" / "full.mcap"
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: int(len(data) * 0.6)])
+    with pytest.raises(BagError, match=r"(?s)reading stopped at byte \d+.*--allow-truncated"):
+        extract_bag([tmp_path / "full"], tmp_path / "t")
+    m = extract_bag([tmp_path / "full"], tmp_path / "t2", ExtractOptions(allow_truncated=True)).manifest
+    out = read_wav(tmp_path / "t2")
+    assert 0.3 * len(sig) < len(out) < 0.65 * len(sig)
+    np.testing.assert_array_equal(out, sig[: len(out)])
+    assert m.streams.frames is not None and m.streams.frames.count > 5
+    assert validate_take(tmp_path / "t2") == []
+
+
+def test_audio_capture_layout_prefers_the_stamped_topic(tmp_path: Path) -> None:
+    """audio_capture publishes audio, audio_stamped and audio_info: the stamped copy is taken."""
+    sig = np.arange(512 * 8, dtype=np.int16)[:, None]
+    with BagWriter(tmp_path / "ac.bag") as bag:
+        bag.write("/audio/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(1, 16000))
+        for i in range(8):
+            t = T0 + i * 32_000_000
+            payload = sig[i * 512:(i + 1) * 512].tobytes()
+            bag.write("/audio/audio", T.AUDIO_DATA, t + 5_000_000, bag.msgs.audio_data(payload))
+            bag.write("/audio/audio_stamped", T.AUDIO_DATA_STAMPED, t + 5_000_000,
+                      bag.msgs.audio_data_stamped(t, payload))
+    m = extract_bag([tmp_path / "ac.bag"], tmp_path / "t").manifest
+    assert m.source.topics["audio"] == "/audio/audio_stamped" and m.source.stamps == "header"
+    assert m.time_base_ns == T0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+
+
+HARK_VAL = "float32[] wavedata\n"
+HARK_WAVE = "std_msgs/Header header\nint32 count\nint32 nch\nint32 length\nint32 data_bytes\nhark_msgs/HarkWaveVal[] src\n"
+
+
+def test_hark_wave(tmp_path: Path) -> None:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg(HARK_VAL, "hark_msgs/msg/HarkWaveVal"))
+    store.register(get_types_from_msg(HARK_WAVE, "hark_msgs/msg/HarkWave"))
+    writer = BagWriter(tmp_path / "h.bag")
+    writer.store = store
+    sig = np.random.default_rng(2).integers(-32768, 32767, (512 * 6, 8)).astype(np.float32)
+    wave, val = store.types["hark_msgs/msg/HarkWave"], store.types["hark_msgs/msg/HarkWaveVal"]
+    with writer as bag:
+        for i in range(6):
+            if i == 3:
+                continue
+            t = T0 + i * 32_000_000
+            block = sig[i * 512:(i + 1) * 512]
+            msg = wave(header=bag.msgs.header(t, "mic"), count=i, nch=8, length=512, data_bytes=512 * 8 * 4,
+                       src=[val(wavedata=np.ascontiguousarray(block[:, c])) for c in range(8)])
+            bag.write("/HarkWave", "hark_msgs/msg/HarkWave", t, msg)
+    m = extract_bag([tmp_path / "h.bag"], tmp_path / "t").manifest
+    expected = sig / 32768
+    expected[3 * 512:4 * 512] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t", "float32"), expected)
+    a = m.streams.audio
+    assert a is not None and (a.channels, a.sample_rate_hz, a.sample_format) == (8, 16000, "FLOAT")
+    assert [(g.start_sample, g.length_samples) for g in a.gaps] == [(1536, 512)]
+
+
+def test_camera_info_beside_the_image_topic(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "c.bag") as bag:
+        for ns, fx in (("/kinect/rgb", 525.0), ("/kinect/depth", 570.0)):
+            bag.write(f"{ns}/camera_info", T.CAMERA_INFO, T0, bag.msgs.camera_info(T0, ns, 64, 48, fx, fx, 31.5, 23.5))
+        bag.write("/kinect/rgb/image_raw", T.IMAGE, T0, bag.msgs.image(T0, "rgb", raw_image(0, "rgb8"), "rgb8"))
+    m = extract_bag([tmp_path / "c.bag"], tmp_path / "t").manifest
+    assert m.source.topics["camera_info"] == "/kinect/rgb/camera_info"
+    intr = Take.open(tmp_path / "t").intrinsics()
+    assert intr is not None and intr.fx == 525.0
+
+
+def test_split_ros1_bags_read_as_one(tmp_path: Path) -> None:
+    sig = np.random.default_rng(9).integers(-999, 999, (1024 * 10, 4)).astype(np.int16)
+    for part, chunks in (("a", range(0, 5)), ("b", range(5, 10))):
+        with BagWriter(tmp_path / f"rec_{part}.bag") as bag:
+            bag.write("/audio_info", T.AUDIO_INFO, T0 + chunks[0], bag.msgs.audio_info(4, 16000))
+            for i in chunks:
+                t = T0 + i * 64_000_000
+                bag.write("/a", T.AUDIO_DATA_STAMPED, t, bag.msgs.audio_data_stamped(t, sig[i * 1024:(i + 1) * 1024].tobytes()))
+    m = extract_bag([tmp_path / "rec_a.bag", tmp_path / "rec_b.bag"], tmp_path / "t").manifest
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert len(m.source.files) == 2 and m.streams.audio is not None and m.streams.audio.gaps == ()
+
+
+def test_nothing_in_the_span(tmp_path: Path) -> None:
+    write_bag(tmp_path / "x.bag", Spec(chunks=5))
+    with pytest.raises(BagError, match=r"nothing to extract between 50 s and 60 s"):
+        extract_bag([tmp_path / "x.bag"], tmp_path / "t", ExtractOptions(start_s=50, end_s=60))
+    assert not (tmp_path / "t").exists()
+
+
+def test_joints_all_with_changing_name_order(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "j.bag") as bag:
+        m = bag.msgs
+        bag.write("/joint_states", T.JOINT_STATE, T0, m.joint_state(T0, ["a_joint", "b_joint"], [1.0, 2.0]))
+        bag.write("/joint_states", T.JOINT_STATE, T0 + 10, m.joint_state(T0 + 10, ["b_joint", "a_joint"], [3.0, 4.0]))
+        bag.write("/joint_states", T.JOINT_STATE, T0 + 20, m.joint_state(T0 + 20, ["b_joint"], [5.0]))
+    mf = extract_bag([tmp_path / "j.bag"], tmp_path / "t", ExtractOptions(joints="all")).manifest
+    tab = Take.open(tmp_path / "t").read_table(mf.streams.joints)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(tab["a_joint_rad"], [1.0, 4.0, np.nan])
+    np.testing.assert_array_equal(tab["b_joint_rad"], [2.0, 3.0, 5.0])
+    write_bag(tmp_path / "pr2.bag", Spec(chunks=2, joints=3))
+    cols = extract_bag([tmp_path / "pr2.bag"], tmp_path / "pr2", ExtractOptions(joints="all")).manifest.streams.joints
+    assert cols is not None and cols.columns == ("stamp_ns", "torso_lift_joint_m", "head_pan_joint_rad",
+                                                 "head_tilt_joint_rad")
+    with pytest.raises(BagError, match=r"joints c_joint are not in the JointState messages"):
+        extract_bag([tmp_path / "j.bag"], tmp_path / "u", ExtractOptions(joints="a_joint,c_joint"))
