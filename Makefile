@@ -26,3 +26,186 @@ typecheck:
 
 bench:
 	$(PYTHON) benchmarks/run.py
+
+# ---------------------------------------------------------------------------
+# The jobs users come for: make demo, make reproduce, make figures.
+# docs/reproduce.md explains every target; all steps are real file targets,
+# so a rerun redoes only what changed and `make -jN` runs steps in parallel
+# (the take's manifest updates are locked).
+
+VBEAM ?= vbeam
+Q ?= -q
+
+# Every method in vbeam's registry (vbcli.dsp.methods.BEAMFORMERS).
+ifeq ($(origin METHODS), undefined)
+METHODS := $(shell $(VBEAM) experiment methods 2>/dev/null)
+endif
+BASELINE ?= beamformit
+SCORE_JOBS ?= 1
+
+# --- make demo: the sample bag through every step -------------------------
+DEMO ?= demo
+DEMO_SEED ?= 1
+DEMO_TAKE = $(DEMO)/take
+DEMO_BEAMS = $(foreach m,$(METHODS),$(DEMO_TAKE)/beams/$(m).wav)
+DEMO_SCORES = $(foreach m,$(METHODS),$(DEMO_TAKE)/scores/$(m).json)
+
+.PHONY: demo demo-clean figures reproduce reproduce-clean reproduce-figures
+
+demo: $(DEMO)/report/report.md $(DEMO)/eval.csv
+	@echo
+	@echo "== vbeam demo: $(DEMO_TAKE) (sample bag, NST-1, 5 dB SNR; every method)"
+	@cat $(DEMO)/report/report.md
+	@echo
+	@$(VBEAM) experiment table $(DEMO)/eval.csv
+	@$(VBEAM) experiment table $(DEMO)/tracking.csv
+	@echo
+	@echo "outputs: $(DEMO)/sample.bag, $(DEMO_TAKE)/ (aoi.csv, beams/, scores/), $(DEMO)/aoi.png, $(DEMO)/report/ (report.md, report.csv, wer.png)"
+
+$(DEMO)/sample.bag:
+	@mkdir -p $(DEMO)
+	$(VBEAM) simulate $(Q) --preset sample --seed $(DEMO_SEED) -o $@ --overwrite
+
+$(DEMO_TAKE)/audio.wav: $(DEMO)/sample.bag
+	$(VBEAM) extract $(Q) $< -o $(DEMO_TAKE) --overwrite
+
+$(DEMO_TAKE)/aoi.csv: $(DEMO_TAKE)/audio.wav
+	$(VBEAM) track $(Q) $(DEMO_TAKE) --overwrite
+
+$(DEMO)/aoi.png: $(DEMO_TAKE)/aoi.csv
+	$(VBEAM) track $(Q) $(DEMO_TAKE) --aoi-only --plot $@ --overwrite
+
+$(DEMO_TAKE)/beams/%.wav: $(DEMO_TAKE)/audio.wav
+	$(VBEAM) beamform $(Q) $(DEMO_TAKE) --method $* --overwrite
+
+$(foreach m,$(filter %-aoi,$(METHODS)),$(DEMO_TAKE)/beams/$(m).wav): $(DEMO_TAKE)/aoi.csv
+
+$(DEMO_TAKE)/scores/%.json: $(DEMO_TAKE)/beams/%.wav
+	$(VBEAM) score $(Q) $(DEMO_TAKE) --beam $* --overwrite -j $(SCORE_JOBS)
+
+$(DEMO)/report/report.md: $(DEMO_SCORES)
+	$(VBEAM) report $(Q) $(DEMO_TAKE) --baseline $(BASELINE) -o $(DEMO)/report --overwrite > /dev/null
+
+$(DEMO)/eval.csv: $(DEMO_BEAMS)
+	$(VBEAM) experiment eval $(DEMO_TAKE) -o $@ --overwrite
+
+$(DEMO)/tracking.csv: $(DEMO_TAKE)/aoi.csv
+	$(VBEAM) experiment aoi $(DEMO_TAKE) -o $@ --overwrite
+
+demo: $(DEMO)/tracking.csv $(DEMO)/aoi.png
+
+demo-clean:
+	rm -rf $(DEMO)
+
+# --- make figures: the README's images, from the demo outputs --------------
+figures: docs/img/aoi.png docs/img/wer.png
+
+docs/img/aoi.png: $(DEMO)/aoi.png
+	@mkdir -p docs/img
+	cp $< $@
+
+docs/img/wer.png: $(DEMO)/report/report.md
+	@mkdir -p docs/img
+	cp $(DEMO)/report/wer.png $@
+
+# --- make reproduce: the paper's experiment in simulation ------------------
+RESULTS ?= results
+UTTS ?= 60
+SNRS ?= 5 10 15 20
+CONDITIONS ?= NST-1 NST-2 VbST-1 VbST-2
+REPRO_METHODS ?= beamformit beamformit-aoi ds-aoi ref ds mvdr-aoi
+SEED ?= 1
+# Your own recordings instead of the simulation: BAGS="a.bag b.bag" REFS="a_refs b_refs"
+# (a Kaldi dir or an STM file per bag, same order; the condition is the bag's name).
+BAGS ?=
+REFS ?=
+
+# take_rules(DIR, COND): track, beamform, score and evaluate the take DIR/COND.
+define take_rules
+$(1)/$(2)/aoi.csv: $(1)/$(2)/audio.wav
+	$$(VBEAM) track $$(Q) $(1)/$(2) --overwrite
+$(1)/$(2)/beams/%.wav: $(1)/$(2)/audio.wav
+	$$(VBEAM) beamform $$(Q) $(1)/$(2) --method $$* --overwrite
+$(foreach m,$(filter %-aoi,$(REPRO_METHODS)),$(1)/$(2)/beams/$(m).wav): $(1)/$(2)/aoi.csv
+$(1)/$(2)/scores/%.json: $(1)/$(2)/beams/%.wav
+	$$(VBEAM) score $$(Q) $(1)/$(2) --beam $$* --overwrite -j $$(SCORE_JOBS)
+$(1)/eval/$(2).csv: $(foreach m,$(REPRO_METHODS),$(1)/$(2)/beams/$(m).wav)
+	@mkdir -p $(1)/eval
+	$$(VBEAM) experiment eval $(1)/$(2) -o $$@ --overwrite
+$(1)/tracking/$(2).csv: $(1)/$(2)/aoi.csv
+	@mkdir -p $(1)/tracking
+	$$(VBEAM) experiment aoi $(1)/$(2) -o $$@ --overwrite
+endef
+
+scores_of = $(foreach c,$(2),$(foreach m,$(REPRO_METHODS),$(1)/$(c)/scores/$(m).json))
+
+# sim_rules(SNR, COND): simulate and extract one condition at one SNR.
+define sim_rules
+$(RESULTS)/snr$(1)/bags/$(2).bag:
+	@mkdir -p $(RESULTS)/snr$(1)/bags
+	$$(VBEAM) simulate $$(Q) --condition $(2) --utterances $$(UTTS) --snr $(1) --seed $$(SEED) -o $$@ --overwrite
+$(RESULTS)/snr$(1)/$(2)/audio.wav: $(RESULTS)/snr$(1)/bags/$(2).bag
+	$$(VBEAM) extract $$(Q) $$< -o $(RESULTS)/snr$(1)/$(2) --overwrite
+$(call take_rules,$(RESULTS)/snr$(1),$(2))
+endef
+
+# report_rules(DIR, CONDS): the WER table of one SNR (or of your bags).
+define report_rules
+$(1)/report/report.csv: $(call scores_of,$(1),$(2))
+	$$(VBEAM) report $$(Q) $(foreach c,$(2),$(1)/$(c)) --baseline $$(BASELINE) -o $(1)/report --overwrite > /dev/null
+endef
+
+ifeq ($(strip $(BAGS)),)
+SNR_DIRS = $(foreach s,$(SNRS),$(RESULTS)/snr$(s))
+$(foreach s,$(SNRS),$(foreach c,$(CONDITIONS),$(eval $(call sim_rules,$(s),$(c)))))
+$(foreach d,$(SNR_DIRS),$(eval $(call report_rules,$(d),$(CONDITIONS))))
+REPORTS = $(foreach d,$(SNR_DIRS),$(d)/report/report.csv)
+EVALS = $(foreach d,$(SNR_DIRS),$(foreach c,$(CONDITIONS),$(d)/eval/$(c).csv))
+TRACKING = $(foreach d,$(SNR_DIRS),$(foreach c,$(CONDITIONS),$(d)/tracking/$(c).csv))
+CURVES = $(RESULTS)/wer_vs_snr.csv
+else
+ifneq ($(words $(BAGS)),$(words $(REFS)))
+$(error give one reference (REFS=...) per bag (BAGS=...): $(words $(BAGS)) bags, $(words $(REFS)) references)
+endif
+USER_DIR = $(RESULTS)/user
+USER_CONDS = $(foreach b,$(BAGS),$(basename $(notdir $(b))))
+define user_rules
+$(USER_DIR)/$(basename $(notdir $(1)))/audio.wav: $(1)
+	$$(VBEAM) extract $$(Q) $(1) --refs $(2) -o $(USER_DIR)/$(basename $(notdir $(1))) --overwrite
+$(call take_rules,$(USER_DIR),$(basename $(notdir $(1))))
+endef
+$(foreach i,$(shell seq 1 $(words $(BAGS))),$(eval $(call user_rules,$(word $(i),$(BAGS)),$(word $(i),$(REFS)))))
+$(eval $(call report_rules,$(USER_DIR),$(USER_CONDS)))
+SNR_DIRS = $(USER_DIR)
+REPORTS = $(USER_DIR)/report/report.csv
+EVALS =
+TRACKING = $(foreach c,$(USER_CONDS),$(USER_DIR)/tracking/$(c).csv)
+CURVES =
+endif
+
+reproduce: $(RESULTS)/summary.md
+	@cat $<
+
+$(RESULTS)/wer_vs_snr.csv: $(REPORTS)
+	$(VBEAM) experiment curves $(foreach s,$(SNRS),$(s)=$(RESULTS)/snr$(s)/report/report.csv) \
+	  --baseline $(BASELINE) -o $(RESULTS) --overwrite
+
+$(RESULTS)/eval.csv: $(EVALS)
+	$(VBEAM) experiment concat $^ -o $@ --overwrite
+
+$(RESULTS)/tracking.csv: $(TRACKING)
+	$(VBEAM) experiment concat $^ -o $@ --overwrite
+
+$(RESULTS)/summary.md: $(REPORTS) $(CURVES) $(if $(EVALS),$(RESULTS)/eval.csv) $(RESULTS)/tracking.csv
+	$(VBEAM) experiment summary $(foreach d,$(SNR_DIRS),$(d)/report/report.csv) \
+	  $(if $(CURVES),--curves $(RESULTS)/wer_vs_snr.csv) $(if $(EVALS),--eval $(RESULTS)/eval.csv) \
+	  --tracking $(RESULTS)/tracking.csv --baseline $(BASELINE) -o $@ --overwrite
+
+reproduce-clean:
+	rm -rf $(RESULTS)
+
+# The figures of docs/reproduce.md, from a finished reproduce run.
+reproduce-figures: $(RESULTS)/summary.md
+	@mkdir -p docs/img
+	cp $(RESULTS)/wer_vs_snr.png docs/img/reproduce-wer-vs-snr.png
+	cp $(firstword $(SNR_DIRS))/report/wer.png docs/img/reproduce-wer-snr$(firstword $(SNRS)).png

@@ -1,0 +1,408 @@
+"""Summaries of a reproduction run: tracking against truth, WER against SNR, the paper side by side.
+
+Used by ``vbeam experiment`` (and so by ``make demo`` / ``make reproduce``).
+Inputs are what the other steps wrote: takes (``aoi.csv``, ``truth/``,
+``refs/segments``) and ``vbeam report``'s ``report.csv``.  Outputs are
+small CSV tables, Markdown and PNG charts.
+
+Angles are degrees, AOI positive counter-clockwise seen from above (target
+left of the array's main response axis), as ``vbcli/geometry.py``.  WER and
+relative changes are percent; a relative change is negative when the method
+is better than the baseline (``vbcli.asr.report``), a *reduction* is its
+negation (positive = better), as the paper reports them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vbcli.errors import TakeError
+from vbcli.take import Take
+from vbcli.takecheck import read_segments
+
+# The paper's reported WER reductions against BeamformIt (%, positive = lower WER), sec. 5 / Fig. 5,
+# and its mean |AOI| (deg) with the head fixed and with visual servoing.
+PAPER_REDUCTIONS: dict[str, dict[str, float]] = {
+    "beamformit-aoi": {"NST-1": 6.0, "VbST-1": 9.4, "NST-2": 0.9, "VbST-2": 5.2},
+    "ds-aoi": {"NST-1": 12.2, "VbST-1": 15.7, "NST-2": 8.0, "VbST-2": 9.7},
+}
+PAPER_LABELS = {"beamformit-aoi": "B+AOI", "ds-aoi": "D&S+AOI"}
+PAPER_MEAN_ABS_AOI_DEG = {"NST": 15.7, "VbST": 4.5}
+PAPER_CONDITIONS = ("NST-1", "VbST-1", "NST-2", "VbST-2")
+
+
+# --------------------------------------------------------------------------- CSV helpers
+
+
+def rows_to_csv(rows: Sequence[Mapping[str, object]], columns: Sequence[str] | None = None) -> str:
+    """Rows of one schema as CSV text (floats with 6 significant digits, NaN as ``nan``)."""
+    cols = list(columns) if columns is not None else (list(rows[0]) if rows else [])
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(cols)
+    for row in rows:
+        writer.writerow([_cell(row.get(c, "")) for c in cols])
+    return out.getvalue()
+
+
+def _cell(value: object) -> str:
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else f"{value:.6g}"
+    return str(value)
+
+
+def read_csv_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:
+    """A CSV file with a header line as a list of dicts (strings)."""
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            return list(csv.DictReader(fh))
+    except FileNotFoundError as exc:
+        raise TakeError(f"{path}: file not found") from exc
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise TakeError(f"{path}: not a readable CSV file: {exc}") from exc
+
+
+def concat_csv(paths: Sequence[str | os.PathLike[str]]) -> str:
+    """CSV files with the same header, concatenated under one header."""
+    header: list[str] | None = None
+    rows: list[dict[str, str]] = []
+    for path in paths:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            cols = list(reader.fieldnames or [])
+            if header is None:
+                header = cols
+            elif cols != header:
+                raise TakeError(f"{path}: columns {cols} differ from {header} of {paths[0]}",
+                                hint="concatenate tables made by the same vbeam experiment subcommand")
+            rows.extend(reader)
+    return rows_to_csv(rows, header or [])
+
+
+def _num(text: str | None) -> float:
+    try:
+        return float(text) if text not in (None, "") else math.nan
+    except ValueError:
+        return math.nan
+
+
+def markdown_table(rows: Sequence[Mapping[str, str]], columns: Sequence[str] | None = None) -> str:
+    """A CSV-like table (strings) as a Markdown table; numbers shortened to 4 significant digits."""
+    cols = list(columns) if columns is not None else (list(rows[0]) if rows else [])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for row in rows:
+        cells = []
+        for c in cols:
+            text = str(row.get(c, ""))
+            value = _num(text)
+            cells.append(f"{value:.4g}" if text and not math.isnan(value) and "." in text else text)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- tracking against truth
+
+
+@dataclass(frozen=True)
+class TrackingSummary:
+    """Mean |AOI| and the tracking error of one take (degrees, NaN where the take lacks the input)."""
+
+    condition: str
+    snr_db: float
+    frames: int  # rows of aoi.csv
+    tracked_fraction: float  # rows in state "tracked"
+    true_mean_abs_aoi_deg: float  # truth, whole run
+    true_mean_abs_aoi_speech_deg: float  # truth, during the reference segments
+    head_fixed_mean_abs_aoi_deg: float  # truth: what a fixed head would have given
+    tracked_mean_abs_aoi_deg: float  # vbeam track's AOI, rows with an angle
+    error_mean_abs_deg: float  # |tracked - truth| over rows with an angle and the target in view
+    error_rms_deg: float
+    error_p95_deg: float
+    bias_deg: float  # mean (tracked - truth)
+    detected_in_view_fraction: float  # rows with an angle among rows with the target in view
+
+
+def take_snr_db(take: Take) -> float:
+    """The SNR (dB) a simulated take was made at (``truth/scene.json``); NaN for recordings."""
+    truth = take.manifest.streams.truth
+    if truth is None or truth.scene is None:
+        return math.nan
+    scene = json.loads(take.file(truth.scene.path).read_text(encoding="utf-8"))
+    value = scene.get("results", {}).get("snr_db", scene.get("scene", {}).get("snr_db"))
+    return math.nan if value is None else float(value)
+
+
+def _mean_abs(values: np.ndarray) -> float:
+    values = values[np.isfinite(values)]
+    return float(np.mean(np.abs(values))) if values.size else math.nan
+
+
+def tracking_summary(take: Take) -> TrackingSummary:
+    """Compare the take's AOI timeline (``aoi.csv``) with its truth (``truth/truth_aoi.csv``)."""
+    streams = take.manifest.streams
+    aoi_stream = take.require("aoi", "the take has no AOI timeline; run vbeam track TAKE first")
+    aoi = take.read_table(aoi_stream)
+    stamps = aoi["stamp_ns"].astype(np.int64)
+    est = aoi["aoi_deg"].astype(float)
+    states = aoi["state"]
+    nan = math.nan
+    truth_run, truth_speech, fixed = nan, nan, nan
+    errors = np.array([])
+    detected = nan
+    snr = take_snr_db(take)
+    if streams.truth is not None and streams.truth.aoi is not None:
+        truth = take.read_table(streams.truth.aoi)
+        t_ns = truth["stamp_ns"].astype(np.int64)
+        t_aoi = truth["aoi_deg"].astype(float)
+        truth_run = _mean_abs(t_aoi)
+        if "head_fixed_aoi_deg" in truth:
+            fixed = _mean_abs(truth["head_fixed_aoi_deg"].astype(float))
+        speech = _speech_mask(take, t_ns)
+        if speech is not None:
+            truth_speech = _mean_abs(t_aoi[speech])
+        rel = (stamps - t_ns[0]).astype(float)
+        true_at = np.interp(rel, (t_ns - t_ns[0]).astype(float), t_aoi)
+        in_view = np.interp(rel, (t_ns - t_ns[0]).astype(float), truth["in_view"].astype(float)) >= 0.5
+        inside = (stamps >= t_ns[0]) & (stamps <= t_ns[-1]) & in_view
+        have = inside & np.isfinite(est)
+        errors = est[have] - true_at[have]
+        detected = float(have.sum() / inside.sum()) if inside.sum() else nan
+    return TrackingSummary(
+        condition=take.path.name,
+        snr_db=snr,
+        frames=int(stamps.size),
+        tracked_fraction=float(np.mean(states == "tracked")) if stamps.size else nan,
+        true_mean_abs_aoi_deg=truth_run,
+        true_mean_abs_aoi_speech_deg=truth_speech,
+        head_fixed_mean_abs_aoi_deg=fixed,
+        tracked_mean_abs_aoi_deg=_mean_abs(est),
+        error_mean_abs_deg=float(np.mean(np.abs(errors))) if errors.size else nan,
+        error_rms_deg=float(np.sqrt(np.mean(errors**2))) if errors.size else nan,
+        error_p95_deg=float(np.percentile(np.abs(errors), 95)) if errors.size else nan,
+        bias_deg=float(np.mean(errors)) if errors.size else nan,
+        detected_in_view_fraction=detected,
+    )
+
+
+def _speech_mask(take: Take, stamps_ns: np.ndarray) -> np.ndarray | None:
+    refs = take.manifest.streams.references
+    if refs is None or refs.segments is None:
+        return None
+    segments = read_segments(take.file(refs.segments.path))
+    t = (stamps_ns - take.manifest.time_base_ns) / 1e9
+    mask = np.zeros(t.shape, bool)
+    for seg in segments.values():
+        mask |= (t >= seg[1]) & (t <= seg[2])
+    return mask
+
+
+TRACKING_COLUMNS = tuple(f.name for f in TrackingSummary.__dataclass_fields__.values())
+
+
+def tracking_csv(summaries: Iterable[TrackingSummary]) -> str:
+    return rows_to_csv([asdict(s) for s in summaries], TRACKING_COLUMNS)
+
+
+# --------------------------------------------------------------------------- WER against SNR
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    snr_db: float
+    condition: str
+    method: str
+    wer_percent: float
+    ci_low_percent: float
+    ci_high_percent: float
+    rel_change_percent: float  # against the report's baseline at the same SNR and condition
+    utterances: int
+
+
+CURVE_COLUMNS = tuple(CurvePoint.__dataclass_fields__)
+
+
+def wer_curves(reports: Mapping[float, str | os.PathLike[str]]) -> list[CurvePoint]:
+    """WER per (SNR, condition, method) from one ``vbeam report`` CSV per SNR (dB)."""
+    points = []
+    for snr, path in reports.items():
+        for row in read_csv_rows(path):
+            try:
+                points.append(CurvePoint(
+                    float(snr), row["condition"], row["method"], _num(row["wer_percent"]),
+                    _num(row["ci_low_percent"]), _num(row["ci_high_percent"]),
+                    _num(row.get("rel_change_percent")), int(row["utterances"]),
+                ))
+            except (KeyError, ValueError) as exc:
+                raise TakeError(f"{path}: not a vbeam report.csv (missing or bad {exc})",
+                                hint="make it with: vbeam report TAKE... -o DIR") from exc
+    points.sort(key=lambda p: (p.condition, p.method, p.snr_db))
+    return points
+
+
+def curves_csv(points: Iterable[CurvePoint]) -> str:
+    return rows_to_csv([asdict(p) for p in points], CURVE_COLUMNS)
+
+
+def plot_wer_curves(points: Sequence[CurvePoint], path: str | os.PathLike[str], title: str = "") -> None:
+    """One panel per condition: WER (%) against SNR (dB), one line per method, 95 % CI bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    conditions = _ordered(sorted({p.condition for p in points}))
+    methods = sorted({p.method for p in points})
+    cols = min(4, max(1, len(conditions)))
+    rows = math.ceil(len(conditions) / cols) if conditions else 1
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols + 1.2, 3.0 * rows + 0.4), dpi=110,
+                             sharey=True, squeeze=False)
+    for ax, cond in zip(axes.flat, conditions, strict=False):
+        for m in methods:
+            sel = [p for p in points if p.condition == cond and p.method == m]
+            if not sel:
+                continue
+            x = np.array([p.snr_db for p in sel])
+            y = np.array([p.wer_percent for p in sel])
+            lo = np.array([p.wer_percent - p.ci_low_percent for p in sel])
+            hi = np.array([p.ci_high_percent - p.wer_percent for p in sel])
+            ax.errorbar(x, y, yerr=np.nan_to_num(np.vstack([lo, hi])), marker="o", ms=3, capsize=2,
+                        lw=1.2, label=m)
+        ax.set_title(cond, fontsize=10)
+        ax.set_xlabel("SNR (dB)")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(conditions):]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("WER (%)")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center right", fontsize=8, frameon=False)
+    fig.suptitle(title or "WER against SNR (95 % bootstrap CI)", fontsize=11)
+    fig.tight_layout(rect=(0, 0, 0.84, 1))
+    fig.savefig(path, format="png")
+    plt.close(fig)
+
+
+def _ordered(conditions: Sequence[str]) -> list[str]:
+    known = [c for c in PAPER_CONDITIONS if c in conditions]
+    return known + [c for c in conditions if c not in known]
+
+
+# --------------------------------------------------------------------------- the paper side by side
+
+
+def paper_comparison(report_rows: Sequence[Mapping[str, str]], snr_label: str = "") -> str:
+    """Markdown: the paper's WER reductions against BeamformIt next to the measured ones.
+
+    ``report_rows`` are one ``report.csv`` whose baseline is ``beamformit``.
+    """
+    by_key = {(r["condition"], r["method"]): r for r in report_rows}
+    head = f"measured{' at ' + snr_label if snr_label else ''}"
+    lines = [
+        "WER reduction against BeamformIt (%, positive = lower WER than `beamformit`; "
+        "`*` MAPSSWE p < 0.05).",
+        "",
+        f"| condition | B+AOI paper | B+AOI {head} | D&S+AOI paper | D&S+AOI {head} | BeamformIt WER {head} |",
+        "|---|---|---|---|---|---|",
+    ]
+    for cond in _ordered(sorted({c for c, _ in by_key} | set(PAPER_CONDITIONS))):
+        cells = [cond]
+        for method in ("beamformit-aoi", "ds-aoi"):
+            paper = PAPER_REDUCTIONS[method].get(cond)
+            cells.append("" if paper is None else f"{paper:.1f}")
+            row = by_key.get((cond, method))
+            rel = _num(row.get("rel_change_percent")) if row else math.nan
+            if math.isnan(rel):
+                cells.append("n/a")
+            else:
+                star = "*" if row is not None and _num(row.get("p_mapsswe")) < 0.05 else ""
+                cells.append(f"{-rel:+.1f}{star}")
+        base = by_key.get((cond, "beamformit"))
+        cells.append(f"{_num(base['wer_percent']):.1f}" if base else "n/a")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def aoi_comparison(tracking_rows: Sequence[Mapping[str, str]]) -> str:
+    """Markdown: mean |AOI| per condition (truth and tracked) and the tracking error, next to the paper."""
+    lines = [
+        "Mean |AOI| (deg, AOI + = target left of the MRA) over the run; tracking error = vbeam track "
+        "against the simulator's truth over frames with the target in view.",
+        "",
+        "| condition | SNR (dB) | paper mean abs AOI | true mean abs AOI | tracked mean abs AOI | "
+        "error mean abs (deg) | error RMS (deg) | error p95 (deg) | detected in view |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(tracking_rows, key=lambda r: (_ordered_index(r["condition"]), _num(r["snr_db"]))):
+        family = "VbST" if r["condition"].startswith("VbST") else "NST" if r["condition"].startswith("NST") else ""
+        paper = PAPER_MEAN_ABS_AOI_DEG.get(family)
+        vals = [_num(r[k]) for k in ("true_mean_abs_aoi_deg", "tracked_mean_abs_aoi_deg", "error_mean_abs_deg",
+                                     "error_rms_deg", "error_p95_deg")]
+        det = _num(r["detected_in_view_fraction"])
+        lines.append("| " + " | ".join(
+            [r["condition"], _fmt(_num(r["snr_db"]), ".0f"), "" if paper is None else f"{paper:.1f}"]
+            + [_fmt(v, ".2f") for v in vals] + [_fmt(100 * det, ".1f") + (" %" if not math.isnan(det) else "")]
+        ) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _ordered_index(cond: str) -> int:
+    return PAPER_CONDITIONS.index(cond) if cond in PAPER_CONDITIONS else len(PAPER_CONDITIONS)
+
+
+def _fmt(value: float, spec: str) -> str:
+    return "n/a" if math.isnan(value) else format(value, spec)
+
+
+def eval_means(eval_rows: Sequence[Mapping[str, str]]) -> str:
+    """Markdown: SI-SDR, PESQ and STOI per beam, averaged over the takes of each SNR."""
+    groups: dict[tuple[float, str], list[Mapping[str, str]]] = {}
+    for r in eval_rows:
+        groups.setdefault((_num(r.get("snr_db")), r["beam"]), []).append(r)
+    lines = [
+        "Against the clean reverberant speech image at ch1, over the reference segments; mean over conditions.",
+        "",
+        "| SNR (dB) | beam | takes | SI-SDR (dB) | PESQ (MOS-LQO) | STOI (0..1) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (snr, beam), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1])):
+        means = [float(np.nanmean([_num(r[k]) for r in rows])) for k in ("si_sdr_db", "pesq_mos", "stoi")]
+        lines.append(f"| {_fmt(snr, '.0f')} | `{beam}` | {len(rows)} | {means[0]:.2f} | {means[1]:.2f} | "
+                     f"{means[2]:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def summary_markdown(
+    reports: Mapping[str, str | os.PathLike[str]],
+    curves: str | os.PathLike[str] | None = None,
+    eval_csv: str | os.PathLike[str] | None = None,
+    tracking: str | os.PathLike[str] | None = None,
+    baseline: str = "beamformit",
+) -> str:
+    """The whole run on one page: per report the WER table and the paper side by side, AOI, eval."""
+    parts = ["# vbeam reproduction: results\n"]
+    for label, path in reports.items():
+        report_md = Path(path).with_suffix(".md")
+        parts.append(f"## WER, {label}\n")
+        if report_md.is_file():
+            parts.append(report_md.read_text(encoding="utf-8"))
+        if baseline == "beamformit":
+            parts.append("\n" + paper_comparison(read_csv_rows(path), label))
+    if curves is not None:
+        parts.append("## WER against SNR\n")
+        parts.append(f"`{Path(curves).name}` and `{Path(curves).with_suffix('.png').name}`.\n")
+    if tracking is not None:
+        parts.append("## Angle of incidence and tracking\n")
+        parts.append(aoi_comparison(read_csv_rows(tracking)))
+    if eval_csv is not None:
+        parts.append("\n## Signal quality per method\n")
+        parts.append(eval_means(read_csv_rows(eval_csv)))
+    return "\n".join(parts)
