@@ -46,42 +46,54 @@ SCORE_JOBS ?= 1
 # --- make demo: the sample bag through every step -------------------------
 DEMO ?= demo
 DEMO_SEED ?= 1
-DEMO_TAKE = $(DEMO)/take
+DEMO_TAKE = $(DEMO)/NST-1
+DEMO_LOGS = $(DEMO)/logs
 DEMO_BEAMS = $(foreach m,$(METHODS),$(DEMO_TAKE)/beams/$(m).wav)
 DEMO_SCORES = $(foreach m,$(METHODS),$(DEMO_TAKE)/scores/$(m).json)
 
 .PHONY: demo demo-clean figures reproduce reproduce-clean reproduce-figures
+# Keep every intermediate product (beams of a take are inputs of its scores).
+.SECONDARY:
 
 demo: $(DEMO)/report/report.md $(DEMO)/eval.csv
 	@echo
-	@echo "== vbeam demo: $(DEMO_TAKE) (sample bag, NST-1, 5 dB SNR; every method)"
+	@echo "== vbeam demo: the sample bag (NST-1, 4 utterances, 5 dB SNR, RT60 0.5 s), every method"
+	@echo
 	@cat $(DEMO)/report/report.md
 	@echo
+	@echo "Signal quality against the clean speech image (vbeam beamform --eval):"
+	@echo
 	@$(VBEAM) experiment table $(DEMO)/eval.csv
+	@echo
+	@echo "Tracking (vbeam track) against the simulator's truth, degrees:"
+	@echo
 	@$(VBEAM) experiment table $(DEMO)/tracking.csv
 	@echo
-	@echo "outputs: $(DEMO)/sample.bag, $(DEMO_TAKE)/ (aoi.csv, beams/, scores/), $(DEMO)/aoi.png, $(DEMO)/report/ (report.md, report.csv, wer.png)"
+	@echo "outputs: $(DEMO)/sample.bag, $(DEMO_TAKE)/ (aoi.csv, beams/, scores/), $(DEMO)/aoi.png,"
+	@echo "         $(DEMO)/report/ (report.md, report.csv, wer.png), $(DEMO)/eval.csv, $(DEMO)/tracking.csv, $(DEMO_LOGS)/"
 
 $(DEMO)/sample.bag:
 	@mkdir -p $(DEMO)
-	$(VBEAM) simulate $(Q) --preset sample --seed $(DEMO_SEED) -o $@ --overwrite
+	$(VBEAM) simulate $(Q) --preset sample --seed $(DEMO_SEED) -o $@ --overwrite > $(DEMO)/simulate.txt
 
 $(DEMO_TAKE)/audio.wav: $(DEMO)/sample.bag
 	$(VBEAM) extract $(Q) $< -o $(DEMO_TAKE) --overwrite
 
+# track draws the AOI plot in the same pass (aoi.png is made with aoi.csv).
 $(DEMO_TAKE)/aoi.csv: $(DEMO_TAKE)/audio.wav
-	$(VBEAM) track $(Q) $(DEMO_TAKE) --overwrite
+	$(VBEAM) track $(Q) $(DEMO_TAKE) --plot $(DEMO)/aoi.png --overwrite
 
 $(DEMO)/aoi.png: $(DEMO_TAKE)/aoi.csv
-	$(VBEAM) track $(Q) $(DEMO_TAKE) --aoi-only --plot $@ --overwrite
 
 $(DEMO_TAKE)/beams/%.wav: $(DEMO_TAKE)/audio.wav
-	$(VBEAM) beamform $(Q) $(DEMO_TAKE) --method $* --overwrite
+	@mkdir -p $(DEMO_LOGS)
+	$(VBEAM) beamform $(Q) $(DEMO_TAKE) --method $* --overwrite > $(DEMO_LOGS)/beamform-$*.txt
 
 $(foreach m,$(filter %-aoi,$(METHODS)),$(DEMO_TAKE)/beams/$(m).wav): $(DEMO_TAKE)/aoi.csv
 
 $(DEMO_TAKE)/scores/%.json: $(DEMO_TAKE)/beams/%.wav
-	$(VBEAM) score $(Q) $(DEMO_TAKE) --beam $* --overwrite -j $(SCORE_JOBS)
+	@mkdir -p $(DEMO_LOGS)
+	$(VBEAM) score $(Q) $(DEMO_TAKE) --beam $* --overwrite -j $(SCORE_JOBS) > $(DEMO_LOGS)/score-$*.txt
 
 $(DEMO)/report/report.md: $(DEMO_SCORES)
 	$(VBEAM) report $(Q) $(DEMO_TAKE) --baseline $(BASELINE) -o $(DEMO)/report --overwrite > /dev/null
@@ -125,10 +137,12 @@ define take_rules
 $(1)/$(2)/aoi.csv: $(1)/$(2)/audio.wav
 	$$(VBEAM) track $$(Q) $(1)/$(2) --overwrite
 $(1)/$(2)/beams/%.wav: $(1)/$(2)/audio.wav
-	$$(VBEAM) beamform $$(Q) $(1)/$(2) --method $$* --overwrite
+	@mkdir -p $(1)/logs
+	$$(VBEAM) beamform $$(Q) $(1)/$(2) --method $$* --overwrite > $(1)/logs/$(2)-beamform-$$*.txt
 $(foreach m,$(filter %-aoi,$(REPRO_METHODS)),$(1)/$(2)/beams/$(m).wav): $(1)/$(2)/aoi.csv
 $(1)/$(2)/scores/%.json: $(1)/$(2)/beams/%.wav
-	$$(VBEAM) score $$(Q) $(1)/$(2) --beam $$* --overwrite -j $$(SCORE_JOBS)
+	@mkdir -p $(1)/logs
+	$$(VBEAM) score $$(Q) $(1)/$(2) --beam $$* --overwrite -j $$(SCORE_JOBS) > $(1)/logs/$(2)-score-$$*.txt
 $(1)/eval/$(2).csv: $(foreach m,$(REPRO_METHODS),$(1)/$(2)/beams/$(m).wav)
 	@mkdir -p $(1)/eval
 	$$(VBEAM) experiment eval $(1)/$(2) -o $$@ --overwrite
@@ -143,7 +157,8 @@ scores_of = $(foreach c,$(2),$(foreach m,$(REPRO_METHODS),$(1)/$(c)/scores/$(m).
 define sim_rules
 $(RESULTS)/snr$(1)/bags/$(2).bag:
 	@mkdir -p $(RESULTS)/snr$(1)/bags
-	$$(VBEAM) simulate $$(Q) --condition $(2) --utterances $$(UTTS) --snr $(1) --seed $$(SEED) -o $$@ --overwrite
+	$$(VBEAM) simulate $$(Q) --condition $(2) --utterances $$(UTTS) --snr $(1) --seed $$(SEED) -o $$@ --overwrite \
+	  > $(RESULTS)/snr$(1)/bags/$(2).txt
 $(RESULTS)/snr$(1)/$(2)/audio.wav: $(RESULTS)/snr$(1)/bags/$(2).bag
 	$$(VBEAM) extract $$(Q) $$< -o $(RESULTS)/snr$(1)/$(2) --overwrite
 $(call take_rules,$(RESULTS)/snr$(1),$(2))
