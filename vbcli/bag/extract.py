@@ -96,9 +96,13 @@ LOG = logging.getLogger("vbcli.bag")
 AUDIO_TYPES = (AUDIO_DATA_STAMPED, AUDIO_DATA)
 IMAGE_TYPES = (COMPRESSED_IMAGE, IMAGE)
 HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
+# JointState does not say which joints slide; these PR2 joints do (metres), all others are radians.
+PRISMATIC_JOINTS = frozenset({"torso_lift_joint", "l_gripper_joint", "r_gripper_joint"})
 ODOM_FRAMES = ("odom", "odom_combined")
 BASE_FRAMES = ("base_link", "base_footprint")
 NONE = "none"  # a topic option set to this skips the stream
+HARK_RATE = 16000  # HarkWave does not carry its rate: HARK's default unless --rate
+HARK_SCALE = 32768.0
 RECEIVE_TOLERANCE_S = 0.05  # least stamp jitter ignored with receive times (transport delays)
 
 
@@ -325,15 +329,31 @@ def _fields(src: BagSource, msgtype: str) -> set[str]:
 
 
 def _is_audio(src: BagSource, msgtype: str) -> bool:
-    """audio_common_msgs AudioData(Stamped), or a frame that states its own format (ODAS AudioFrame)."""
+    """AudioData(Stamped), a frame that states its own format (ODAS AudioFrame), or HARK's HarkWave."""
     if msgtype in AUDIO_TYPES:
         return True
     names = _fields(src, msgtype)
-    return {"data", "format"} <= names and bool(names & {"channel_count"}) and bool(names & {"sampling_frequency"})
+    return ({"data", "format", "channel_count", "sampling_frequency"} <= names) or _is_hark(names)
+
+
+def _is_hark(names: set[str]) -> bool:
+    return {"nch", "length", "src"} <= names
 
 
 def _audio_payload(msg: Any, msgtype: str) -> np.ndarray:
-    return msg.audio.data if msgtype == AUDIO_DATA_STAMPED else msg.data
+    """The chunk's bytes (``uint8``), or for HarkWave its ``(frames, channels)`` float32 samples."""
+    if msgtype == AUDIO_DATA_STAMPED:
+        return msg.audio.data
+    if hasattr(msg, "src") and hasattr(msg, "nch"):
+        if not len(msg.src):
+            return np.zeros((0, int(msg.nch)), np.float32)
+        # HARK carries 16-bit-scaled floats, channel by channel: scale to [-1, 1) (exact: a power of 2)
+        return np.stack([np.asarray(v.wavedata, np.float32) for v in msg.src], axis=1) / np.float32(HARK_SCALE)
+    return msg.data
+
+
+def _chunk_frames(payload: np.ndarray, fmt: AudioFormat, lane_channels: int) -> int:
+    return payload.shape[0] if payload.ndim == 2 else len(payload) // (fmt.sample_bytes * lane_channels)
 
 
 def resolve_geometry(spec: str | None, channel_order: str | None, channels: int) -> ArrayGeometry:
@@ -432,7 +452,15 @@ def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, 
     conns = _conns_by_topic(src)
     base: AudioFormat | None = None
     audio_type = conns[audio[0]][0].msgtype
-    if audio_type not in AUDIO_TYPES:  # a self-describing frame (ODAS AudioFrame...)
+    if _is_hark(_fields(src, audio_type)):
+        first = _first(src, conns[audio[0]][0], None, None)
+        if first is not None:
+            msg = src.deserialize(first[1], audio_type)
+            base = AudioFormat(int(msg.nch), opts.rate or HARK_RATE, "F32LE",
+                               origin=f"HarkWave on {audio[0]} ({'--rate' if opts.rate else 'HARK default rate'}, "
+                               f"samples scaled by 1/{HARK_SCALE:g})")
+            return base
+    elif audio_type not in AUDIO_TYPES:  # a self-describing frame (ODAS AudioFrame...)
         first = _first(src, conns[audio[0]][0], None, None)
         if first is not None:
             base = format_from_frame(src.deserialize(first[1], audio_type), audio[0])
@@ -534,7 +562,7 @@ class _AudioState:
             self.spool.write(np.asarray(payload, dtype=np.uint8).tobytes())
             return
         where = f"{self.topics[lane]} message {self.clocks[lane].messages + 1}"
-        samples = self.lane_fmt.decode(payload, where)
+        samples = payload if payload.ndim == 2 else self.lane_fmt.decode(payload, where)
         zeros, trim = self.clocks[lane].place(stamp_ns, len(samples))
         self.assembler.push(lane, zeros, samples[trim:])
         self.last_stamp[lane] = stamp_ns
@@ -577,9 +605,8 @@ def extract_bag(
         audio = _pick_audio(src, opts.audio_topic)
         info_topic = _pick_info(src, opts.audio_info_topic, audio) if audio else None
         image = _pick(src, opts.image_topic, IMAGE_TYPES, "image", "--image-topic", prefer=_image_preference(src))
-        caminfo_prefer = [image.rsplit("/", 2)[0] + "/camera_info"] if image and image.count("/") > 1 else []
-        if image and image.endswith("/compressed"):
-            caminfo_prefer.insert(0, image.rsplit("/", 3)[0] + "/camera_info")
+        # the CameraInfo beside the image: /cam/rgb/image_raw[/compressed] -> /cam/rgb/camera_info
+        caminfo_prefer = [image.removesuffix("/compressed").rsplit("/", 1)[0] + "/camera_info"] if image else []
         caminfo = _pick(src, opts.camera_info_topic, (CAMERA_INFO,), "camera info", "--camera-info-topic",
                         prefer=caminfo_prefer)
         joint = _pick(src, opts.joint_topic, (JOINT_STATE,), "joint state", "--joint-topic",
@@ -604,6 +631,9 @@ def extract_bag(
         frame_header = opts.stamps != "receive"
 
         fmt = _audio_format(src, opts, info_topic, audio) if audio else None
+        if fmt is None or fmt.coding != "mp3":  # check --geometry/--channel-order before the long pass
+            resolve_geometry(opts.geometry, opts.channel_order,
+                             0 if fmt is None else (len(audio) if len(audio) > 1 else fmt.channels))
         early_notes: list[str] = []
         if use_header and opts.stamps == "auto":
             got = _first(src, conns[audio[0]][0], start, stop)
@@ -619,7 +649,7 @@ def extract_bag(
             stamp = _stamp(msg) if use_header else t
             if opts.audio_stamp == "end" and fmt is not None and fmt.coding != "mp3":
                 lane_channels = 1 if len(audio) > 1 else fmt.channels
-                n = len(_audio_payload(msg, audio_type)) // (fmt.sample_bytes * lane_channels)
+                n = _chunk_frames(_audio_payload(msg, audio_type), fmt, lane_channels)
                 stamp -= round(n * 1e9 / fmt.rate)
             return stamp
 
@@ -643,6 +673,14 @@ def extract_bag(
                            start, stop, base_ns, use_header, frame_header, progress)
         geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
         streams: dict[str, Any] = result["streams"]
+        if not any(streams.values()):
+            span = ""
+            if start is not None or stop is not None:
+                span = f" between {opts.start_s or 0:g} s and {opts.end_s if opts.end_s is not None else src.duration_s:g} s"
+            raise BagError(f"{src.name}: nothing to extract{span} (no audio, frames, camera info, joints or tf)",
+                           hint=f"the bag lasts {src.duration_s:.3f} s; see vbeam extract --list {src.paths[0]}")
+        if audio and streams.get("audio") is None:
+            LOG.warning("%s: no audio messages in the extracted span: the take has no audio", audio[0])
         time_base = base_ns if base_ns is not None and streams.get("audio") else result["first_ns"]
         if streams.get("audio") is not None:
             streams["audio"] = dataclasses.replace(streams["audio"], channel_names=geometry.channel_names)
@@ -722,6 +760,8 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
         camera: dict[str, Any] | None = None
         joints_table: _Table | None = None
         joint_names: list[str] = []
+        last_names: list[str] | None = None
+        picks: list[int] = []
         pose_table: _Table | None = None
         pose_pair: tuple[str, str] | None = None
         first_ns: int | None = None
@@ -745,16 +785,17 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                     camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
             elif role == "joint":
                 msg = src.deserialize(raw, JOINT_STATE)
-                names = [str(n) for n in msg.name]
                 if joints_table is None:
-                    joint_names = _choose_joints(opts.joints, names, joint or "")
-                    joints_table = _Table(take / JOINTS_FILE, "joints", [f"{n}_rad" for n in joint_names],
+                    joint_names = _choose_joints(opts.joints, [str(n) for n in msg.name], joint or "")
+                    joints_table = _Table(take / JOINTS_FILE, "joints", [_joint_column(n) for n in joint_names],
                                           joint or "")
                     stack.callback(joints_table.close)
-                index = {n: i for i, n in enumerate(names)}
+                if msg.name != last_names:  # the name -> position index changes rarely: cache it
+                    last_names = list(msg.name)
+                    index = {n: i for i, n in enumerate(last_names)}
+                    picks = [index.get(n, -1) for n in joint_names]
                 pos = msg.position
-                values = [float(pos[index[n]]) if n in index and index[n] < len(pos) else math.nan
-                          for n in joint_names]
+                values = [float(pos[i]) if 0 <= i < len(pos) else math.nan for i in picks]
                 joints_table.add(_stamp(msg) if frame_header else t, values)
             elif role == "tf":
                 msg = src.deserialize(raw, TF_MESSAGE)
@@ -833,6 +874,10 @@ def _json(data: dict[str, Any]) -> str:
     import json
 
     return json.dumps(data, indent=2) + "\n"
+
+
+def _joint_column(name: str) -> str:
+    return f"{name}_m" if name in PRISMATIC_JOINTS else f"{name}_rad"
 
 
 def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str]:
