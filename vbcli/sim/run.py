@@ -364,71 +364,25 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
 
     # ---- truth tables at STATE_HZ
-    n_state = int(math.floor((n_total / FS) * STATE_HZ)) + 1
+    states, truth_aoi_cols, positions_cols = _truth_tables(scene, renderer, traj_arr, n_total)
+    n_state = len(states[0])
+    aoi = truth_aoi_cols["aoi_deg"]
+    fixed_aoi = truth_aoi_cols["head_fixed_aoi_deg"]
     t_state = np.arange(n_state) / STATE_HZ
-    idx = np.minimum(np.round(t_state * FS / STEP).astype(int), len(traj_arr) - 1)
-    st_dx, st_v, st_pan, st_rate = (traj_arr[idx, k] for k in range(4))
-    aoi = aoi_of(scene, scene.target_xyz, st_dx, st_pan)
-    fixed_aoi = aoi_of(scene, scene.target_xyz, st_dx, np.zeros_like(st_pan))
-    centres, yaws = array_pose(scene, st_dx, st_pan)
-    in_view = np.array([renderer.in_view(c, float(y)) for c, y in zip(centres, yaws, strict=True)], int)
-    stamp_ns = START_NS + np.round(t_state * 1e9).astype(np.int64)
     speech_rows = np.zeros(n_state, bool)
     for a, b in intervals:
         speech_rows |= (t_state * FS >= a) & (t_state * FS < b)
-    truth_aoi_cols: dict[str, Any] = {
-        "stamp_ns": stamp_ns, "aoi_deg": aoi, "head_pan_rad": st_pan, "in_view": in_view,
-        "head_fixed_aoi_deg": fixed_aoi, "head_pan_rate_rad": st_rate,
-    }
-    for k, pos in enumerate(scene.noise_positions()):
-        truth_aoi_cols[f"noise{k + 1}_aoi_deg"] = aoi_of(scene, pos, st_dx, st_pan)
-    positions_cols: dict[str, Any] = {
-        "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
-        "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
-        "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
-    }
-    for name, xyz in [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]:
-        for axis, val in zip("xyz", xyz, strict=True):
-            positions_cols[f"{name}_{axis}_m"] = np.full(n_state, float(val))
     mean_aoi = float(np.mean(np.abs(aoi)))
     mean_aoi_speech = float(np.mean(np.abs(aoi[speech_rows]))) if np.any(speech_rows) else float("nan")
 
     # ---- pass 2: the bag
     t2 = time.perf_counter()
-    clipped = 0
     with atomic_dir(truth, req.overwrite) as tdir, BagWriter(bag_path, req.fmt, req.overwrite) as bag:
-        m = bag.msgs
         n_ch = len(mics_local)
         with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
                 audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean:
-            for stamp, kind, k in _events(n_total, n_frames, scene.fps, n_state):
-                if kind == 0:
-                    raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
-                    raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
-                    mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
-                    q = np.round(mix * 32768.0)
-                    clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
-                    pcm = np.clip(q, -32768, 32767).astype("<i2")
-                    bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
-                    clean.write(speech_gain2 * raw[:, ref])
-                elif kind == 1:
-                    bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
-                elif kind == 2:
-                    off, size = frame_offsets[k]
-                    jpegs.seek(off)
-                    data = jpegs.read(size)
-                    bag.write(TOPIC_IMAGE, COMPRESSED_IMAGE, stamp, m.compressed_image(stamp, CAMERA_FRAME, data))
-                    bag.write(TOPIC_CAMINFO, CAMERA_INFO, stamp, m.camera_info(
-                        stamp, CAMERA_FRAME, KINECT_RGB.width, KINECT_RGB.height, KINECT_RGB.fx, KINECT_RGB.fy,
-                        KINECT_RGB.cx, KINECT_RGB.cy))
-                else:
-                    dx, v, pn, pr = float(st_dx[k]), float(st_v[k]), float(st_pan[k]), float(st_rate[k])
-                    names = ["head_pan_joint", "head_tilt_joint", *BASE_JOINTS]
-                    bag.write("/joint_states", JOINT_STATE, stamp, m.joint_state(
-                        stamp, names, [pn, 0.0] + [-math.pi / 2] * 4, [pr, 0.0] + [0.0] * 4))
-                    # odom -> base_link: odom at P1's start pose; the base drives sideways (+x room = -y base)
-                    bag.write("/tf", TF_MESSAGE, stamp, m.tf(stamp, "odom", "base_link", 0.0,
-                                                             -(dx - float(st_dx[0])), 0.0, 0.0))
+            clipped = _write_bag(bag, spill, jpegs, clean, frame_offsets, n_total, scene.fps, states,
+                                 (speech_gain2, noise_gain), n_ch, ref)
         _write_refs(tdir, segments)
         write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
         write_table(tdir / TRUTH_FILES["positions"], TABLES["positions"], positions_cols, overwrite=True)
@@ -473,6 +427,75 @@ def _robot_gains(scene: Scene, rir_ref: np.ndarray, robot: RobotNoise) -> tuple[
     target = 10 ** (scene.robot_motion_dbfs / 10) - 10 ** (scene.robot_fan_dbfs / 10)
     motion_gain = math.sqrt(max(target, 0.0) / float(np.mean(motion**2)))
     return fan_gain, motion_gain
+
+
+def _truth_tables(scene: Scene, renderer: CameraRenderer, traj: np.ndarray, n_total: int
+                  ) -> tuple[tuple[np.ndarray, ...], dict[str, Any], dict[str, Any]]:
+    """Robot states (dx, v, pan, pan rate) at STATE_HZ and the truth_aoi / positions columns."""
+    n_state = int(math.floor((n_total / FS) * STATE_HZ)) + 1
+    t_state = np.arange(n_state) / STATE_HZ
+    idx = np.minimum(np.round(t_state * FS / STEP).astype(int), len(traj) - 1)
+    st_dx, st_v, st_pan, st_rate = (traj[idx, k] for k in range(4))
+    aoi = aoi_of(scene, scene.target_xyz, st_dx, st_pan)
+    fixed_aoi = aoi_of(scene, scene.target_xyz, st_dx, np.zeros_like(st_pan))
+    centres, yaws = array_pose(scene, st_dx, st_pan)
+    in_view = np.array([renderer.in_view(c, float(y)) for c, y in zip(centres, yaws, strict=True)], int)
+    stamp_ns = START_NS + np.round(t_state * 1e9).astype(np.int64)
+    truth_aoi_cols: dict[str, Any] = {
+        "stamp_ns": stamp_ns, "aoi_deg": aoi, "head_pan_rad": st_pan, "in_view": in_view,
+        "head_fixed_aoi_deg": fixed_aoi, "head_pan_rate_rad": st_rate,
+    }
+    for k, pos in enumerate(scene.noise_positions()):
+        truth_aoi_cols[f"noise{k + 1}_aoi_deg"] = aoi_of(scene, pos, st_dx, st_pan)
+    positions_cols: dict[str, Any] = {
+        "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
+        "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
+        "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
+    }
+    named = [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]
+    for name, xyz in named:
+        for axis, val in zip("xyz", xyz, strict=True):
+            positions_cols[f"{name}_{axis}_m"] = np.full(n_state, float(val))
+    return (st_dx, st_v, st_pan, st_rate), truth_aoi_cols, positions_cols
+
+
+def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, clean: Any, frame_offsets: list[tuple[int, int]],
+               n_total: int, fps: float, states: tuple[np.ndarray, ...], gains: tuple[float, float],
+               n_ch: int, ref: int) -> int:
+    """Pass 2: every topic in time order from the spills; returns the number of clipped samples."""
+    m = bag.msgs
+    speech_gain2, noise_gain = gains
+    st_dx, _, st_pan, st_rate = states
+    clipped = 0
+    for stamp, kind, k in _events(n_total, len(frame_offsets), fps, len(st_dx)):
+        if kind == 0:
+            raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
+            raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
+            mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
+            q = np.round(mix * 32768.0)
+            clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
+            pcm = np.clip(q, -32768, 32767).astype("<i2")
+            bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
+            clean.write(speech_gain2 * raw[:, ref])
+        elif kind == 1:
+            bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
+        elif kind == 2:
+            off, size = frame_offsets[k]
+            jpegs.seek(off)
+            data = jpegs.read(size)
+            bag.write(TOPIC_IMAGE, COMPRESSED_IMAGE, stamp, m.compressed_image(stamp, CAMERA_FRAME, data))
+            bag.write(TOPIC_CAMINFO, CAMERA_INFO, stamp, m.camera_info(
+                stamp, CAMERA_FRAME, KINECT_RGB.width, KINECT_RGB.height, KINECT_RGB.fx, KINECT_RGB.fy,
+                KINECT_RGB.cx, KINECT_RGB.cy))
+        else:
+            dx, pn, pr = float(st_dx[k]), float(st_pan[k]), float(st_rate[k])
+            names = ["head_pan_joint", "head_tilt_joint", *BASE_JOINTS]
+            bag.write("/joint_states", JOINT_STATE, stamp, m.joint_state(
+                stamp, names, [pn, 0.0] + [-math.pi / 2] * 4, [pr, 0.0] + [0.0] * 4))
+            # odom -> base_link: odom at P1's start pose; the base drives sideways (+x room = -y base)
+            bag.write("/tf", TF_MESSAGE, stamp, m.tf(stamp, "odom", "base_link", 0.0,
+                                                     -(dx - float(st_dx[0])), 0.0, 0.0))
+    return clipped
 
 
 def _active_mask(start: int, n: int, intervals: list[tuple[int, int]]) -> np.ndarray:
