@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from vbcli.sim.acoustics import (
+    MovingSourceAcoustics,
     SourceAcoustics,
     StreamingFIR,
     TimeVaryingEarly,
@@ -12,6 +13,7 @@ from vbcli.sim.acoustics import (
     calibrated_absorption,
     decay_time_s,
     image_sources,
+    lattice_images,
 )
 
 ROOM = (8.0, 6.0, 3.0)
@@ -119,3 +121,21 @@ def test_decay_time_of_an_exponential() -> None:
     t = np.arange(fs) / fs
     h = np.random.default_rng(0).standard_normal(fs) * 10 ** (-3 * t / 0.4)  # 60 dB in 0.4 s
     assert decay_time_s(h, fs) == pytest.approx(0.4, rel=0.03)
+
+
+def test_lattice_images_are_pyroomacoustics_images() -> None:
+    ref = image_sources(ROOM, 0.3, SRC, max_order=5, absorption=0.3)
+    mine = lattice_images(ROOM, np.array(SRC), 5, 0.3)
+    a = np.lexsort(np.round(mine.positions, 6))
+    b = np.lexsort(np.round(ref.positions, 6))
+    assert np.allclose(mine.positions[:, a], ref.positions[:, b])
+    assert np.allclose(mine.damping[a], ref.damping[b])
+
+
+def test_moving_source_early_plus_late_is_the_full_response_at_its_reference_pose() -> None:
+    mics = _mics()
+    robot = np.array([4.0, 1.55, 0.55])
+    full = build_rirs(image_sources(ROOM, 0.3, tuple(robot), absorption=0.5), mics, 16000, 5600)
+    ac = MovingSourceAcoustics(ROOM, 0.5, full, 16000, 512, early_s=0.03)
+    early = ac.early_rirs_from(mics, robot)
+    assert np.max(np.abs(early + ac.late[0][:, : ac.early_len] - full[:, : ac.early_len])) < 1e-4

@@ -18,7 +18,7 @@ from vbcli.sim.run import START_NS, AcousticParams, SimRequest, SimResult, simul
 from vbcli.sim.scene import mic_positions
 from vbcli.take import TABLES, TRUTH_FILES, read_table
 
-from .conftest import TINY, tiny_request
+from .conftest import TINY, TINY_ACOUSTICS, tiny_request
 
 TOPICS = {
     "/kinect/audio": "audio_common_msgs/msg/AudioData",
@@ -152,3 +152,13 @@ def test_vbst_servo_on_the_real_detector_reduces_the_aoi(tmp_path: Path) -> None
     assert res.mean_abs_aoi_deg < 0.4 * res.head_fixed_mean_abs_aoi_deg
     aoi = read_table(res.truth_dir / TRUTH_FILES["aoi"], TABLES["truth_aoi"])
     assert np.max(np.abs(aoi["head_pan_rad"])) > 0.2  # the head really turned
+
+
+def test_robot_fan_level_at_the_reference_mic(tmp_path: Path) -> None:
+    req = SimRequest("NST-1", 1, 6, tmp_path / "fans.bag", scene=replace(TINY, snr_db=90.0),
+                     acoustics=TINY_ACOUSTICS, static_array=True)
+    res = simulate(req)
+    _, audio = read_bag(res.bag)
+    clean, _ = sf.read(res.truth_dir / "clean.wav")
+    robot = (audio[0] - clean)[8000:]  # standing still: fans only (the loudspeakers are 90 dB down)
+    assert 10 * math.log10(np.mean(robot**2)) == pytest.approx(TINY.robot_fan_dbfs, abs=0.5)

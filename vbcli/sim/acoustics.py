@@ -91,6 +91,24 @@ def image_sources(room: tuple[float, float, float], rt60_s: float, source: tuple
     return ImageSet(positions, np.sqrt(1.0 - alpha) ** orders)
 
 
+def lattice_images(room: tuple[float, float, float], source: np.ndarray, max_order: int,
+                   absorption: float) -> ImageSet:
+    """The shoebox image sources up to ``max_order`` from the mirror lattice directly (numpy).
+
+    Image ``(i, j, k)`` sits at ``i L + s`` (``i`` even) or ``(i + 1) L - s`` (``i`` odd) along each
+    axis, with ``|i| + |j| + |k|`` reflections: the same set as pyroomacoustics' ISM (tested), cheap
+    enough to redo for a source that moves with the robot.
+    """
+    size = np.asarray(room, float)[:, None]
+    src = np.asarray(source, float)[:, None]
+    r = np.arange(-max_order, max_order + 1)
+    i, j, k = np.meshgrid(r, r, r, indexing="ij")
+    keep = np.abs(i) + np.abs(j) + np.abs(k) <= max_order
+    idx = np.stack([i[keep], j[keep], k[keep]])
+    positions = np.where(idx % 2 == 0, idx * size + src, (idx + 1) * size - src)
+    return ImageSet(positions, np.sqrt(1.0 - absorption) ** np.abs(idx).sum(axis=0))
+
+
 def decay_time_s(h: np.ndarray, fs: int, lo_db: float = -5.0, hi_db: float = -35.0) -> float:
     """T30 (s): reverberation time from a line fit of the Schroeder decay between -5 and -35 dB."""
     e = np.cumsum(h[::-1] ** 2)[::-1]
@@ -190,17 +208,58 @@ class SourceAcoustics:
 
     def early_spectrum(self, key: tuple[int, ...], mics_fn: Callable[[], np.ndarray]) -> np.ndarray:
         """``rfft`` of the early responses for a grid pose, ``(n_mics, nfft//2+1)``, cached (LRU)."""
+        return self._cached(key, lambda: self.early_rirs(mics_fn()))
+
+    def _cached(self, key: tuple[int, ...], build: Callable[[], np.ndarray]) -> np.ndarray:
         hit = self._cache.get(key)
         if hit is not None:
             self._cache.move_to_end(key)
             self.hits += 1
             return hit
         self.misses += 1
-        spec = sfft.rfft(self.early_rirs(mics_fn()), self.nfft, axis=-1).astype(np.complex64)
+        spec = sfft.rfft(build(), self.nfft, axis=-1).astype(np.complex64)
         self._cache[key] = spec
         if len(self._cache) > self.cache_size:
             self._cache.popitem(last=False)
         return spec
+
+
+class MovingSourceAcoustics(SourceAcoustics):
+    """A source carried by the robot (its body noise): the early part is rebuilt per pose from the
+    lattice images of the source's current position; the late part is one response at a reference pose."""
+
+    def __init__(self, room: tuple[float, float, float], absorption: float, late_full: np.ndarray, fs: int,
+                 block: int, early_s: float = 0.05, c: float = 343.0, cache_size: int = 1024) -> None:
+        self.fs = fs
+        self.c = c
+        self.block = block
+        self.room = room
+        self.absorption = absorption
+        self.split = int(round(early_s * fs))
+        self.ramp = int(round(0.0025 * fs))
+        self.early_len = self.split + self.ramp
+        self.late_len = late_full.shape[1]
+        w_late = split_ramp(self.late_len, self.split, self.ramp)
+        self.w_early = 1.0 - w_late[: self.early_len]
+        self.late = [late_full * w_late]
+        # L1 order 10 reaches beyond 50 ms + 2.5 ms (18 m) in any direction of this room size
+        self.max_order = max(4, int(math.ceil(self.early_len / fs * c / min(room))) + 4)
+        self.nfft = sfft.next_fast_len(self.early_len + 2 * block - 1, real=True)
+        self._cache = OrderedDict()
+        self.cache_size = cache_size
+        self.hits = 0
+        self.misses = 0
+
+    def early_rirs_from(self, mics: np.ndarray, source: np.ndarray) -> np.ndarray:
+        images = lattice_images(self.room, source, self.max_order, self.absorption)
+        return build_rirs(images, mics, self.fs, self.early_len, self.c) * self.w_early
+
+    def early_spectrum(self, key: tuple[int, ...], mics_fn: Callable[[], np.ndarray]) -> np.ndarray:
+        """As ``SourceAcoustics.early_spectrum``; ``mics_fn`` returns ``(n_mics + 1, 3)``: mics, then the source."""
+        def build() -> np.ndarray:
+            both = mics_fn()
+            return self.early_rirs_from(both[:-1], both[-1])
+        return self._cached(key, build)
 
 
 class TimeVaryingEarly:

@@ -52,6 +52,7 @@ from vbcli.errors import SimulationError
 from vbcli.fsio import atomic_dir, check_writable, write_text
 from vbcli.geometry import KINECT, KINECT_RGB, ArrayGeometry
 from vbcli.sim.acoustics import (
+    MovingSourceAcoustics,
     SourceAcoustics,
     StreamingFIR,
     TimeVaryingEarly,
@@ -269,7 +270,10 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     robot_xyz = (rx, ry, rz)
     robot_rir = build_rirs(image_sources(scene.room_m, scene.rt60_s, robot_xyz, fs=FS, absorption=absorption), p2_mics, FS,
                            acoustics[0].late_len)
-    robot_fir = StreamingFIR(robot_rir, SUPER)
+    robot_ac = MovingSourceAcoustics(scene.room_m, absorption, robot_rir, FS, BLOCK, req.acoustics.early_s)
+    acoustics.append(robot_ac)
+    late.append([StreamingFIR(robot_ac.late[0], SUPER)])
+    robot_offset = np.asarray(robot_xyz)  # the robot body at P2; + (base offset, 0, 0) along the path
     h_speech = acoustics[0].early_rirs(p2_mics)[ref, : acoustics[0].split]
     speech_ref_energy = float(np.sum(h_speech**2) + np.sum(acoustics[0].late[len(anchor_dx) // 2][ref] ** 2))
     speech_gain = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(speech_ref_energy)
@@ -280,6 +284,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
               for s in np.random.SeedSequence([req.seed, 7]).spawn(len(sources_xyz) - 1)]
     robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s)
     robot.fan_gain, robot.motion_gain = _robot_gains(scene, robot_rir[ref], robot)
+    robot_feed = RobotFeed(robot, acoustics[0].early_len)
     timings["acoustics_setup"] = time.perf_counter() - t0
 
     # segments: when each utterance's direct sound reaches the reference microphone
@@ -300,21 +305,20 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
 
     spill_path = work / "audio.f32"
     jpeg_path = work / "frames.jpg"
-    traj = np.zeros((n_super * SUPER // STEP + 2, 4))  # per 2 ms step: dx, v, pan, pan_rate
+    traj = np.zeros(((n_super * SUPER + BLOCK) // STEP + 2, 4))  # per 2 ms step: dx, v, pan, pan_rate
     frame_offsets: list[tuple[int, int]] = []
     p_s = 0.0
     p_n = 0.0
     t_cam = 0.0
     t_audio = 0.0
-    carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]
+    carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]  # incl. the robot
     pan, rate = 0.0, 0.0
     next_frame = 0
     steps_done = 0
     with open(spill_path, "wb") as spill, open(jpeg_path, "wb") as jpegs:
         for sb in range(n_super):
             s = sb * SUPER
-            # dynamics up to and including sample s + SUPER
-            last_step = (s + SUPER) // STEP
+            last_step = (s + SUPER + BLOCK) // STEP  # one block ahead: the robot noise is rendered in order
             while steps_done <= last_step:
                 t = steps_done * STEP / FS
                 if req.static_array:
@@ -344,7 +348,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
                 steps_done += 1
             ta = time.perf_counter()
             out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tv, late, carry, anchor_dx,
-                                track, noises, robot, robot_fir, req.acoustics)
+                                track, noises, robot_feed, robot_offset, req.acoustics)
             speech_img, noise_img, robot_img = out
             mask = _active_mask(s, SUPER, intervals)
             p_s += float(np.sum(speech_img[ref, mask] ** 2))
@@ -507,11 +511,34 @@ def _active_mask(start: int, n: int, intervals: list[tuple[int, int]]) -> np.nda
     return mask
 
 
+class RobotFeed:
+    """The robot's noise at its body, rendered in order, served as ``[s - early_len + 1, s + SUPER + BLOCK)``."""
+
+    def __init__(self, robot: RobotNoise, early_len: int) -> None:
+        self.robot = robot
+        self.keep = early_len - 1 + BLOCK
+        self.buf: np.ndarray | None = None
+
+    def window(self, s: int, traj: np.ndarray) -> np.ndarray:
+        def render(a: int, b: int) -> np.ndarray:
+            steps = np.minimum(np.arange(a, b) // STEP, len(traj) - 1)
+            return self.robot.render(traj[steps, 1], traj[steps, 3])
+
+        if self.buf is None:
+            self.buf = np.concatenate([np.zeros(self.keep - BLOCK), render(0, BLOCK)])
+        x = np.concatenate([self.buf, render(s + BLOCK, s + SUPER + BLOCK)])
+        self.buf = x[-self.keep:].copy()
+        return x
+
+
 def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray, acoustics: list[SourceAcoustics],
                   tv: TimeVaryingEarly, late: list[list[StreamingFIR]], carry: list[np.ndarray],
-                  anchor_dx: np.ndarray, track: SpeechTrack, noises: list[RestaurantNoise], robot: RobotNoise,
-                  robot_fir: StreamingFIR, params: AcousticParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Speech image, noise image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``."""
+                  anchor_dx: np.ndarray, track: SpeechTrack, noises: list[RestaurantNoise], robot: RobotFeed,
+                  robot_offset: np.ndarray, params: AcousticParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speech image, noise-loudspeaker image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``.
+
+    ``acoustics``: speech, the noise loudspeakers, then the robot body (last, moving with the base).
+    """
     n_m = len(mics_local)
     le = acoustics[0].early_len
     centres = np.arange(s + BLOCK, s + SUPER + 1, BLOCK)
@@ -519,16 +546,23 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
     keys = [(int(round(traj[i, 0] / params.grid_x_m)), int(round(np.degrees(traj[i, 2]) / params.grid_pan_deg)))
             for i in steps]
     sample_steps = np.minimum((s + np.arange(SUPER)) // STEP, len(traj) - 1)
-    dx_samples = traj[sample_steps, 0]
-    w_late = anchor_weights(dx_samples, anchor_dx)
+    w_late = anchor_weights(traj[sample_steps, 0], anchor_dx)
+    n_src = len(acoustics)
     images = []
     for j, ac in enumerate(acoustics):
-        x = track.render(s - le + 1, SUPER + BLOCK + le - 1) if j == 0 else noises[j - 1].render(s - le + 1, SUPER + BLOCK + le - 1)
+        if j == 0:
+            x = track.render(s - le + 1, SUPER + BLOCK + le - 1)
+        elif j < n_src - 1:
+            x = noises[j - 1].render(s - le + 1, SUPER + BLOCK + le - 1)
+        else:
+            x = robot.window(s, traj)
         acc = np.zeros((n_m, SUPER + BLOCK))
         acc[:, :BLOCK] = carry[j]
         for c, key in zip(centres, keys, strict=True):
-            def mics_fn(key: tuple[int, int] = key) -> np.ndarray:
-                return mic_positions(scene, mics_local, key[0] * params.grid_x_m, math.radians(key[1] * params.grid_pan_deg))
+            def mics_fn(key: tuple[int, int] = key, moving: bool = j == n_src - 1) -> np.ndarray:
+                dx = key[0] * params.grid_x_m
+                mics = mic_positions(scene, mics_local, dx, math.radians(key[1] * params.grid_pan_deg))
+                return np.vstack([mics, robot_offset + [dx, 0.0, 0.0]]) if moving else mics
             spec = ac.early_spectrum(key, mics_fn)
             lo = c - BLOCK - s  # offset of the window start in acc
             seg = x[lo:lo + le + 2 * BLOCK - 1]
@@ -537,14 +571,11 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
         img = acc[:, :SUPER]
         xs = x[le - 1:le - 1 + SUPER]
         for a, fir in enumerate(late[j]):
-            img += w_late[a][None, :] * fir.process(xs)
+            img += (w_late[a][None, :] if len(late[j]) > 1 else 1.0) * fir.process(xs)
         images.append(img)
     speech_img = images[0]
-    noise_img = np.sum(images[1:], axis=0) if len(images) > 1 else np.zeros_like(speech_img)
-    v = traj[sample_steps, 1]
-    pr = traj[sample_steps, 3]
-    robot_img = robot_fir.process(robot.render(v, pr))
-    return speech_img, noise_img, robot_img
+    noise_img = np.sum(images[1:-1], axis=0) if n_src > 2 else np.zeros_like(speech_img)
+    return speech_img, noise_img, images[-1]
 
 
 def _events(n_total: int, n_frames: int, fps: float, n_state: int) -> Iterator[tuple[int, int, int]]:
