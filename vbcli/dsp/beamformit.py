@@ -396,7 +396,7 @@ def gcc_nbest(
     chans = src.channels
     nfft = fft_size(W)
     others = [c for c in range(chans) if c != reference]
-    delays = np.zeros((T, chans, nbest), dtype=np.int64)
+    delays = np.zeros((T, chans, nbest), dtype=np.int32)
     values = np.zeros((T, chans, nbest), dtype=np.float32)
     values[:, reference, 0] = 1.0
     for k0 in range(0, T, GCC_BATCH):
@@ -541,10 +541,14 @@ def backtrace(R: np.ndarray, F: np.ndarray, previous: np.ndarray) -> np.ndarray:
 
 
 def _nbest_emission(values: np.ndarray) -> np.ndarray:
+    """``log10(v_i / sum_j v_j)``, ``-1000`` where ``v_i <= 0`` (in place on one float64 copy)."""
     v = values.astype(np.float64)
-    total = v.sum(axis=-1, keepdims=True)
+    positive = v > 0
+    out = np.full(v.shape, -1000.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(v > 0, np.log10(v / total), -1000.0)
+        v /= v.sum(axis=-1, keepdims=True)
+        np.log10(v, out=out, where=positive)
+    return out
 
 
 def viterbi_nbest(delays: np.ndarray, values: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
@@ -604,9 +608,8 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
     Returns the chosen slot (0 or 1) per frame and channel, ``(T, C)``.
     """
     T, chans, _ = delays.shape
-    v = values.astype(np.float64)
-    with np.errstate(divide="ignore"):
-        logv = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), 0.0)
+    logv = np.zeros(values.shape)
+    np.log10(values, out=logv, where=values > 0, dtype=np.float64)
     best = np.zeros((T, chans), dtype=np.int64)
     frames = np.arange(T)
     for offset, size in _blocks(chans):
@@ -658,6 +661,7 @@ def select_delays(
     else:
         slot = np.zeros(delays.shape[:2], dtype=np.int64)
     pick = (slot != 0).astype(np.int64)[..., None]
+    delays = delays.astype(np.int64, copy=False)
     d1 = np.take_along_axis(delays, pick, axis=2)[..., 0]
     v1 = np.take_along_axis(values, pick, axis=2)[..., 0]
     d2 = np.take_along_axis(delays, 1 - pick, axis=2)[..., 0]
