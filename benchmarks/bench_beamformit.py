@@ -58,7 +58,12 @@ def main(argv: list[str]) -> int:
         wav = make_input(Path(f"/tmp/vbeam_bench_bfit_{seconds}s.wav"), seconds)
         out = Path(f"/tmp/vbeam_bench_bfit_{seconds}s_out.wav")
         repeats = 5 if seconds <= 600 else 1  # best of 5: the machine is shared
-        for name, cfg in (("default", BeamformItConfig()), ("kaldi", BeamformItConfig.kaldi())):
+        configs = (
+            ("default", BeamformItConfig()),
+            ("kaldi", BeamformItConfig.kaldi()),
+            ("kaldi 50ms", BeamformItConfig.kaldi().replace(window_size=50, scroll_size=25)),  # the paper's dynamic case
+        )
+        for name, cfg in configs:
             best = (float("inf"), 0.0)
             for _ in range(repeats):
                 cpu0 = time.process_time()
