@@ -195,8 +195,8 @@ def test_batches_do_not_change_anything(monkeypatch):
     s, _ = bursts(rng, n + 2 * pad, fs)
     x = delayed(s, np.array([0, 2, -3, 5]), n, pad) + 0.02 * rng.standard_normal((4, n))
     y1, r1 = beamformit_array(x, fs, BeamformItConfig.kaldi())
-    monkeypatch.setattr(bf, "GCC_BATCH", 5)
-    monkeypatch.setattr(bf, "SUM_BATCH", 3)
+    monkeypatch.setattr(bf, "GCC_BATCH_POINTS", 5 * 8192)  # 5 frames of 4000 samples (FFT 8192)
+    monkeypatch.setattr(bf, "SUM_BATCH_SAMPLES", 3 * 4000)  # 3 hops of 2 x 2000 samples
     y2, r2 = beamformit_array(x, fs, BeamformItConfig.kaldi())
     assert np.array_equal(r1.delays, r2.delays) and np.array_equal(r1.values, r2.values)
     assert np.allclose(r1.weights, r2.weights, atol=1e-12)

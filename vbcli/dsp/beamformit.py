@@ -62,9 +62,10 @@ REFERENCE_PIECES = 200
 DELAYS_PADDING = 10
 #: Weight smoothing constant of the tool (g <- 0.95 g + 0.05 l).
 WEIGHT_ALPHA = 0.05
-#: Frames per batch in the GCC pass and hops per batch in the sum pass.
-GCC_BATCH = 48
-SUM_BATCH = 48
+#: Work per batch: FFT points per channel in the GCC pass (48 frames of 500 ms at 16 kHz)
+#: and block samples per channel in the sum pass (48 hops of 250 ms at 16 kHz).
+GCC_BATCH_POINTS = 48 * 16384
+SUM_BATCH_SAMPLES = 48 * 8000
 
 
 @dataclass(frozen=True)
@@ -399,8 +400,9 @@ def gcc_nbest(
     delays = np.zeros((T, chans, nbest), dtype=np.int32)
     values = np.zeros((T, chans, nbest), dtype=np.float32)
     values[:, reference, 0] = 1.0
-    for k0 in range(0, T, GCC_BATCH):
-        k1 = min(T, k0 + GCC_BATCH)
+    batch = max(1, GCC_BATCH_POINTS // nfft)
+    for k0 in range(0, T, batch):
+        k1 = min(T, k0 + batch)
         chunk = src.read(k0 * S, (k1 - 1) * S + W)
         frames = np.lib.stride_tricks.sliding_window_view(chunk, W, axis=1)[:, ::S][:, : k1 - k0]
         spec = spectra(frames, nfft, normalise=False)  # (C, B, F)
@@ -812,6 +814,7 @@ def sum_pass(
     w_all = np.zeros((T, chans))
     tail = np.zeros(S, dtype=np.float64)
     tri = ramp_units(np.array(2 * S), S, 2 * S)
+    batch = max(1, SUM_BATCH_SAMPLES // (2 * S))
     edge = (np.arange(T)[:, None] * S + delays < 0).any(axis=1)
     edge[T - 1] = True
     k = 0
@@ -832,7 +835,7 @@ def sum_pass(
             k1 = k + 1
         else:
             k1 = k + 1
-            while k1 < min(T, k + SUM_BATCH) and not edge[k1]:
+            while k1 < min(T, k + batch) and not edge[k1]:
                 k1 += 1
             starts = np.arange(k, k1)[:, None] * S + delays[k:k1]
             blocks = _blocks_at(src, starts, 2 * S, None if frac is None else frac[k:k1])
