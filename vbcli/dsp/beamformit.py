@@ -421,9 +421,12 @@ def gcc_nbest(
 def noise_threshold_value(values: np.ndarray, noise_percent: float) -> float:
     """Stage 4 threshold: ``sorted(frame sums of 1-best values != 1)[int(p T / 100)] / (C - 1)``."""
     T, chans = values.shape[:2]
-    first = values[:, :, 0].astype(np.float64)
-    sums = np.sort(np.where(first != 1, first, 0.0).sum(axis=1))
-    return float(sums[int(noise_percent * T / 100)] / (chans - 1))
+    sums = np.zeros(T, dtype=np.float32)
+    for c in range(chans):  # float32, channel by channel, as the tool accumulates
+        first = values[:, c, 0].astype(np.float32)
+        sums += np.where(first != 1, first, np.float32(0))
+    sums.sort()
+    return float(sums[int(noise_percent * T / 100)] / np.float32(chans - 1))
 
 
 def apply_noise_threshold(
@@ -438,7 +441,7 @@ def apply_noise_threshold(
     Returns:
         delays, values (copies) and the ``(T, C)`` noise mask.
     """
-    noise = values[:, :, 0] < threshold
+    noise = values[:, :, 0] < np.float32(threshold)
     delays = delays.copy()
     values = values.copy()
     first = noise[0]
