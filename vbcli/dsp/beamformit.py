@@ -725,7 +725,7 @@ class _Weights:
     """Sequential weight state of stage 6 (smoothing across hops)."""
 
     def __init__(self, chans: int, reference: int, config: BeamformItConfig) -> None:
-        self.g = np.full(chans, 1.0 / chans)
+        self.g = np.full(chans, 1.0 / chans, dtype=np.float32)  # float in the tool
         self.reference = reference
         self.config = config
         self.chans = chans
@@ -736,15 +736,27 @@ class _Weights:
         out = np.empty_like(local)
         bad_limit = 1.0 / (cfg.bad_frames_ratio * (chans - 1)) if chans > 1 else -np.inf
         g = self.g
+        uniform = np.full(chans, 1.0 / chans, dtype=np.float32)
         for b in range(local.shape[0]):
-            g = np.where(noise[b], g, (1 - WEIGHT_ALPHA) * g + WEIGHT_ALPHA * local[b])
-            w = g.copy() if cfg.do_adapt_weights else np.full(chans, 1.0 / chans)
+            # computed in double, kept in float, as the tool's weights
+            g = np.where(noise[b], g, (1 - WEIGHT_ALPHA) * g.astype(np.float64) + WEIGHT_ALPHA * local[b]).astype(np.float32)
+            w = g.copy() if cfg.do_adapt_weights else uniform.copy()
             if cfg.do_avoid_bad_frames:
                 w[ratio[b] < bad_limit] = 0.0
-            total = w.sum()
-            out[b] = w / (total if total != 0 else 1.0)
+            total = _sequential_sum32(w)
+            out[b] = w / (total if total != 0 else np.float32(1))
         self.g = g
         return out
+
+
+def _sequential_sum32(w: np.ndarray) -> np.float32:
+    """Left-to-right float32 sum (numpy sums short arrays that way; longer ones pairwise)."""
+    if w.size < 8:
+        return np.float32(w.sum(dtype=np.float32))
+    total = np.float32(0)
+    for value in w:
+        total = np.float32(total + value)
+    return total
 
 
 FRACTIONAL_TAPS = 32
