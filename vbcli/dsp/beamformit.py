@@ -403,10 +403,10 @@ def gcc_nbest(
     batch = max(1, GCC_BATCH_POINTS // nfft)
     for k0 in range(0, T, batch):
         k1 = min(T, k0 + batch)
-        chunk = src.read(k0 * S, (k1 - 1) * S + W)
+        chunk = src.read(k0 * S, (k1 - 1) * S + W)[others + [reference]]  # the reference last
         frames = np.lib.stride_tricks.sliding_window_view(chunk, W, axis=1)[:, ::S][:, : k1 - k0]
         spec = spectra(frames, nfft, normalise=False)  # (C, B, F)
-        xc = gcc_phat_lags(spec[others], spec[reference][None], nfft, m, normalised=False)
+        xc = gcc_phat_lags(spec[:-1], spec[-1:], nfft, m, normalised=False)
         d, v = nbest_peaks(xc, m, nbest)  # (C-1, B, N)
         delays[k0:k1, others] = d.transpose(1, 0, 2)
         values[k0:k1, others] = v.transpose(1, 0, 2)
