@@ -46,6 +46,10 @@ from vbcli.vision.tracker import TrackerConfig
 @click.option("--class", "class_name", default=None, help='yolo: the class to follow, e.g. "stop sign".')
 @click.option("--names", type=click.Path(dir_okay=False, exists=True), default=None,
               help="yolo: class names, one per line (default: the 80 COCO names).")
+@click.option("--input-size", type=click.IntRange(min=32), default=None,
+              help="yolo: network input size in px (default: from the ONNX file, else 640).")
+@click.option("--layout", type=click.Choice(["auto", "yolov5", "yolov8", "yolox", "yolox-decoded"]), default=None,
+              help="yolo: output layout (default: told apart by shape).")
 @click.option("--min-score", type=click.FloatRange(0, 1), default=None, help="Drop detections scoring less.")
 @click.option("--lost-after", type=click.FloatRange(min=0), default=1.0, show_default=True,
               help="Seconds of coasting without a detection before the target is lost.")
@@ -59,7 +63,8 @@ from vbcli.vision.tracker import TrackerConfig
 @overwrite_option
 @common_options
 def command(take: str, detector: str, marker_id: int | None, dictionary: str | None, template: str | None,
-            model: str | None, class_name: str | None, names: str | None, min_score: float | None,
+            model: str | None, class_name: str | None, names: str | None, input_size: int | None,
+            layout: str | None, min_score: float | None,
             lost_after: float, output: str | None, plot_path: str | None, do_eval: bool, as_json: bool,
             jobs: int, overwrite: bool) -> None:
     """Detect the target in TAKE's frames, track its bearing and write the AOI timeline.
@@ -69,7 +74,8 @@ def command(take: str, detector: str, marker_id: int | None, dictionary: str | N
     """
     opened = Take.open(take)
     given = {"marker_id": marker_id, "dictionary": dictionary, "template": template, "model": model,
-             "class_name": class_name, "names": names, "min_score": min_score}
+             "class_name": class_name, "names": names, "input_size": input_size, "layout": layout,
+             "min_score": min_score}
     options: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     check_options(detector, options)
     in_take = output is None

@@ -13,10 +13,12 @@ from typing import Any
 from vbcli.vision.aruco import ArucoDetector
 from vbcli.vision.detection import Detection, Detector
 from vbcli.vision.sign import SignDetector
+from vbcli.vision.yolo import YoloDetector
 
 DETECTORS: dict[str, Callable[..., Detector]] = {
     "sign": SignDetector,
     "aruco": ArucoDetector,
+    "yolo": YoloDetector,
 }
 
 
