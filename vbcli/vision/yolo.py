@@ -158,7 +158,7 @@ class YoloDetector:
         try:
             if path.suffix.lower() in (".cfg", ".weights"):  # pragma: no cover - OpenCV 4 only
                 cfg = path.with_suffix(".cfg")
-                net = getattr(cv2.dnn, "readNetFromDarknet")(str(cfg), str(cfg.with_suffix(".weights")))
+                net = cv2.dnn.readNetFromDarknet(str(cfg), str(cfg.with_suffix(".weights")))  # type: ignore[attr-defined]
             else:
                 net = cv2.dnn.readNetFromONNX(str(path))
         except cv2.error as exc:
