@@ -12,12 +12,16 @@ from typing import Any
 
 from vbcli.vision.aruco import ArucoDetector
 from vbcli.vision.detection import Detection, Detector
+from vbcli.vision.face import FaceDetector
 from vbcli.vision.sign import SignDetector
+from vbcli.vision.template import TemplateDetector
 from vbcli.vision.yolo import YoloDetector
 
 DETECTORS: dict[str, Callable[..., Detector]] = {
     "sign": SignDetector,
     "aruco": ArucoDetector,
+    "template": TemplateDetector,
+    "face": FaceDetector,
     "yolo": YoloDetector,
 }
 
