@@ -32,13 +32,15 @@ def _paste(frame, tpl, cx, cy, scale, angle):
     frame[mask > 128] = warped[mask > 128]
 
 
-@pytest.mark.parametrize(("scale", "angle"), [(1.0, 0.0), (0.6, 30.0), (1.4, -75.0), (0.8, 180.0)])
-def test_template_found_under_scale_and_rotation(tmp_path, scale, angle):
+@pytest.mark.parametrize(("scale", "angle", "features"),
+                         [(1.0, 0.0, "orb"), (0.6, 30.0, "orb"), (1.4, -75.0, "orb"), (0.8, 180.0, "orb"),
+                          (0.7, 45.0, "sift")])
+def test_template_found_under_scale_and_rotation(tmp_path, scale, angle, features):
     rng = np.random.default_rng(21)
     tpl = _template(rng)
     path = tmp_path / "target.png"
     cv2.imwrite(str(path), tpl)
-    det = DETECTORS["template"](template=str(path))
+    det = DETECTORS["template"](template=str(path), features=features)
     frame = tf.background(rng)
     cx, cy = 330.4, 250.7
     _paste(frame, tpl, cx, cy, scale, angle)

@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from vbcli.commands.options import (
+    choice_of,
     common_options,
     jobs_option,
     overwrite_option,
@@ -35,12 +36,14 @@ from vbcli.vision.tracker import TrackerConfig
 
 @click.command("track")
 @click.argument("take", type=click.Path(file_okay=False, path_type=str))
-@click.option("--detector", type=click.Choice(sorted(DETECTORS)), default="sign", show_default=True,
+@click.option("--detector", type=choice_of(DETECTORS), default="sign", show_default=True,
               help="What to look for in the frames.")
 @click.option("--marker-id", type=int, default=None, help="aruco: the marker to follow (default: any).")
 @click.option("--dictionary", default=None, help="aruco: dictionary name, e.g. DICT_4X4_50, DICT_APRILTAG_36h11.")
 @click.option("--template", "template", type=click.Path(dir_okay=False, exists=True), default=None,
               help="template: the image of the target to match.")
+@click.option("--features", type=click.Choice(["orb", "sift"]), default=None,
+              help="template: local features to match (default orb).")
 @click.option("--model", type=click.Path(dir_okay=False), default=None,
               help="yolo/face: ONNX model file (yolo also: a Darknet .cfg with its .weights).")
 @click.option("--class", "class_name", default=None, help='yolo: the class to follow, e.g. "stop sign".')
@@ -63,6 +66,7 @@ from vbcli.vision.tracker import TrackerConfig
 @overwrite_option
 @common_options
 def command(take: str, detector: str, marker_id: int | None, dictionary: str | None, template: str | None,
+            features: str | None,
             model: str | None, class_name: str | None, names: str | None, input_size: int | None,
             layout: str | None, min_score: float | None,
             lost_after: float, output: str | None, plot_path: str | None, do_eval: bool, as_json: bool,
@@ -73,7 +77,7 @@ def command(take: str, detector: str, marker_id: int | None, dictionary: str | N
     the image centre.  Default output: aoi.csv in the take.
     """
     opened = Take.open(take)
-    given = {"marker_id": marker_id, "dictionary": dictionary, "template": template, "model": model,
+    given = {"marker_id": marker_id, "dictionary": dictionary, "template": template, "features": features, "model": model,
              "class_name": class_name, "names": names, "input_size": input_size, "layout": layout,
              "min_score": min_score}
     options: dict[str, Any] = {k: v for k, v in given.items() if v is not None}

@@ -62,7 +62,7 @@ class FaceDetector:
                 hint="use a YuNet ONNX face model (face_detection_yunet_2023mar.onnx from the OpenCV zoo)",
             )
         else:
-            cascade = cv2.CascadeClassifier(os.fspath(path))
+            cascade = cv2.CascadeClassifier(os.fspath(path))  # type: ignore[attr-defined]
             if cascade.empty():
                 raise DetectorError(f"{path}: not a Haar/LBP cascade OpenCV can read")
             self._cascade = cascade
