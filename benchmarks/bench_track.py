@@ -109,7 +109,7 @@ def frames_for(name: str, rng: np.random.Generator, n: int, tmp: Path) -> tuple[
         cv2.putText(tpl, "VBEAM", (20, 90), cv2.FONT_HERSHEY_DUPLEX, 1.6, (20, 20, 120), 3)
         cv2.imwrite(str(tmp / "tpl.png"), tpl)
         options = {"template": str(tmp / "tpl.png")}
-    for i in range(n):
+    for _ in range(n):
         img = tf.background(rng)
         cx, cy = rng.uniform(120, 520), rng.uniform(100, 380)
         if name == "sign":

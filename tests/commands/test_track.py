@@ -125,3 +125,29 @@ def test_eval_without_truth(tmp_path):
     res = _run("track", root, "--eval")
     assert res.exit_code == 1 and "ground-truth" in res.output
     assert not (root / "aoi.csv").exists()
+
+
+def test_yolo_bad_model_and_unknown_class_through_the_cli(take, tmp_path):
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"junk")
+    res = _run("track", take, "--detector", "yolo", "--model", bad, "-o", "-")
+    assert res.exit_code == 1 and "cannot load" in res.output
+    cells = 3 * sum((64 // s) ** 2 for s in (8, 16, 32))
+    value = numpy_helper.from_array(np.zeros((1, cells, 85), np.float32), "value")
+    zero = numpy_helper.from_array(np.array(0.0, np.float32), "zero")
+    graph = helper.make_graph(
+        [helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
+         helper.make_node("Mul", ["m", "zero"], ["z"]), helper.make_node("Add", ["value", "z"], ["output"])],
+        "g", [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, 64, 64])],
+        [helper.make_tensor_value_info("output", TensorProto.FLOAT, [1, cells, 85])], initializer=[value, zero])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    path = tmp_path / "m.onnx"
+    onnx.save(model, str(path))
+    res = _run("track", take, "--detector", "yolo", "--model", path, "--class", "speaker", "-o", "-")
+    assert res.exit_code == 2 and "'stop sign'" in res.output and "'person'" in res.output
+    res = _run("track", take, "--detector", "yolo", "--model", path, "--class", "stop sign", "-o", "-")
+    assert res.exit_code == 0 and res.output.count("lost") == 60  # nothing detected: lost throughout

@@ -29,7 +29,7 @@ import numpy as np
 @dataclass(frozen=True)
 class TrackerConfig:
     measurement_std_deg: float = 0.2  # detector noise on the bearing
-    accel_std_deg_s2: float = 300.0  # target angular acceleration (process noise)
+    accel_std_deg_s2: float = 1000.0  # target angular acceleration (process noise)
     init_std_rate_deg_s: float = 30.0  # prior uncertainty of the rate on a new track
     gate_sigma: float = 4.0  # accept detections within this many innovation sigmas
     gate_min_deg: float = 2.0  # ... but never a gate narrower than this
