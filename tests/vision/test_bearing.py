@@ -83,3 +83,15 @@ def test_distorted_take_tracks_the_true_aoi(tmp_path):
     cols = track_take(Take.open(take), "sign").columns
     err = np.abs(cols["aoi_deg"] - aoi)
     assert np.median(err) < 0.3 and np.max(err) < 1.0
+
+
+def test_azimuth_columns_from_head_pan_and_base_yaw(tmp_path):
+    n = 6
+    pan = np.radians(np.linspace(0, 30, n))
+    yaw = np.radians(np.full(n, 170.0))
+    take = tf.render_take(tmp_path / "p", np.full(n, 10.0), size_px=60, head_pan_rad=pan, base_yaw_rad=yaw)
+    cols = track_take(Take.open(take), "sign").columns
+    np.testing.assert_allclose(cols["azimuth_deg"], cols["aoi_deg"] + np.degrees(pan))
+    expected = (cols["azimuth_deg"] + 170.0 + 180.0) % 360.0 - 180.0  # wraps past 180
+    np.testing.assert_allclose(cols["azimuth_odom_deg"], expected)
+    assert cols["azimuth_odom_deg"].min() < -150

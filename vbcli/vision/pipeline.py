@@ -195,7 +195,12 @@ def timeline_from_detections(
 
 
 def add_azimuth(timeline: Timeline, take: Take) -> Timeline:
-    """Add ``azimuth_deg`` (robot base frame, CCW) when the take has the head pan joint."""
+    """Add the target's azimuth (deg, CCW) where the take has the poses for it.
+
+    ``azimuth_deg``: in the robot's base frame, ``AOI + head pan`` (joints
+    stream with ``head_pan_joint_rad``).  ``azimuth_odom_deg``: in the odom
+    frame, adding the base yaw (base_pose stream), wrapped to (-180, 180].
+    """
     joints = take.manifest.streams.joints
     if joints is None:
         return timeline
@@ -204,6 +209,12 @@ def add_azimuth(timeline: Timeline, take: Take) -> Timeline:
         return timeline
     cols = dict(timeline.columns)
     cols["azimuth_deg"] = azimuth_at(cols["stamp_ns"], cols["aoi_deg"], table["stamp_ns"], table[HEAD_PAN])
+    pose = take.manifest.streams.base_pose
+    if pose is not None:
+        base = take.read_table(pose)
+        if len(base["stamp_ns"]):
+            odom = azimuth_at(cols["stamp_ns"], cols["azimuth_deg"], base["stamp_ns"], np.unwrap(base["yaw_rad"]))
+            cols["azimuth_odom_deg"] = (odom + 180.0) % 360.0 - 180.0
     return Timeline(cols)
 
 

@@ -153,15 +153,18 @@ def render_take(
     time_base_ns: int = 1_700_000_000_000_000_000,
     hidden: np.ndarray | None = None,
     write_camera: bool = True,
+    base_yaw_rad: np.ndarray | None = None,
 ) -> Path:
     """Build a take whose frames show ``target`` (``sign`` or ``aruco``) at AOI ``aoi_deg[i]``.
 
     Writes frames (``frames/NNNNNN.jpg``), ``frames.csv``, ``camera.json``,
     ``truth/truth_aoi.csv`` (and ``joints.csv`` with ``head_pan_rad``).
-    ``hidden[i]`` true leaves the target out of frame ``i`` (in_view 0).
+    ``hidden[i]`` true leaves the target out of frame ``i`` (in_view 0);
+    ``base_yaw_rad`` adds a ``base_pose.csv`` (x = y = 0).
     """
     from vbcli.geometry import KINECT
     from vbcli.take import (
+        BASE_POSE_FILE,
         CAMERA_FILE,
         FRAMES_DIR,
         FRAMES_INDEX,
@@ -234,6 +237,12 @@ def render_take(
             write_table(root / JOINTS_FILE, TABLES["joints"], {"stamp_ns": stamps, "head_pan_joint_rad": pan})
             streams["joints"] = TableStream(file_ref(root, JOINTS_FILE), "joints", n,
                                             ("stamp_ns", "head_pan_joint_rad"), "test")
+        if base_yaw_rad is not None:
+            zeros = np.zeros(n)
+            write_table(root / BASE_POSE_FILE, TABLES["base_pose"],
+                        {"stamp_ns": stamps, "x_m": zeros, "y_m": zeros, "yaw_rad": np.asarray(base_yaw_rad, float)})
+            streams["base_pose"] = TableStream(file_ref(root, BASE_POSE_FILE), "base_pose", n,
+                                               ("stamp_ns", "x_m", "y_m", "yaw_rad"), "test")
         write_manifest(root, manifest.with_streams(**streams))
     return Path(path)
 
