@@ -102,15 +102,16 @@ def _solvers(prior_weight: float) -> np.ndarray:
 _SOLVERS = {0.3: _solvers(0.3)}
 
 
-def fit_octagon(points: np.ndarray, prior_weight: float = 0.3) -> OctagonFit | None:
+def fit_octagon(points: np.ndarray, prior_weight: float = 0.3, cut: tuple[int, ...] = ()) -> OctagonFit | None:
     """Fit an upright regular octagon (with horizontal scale) to region points ``(N, 2)`` px.
 
     Occluders can only pull a side's support inward, so every contiguous run
     of up to four sides is tried as hidden; the pattern kept minimises the
     squared residual of the visible sides plus a cost per hidden side (a
     side is only called hidden when that pays for itself), among patterns
-    whose octagon contains the region at the hidden sides.  Returns None
-    when the size comes out degenerate.
+    whose octagon contains the region at the hidden sides.  Sides in ``cut``
+    (known to be truncated, e.g. by the image border) are always hidden when
+    some pattern allows it.  Returns None when the size comes out degenerate.
     """
     if prior_weight not in _SOLVERS:
         _SOLVERS[prior_weight] = _solvers(prior_weight)
@@ -128,6 +129,10 @@ def fit_octagon(points: np.ndarray, prior_weight: float = 0.3) -> OctagonFit | N
     rss = np.where(hidden, 0.0, resid**2).sum(axis=1)
     cost = rss / sigma**2 + 2.0 * hidden.sum(axis=1)
     cost[np.any(hidden & (resid > tol[:, None]), axis=1)] = np.inf
+    if cut:
+        forced = np.all(hidden[:, list(cut)], axis=1)
+        if np.any(forced & np.isfinite(cost)):
+            cost[~forced] = np.inf
     best = int(np.argmin(cost))
     cx, cy, half_h, half_w = (float(v) for v in params[best])
     if half_h < 2.0 or half_w < 1.0 or not np.isfinite(cost[best]):
@@ -204,7 +209,7 @@ class SignDetector:
         shape = mask.shape
         points = np.vstack([c.reshape(-1, 2) for c in group])
         hull = cv2.convexHull(points).reshape(-1, 2)
-        fit = fit_octagon(hull)
+        fit = fit_octagon(hull, cut=_border_sides(hull, mask.shape))
         if fit is None:
             return None
         height = 2 * fit.half_h
@@ -296,6 +301,21 @@ class SignDetector:
         reach = (unit @ dirs.T).max(axis=0)
         sharp = float(np.mean((reach - 1.0) / (math.hypot(1.0, _T) - 1.0)))
         return float(np.clip(sharp, 0.2, 1.0))
+
+
+def _border_sides(hull: np.ndarray, shape: tuple[int, ...]) -> tuple[int, ...]:
+    """Sides whose support the region reaches on the image border (so the border cut them)."""
+    pts = np.asarray(hull, dtype=float).reshape(-1, 2)
+    h, w = shape[0], shape[1]
+    best = pts[np.argmax(pts @ _NORMALS.T, axis=0)]  # (8, 2): the extreme point per side
+    cut = []
+    for k, (nx, ny) in enumerate(_NORMALS):
+        x, y = best[k]
+        if (nx < -0.1 and x <= 0.5) or (nx > 0.1 and x >= w - 1.5) or (ny < -0.1 and y <= 0.5) or (
+            ny > 0.1 and y >= h - 1.5
+        ):
+            cut.append(k)
+    return tuple(cut)
 
 
 def _near(a: Sequence[int], b: Sequence[int]) -> bool:
