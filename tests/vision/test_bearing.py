@@ -95,3 +95,12 @@ def test_azimuth_columns_from_head_pan_and_base_yaw(tmp_path):
     expected = (cols["azimuth_deg"] + 170.0 + 180.0) % 360.0 - 180.0  # wraps past 180
     np.testing.assert_allclose(cols["azimuth_odom_deg"], expected)
     assert cols["azimuth_odom_deg"].min() < -150
+
+
+def test_take_without_camera_info_uses_the_kinect_defaults(tmp_path):
+    aoi = np.linspace(-20.0, 15.0, 20)  # 1.8 deg per frame
+    take = tf.render_take(tmp_path / "nocam", aoi, size_px=60, write_camera=False)
+    opened = Take.open(take)
+    assert opened.intrinsics() is None
+    cols = track_take(opened, "sign").columns
+    np.testing.assert_allclose(cols["aoi_deg"], aoi, atol=0.2)
