@@ -71,3 +71,25 @@ def test_weak_detections_do_not_start_a_track():
     assert s.state == "lost" and s.chosen == -1
     s = tracker.step(33_000_000, [3.0], [0.6])
     assert s.state == "tracked" and s.aoi_deg == 3.0
+
+
+def test_rts_smoother_removes_lag_and_noise_offline():
+    rng = np.random.default_rng(5)
+    n = 150
+    t = np.arange(n) / FPS
+    truth = 25.0 * np.sin(2 * np.pi * t / 2.0)  # fast: up to 79 deg/s, 247 deg/s^2
+    meas = truth + rng.normal(0, 0.3, n)
+    cand = [([m], [0.9]) for m in meas]
+    cand[70:74] = [([], [])] * 4  # a short miss
+    cfg = TrackerConfig(measurement_std_deg=0.3)
+    causal = np.array([s.aoi_deg for s in track_bearings(_stamps(n), cand, cfg)])
+    smooth_samples = track_bearings(_stamps(n), cand, cfg, smooth=True)
+    smooth = np.array([s.aoi_deg for s in smooth_samples])
+    err_c = np.sqrt(np.mean((causal[10:] - truth[10:]) ** 2))
+    err_s = np.sqrt(np.mean((smooth[10:] - truth[10:]) ** 2))
+    assert err_s < 0.8 * err_c
+    gap_c = np.max(np.abs(causal[70:74] - truth[70:74]))
+    gap_s = np.max(np.abs(smooth[70:74] - truth[70:74]))
+    assert gap_s < 0.5 * gap_c  # the gap is bridged by both sides
+    assert smooth[-1] == causal[-1]  # the last step has no future
+    assert [s.state for s in smooth_samples[70:74]] == ["coasting"] * 4

@@ -56,6 +56,8 @@ from vbcli.vision.tracker import TrackerConfig
 @click.option("--min-score", type=click.FloatRange(0, 1), default=None, help="Drop detections scoring less.")
 @click.option("--lost-after", type=click.FloatRange(min=0), default=1.0, show_default=True,
               help="Seconds of coasting without a detection before the target is lost.")
+@click.option("--smooth", is_flag=True,
+              help="Offline: smooth the track with past and future frames (RTS), removing the filter lag.")
 @click.option("-o", "--output", default=None,
               help=f"Write the timeline here instead of {AOI_FILE} in the take ('-': stdout, take untouched).")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
@@ -69,7 +71,7 @@ def command(take: str, detector: str, marker_id: int | None, dictionary: str | N
             features: str | None,
             model: str | None, class_name: str | None, names: str | None, input_size: int | None,
             layout: str | None, min_score: float | None,
-            lost_after: float, output: str | None, plot_path: str | None, do_eval: bool, as_json: bool,
+            lost_after: float, smooth: bool, output: str | None, plot_path: str | None, do_eval: bool, as_json: bool,
             jobs: int, overwrite: bool) -> None:
     """Detect the target in TAKE's frames, track its bearing and write the AOI timeline.
 
@@ -92,13 +94,13 @@ def command(take: str, detector: str, marker_id: int | None, dictionary: str | N
         require_truth(opened)
     config = TrackerConfig(lost_after_s=lost_after)
     with progress("track", "frames") as bar:
-        timeline = track_take(opened, detector, options, resolve_jobs(jobs), config, bar)
+        timeline = track_take(opened, detector, options, resolve_jobs(jobs), config, bar, smooth)
     cols: dict[str, Any] = dict(timeline.columns)
     write_table(output if output is not None else opened.file(AOI_FILE), TABLES["aoi"], cols, overwrite=overwrite)
     if in_take:
         stream = TableStream(file=opened.ref(AOI_FILE), table="aoi", rows=timeline.rows,
                              columns=tuple(cols), made_by="track")
-        params = {"detector": detector, **options, "lost_after_s": lost_after}
+        params = {"detector": detector, **options, "lost_after_s": lost_after, "smooth": smooth}
         frames = opened.manifest.streams.frames
         inputs = [opened.file(frames.index.path)] if frames else []
         opened.update(lambda m: m.with_streams(aoi=stream), provenance("track", params, inputs))

@@ -165,9 +165,9 @@ class Timeline:
 
 def timeline_from_detections(
     stamps_ns: np.ndarray, detections: Sequence[Sequence[Detection]], intr: CameraIntrinsics,
-    mount: CameraMount | None = None, config: TrackerConfig | None = None,
+    mount: CameraMount | None = None, config: TrackerConfig | None = None, smooth: bool = False,
 ) -> Timeline:
-    """Bearings of every detection, then the tracker; one row per frame."""
+    """Bearings of every detection, then the tracker (``smooth``: and RTS smoother); one row per frame."""
     candidates = []
     for dets in detections:
         if dets:
@@ -176,7 +176,7 @@ def timeline_from_detections(
             candidates.append((pixels_to_aoi(u, v, intr, mount), np.array([d.score for d in dets])))
         else:
             candidates.append((np.zeros(0), np.zeros(0)))
-    samples = track_bearings(stamps_ns, candidates, config)
+    samples = track_bearings(stamps_ns, candidates, config, smooth=smooth)
     nan = math.nan
     boxes = [
         (dets[s.chosen].x, dets[s.chosen].y, dets[s.chosen].w, dets[s.chosen].h) if s.chosen >= 0 else (nan,) * 4
@@ -220,13 +220,13 @@ def add_azimuth(timeline: Timeline, take: Take) -> Timeline:
 
 def track_take(
     take: Take, detector: str = "sign", options: dict[str, Any] | None = None, jobs: int = 1,
-    config: TrackerConfig | None = None, progress: Progress | None = None,
+    config: TrackerConfig | None = None, progress: Progress | None = None, smooth: bool = False,
 ) -> Timeline:
     """The whole step: the take's frames -> AOI timeline (nothing is written)."""
     frames = take_frames(take)
     intr = camera_of(take, frames)
     dets = detect_frames(frames.paths, detector, options or {}, jobs, progress)
-    timeline = timeline_from_detections(frames.stamps_ns, dets, intr, take.geometry.camera, config)
+    timeline = timeline_from_detections(frames.stamps_ns, dets, intr, take.geometry.camera, config, smooth)
     return add_azimuth(timeline, take)
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -61,6 +61,11 @@ class BearingTracker:
         self._last_conf = 0.0
         self._hits = 0
         self._outside_since: int | None = None
+        self._track = 0
+        self._f = np.eye(2)
+        self._pred: tuple[np.ndarray, np.ndarray] = (np.zeros(2), np.zeros((2, 2)))
+        #: per step: (track number, F, predicted x, P, filtered x, P), None when lost
+        self.history: list[Step | None] = []
 
     def _predict(self, stamp_ns: int) -> None:
         assert self._x is not None
@@ -72,17 +77,32 @@ class BearingTracker:
         self._x = f @ self._x
         self._p = f @ self._p @ f.T + q
         self._t_ns = stamp_ns
+        self._f = f
+        self._pred = (self._x.copy(), self._p.copy())
 
     def _start(self, stamp_ns: int, aoi: float, score: float) -> None:
         c = self.config
         self._x = np.array([aoi, 0.0])
         self._p = np.diag([c.measurement_std_deg**2, c.init_std_rate_deg_s**2])
+        self._track += 1
+        self._f = np.eye(2)
+        self._pred = (self._x.copy(), self._p.copy())
         self._t_ns = self._last_hit_ns = stamp_ns
         self._hits = 1
         self._outside_since = None
         self._last_conf = score / c.mature_hits
 
     def step(
+        self, stamp_ns: int, aois_deg: Sequence[float] | np.ndarray, scores: Sequence[float] | np.ndarray
+    ) -> Sample:
+        sample = self._step(stamp_ns, aois_deg, scores)
+        if sample.state == "lost" or self._x is None:
+            self.history.append(None)
+        else:
+            self.history.append((self._track, self._f, *self._pred, self._x.copy(), self._p.copy()))
+        return sample
+
+    def _step(
         self, stamp_ns: int, aois_deg: Sequence[float] | np.ndarray, scores: Sequence[float] | np.ndarray
     ) -> Sample:
         c = self.config
@@ -137,11 +157,47 @@ class BearingTracker:
         )
 
 
+Step = tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def rts_smooth(samples: list[Sample], history: Sequence[Step | None]) -> list[Sample]:
+    """Rauch-Tung-Striebel smoothing of each track: the estimate given past *and* future frames.
+
+    ``history[i]``: (track number, F, predicted x, P, filtered x, P) of step
+    ``i`` (None when lost).  Offline use only (it removes the filter's lag);
+    states and confidences are kept.
+    """
+    out = list(samples)
+    later: Step | None = None
+    x_s = p_s = np.zeros(0)
+    for i in range(len(history) - 1, -1, -1):
+        step = history[i]
+        if step is None:
+            later = None
+            continue
+        track, _, _, _, x_f, p_f = step
+        if later is None or later[0] != track:
+            x_s, p_s = x_f, p_f  # the last step of a track: smoothed = filtered
+        else:
+            _, f_next, xp_next, pp_next, _, _ = later
+            gain = p_f @ f_next.T @ np.linalg.inv(pp_next)
+            x_s = x_f + gain @ (x_s - xp_next)
+            p_s = p_f + gain @ (p_s - pp_next) @ gain.T
+            out[i] = replace(out[i], aoi_deg=float(x_s[0]), std_deg=float(math.sqrt(max(p_s[0, 0], 0.0))))
+        later = step
+    return out
+
+
 def track_bearings(
     stamps_ns: Sequence[int] | np.ndarray,
     candidates: Sequence[tuple[Sequence[float] | np.ndarray, Sequence[float] | np.ndarray]],
     config: TrackerConfig | None = None,
+    smooth: bool = False,
 ) -> list[Sample]:
-    """Run the tracker over frames: ``candidates[i] = (aois_deg, scores)`` of frame ``i``."""
+    """Run the tracker over frames: ``candidates[i] = (aois_deg, scores)`` of frame ``i``.
+
+    ``smooth``: follow the causal filter with an RTS smoother (offline; no lag).
+    """
     tracker = BearingTracker(config)
-    return [tracker.step(int(t), a, s) for t, (a, s) in zip(stamps_ns, candidates, strict=True)]
+    samples = [tracker.step(int(t), a, s) for t, (a, s) in zip(stamps_ns, candidates, strict=True)]
+    return rts_smooth(samples, tracker.history) if smooth else samples
