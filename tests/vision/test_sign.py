@@ -142,3 +142,33 @@ def test_rendered_sequence_median_and_p95():
     errors = np.array(errors)
     assert np.median(errors) < 0.6  # px
     assert np.percentile(errors, 95) < 3.0  # px: 0.33 deg at fx = 525
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    cx=st.floats(-100, 700), cy=st.floats(-100, 500), size=st.floats(10, 400),
+    squeeze=st.floats(0.6, 1.0), cut=st.integers(0, 8), run=st.integers(1, 3),
+)
+def test_octagon_fit_centre_is_exact_for_whole_and_cut_polygons(cx, cy, size, squeeze, cut, run):
+    """Whole octagons come back exactly; cutting 1-3 consecutive sides off (a straight occluder
+    edge parallel to the middle side of the run, 30 % into the plate) keeps the centre."""
+    verts = tf.octagon_vertices(cx, cy, size, squeeze)
+    fit = fit_octagon(verts)
+    assert fit is not None
+    assert abs(fit.cx - cx) < 1e-6 * size and abs(fit.cy - cy) < 1e-6 * size
+    if cut == 8 or squeeze < 0.95:
+        return  # under foreshortening the cut fit trades centre against squeeze (soft prior)
+    import math as m
+
+    k = (cut + run // 2) % 8
+    normal = np.array([m.cos(k * m.pi / 4), m.sin(k * m.pi / 4)])
+    limit = (size / 2) * 0.7  # keep points whose offset along the normal is below this
+    dense = np.vstack([verts[i] + t * (verts[(i + 1) % 8] - verts[i]) for i in range(8) for t in np.linspace(0, 1, 50)])
+    keep = dense[(dense - [cx, cy]) @ normal <= limit]
+    fit = fit_octagon(keep)
+    assert fit is not None and k in fit.occluded
+    assert np.hypot(fit.cx - cx, fit.cy - cy) < 0.01 * size + 0.05

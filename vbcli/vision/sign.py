@@ -13,8 +13,10 @@ whole plate even when part of it is hidden.  A horizontal foreshortening
 ``s = width / height`` (sign seen at an angle) is fitted too.
 
 Score (0..1): how much of the region lies inside the octagon (a square or a
-blob sticking out fails), how much of the octagon is visible, and, for signs
-big enough to tell, whether the corners are filled (a red disc fails).
+blob sticking out fails), how much of the octagon is visible, for signs big
+enough to tell whether the corners are sharp (a red disc fails), and the
+white rim just outside or the white text inside (red clutter has neither).
+Sides that the region touches on the image border are always taken as cut.
 """
 
 from __future__ import annotations
