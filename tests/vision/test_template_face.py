@@ -82,3 +82,37 @@ def test_face_bad_models(tmp_path):
         FaceDetector(model=str(xml))
     with pytest.raises(DetectorError, match="not found"):
         FaceDetector(model=str(tmp_path / "missing.onnx"))
+
+
+def test_yunet_outputs_are_decoded_through_face_detector_yn(tmp_path):
+    """A constant graph with YuNet's 12 outputs (cls/obj/bbox/kps per stride 8, 16, 32)."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    size = 64
+    outs, inits, nodes = [], [numpy_helper.from_array(np.array(0.0, np.float32), "zero")], []
+    nodes += [helper.make_node("ReduceMean", ["input"], ["m"], keepdims=0), helper.make_node("Mul", ["m", "zero"], ["z"])]
+    for kind, width in (("cls", 1), ("obj", 1), ("bbox", 4), ("kps", 10)):
+        for s in (8, 16, 32):
+            cells = (size // s) ** 2
+            value = np.zeros((1, cells, width), np.float32)
+            if s == 8:
+                idx = 2 * (size // 8) + 3  # row 2, column 3
+                value[0, idx] = {"cls": [0.9], "obj": [0.9], "bbox": [0.5, 0.5, np.log(2.0), np.log(3.0)],
+                                 "kps": np.full(10, 0.5)}[kind]
+            name = f"{kind}_{s}"
+            inits.append(numpy_helper.from_array(value, name + "_v"))
+            nodes.append(helper.make_node("Add", [name + "_v", "z"], [name]))
+            outs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, list(value.shape)))
+    graph = helper.make_graph(nodes, "yunet_like",
+                              [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 3, size, size])],
+                              outs, initializer=inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    path = tmp_path / "yunet.onnx"
+    onnx.save(model, str(path))
+    found = DETECTORS["face"](model=str(path))(np.zeros((size, size, 3), np.uint8))
+    assert len(found) == 1 and found[0].label == "face"
+    assert found[0].score == pytest.approx(0.9, abs=1e-5)
+    # centre ((3 + 0.5) * 8, (2 + 0.5) * 8), size (2 * 8, 3 * 8)
+    assert (found[0].x, found[0].y, found[0].w, found[0].h) == pytest.approx((20.0, 8.0, 16.0, 24.0), abs=1e-3)
