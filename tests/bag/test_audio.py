@@ -85,3 +85,22 @@ def test_channel_number() -> None:
     assert channel_number("/audio/channel12") == 12
     assert channel_number("/mic3/raw") == 3
     assert channel_number("/audio") is None
+
+
+def test_mp3_frame_counter_and_splice() -> None:
+    import lameenc
+
+    from vbcli.bag.mp3 import Edit, Mp3FrameCounter, splice
+
+    enc = lameenc.Encoder()
+    enc.set_bit_rate(128)
+    enc.set_in_sample_rate(44100)
+    enc.set_channels(2)
+    data = bytes(enc.encode(np.zeros((44100, 2), np.int16).tobytes())) + bytes(enc.flush())
+    counter = Mp3FrameCounter()
+    total = sum(counter.feed(data[i:i + 1000]) for i in range(0, len(data), 1000))  # frames split across packets
+    assert (counter.rate, counter.channels) == (44100, 2)
+    assert total == counter.frames * 1152 and 44100 <= total < 44100 + 4 * 1152
+    x = np.arange(20).reshape(-1, 1)
+    out = np.concatenate(list(splice([x[:7], x[7:13], x[13:]], [Edit(5, zeros=3), Edit(10, trim=4), Edit(20, zeros=2)])))
+    assert list(out[:, 0]) == [0, 1, 2, 3, 4, 0, 0, 0, 5, 6, 7, 8, 9, 14, 15, 16, 17, 18, 19, 0, 0]

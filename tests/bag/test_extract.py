@@ -514,3 +514,38 @@ def test_joints_all_with_changing_name_order(tmp_path: Path) -> None:
                                                  "head_tilt_joint_rad")
     with pytest.raises(BagError, match=r"joints c_joint are not in the JointState messages"):
         extract_bag([tmp_path / "j.bag"], tmp_path / "u", ExtractOptions(joints="a_joint,c_joint"))
+
+
+def test_mp3_dropped_packets_become_a_gap_in_time(tmp_path: Path) -> None:
+    """Packets of 2.0-2.5 s are lost: the burst at 3.0 s stays at 3.0 s, not 2.5 s."""
+    rate = 16000
+    t = np.arange(rate * 4) / rate
+    pcm = np.zeros(len(t), np.int16)
+    for onset in (1.0, 3.0):
+        sel = (t >= onset) & (t < onset + 0.2)
+        pcm[sel] = (12000 * np.sin(2 * np.pi * 1000 * t[sel])).astype(np.int16)
+    enc = lameenc.Encoder()
+    enc.set_bit_rate(64)
+    enc.set_in_sample_rate(rate)
+    enc.set_channels(1)
+    enc.set_quality(2)
+    step = rate // 10  # 100 ms of input per packet
+    with BagWriter(tmp_path / "mp3gap.bag") as bag:
+        bag.write("/audio/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(1, rate, coding_format="mp3"))
+        for k, i in enumerate(range(0, len(pcm), step)):
+            data = bytes(enc.encode(pcm[i:i + step].tobytes()))
+            if data and not 20 <= k < 25:  # packets 20..24 (2.0-2.5 s) are lost
+                bag.write("/audio/audio", T.AUDIO_DATA, T0 + i * 10**9 // rate, bag.msgs.audio_data(data))
+    m = extract_bag([tmp_path / "mp3gap.bag"], tmp_path / "t").manifest
+    a = m.streams.audio
+    assert a is not None
+    gaps = [g for g in a.gaps if g.kind == "gap"]
+    assert len(gaps) == 1
+    assert abs(gaps[0].length_samples - 0.5 * rate) < 3 * 576
+    out = read_wav(tmp_path / "t")[:, 0].astype(float)
+    env = np.convolve(np.abs(out), np.ones(160) / 160, mode="same")
+    onsets = np.flatnonzero((env[1:] > 3000) & (env[:-1] <= 3000)) / rate
+    onsets = onsets[onsets < 3.6]  # (the stream's cut-off last frame may click)
+    assert len(onsets) == 2
+    assert onsets[0] == pytest.approx(1.0, abs=0.1)  # plus the codec delay (~70 ms)
+    assert onsets[1] - onsets[0] == pytest.approx(2.0, abs=0.04)  # within a frame (36 ms) of the truth

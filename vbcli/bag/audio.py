@@ -156,8 +156,16 @@ class SampleClock:
     def first_sample_ns(self, stamp_ns: int, n: int) -> int:
         return stamp_ns - round(n * 1e9 / self.rate) if self.stamp_at == "end" else stamp_ns
 
-    def place(self, stamp_ns: int, n: int) -> tuple[int, int]:
-        """(zeros to write before the chunk, samples to drop from its start); updates the count."""
+    def offset(self, stamp_ns: int, n: int) -> int:
+        """Where the chunk's stamp puts it minus where the sample count puts it (samples)."""
+        return round((self.first_sample_ns(stamp_ns, n) - self.base_ns) * self.rate / 1e9) - self.written
+
+    def place(self, stamp_ns: int, n: int, bias: int = 0) -> tuple[int, int]:
+        """(zeros to write before the chunk, samples to drop from its start); updates the count.
+
+        ``bias`` (samples) is a known steady lag of the stamps behind the
+        samples (an encoder's look-ahead), taken off before comparing.
+        """
         self.messages += 1
         if self._prev_stamp is not None and stamp_ns < self._prev_stamp:
             raise BagError(
@@ -168,8 +176,7 @@ class SampleClock:
             )
         self._prev_stamp = stamp_ns
         tol = self.tolerance if self.tolerance is not None else max(1, n // 2, self.min_tolerance)
-        pos = round((self.first_sample_ns(stamp_ns, n) - self.base_ns) * self.rate / 1e9)
-        delta = pos - self.written
+        delta = self.offset(stamp_ns, n) - bias
         zeros = trim = 0
         if delta > tol:
             zeros = delta

@@ -23,6 +23,7 @@ import logging
 import math
 import os
 import re
+from collections import deque
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
@@ -45,6 +46,7 @@ from vbcli.bag.audio import (
     format_from_info,
 )
 from vbcli.bag.frames import FrameWriter
+from vbcli.bag.mp3 import Edit, Mp3FrameCounter, splice
 from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
 from vbcli.bag.source import BagSource, Stop, open_bag
 from vbcli.bag.types import (
@@ -103,7 +105,8 @@ BASE_FRAMES = ("base_link", "base_footprint")
 NONE = "none"  # a topic option set to this skips the stream
 HARK_RATE = 16000  # HarkWave does not carry its rate: HARK's default unless --rate
 HARK_SCALE = 32768.0
-RECEIVE_TOLERANCE_S = 0.05  # least stamp jitter ignored with receive times (transport delays)
+RECEIVE_TOLERANCE_S = 0.05
+MP3_TOLERANCE_FRAMES = 4  # least stamp jitter ignored for MP3 packets, in MPEG frames  # least stamp jitter ignored with receive times (transport delays)
 
 
 @dataclass(frozen=True)
@@ -555,11 +558,42 @@ class _AudioState:
         self.messages = 0
         self.msgtype = msgtype
         self.last_stamp = [0] * len(topics)
+        # MP3: samples counted from the frame headers, gaps applied when decoding
+        self.base_ns = base_ns
+        self.header = header
+        self.opts = opts
+        self.counter = Mp3FrameCounter()
+        self.mp3_clock: SampleClock | None = None
+        self.encoded = 0
+        self.edits: list[Edit] = []
+        self.lags: deque[int] = deque(maxlen=16)
 
     def add(self, lane: int, stamp_ns: int, payload: np.ndarray) -> None:
         self.messages += 1
         if self.fmt.coding == "mp3":
-            self.spool.write(np.asarray(payload, dtype=np.uint8).tobytes())
+            data = np.asarray(payload, dtype=np.uint8).tobytes()
+            self.spool.write(data)
+            n = self.counter.feed(data)
+            if n:
+                if self.mp3_clock is None:
+                    rate = int(self.counter.rate or self.fmt.rate)
+                    tol = None if self.opts.gap_tolerance_ms is None else round(self.opts.gap_tolerance_ms * rate / 1000)
+                    # the encoder holds back up to a few frames: jitter below 4 frames is not a gap
+                    floor = max(0 if self.header else round(RECEIVE_TOLERANCE_S * rate),
+                                MP3_TOLERANCE_FRAMES * (1152 if rate >= 32000 else 576))
+                    self.mp3_clock = SampleClock(rate, self.base_ns, tol, "first", self.topics[0], floor)
+                    self.clocks = [self.mp3_clock]
+                # the encoder's look-ahead makes the stamps run ahead of the counted samples by a
+                # steady amount: measure it (median of recent offsets) and take it off
+                lag = int(np.median(self.lags)) if self.lags else 0
+                offset = self.mp3_clock.offset(stamp_ns, n)
+                zeros, trim = self.mp3_clock.place(stamp_ns, n, bias=lag)
+                if zeros or trim:
+                    self.edits.append(Edit(self.encoded, zeros, trim))
+                    self.lags.clear()
+                else:
+                    self.lags.append(offset)
+                self.encoded += n
             return
         where = f"{self.topics[lane]} message {self.clocks[lane].messages + 1}"
         samples = payload if payload.ndim == 2 else self.lane_fmt.decode(payload, where)
@@ -575,6 +609,7 @@ class _AudioState:
                 if pad:
                     start = self.assembler.total - pad
                     gaps.add(Gap("gap", start, pad, self.last_stamp[lane]))
+        if self.fmt.coding != "mp3" or self.mp3_clock is not None:
             for clock in self.clocks:
                 gaps.update(clock.gaps)
                 if clock.trimmed > 0.1 * clock.received:
@@ -818,10 +853,12 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
             if fmt is not None and fmt.coding == "mp3":
                 assert spool is not None
                 spool.close()
-                channels, rate, samples = _decode_mp3(take / ".audio.mp3.partial", take / AUDIO_FILE, fmt)
+                gaps = audio_state.finish()
+                channels, rate, samples = _decode_mp3(take / ".audio.mp3.partial", take / AUDIO_FILE, fmt,
+                                                      audio_state.edits, audio_state.encoded)
                 (take / ".audio.mp3.partial").unlink()
-                gaps: list[Gap] = []
-                notes.append("audio decoded from MP3 (packet gaps are not detected in MP3 streams)")
+                notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; the codec delay "
+                             "(~1100 samples with LAME) is not removed")
                 subtype = "PCM_16"
             else:
                 gaps = audio_state.finish()
@@ -894,8 +931,8 @@ def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str
     return wanted
 
 
-def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat) -> tuple[int, int, int]:
-    """Decode the concatenated MP3 packets into ``out`` (PCM_16), in blocks."""
+def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int) -> tuple[int, int, int]:
+    """Decode the concatenated MP3 packets into ``out`` (PCM_16) in blocks, splicing in the gaps."""
     try:
         info = sf.info(str(spool))
     except (RuntimeError, sf.LibsndfileError) as exc:
@@ -903,9 +940,13 @@ def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat) -> tuple[int, int, int
     if fmt.origin.startswith("AudioInfo") and (info.samplerate != fmt.rate or info.channels != fmt.channels):
         LOG.warning("MP3 stream is %d ch at %d Hz, %s says %d ch at %d Hz: using the stream's", info.channels,
                     info.samplerate, fmt.origin, fmt.channels, fmt.rate)
+    if abs(info.frames - encoded) > 2 * 1152:
+        LOG.warning("MP3: decoded %d samples, the frame headers count %d: gap positions may be off by the "
+                    "difference", info.frames, encoded)
     samples = 0
     with audio_writer(out, info.samplerate, info.channels, "PCM_16") as handle:
-        for block in iter_blocks(spool, 1 << 16, dtype="int16"):
-            handle.write(block.T)
-            samples += block.shape[1]
+        blocks = (b.T for b in iter_blocks(spool, 1 << 16, dtype="int16"))
+        for block in splice(blocks, edits):
+            handle.write(block)
+            samples += len(block)
     return info.channels, info.samplerate, samples
