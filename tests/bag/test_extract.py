@@ -549,3 +549,22 @@ def test_mp3_dropped_packets_become_a_gap_in_time(tmp_path: Path) -> None:
     assert len(onsets) == 2
     assert onsets[0] == pytest.approx(1.0, abs=0.1)  # plus the codec delay (~70 ms)
     assert onsets[1] - onsets[0] == pytest.approx(2.0, abs=0.04)  # within a frame (36 ms) of the truth
+
+
+def test_mp3_without_audio_info_is_recognised(tmp_path: Path) -> None:
+    enc = lameenc.Encoder()
+    enc.set_bit_rate(64)
+    enc.set_in_sample_rate(16000)
+    enc.set_channels(1)
+    pcm = (3000 * np.sin(np.arange(32000) * 0.3)).astype(np.int16)
+    with BagWriter(tmp_path / "m.bag") as bag:
+        for i in range(0, 32000, 3200):
+            data = bytes(enc.encode(pcm[i:i + 3200].tobytes()))
+            if data:
+                bag.write("/audio", T.AUDIO_DATA, T0 + i * 62500, bag.msgs.audio_data(data))
+    a = extract_bag([tmp_path / "m.bag"], tmp_path / "t").manifest.streams.audio
+    assert a is not None and (a.channels, a.sample_rate_hz) == (1, 16000) and a.samples > 30000
+    # PCM without AudioInfo is not mistaken for MP3
+    write_bag(tmp_path / "p.bag", Spec(info=False, chunks=3))
+    with pytest.raises(UsageError, match="no AudioInfo"):
+        extract_bag([tmp_path / "p.bag"], tmp_path / "u")

@@ -46,7 +46,7 @@ from vbcli.bag.audio import (
     format_from_info,
 )
 from vbcli.bag.frames import FrameWriter
-from vbcli.bag.mp3 import Edit, Mp3FrameCounter, splice
+from vbcli.bag.mp3 import Edit, Mp3FrameCounter, is_mp3_start, splice
 from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
 from vbcli.bag.source import BagSource, Stop, open_bag
 from vbcli.bag.types import (
@@ -355,6 +355,15 @@ def _audio_payload(msg: Any, msgtype: str) -> np.ndarray:
     return msg.data
 
 
+def _looks_like_mp3(src: BagSource, conn: Any, msgtype: str) -> bool:
+    """The first packet starts an MP3 stream (which states its own rate and channels)."""
+    got = _first(src, conn, None, None)
+    if got is None:
+        return False
+    payload = _audio_payload(src.deserialize(got[1], msgtype), msgtype)
+    return payload.ndim == 1 and is_mp3_start(np.asarray(payload, np.uint8).tobytes())
+
+
 def _chunk_frames(payload: np.ndarray, fmt: AudioFormat, lane_channels: int) -> int:
     return payload.shape[0] if payload.ndim == 2 else len(payload) // (fmt.sample_bytes * lane_channels)
 
@@ -472,6 +481,9 @@ def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, 
         if first is not None:
             base = format_from_info(src.deserialize(first[1], AUDIO_INFO), info_topic)
     given = {"audio_format": opts.audio_format, "channels": opts.channels, "rate": opts.rate}
+    if base is None and opts.audio_format is None and _looks_like_mp3(src, conns[audio[0]][0], audio_type):
+        LOG.info("%s: no AudioInfo, the payload is an MP3 stream", audio[0])
+        return AudioFormat(1, opts.rate or 1, "S16LE", "mp3", origin=f"the MP3 frame headers on {audio[0]}")
     if base is None:
         coding = "mp3" if (opts.audio_format or "").lower() == "mp3" else "wave"
         missing = [f"--{k.replace('_', '-')}" for k, v in given.items() if v is None]

@@ -26,6 +26,29 @@ BITRATES_V2 = (0, 8, 16, 24, 32, 40, 48, 56, 64, 80, 96, 112, 128, 144, 160)
 RATES = {3: (44100, 48000, 32000), 2: (22050, 24000, 16000), 0: (11025, 12000, 8000)}
 
 
+def frame_at(buf: bytes, pos: int) -> tuple[int, int, int, int] | None:
+    """A Layer III frame header at ``pos``: (frame bytes, samples, rate Hz, channels), else None."""
+    if pos + 4 > len(buf) or buf[pos] != 0xFF:
+        return None
+    b1, b2 = buf[pos + 1], buf[pos + 2]
+    version, layer = (b1 >> 3) & 3, (b1 >> 1) & 3
+    bri, sri, pad = b2 >> 4, (b2 >> 2) & 3, (b2 >> 1) & 1
+    if (b1 & 0xE0) != 0xE0 or version == 1 or layer != 1 or bri in (0, 15) or sri == 3:
+        return None
+    rate = RATES[version][sri]
+    kbps = (BITRATES_V1 if version == 3 else BITRATES_V2)[bri]
+    size = (144000 if version == 3 else 72000) * kbps // rate + pad
+    return size, (1152 if version == 3 else 576), rate, (1 if (buf[pos + 3] >> 6) == 3 else 2)
+
+
+def is_mp3_start(data: bytes) -> bool:
+    """``data`` starts with an ID3 tag or with two chained Layer III frames."""
+    if data.startswith(b"ID3"):
+        return True
+    first = frame_at(data, 0)
+    return first is not None and frame_at(data, first[0]) is not None
+
+
 class Mp3FrameCounter:
     """Samples (per channel) of the MPEG Layer III frames completed by each fed packet."""
 
@@ -48,20 +71,14 @@ class Mp3FrameCounter:
                     break
                 pos += 10 + size
                 continue
-            b1, b2 = buf[pos + 1], buf[pos + 2]
-            version, layer = (b1 >> 3) & 3, (b1 >> 1) & 3
-            bri, sri, pad = b2 >> 4, (b2 >> 2) & 3, (b2 >> 1) & 1
-            if buf[pos] != 0xFF or (b1 & 0xE0) != 0xE0 or version == 1 or layer != 1 or bri in (0, 15) or sri == 3:
+            frame = frame_at(buf, pos)
+            if frame is None:
                 pos += 1  # not a Layer III frame header: resynchronise
                 continue
-            rate = RATES[version][sri]
-            kbps = (BITRATES_V1 if version == 3 else BITRATES_V2)[bri]
-            size = (144000 if version == 3 else 72000) * kbps // rate + pad
+            size, spf, self.rate, self.channels = frame
             if pos + size > len(buf):
                 break
-            samples += 1152 if version == 3 else 576
-            self.rate = rate
-            self.channels = 1 if (buf[pos + 3] >> 6) == 3 else 2
+            samples += spf
             self.frames += 1
             pos += size
         self._buf = buf[pos:]
