@@ -89,6 +89,7 @@ def test_sum_pass_matches_the_tool_loop_with_edges():
     delays = rng.integers(-20, 21, (T, C))
     delays[:, 0] = 0
     delays[0, 1] = -7  # reads before the file start
+    delays[T - 2, 2] = 620  # a block of the hop before the last runs past the end of the file
     noise = rng.random((T, C)) < 0.2
     noise[:, 0] = False
     for cfg in (BeamformItConfig(), BeamformItConfig(do_avoid_bad_frames=1, bad_frames_ratio=2), BeamformItConfig(do_adapt_weights=0)):
@@ -290,7 +291,7 @@ def test_config_file_parsing(tmp_path):
     path.write_text(
         "# Kaldi's conf/beamformit.cfg\n"
         "scroll_size = 250\n"
-        "window_size = 500   # ms\n"
+        "window_size = 500 ms  # the tool reads the first word\n"
         "nbest_amount = 4\n"
         "do_noise_threshold = 1\n"
         "noise_percent = 10\n"
@@ -302,8 +303,10 @@ def test_config_file_parsing(tmp_path):
         "do_use_uem_file = 0\n"
         "do_adapt_weights = 1\n"
         "do_write_sph_files = 1\n"
+        "do_compute_skew = 0\n"
         "\n"
         "reference_channel=2\n"
+        "delays_margin 30\n"
     )
     cfg = BeamformItConfig.from_file(path)
     assert cfg == BeamformItConfig.kaldi().replace(trans_weight_nbest=25.5, reference_channel=2)
@@ -313,6 +316,12 @@ def test_config_file_parsing(tmp_path):
     with pytest.raises(UsageError, match="unknown BeamformIt option 'window_sise'") as info:
         BeamformItConfig.from_file(bad)
     assert "window_size" in str(info.value) and "delays_margin" in str(info.value)
+    bad.write_text("window_size =\n")
+    with pytest.raises(UsageError, match="expected 'name = value'"):
+        BeamformItConfig.from_file(bad)
+    bad.write_text("do_compute_skew = 1\n")
+    with pytest.raises(UsageError, match="not implemented"):
+        BeamformItConfig.from_file(bad)
     bad.write_text("window_size = long\n")
     with pytest.raises(UsageError, match="not a number"):
         BeamformItConfig.from_file(bad)

@@ -13,6 +13,21 @@ whole samples, ``d_c`` of channel ``c`` against the reference ``r`` means
 ``vbcli.geometry.planar_delays``.  Frame ``k`` analyses samples
 ``[k*S, k*S + W)``; hop ``k`` sums the ``2*S`` samples from ``k*S + d_c(k)``.
 
+Besides the spec, these details of the tool's source are reproduced: the
+output scale also takes the maximum of a short last segment when ``n`` is
+not a multiple of the number of segments; the N-best search ignores maxima
+at or below -1; the Viterbi backtrace stops at frame 1, so frame 0 keeps
+its previous slot when its last segment starts there; with more than five
+channels the joint pass runs in blocks and writes the last frame's
+combination back over every frame; a hop that starts before the file reads
+leading zeros but measures energies and cross-products over the first
+``R`` (samples read) buffer samples, and the last hop reads to the end of
+the file (so the output has the input's length).  The gain ramp is exact
+(the tool accumulates it in float32: up to 2e-5 of the gain apart, under one
+16-bit LSB).
+Not implemented: the dynamic reference (``do_compute_reference = 2``), the
+continuity filter (``do_acoustic_modelling = 2``), skew and UEM handling.
+
 Memory stays flat in the input length: the signal is read in pieces (the
 reference search, the scale segments, batches of frames for the GCC pass and
 batches of hops for the sum pass); only per-frame arrays of shape
@@ -133,13 +148,22 @@ class BeamformItConfig:
             line = raw.split("#", 1)[0].strip()
             if not line:
                 continue
-            name, sep, value = line.partition("=")
-            name, value = name.strip(), value.strip()
-            if not sep or not name or not value:
+            # as the tool: the name runs to the first ' ' or '=', the value is the next word
+            cut = min((i for i in (line.find(" "), line.find("=")) if i >= 0), default=len(line))
+            name, rest = line[:cut], line[cut:].lstrip(" =\t")
+            value = rest.split()[0] if rest.split() else ""
+            if not name or not value:
                 raise UsageError(
                     f"{origin}:{lineno}: expected 'name = value', got {raw.strip()!r}",
                     hint="BeamformIt config lines look like 'window_size = 500'",
                 )
+            if name in UNSUPPORTED_TOOL_OPTIONS:
+                if value.strip() not in ("0", "0.0"):
+                    raise UsageError(
+                        f"{origin}:{lineno}: {name} = {value} is not implemented by vbeam's BeamformIt",
+                        hint=f"remove the line or set {name} = 0",
+                    )
+                continue
             if name in IGNORED_TOOL_OPTIONS:
                 LOG.info("%s:%d: tool option %s ignored (no effect on the beamformed signal)", origin, lineno, name)
                 continue
@@ -165,9 +189,11 @@ IGNORED_TOOL_OPTIONS = frozenset(
         "show_id", "result_dir", "channels_file", "source_dir", "config_file", "print_features",
         "print_level", "do_use_uem_file", "do_write_sph_files", "output_format", "output_second_wav",
         "do_delays_padding", "extra_delays_padding", "do_signal_quality", "do_indiv_channels",
-        "delay_variance", "ovl_variance", "skew_margin", "ref_adapt_ratio",
+        "delay_variance", "ovl_variance", "skew_margin", "ref_adapt_ratio", "do_output_overlap",
     }
 )
+#: Tool options accepted only at 0 (their features are not implemented).
+UNSUPPORTED_TOOL_OPTIONS = frozenset({"do_compute_skew", "do_output_residual"})
 
 
 @dataclass(frozen=True)
@@ -582,17 +608,30 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
     with np.errstate(divide="ignore"):
         logv = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), 0.0)
     best = np.zeros((T, chans), dtype=np.int64)
+    frames = np.arange(T)
     for offset, size in _blocks(chans):
         K = 1 << size
-        combo = np.repeat(best[:, None, :], K, axis=1)  # (T, K, C)
-        combo[:, :, offset : offset + size] = _combinations(size)[None]
-        emission = np.take_along_axis(logv, combo.transpose(0, 2, 1), axis=2).sum(axis=1)  # (T, K)
+        bits = _combinations(size)  # (K, size)
+        inside = np.zeros(chans, bool)
+        inside[offset : offset + size] = True
+        emission = np.zeros((T, K))
+        for j in range(size):
+            emission += logv[:, offset + j, :][:, bits[:, j]]
+        emission += np.where(inside, 0.0, logv[frames[:, None], np.arange(chans), best]).sum(axis=1)[:, None]
 
-        def trans(k0: int, k1: int, combo: np.ndarray = combo, K: int = K) -> np.ndarray:
+        def combos(
+            k0: int, k1: int, bits: np.ndarray = bits, offset: int = offset, K: int = K, fixed: np.ndarray = best
+        ) -> np.ndarray:
+            """The state's slot per channel for frames k0..k1-1: ``(k1 - k0, K, C)``."""
+            out = np.repeat(fixed[k0:k1, None, :], K, axis=1)
+            out[:, :, offset : offset + bits.shape[1]] = bits[None]
+            return out
+
+        def trans(k0: int, k1: int, combos: Callable[[int, int], np.ndarray] = combos, K: int = K) -> np.ndarray:
             if chans == 1:  # a single channel leaves no channel in the transition sum
                 return np.zeros((k1 - k0, 1, K, K))
             pair = _transitions(delays[k0 - 1 : k1 - 1, : chans - 1], delays[k0:k1, : chans - 1])
-            cur = combo[k0:k1, :, : chans - 1]  # the current frame's combinations, for both ends
+            cur = combos(k0, k1)[:, :, : chans - 1]  # the current frame's combinations, for both ends
             t = np.arange(k1 - k0)[:, None, None]
             out = np.zeros((k1 - k0, K, K))
             for c in range(chans - 1):
@@ -603,7 +642,7 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
         state = backtrace(R, F, np.full((T, 1), -1))[:, 0]
         # the tool writes the last frame's combination of the state back to every frame, so
         # with several blocks the channels outside this block take their last-frame slot
-        chosen = combo[T - 1][np.maximum(state, 0)]
+        chosen = combos(T - 1, T)[0][np.maximum(state, 0)]
         best = np.where((state >= 0)[:, None], chosen, best)
     return best
 

@@ -56,7 +56,9 @@ from vbcli.sim.acoustics import (
     TimeVaryingEarly,
     anchor_weights,
     build_rirs,
+    calibrated_absorption,
     image_sources,
+    sabine,
 )
 from vbcli.sim.camera import CameraRenderer
 from vbcli.sim.noise import RestaurantNoise, RobotNoise
@@ -95,7 +97,8 @@ class AcousticParams:
     grid_x_m: float = 0.01
     grid_pan_deg: float = 0.5
     anchors: int = 3
-    late_s: float | None = None  # default 1.3 * RT60 + 50 ms
+    late_s: float | None = None  # default RT60 + 50 ms (the tail is then 66 dB down)
+    calibrate_rt60: bool = True  # absorption such that the ISM's T30 is the RT60 (else inverse Sabine's)
 
 
 @dataclass(frozen=True)
@@ -131,6 +134,7 @@ class SimResult:
     rir_cache_misses: int
     detections: int = 0
     span_m: float = 0.0
+    absorption: float = 0.0
     timings_s: dict[str, float] = field(default_factory=dict)
 
 
@@ -228,15 +232,19 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
         np.linspace(-span / 2, span / 2, req.acoustics.anchors)
     anchor_mics = [mic_positions(scene, mics_local, float(dx), 0.0) for dx in anchor_dx]
     sources_xyz = [scene.target_xyz] + scene.noise_positions()
+    p2_mics = mic_positions(scene, mics_local, 0.0, 0.0)
+    rx, ry, rz = (float(v) for v in p2_mics[ref])
+    absorption = calibrated_absorption(scene.room_m, scene.rt60_s, scene.target_xyz, (rx, ry, rz), FS) \
+        if req.acoustics.calibrate_rt60 else sabine(scene.rt60_s, scene.room_m)[0]
+    late_s = req.acoustics.late_s if req.acoustics.late_s is not None else scene.rt60_s + 0.05
     acoustics = [SourceAcoustics(scene.room_m, scene.rt60_s, xyz, anchor_mics, FS, BLOCK, req.acoustics.early_s,
-                                 req.acoustics.late_s) for xyz in sources_xyz]
+                                 late_s, absorption=absorption) for xyz in sources_xyz]
     tv = TimeVaryingEarly(len(mics_local), acoustics[0].early_len, BLOCK, acoustics[0].nfft)
     late = [[StreamingFIR(a.late[k], SUPER) for k in range(len(anchor_dx))] for a in acoustics]
-    p2_mics = mic_positions(scene, mics_local, 0.0, 0.0)
     centre_p2, _ = array_pose(scene, 0.0, 0.0)
     rx, ry, rz = (float(v) for v in np.asarray(centre_p2) + np.asarray(scene.robot_noise_offset_m))
     robot_xyz = (rx, ry, rz)
-    robot_rir = build_rirs(image_sources(scene.room_m, scene.rt60_s, robot_xyz, fs=FS), p2_mics, FS,
+    robot_rir = build_rirs(image_sources(scene.room_m, scene.rt60_s, robot_xyz, fs=FS, absorption=absorption), p2_mics, FS,
                            acoustics[0].late_len)
     robot_fir = StreamingFIR(robot_rir, SUPER)
     h_speech = acoustics[0].early_rirs(p2_mics)[ref, : acoustics[0].split]
@@ -247,11 +255,8 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
     voices = _babble_voices(req, rng_babble, speech)
     noises = [RestaurantNoise(np.random.default_rng(s), voices, duration_s + 2)
               for s in np.random.SeedSequence([req.seed, 7]).spawn(len(sources_xyz) - 1)]
-    robot_energy = float(np.sum(robot_rir[ref] ** 2))
-    on = 1.0 if scene.robot_noise else 0.0
-    robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s,
-                       on * 10 ** (scene.robot_fan_dbfs / 20) / math.sqrt(robot_energy),
-                       on * 10 ** (scene.robot_motion_dbfs / 20) / math.sqrt(robot_energy))
+    robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s)
+    robot.fan_gain, robot.motion_gain = _robot_gains(scene, robot_rir[ref], robot)
     timings["acoustics_setup"] = time.perf_counter() - t0
 
     # segments: when each utterance's direct sound reaches the reference microphone
@@ -323,7 +328,7 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
                 mask = _active_mask(s, SUPER, intervals)
                 p_s += float(np.sum(speech_img[ref, mask] ** 2))
                 p_n += float(np.sum(noise_img[ref, mask] ** 2))
-                block = np.concatenate([speech_img + robot_img, noise_img, speech_img[ref:ref + 1]]).astype(np.float32)
+                block = np.concatenate([speech_img, noise_img, robot_img]).astype(np.float32)
                 spill.write(np.ascontiguousarray(block.T).tobytes())
                 t_audio += time.perf_counter() - ta
                 if progress:
@@ -331,6 +336,10 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
         timings["camera_and_servo"] = t_cam
         timings["audio_render"] = t_audio
         traj_arr = traj[:steps_done]
+        # exact levels: active speech at the reference mic at speech_level_dbfs, noise at the SNR below it
+        n_active = sum(min(b, n_total) - a for a, b in intervals)
+        speech_gain2 = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(p_s / max(n_active, 1)) if p_s > 0 else 1.0
+        p_s *= speech_gain2**2
         noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
 
         # ---- truth tables at STATE_HZ
@@ -356,7 +365,6 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
             "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
             "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
             "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
-            "base_speed_m": st_v,  # m/s, named with the _m unit suffix the schema admits
         }
         for name, xyz in [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]:
             for axis, val in zip("xyz", xyz, strict=True):
@@ -374,14 +382,14 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
                     audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean:
                 for stamp, kind, k in _events(n_total, n_frames, scene.fps, n_state):
                     if kind == 0:
-                        raw = np.frombuffer(spill.read(CHUNK * (2 * n_ch + 1) * 4), np.float32)
-                        raw = raw.reshape(CHUNK, 2 * n_ch + 1).astype(np.float64)
-                        mix = raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch]
+                        raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
+                        raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
+                        mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
                         q = np.round(mix * 32768.0)
                         clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
                         pcm = np.clip(q, -32768, 32767).astype("<i2")
                         bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
-                        clean.write(raw[:, 2 * n_ch].astype(np.float32))
+                        clean.write(speech_gain2 * raw[:, ref])
                     elif kind == 1:
                         bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
                     elif kind == 2:
@@ -412,7 +420,8 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
                 head_fixed_mean_abs_aoi_deg=float(np.mean(np.abs(fixed_aoi))), snr_db=snr_check,
                 noise_gain=noise_gain, clipped_samples=clipped,
                 rir_cache_hits=sum(a.hits for a in acoustics), rir_cache_misses=sum(a.misses for a in acoustics),
-                detections=servo.state.detections if servo else 0, span_m=span, timings_s=timings,
+                detections=servo.state.detections if servo else 0, span_m=span, absorption=absorption,
+                timings_s=timings,
             )
             write_text(tdir / TRUTH_FILES["scene"], json.dumps(_scene_json(req, scene, result), indent=2) + "\n",
                        overwrite=True)
@@ -423,6 +432,30 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
     if clipped:
         LOG.warning("%d audio samples clipped at full scale", clipped)
     return result
+
+
+def _robot_gains(scene: Scene, rir_ref: np.ndarray, robot: RobotNoise) -> tuple[float, float]:
+    """Gains that put this robot's fans and (at vmax) motion noise at their dBFS levels at the
+    reference mic, measured on copies of its own material through its response."""
+    if not scene.robot_noise:
+        return 0.0, 0.0
+    import copy
+
+    from scipy.signal import fftconvolve
+
+    n = 8 * FS  # one loop of the fan and rumble material
+    probe = copy.deepcopy(robot)
+    probe.fan_gain, probe.motion_gain = 1.0, 0.0
+    fan = fftconvolve(probe.render(np.zeros(n + len(rir_ref)), np.zeros(n + len(rir_ref))), rir_ref)[len(rir_ref):n]
+    probe = copy.deepcopy(robot)
+    probe.fan_gain, probe.motion_gain = 0.0, 1.0
+    speed = np.full(n + len(rir_ref), scene.motion.vmax_m_s)
+    motion = fftconvolve(probe.render(speed, np.zeros_like(speed)), rir_ref)[len(rir_ref):n]
+    fan_gain = 10 ** (scene.robot_fan_dbfs / 20) / math.sqrt(float(np.mean(fan**2)))
+    # the fans stay on while moving: the motion part makes up the rest of the level at vmax
+    target = 10 ** (scene.robot_motion_dbfs / 10) - 10 ** (scene.robot_fan_dbfs / 10)
+    motion_gain = math.sqrt(max(target, 0.0) / float(np.mean(motion**2)))
+    return fan_gain, motion_gain
 
 
 def _active_mask(start: int, n: int, intervals: list[tuple[int, int]]) -> np.ndarray:
@@ -501,7 +534,7 @@ def _scene_json(req: SimRequest, scene: Scene, result: SimResult) -> dict[str, A
         "speech": req.speech_dir or "flite",
         "start_ns": START_NS, "sample_rate_hz": FS, "audio_chunk_frames": CHUNK,
         "audio_stamp": "ROS time of the chunk's first sample",
-        "scene": scene.to_dict(), "acoustics": asdict(req.acoustics), "servo": asdict(req.servo),
+        "scene": scene.to_dict(), "acoustics": {**asdict(req.acoustics), "energy_absorption": result.absorption}, "servo": asdict(req.servo),
         "rir_update_samples": BLOCK,
         "snr_definition": "speech image vs summed noise-loudspeaker images, power at the reference microphone "
                           "over the speech-active samples (union of segments); robot noise excluded",
