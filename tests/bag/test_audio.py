@@ -104,3 +104,17 @@ def test_mp3_frame_counter_and_splice() -> None:
     x = np.arange(20).reshape(-1, 1)
     out = np.concatenate(list(splice([x[:7], x[7:13], x[13:]], [Edit(5, zeros=3), Edit(10, trim=4), Edit(20, zeros=2)])))
     assert list(out[:, 0]) == [0, 1, 2, 3, 4, 0, 0, 0, 5, 6, 7, 8, 9, 14, 15, 16, 17, 18, 19, 0, 0]
+
+
+def test_confirmation_by_the_next_chunk() -> None:
+    n = 1000
+    clock = SampleClock(RATE, 0, None, "first", "/a")
+    clock.place(0, n)
+    late = round(1600 * 1e9 / RATE)  # 600 samples late (tolerance 500)
+    # the next chunk is back on time: offset(next) - n = 0 -> a lone outlier
+    assert clock.place(late, n, confirm=0) == (0, 0)
+    # a real gap: the next chunk is late too (by 700): the smaller offset is the gap
+    clock2 = SampleClock(RATE, 0, None, "first", "/a")
+    clock2.place(0, n)
+    assert clock2.place(late, n, confirm=700) == (600, 0)
+    assert clock2.gaps[0].length_samples == 600

@@ -568,3 +568,21 @@ def test_mp3_without_audio_info_is_recognised(tmp_path: Path) -> None:
     write_bag(tmp_path / "p.bag", Spec(info=False, chunks=3))
     with pytest.raises(UsageError, match="no AudioInfo"):
         extract_bag([tmp_path / "p.bag"], tmp_path / "u")
+
+
+def test_a_lone_late_or_early_stamp_is_not_a_gap(tmp_path: Path) -> None:
+    """Chunk 7 stamped 40 ms late and chunk 11 45 ms early (tolerance 32 ms), chunks 15-16 lost."""
+    sig = np.random.default_rng(4).integers(-9999, 9999, (1024 * 24, 4)).astype(np.int16)
+    with BagWriter(tmp_path / "o.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(4, 16000))
+        for i in range(24):
+            if i in (15, 16):
+                continue
+            t = T0 + i * 64_000_000 + {7: 40_000_000, 11: -45_000_000}.get(i, 0)
+            bag.write("/a", T.AUDIO_DATA_STAMPED, T0 + i * 64_000_000 + 10**6,
+                      bag.msgs.audio_data_stamped(t, sig[i * 1024:(i + 1) * 1024].tobytes()))
+    a = extract_bag([tmp_path / "o.bag"], tmp_path / "t").manifest.streams.audio
+    assert a is not None and a.gaps == (Gap("gap", 15 * 1024, 2048, T0 + 17 * 64_000_000),)
+    expected = sig.copy()
+    expected[15 * 1024:17 * 1024] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)

@@ -4,7 +4,9 @@ The sample clock rules: the take's audio is the concatenation of the chunks'
 samples, and a chunk's stamp only decides whether samples are missing
 before it (a *gap*, filled with zeros) or whether it repeats audio already
 written (an *overlap*, trimmed).  Stamp jitter within the tolerance is
-ignored, so the audio is never resampled or shifted by jitter.  A stamp
+ignored, and a gap or overlap must be confirmed by the following chunk (a
+lone late or early stamp is jitter), so the audio is never resampled or
+spliced by jitter.  A stamp
 earlier than the previous chunk's stamp is an error (``BagError``): it means
 a clock jump or mixed-up recordings, which no trimming can repair.
 """
@@ -160,11 +162,16 @@ class SampleClock:
         """Where the chunk's stamp puts it minus where the sample count puts it (samples)."""
         return round((self.first_sample_ns(stamp_ns, n) - self.base_ns) * self.rate / 1e9) - self.written
 
-    def place(self, stamp_ns: int, n: int, bias: int = 0) -> tuple[int, int]:
+    def place(self, stamp_ns: int, n: int, bias: int = 0, confirm: int | None = None) -> tuple[int, int]:
         """(zeros to write before the chunk, samples to drop from its start); updates the count.
 
         ``bias`` (samples) is a known steady lag of the stamps behind the
         samples (an encoder's look-ahead), taken off before comparing.
+        ``confirm`` is the offset the *next* chunk would have if this one were
+        written as it is (``offset(next) - n``): a gap or overlap is declared
+        only when the next chunk confirms it, so one late or early stamp
+        (jitter, a delayed packet) never splices the audio; a real drop moves
+        every later stamp.  The smaller of the two offsets is used.
         """
         self.messages += 1
         if self._prev_stamp is not None and stamp_ns < self._prev_stamp:
@@ -177,6 +184,14 @@ class SampleClock:
         self._prev_stamp = stamp_ns
         tol = self.tolerance if self.tolerance is not None else max(1, n // 2, self.min_tolerance)
         delta = self.offset(stamp_ns, n) - bias
+        if confirm is not None and abs(delta) > tol:
+            later = confirm - bias
+            if delta > tol and later > tol:
+                delta = min(delta, later)
+            elif delta < -tol and later < -tol:
+                delta = max(delta, later)
+            else:
+                delta = 0  # a lone outlier stamp
         zeros = trim = 0
         if delta > tol:
             zeros = delta

@@ -570,6 +570,7 @@ class _AudioState:
         self.messages = 0
         self.msgtype = msgtype
         self.last_stamp = [0] * len(topics)
+        self.pending: list[tuple[int, np.ndarray] | None] = [None] * len(topics)  # one chunk held per lane
         # MP3: samples counted from the frame headers, gaps applied when decoding
         self.base_ns = base_ns
         self.header = header
@@ -607,15 +608,27 @@ class _AudioState:
                     self.lags.append(offset)
                 self.encoded += n
             return
-        where = f"{self.topics[lane]} message {self.clocks[lane].messages + 1}"
+        where = f"{self.topics[lane]} message {self.clocks[lane].messages + 2}"
         samples = payload if payload.ndim == 2 else self.lane_fmt.decode(payload, where)
-        zeros, trim = self.clocks[lane].place(stamp_ns, len(samples))
+        pending = self.pending[lane]
+        if pending is not None:  # placed now that the next chunk can confirm a gap or overlap
+            self._place(lane, *pending, next_chunk=(stamp_ns, len(samples)))
+        self.pending[lane] = (stamp_ns, samples)
+
+    def _place(self, lane: int, stamp_ns: int, samples: np.ndarray, next_chunk: tuple[int, int] | None) -> None:
+        clock = self.clocks[lane]
+        confirm = None if next_chunk is None else clock.offset(*next_chunk) - len(samples)
+        zeros, trim = clock.place(stamp_ns, len(samples), confirm=confirm)
         self.assembler.push(lane, zeros, samples[trim:])
         self.last_stamp[lane] = stamp_ns
 
     def finish(self) -> list[Gap]:
         gaps: set[Gap] = set()
         if self.fmt.coding != "mp3":
+            for lane, pending in enumerate(self.pending):
+                if pending is not None:
+                    self._place(lane, *pending, next_chunk=None)
+                    self.pending[lane] = None
             pads = self.assembler.finish()
             for lane, pad in enumerate(pads):
                 if pad:

@@ -76,8 +76,9 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     \b
     Timing: the audio follows its sample clock.  A chunk stamped later than
     the samples so far by more than the tolerance (half a chunk; at least
-    50 ms with receive times) is preceded by zeros (a gap), one stamped
-    earlier is trimmed (an overlap); both are listed in take.json.  Audio
+    50 ms with receive times), and whose successor confirms it, is
+    preceded by zeros (a gap); one stamped earlier is trimmed (an overlap);
+    both are listed in take.json.  Audio
     stamps that go backwards are an error.  Frames, joints and the base
     pose keep their own stamps.  References and truth found beside a
     simulator bag (BAG.truth/) are brought in and cut with --start/--end.
