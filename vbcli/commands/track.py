@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from vbcli.commands.options import (
+    choice_of,
     common_options,
     jobs_option,
     overwrite_option,
@@ -35,17 +36,23 @@ from vbcli.vision.tracker import TrackerConfig
 
 @click.command("track")
 @click.argument("take", type=click.Path(file_okay=False, path_type=str))
-@click.option("--detector", type=click.Choice(sorted(DETECTORS)), default="sign", show_default=True,
+@click.option("--detector", type=choice_of(DETECTORS), default="sign", show_default=True,
               help="What to look for in the frames.")
 @click.option("--marker-id", type=int, default=None, help="aruco: the marker to follow (default: any).")
 @click.option("--dictionary", default=None, help="aruco: dictionary name, e.g. DICT_4X4_50, DICT_APRILTAG_36h11.")
 @click.option("--template", "template", type=click.Path(dir_okay=False, exists=True), default=None,
               help="template: the image of the target to match.")
+@click.option("--features", type=click.Choice(["orb", "sift"]), default=None,
+              help="template: local features to match (default orb).")
 @click.option("--model", type=click.Path(dir_okay=False), default=None,
               help="yolo/face: ONNX model file (yolo also: a Darknet .cfg with its .weights).")
 @click.option("--class", "class_name", default=None, help='yolo: the class to follow, e.g. "stop sign".')
 @click.option("--names", type=click.Path(dir_okay=False, exists=True), default=None,
               help="yolo: class names, one per line (default: the 80 COCO names).")
+@click.option("--input-size", type=click.IntRange(min=32), default=None,
+              help="yolo: network input size in px (default: from the ONNX file, else 640).")
+@click.option("--layout", type=click.Choice(["auto", "yolov5", "yolov8", "yolox", "yolox-decoded"]), default=None,
+              help="yolo: output layout (default: told apart by shape).")
 @click.option("--min-score", type=click.FloatRange(0, 1), default=None, help="Drop detections scoring less.")
 @click.option("--lost-after", type=click.FloatRange(min=0), default=1.0, show_default=True,
               help="Seconds of coasting without a detection before the target is lost.")
@@ -59,7 +66,9 @@ from vbcli.vision.tracker import TrackerConfig
 @overwrite_option
 @common_options
 def command(take: str, detector: str, marker_id: int | None, dictionary: str | None, template: str | None,
-            model: str | None, class_name: str | None, names: str | None, min_score: float | None,
+            features: str | None,
+            model: str | None, class_name: str | None, names: str | None, input_size: int | None,
+            layout: str | None, min_score: float | None,
             lost_after: float, output: str | None, plot_path: str | None, do_eval: bool, as_json: bool,
             jobs: int, overwrite: bool) -> None:
     """Detect the target in TAKE's frames, track its bearing and write the AOI timeline.
@@ -68,8 +77,9 @@ def command(take: str, detector: str, marker_id: int | None, dictionary: str | N
     the image centre.  Default output: aoi.csv in the take.
     """
     opened = Take.open(take)
-    given = {"marker_id": marker_id, "dictionary": dictionary, "template": template, "model": model,
-             "class_name": class_name, "names": names, "min_score": min_score}
+    given = {"marker_id": marker_id, "dictionary": dictionary, "template": template, "features": features, "model": model,
+             "class_name": class_name, "names": names, "input_size": input_size, "layout": layout,
+             "min_score": min_score}
     options: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     check_options(detector, options)
     in_take = output is None
