@@ -205,3 +205,13 @@ def test_beamformit_with_kaldi_and_config(take, tmp_path):
     assert not (take / "beams/x.wav").exists()
     res = invoke("beamform", take, "-m", "beamformit", "--kaldi", "--config", cfg)
     assert res.exit_code == 2 and "not both" in res.output
+
+
+def test_jobs_report_every_failed_take_and_keep_the_others(tmp_path):
+    good = make_take(tmp_path / "good")
+    bad = make_take(tmp_path / "bad", with_aoi=False)
+    res = invoke("beamform", good, bad, "-m", "ds-aoi", "-j", "2")
+    assert res.exit_code == 1
+    assert "1 of 2 takes failed" in res.output and f"vbeam track {bad}" in res.output
+    assert "ds-aoi" in Take.open(good).manifest.streams.beams
+    assert Take.open(bad).manifest.streams.beams == {}

@@ -29,7 +29,7 @@ from vbcli.commands.options import (
 from vbcli.dsp.aoi import AoiTrack, LostPolicy
 from vbcli.dsp.methods import BEAMFORMERS, BeamJob, BeamOutput, BeamParams, beamform
 from vbcli.dsp.metrics import Scores, score
-from vbcli.errors import BeamformError, UsageError
+from vbcli.errors import BeamformError, UsageError, VbeamError
 from vbcli.fsio import STDIO
 from vbcli.geometry import load_geometry
 from vbcli.take import (
@@ -235,8 +235,20 @@ def format_eval(rows: list[EvalRow]) -> str:
 # --------------------------------------------------------------------------- CLI
 
 
-def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary:
-    return beamform_take(*args)
+@dataclass(frozen=True)
+class TakeFailure:
+    """A take that failed in a worker process (errors are returned, not pickled)."""
+
+    take: str
+    exit_code: int
+    message: str
+
+
+def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
+    try:
+        return beamform_take(*args)
+    except VbeamError as exc:
+        return TakeFailure(args[0], exc.exit_code, str(exc))
 
 
 @click.command("beamform")
@@ -310,7 +322,17 @@ def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output:
     n_jobs = min(resolve_jobs(jobs), len(takes))
     if n_jobs > 1:
         with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-            summaries = list(pool.map(_run, [(t, req, False) for t in takes]))
+            results = list(pool.map(_run, [(t, req, False) for t in takes]))
+        failures = [r for r in results if isinstance(r, TakeFailure)]
+        summaries = [r for r in results if isinstance(r, BeamSummary)]
+        if failures:
+            for s in summaries:
+                click.echo(f"{s.take}: {s.name} -> {s.wav} ({s.samples / s.sample_rate:.2f} s)")
+            text = "\n".join(f"{f.take}: {f.message}" for f in failures)
+            more = f"{len(failures)} of {len(takes)} takes failed:\n" if len(takes) > 1 else ""
+            if all(f.exit_code == 2 for f in failures):
+                raise UsageError(more + text)
+            raise BeamformError(more + text)
     else:
         summaries = [beamform_take(t, req, show_progress=True) for t in takes]
     for s in summaries:
