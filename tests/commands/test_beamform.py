@@ -143,6 +143,8 @@ def test_usage_errors_exit_2(take):
     assert res.exit_code == 2 and "beamformit" in res.output
     res = invoke("beamform", take, take, "-m", "ds", "-o", "x.wav")
     assert res.exit_code == 2 and "single TAKE" in res.output
+    res = invoke("beamform", take, "-m", "ds", "--name", "../evil")
+    assert res.exit_code == 2 and "not a plain file name" in res.output
 
 
 def test_geometry_mismatch_and_short_audio(tmp_path):

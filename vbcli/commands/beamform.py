@@ -7,6 +7,7 @@ work; the click command only parses options.  Methods: vbcli.dsp.methods.
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 import sys
 import tempfile
@@ -106,9 +107,13 @@ def _bfit_config(req: BeamformRequest) -> Any:
 
 
 def beam_name(req: BeamformRequest) -> str:
-    if req.name:
-        return req.name
-    return req.method + ("+pf" if req.params.postfilter else "")
+    name = req.name or req.method + ("+pf" if req.params.postfilter else "")
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", name):
+        raise UsageError(
+            f"beam name {name!r} is not a plain file name",
+            hint="use letters, digits and . _ + - (it names beams/<name>.wav)",
+        )
+    return name
 
 
 def beamform_take(take_path: str, req: BeamformRequest, show_progress: bool = False) -> BeamSummary:
