@@ -75,13 +75,8 @@ def delay_and_sum(
             record.append(DasSteering(frames * hop, np.asarray(delays, float), np.asarray(weights, float)))
         # (C, B, F): weighted alignment of each channel
         phase = steering_phase(np.asarray(delays).T, nfft, gains=np.asarray(weights).T)
-        if aligned:
-            chans = spec * phase
-            beam = chans.sum(axis=0, keepdims=True)
-        else:
-            beam = spec[0:1] * phase[0:1]
-            for c in range(1, spec.shape[0]):
-                beam += spec[c : c + 1] * phase[c : c + 1]
+        chans = np.multiply(spec, phase, out=spec)  # spec is this batch's scratch
+        beam = chans.sum(axis=0, keepdims=True)
         return np.concatenate([beam, chans]) if aligned else beam
 
     # with the aligned channels every block is C + 1 times larger: smaller batches keep memory low
