@@ -120,10 +120,20 @@ def test_beamformit_aoi_uses_the_timeline_delays(tmp_path, wave, fractional):
         assert 2.0 < gain < 10 * np.log10(4) + 0.5  # whole-sample rounding costs at high frequencies
 
 
-def test_beamformit_blind_writes_the_tool_files(tmp_path, wave):
-    path, _, _ = wave
+def test_beamformit_blind_finds_the_plane_wave_and_writes_the_tool_files(tmp_path, wave):
+    path, s, noise = wave
     job = BeamJob(path, KINECT, None, BeamParams())
-    out = beamform("beamformit", job, tmp_path / "bf.wav", "PCM_16", sidecar=tmp_path / "bf.json")
+    out = beamform("beamformit", job, tmp_path / "bf.wav", "FLOAT", sidecar=tmp_path / "bf.json")
+    ref = out.tool_result.reference
+    tau = planar_delays(KINECT, 40.0) * FS
+    right = np.all(np.abs(out.delays - (tau - tau[ref])) <= 0.5 + 1e-9, axis=1)
+    assert right.mean() >= 0.8  # the GCC-PHAT delays are the plane wave's, to the nearest sample
+    y, _ = read_audio(tmp_path / "bf.wav")
+    s_ref = plane_wave(s, 40.0)[ref]
+    core = slice(6000, -6000)
+    a = (y[0][core] @ s_ref[core]) / (s_ref[core] @ s_ref[core])
+    gain = 10 * np.log10(a**2 * np.mean(noise[ref][core] ** 2) / np.mean((y[0][core] - a * s_ref[core]) ** 2))
+    assert 2.0 < gain < 10 * np.log10(4) + 0.5
     lines = (tmp_path / "bf.del").read_text().splitlines()
     assert lines[0].startswith("0 ->") and len(lines) >= out.tool_result.n_frames
     side = json.loads((tmp_path / "bf.json").read_text())
