@@ -6,6 +6,9 @@ from pathlib import Path
 import jiwer
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rapidfuzz.distance import Levenshtein
 
 from vbcli.asr.normalise import Normalisation
 from vbcli.asr.refs import Utterance
@@ -132,3 +135,14 @@ def test_long_pairs_fall_back_to_jiwer_alignment(monkeypatch):
     fallback = score_utterances(refs, hyps)
     assert fallback.totals.errors == exact.totals.errors and fallback.totals.n == exact.totals.n
     assert all(len(u.alignment) == u.cor + u.sub + u.dels + u.ins for u in fallback.utterances)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from("abcd"), max_size=9), st.lists(st.sampled_from("abcd"), max_size=9))
+def test_align_is_a_shortest_alignment(ref, hyp):
+    steps = align(ref, hyp)
+    assert [r for op, r, _ in steps if op != "I"] == ref
+    assert [h for op, _, h in steps if op != "D"] == hyp
+    assert all((r == h) == (op == "C") for op, r, h in steps if op in "CS")
+    errors = sum(op != "C" for op, _, _ in steps)
+    assert errors == Levenshtein.distance(ref, hyp)
