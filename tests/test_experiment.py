@@ -35,7 +35,9 @@ def test_tracking_summary_against_truth(full_take: Path) -> None:
     assert s.error_mean_abs_deg == pytest.approx(0.075)
     assert s.bias_deg == pytest.approx(-0.075)
     assert s.error_rms_deg == pytest.approx(math.sqrt(3 * 0.01 / 4))
-    assert s.detected_in_view_fraction == pytest.approx(0.8)
+    assert s.error_median_abs_deg == pytest.approx(0.1) and s.error_max_abs_deg == pytest.approx(0.1)
+    assert s.estimated_in_view_fraction == pytest.approx(0.8)
+    assert s.detection_rate == pytest.approx(0.8)
     assert s.true_mean_abs_aoi_deg == pytest.approx(9.08)
     # speech segments start at 0.10 s: frames at 0.133, 0.2, 0.267 s
     assert s.true_mean_abs_aoi_speech_deg == pytest.approx(8.6)

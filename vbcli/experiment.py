@@ -28,6 +28,7 @@ import numpy as np
 from vbcli.errors import TakeError
 from vbcli.take import Take
 from vbcli.takecheck import read_segments
+from vbcli.vision.pipeline import Timeline, evaluate, has_truth, truth_at
 
 # The paper's reported WER reductions against BeamformIt (%, positive = lower WER), sec. 5 / Fig. 5,
 # and its mean |AOI| (deg) with the head fixed and with visual servoing.
@@ -114,7 +115,11 @@ def markdown_table(rows: Sequence[Mapping[str, str]], columns: Sequence[str] | N
 
 @dataclass(frozen=True)
 class TrackingSummary:
-    """Mean |AOI| and the tracking error of one take (degrees, NaN where the take lacks the input)."""
+    """Mean |AOI| and the tracking error of one take (degrees, NaN where the take lacks the input).
+
+    The error statistics are ``vbeam track --eval``'s (``vbcli.vision.pipeline.evaluate``): over the
+    frames with the target in view and an AOI estimate.
+    """
 
     condition: str
     snr_db: float
@@ -124,11 +129,14 @@ class TrackingSummary:
     true_mean_abs_aoi_speech_deg: float  # truth, during the reference segments
     head_fixed_mean_abs_aoi_deg: float  # truth: what a fixed head would have given
     tracked_mean_abs_aoi_deg: float  # vbeam track's AOI, rows with an angle
-    error_mean_abs_deg: float  # |tracked - truth| over rows with an angle and the target in view
-    error_rms_deg: float
+    error_mean_abs_deg: float  # |tracked - truth|
+    error_median_abs_deg: float
     error_p95_deg: float
+    error_max_abs_deg: float
+    error_rms_deg: float
     bias_deg: float  # mean (tracked - truth)
-    detected_in_view_fraction: float  # rows with an angle among rows with the target in view
+    detection_rate: float  # in-view frames tracked on a detection (0..1)
+    estimated_in_view_fraction: float  # in-view frames with an AOI, tracked or coasting (0..1)
 
 
 def take_snr_db(take: Take) -> float:
@@ -148,48 +156,45 @@ def _mean_abs(values: np.ndarray) -> float:
 
 def tracking_summary(take: Take) -> TrackingSummary:
     """Compare the take's AOI timeline (``aoi.csv``) with its truth (``truth/truth_aoi.csv``)."""
-    streams = take.manifest.streams
     aoi_stream = take.require("aoi", "the take has no AOI timeline; run vbeam track TAKE first")
     aoi = take.read_table(aoi_stream)
     stamps = aoi["stamp_ns"].astype(np.int64)
     est = aoi["aoi_deg"].astype(float)
-    states = aoi["state"]
     nan = math.nan
-    truth_run, truth_speech, fixed = nan, nan, nan
-    errors = np.array([])
-    detected = nan
-    snr = take_snr_db(take)
-    if streams.truth is not None and streams.truth.aoi is not None:
-        truth = take.read_table(streams.truth.aoi)
-        t_ns = truth["stamp_ns"].astype(np.int64)
+    truth_run = truth_speech = fixed = bias = rms = nan
+    ev = None
+    if has_truth(take):
+        truth = take.read_table(take.require("truth", "").aoi)
         t_aoi = truth["aoi_deg"].astype(float)
         truth_run = _mean_abs(t_aoi)
         if "head_fixed_aoi_deg" in truth:
             fixed = _mean_abs(truth["head_fixed_aoi_deg"].astype(float))
-        speech = _speech_mask(take, t_ns)
+        speech = _speech_mask(take, truth["stamp_ns"].astype(np.int64))
         if speech is not None:
             truth_speech = _mean_abs(t_aoi[speech])
-        rel = (stamps - t_ns[0]).astype(float)
-        true_at = np.interp(rel, (t_ns - t_ns[0]).astype(float), t_aoi)
-        in_view = np.interp(rel, (t_ns - t_ns[0]).astype(float), truth["in_view"].astype(float)) >= 0.5
-        inside = (stamps >= t_ns[0]) & (stamps <= t_ns[-1]) & in_view
-        have = inside & np.isfinite(est)
-        errors = est[have] - true_at[have]
-        detected = float(have.sum() / inside.sum()) if inside.sum() else nan
+        ev = evaluate(Timeline(aoi), take)
+        true_at, in_view, _ = truth_at(take, stamps)
+        have = in_view & np.isfinite(est)
+        if have.any():
+            err = est[have] - true_at[have]
+            bias, rms = float(np.mean(err)), float(np.sqrt(np.mean(err**2)))
     return TrackingSummary(
         condition=take.path.name,
-        snr_db=snr,
+        snr_db=take_snr_db(take),
         frames=int(stamps.size),
-        tracked_fraction=float(np.mean(states == "tracked")) if stamps.size else nan,
+        tracked_fraction=float(np.mean(aoi["state"] == "tracked")) if stamps.size else nan,
         true_mean_abs_aoi_deg=truth_run,
         true_mean_abs_aoi_speech_deg=truth_speech,
         head_fixed_mean_abs_aoi_deg=fixed,
         tracked_mean_abs_aoi_deg=_mean_abs(est),
-        error_mean_abs_deg=float(np.mean(np.abs(errors))) if errors.size else nan,
-        error_rms_deg=float(np.sqrt(np.mean(errors**2))) if errors.size else nan,
-        error_p95_deg=float(np.percentile(np.abs(errors), 95)) if errors.size else nan,
-        bias_deg=float(np.mean(errors)) if errors.size else nan,
-        detected_in_view_fraction=detected,
+        error_mean_abs_deg=ev.mean_abs_deg if ev else nan,
+        error_median_abs_deg=ev.median_abs_deg if ev else nan,
+        error_p95_deg=ev.p95_abs_deg if ev else nan,
+        error_max_abs_deg=ev.max_abs_deg if ev else nan,
+        error_rms_deg=rms,
+        bias_deg=bias,
+        detection_rate=ev.detection_rate_pct / 100 if ev else nan,
+        estimated_in_view_fraction=ev.estimated / ev.in_view if ev and ev.in_view else nan,
     )
 
 
@@ -338,7 +343,7 @@ def aoi_comparison(tracking_rows: Sequence[Mapping[str, str]]) -> str:
         "against the simulator's truth over frames with the target in view.",
         "",
         "| condition | SNR (dB) | paper mean abs AOI | true mean abs AOI | tracked mean abs AOI | "
-        "error mean abs (deg) | error RMS (deg) | error p95 (deg) | detected in view |",
+        "error mean abs (deg) | error RMS (deg) | error p95 (deg) | detection rate |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in sorted(tracking_rows, key=lambda r: (_ordered_index(r["condition"]), _num(r["snr_db"]))):
@@ -346,7 +351,7 @@ def aoi_comparison(tracking_rows: Sequence[Mapping[str, str]]) -> str:
         paper = PAPER_MEAN_ABS_AOI_DEG.get(family)
         vals = [_num(r[k]) for k in ("true_mean_abs_aoi_deg", "tracked_mean_abs_aoi_deg", "error_mean_abs_deg",
                                      "error_rms_deg", "error_p95_deg")]
-        det = _num(r["detected_in_view_fraction"])
+        det = _num(r["detection_rate"])
         lines.append("| " + " | ".join(
             [r["condition"], _fmt(_num(r["snr_db"]), ".0f"), "" if paper is None else f"{paper:.1f}"]
             + [_fmt(v, ".2f") for v in vals] + [_fmt(100 * det, ".1f") + (" %" if not math.isnan(det) else "")]
