@@ -154,10 +154,6 @@ class Framing:
         synth[self.offset : self.offset + self.frame_len] = root
         return root.astype(self.dtype), synth.astype(self.dtype)
 
-    def bin_freqs(self, sample_rate: int) -> np.ndarray:
-        """Centre frequencies of the FFT bins, Hz."""
-        return np.arange(self.n_bins) * sample_rate / self.nfft
-
 
 BatchFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """``(spectra (C, B, F), frame indices (B,)) -> output spectra (K, B, F)``."""
