@@ -62,9 +62,10 @@ REFERENCE_PIECES = 200
 DELAYS_PADDING = 10
 #: Weight smoothing constant of the tool (g <- 0.95 g + 0.05 l).
 WEIGHT_ALPHA = 0.05
-#: Frames per batch in the GCC pass and hops per batch in the sum pass.
-GCC_BATCH = 48
-SUM_BATCH = 48
+#: Work per batch: FFT points per channel in the GCC pass (48 frames of 500 ms at 16 kHz)
+#: and block samples per channel in the sum pass (48 hops of 250 ms at 16 kHz).
+GCC_BATCH_POINTS = 48 * 16384
+SUM_BATCH_SAMPLES = 48 * 8000
 
 
 @dataclass(frozen=True)
@@ -396,11 +397,12 @@ def gcc_nbest(
     chans = src.channels
     nfft = fft_size(W)
     others = [c for c in range(chans) if c != reference]
-    delays = np.zeros((T, chans, nbest), dtype=np.int64)
+    delays = np.zeros((T, chans, nbest), dtype=np.int32)
     values = np.zeros((T, chans, nbest), dtype=np.float32)
     values[:, reference, 0] = 1.0
-    for k0 in range(0, T, GCC_BATCH):
-        k1 = min(T, k0 + GCC_BATCH)
+    batch = max(1, GCC_BATCH_POINTS // nfft)
+    for k0 in range(0, T, batch):
+        k1 = min(T, k0 + batch)
         chunk = src.read(k0 * S, (k1 - 1) * S + W)
         frames = np.lib.stride_tricks.sliding_window_view(chunk, W, axis=1)[:, ::S][:, : k1 - k0]
         spec = spectra(frames, nfft, normalise=False)  # (C, B, F)
@@ -541,10 +543,14 @@ def backtrace(R: np.ndarray, F: np.ndarray, previous: np.ndarray) -> np.ndarray:
 
 
 def _nbest_emission(values: np.ndarray) -> np.ndarray:
+    """``log10(v_i / sum_j v_j)``, ``-1000`` where ``v_i <= 0`` (in place on one float64 copy)."""
     v = values.astype(np.float64)
-    total = v.sum(axis=-1, keepdims=True)
+    positive = v > 0
+    out = np.full(v.shape, -1000.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(v > 0, np.log10(v / total), -1000.0)
+        v /= v.sum(axis=-1, keepdims=True)
+        np.log10(v, out=out, where=positive)
+    return out
 
 
 def viterbi_nbest(delays: np.ndarray, values: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
@@ -604,9 +610,8 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
     Returns the chosen slot (0 or 1) per frame and channel, ``(T, C)``.
     """
     T, chans, _ = delays.shape
-    v = values.astype(np.float64)
-    with np.errstate(divide="ignore"):
-        logv = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), 0.0)
+    logv = np.zeros(values.shape)
+    np.log10(values, out=logv, where=values > 0, dtype=np.float64)
     best = np.zeros((T, chans), dtype=np.int64)
     frames = np.arange(T)
     for offset, size in _blocks(chans):
@@ -658,6 +663,7 @@ def select_delays(
     else:
         slot = np.zeros(delays.shape[:2], dtype=np.int64)
     pick = (slot != 0).astype(np.int64)[..., None]
+    delays = delays.astype(np.int64, copy=False)
     d1 = np.take_along_axis(delays, pick, axis=2)[..., 0]
     v1 = np.take_along_axis(values, pick, axis=2)[..., 0]
     d2 = np.take_along_axis(delays, 1 - pick, axis=2)[..., 0]
@@ -808,6 +814,7 @@ def sum_pass(
     w_all = np.zeros((T, chans))
     tail = np.zeros(S, dtype=np.float64)
     tri = ramp_units(np.array(2 * S), S, 2 * S)
+    batch = max(1, SUM_BATCH_SAMPLES // (2 * S))
     edge = (np.arange(T)[:, None] * S + delays < 0).any(axis=1)
     edge[T - 1] = True
     k = 0
@@ -828,7 +835,7 @@ def sum_pass(
             k1 = k + 1
         else:
             k1 = k + 1
-            while k1 < min(T, k + SUM_BATCH) and not edge[k1]:
+            while k1 < min(T, k + batch) and not edge[k1]:
                 k1 += 1
             starts = np.arange(k, k1)[:, None] * S + delays[k:k1]
             blocks = _blocks_at(src, starts, 2 * S, None if frac is None else frac[k:k1])
