@@ -514,3 +514,75 @@ def test_joints_all_with_changing_name_order(tmp_path: Path) -> None:
                                                  "head_tilt_joint_rad")
     with pytest.raises(BagError, match=r"joints c_joint are not in the JointState messages"):
         extract_bag([tmp_path / "j.bag"], tmp_path / "u", ExtractOptions(joints="a_joint,c_joint"))
+
+
+def test_mp3_dropped_packets_become_a_gap_in_time(tmp_path: Path) -> None:
+    """Packets of 2.0-2.5 s are lost: the burst at 3.0 s stays at 3.0 s, not 2.5 s."""
+    rate = 16000
+    t = np.arange(rate * 4) / rate
+    pcm = np.zeros(len(t), np.int16)
+    for onset in (1.0, 3.0):
+        sel = (t >= onset) & (t < onset + 0.2)
+        pcm[sel] = (12000 * np.sin(2 * np.pi * 1000 * t[sel])).astype(np.int16)
+    enc = lameenc.Encoder()
+    enc.set_bit_rate(64)
+    enc.set_in_sample_rate(rate)
+    enc.set_channels(1)
+    enc.set_quality(2)
+    step = rate // 10  # 100 ms of input per packet
+    with BagWriter(tmp_path / "mp3gap.bag") as bag:
+        bag.write("/audio/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(1, rate, coding_format="mp3"))
+        for k, i in enumerate(range(0, len(pcm), step)):
+            data = bytes(enc.encode(pcm[i:i + step].tobytes()))
+            if data and not 20 <= k < 25:  # packets 20..24 (2.0-2.5 s) are lost
+                bag.write("/audio/audio", T.AUDIO_DATA, T0 + i * 10**9 // rate, bag.msgs.audio_data(data))
+    m = extract_bag([tmp_path / "mp3gap.bag"], tmp_path / "t").manifest
+    a = m.streams.audio
+    assert a is not None
+    gaps = [g for g in a.gaps if g.kind == "gap"]
+    assert len(gaps) == 1
+    assert abs(gaps[0].length_samples - 0.5 * rate) < 3 * 576
+    out = read_wav(tmp_path / "t")[:, 0].astype(float)
+    env = np.convolve(np.abs(out), np.ones(160) / 160, mode="same")
+    onsets = np.flatnonzero((env[1:] > 3000) & (env[:-1] <= 3000)) / rate
+    onsets = onsets[onsets < 3.6]  # (the stream's cut-off last frame may click)
+    assert len(onsets) == 2
+    assert onsets[0] == pytest.approx(1.0, abs=0.1)  # plus the codec delay (~70 ms)
+    assert onsets[1] - onsets[0] == pytest.approx(2.0, abs=0.04)  # within a frame (36 ms) of the truth
+
+
+def test_mp3_without_audio_info_is_recognised(tmp_path: Path) -> None:
+    enc = lameenc.Encoder()
+    enc.set_bit_rate(64)
+    enc.set_in_sample_rate(16000)
+    enc.set_channels(1)
+    pcm = (3000 * np.sin(np.arange(32000) * 0.3)).astype(np.int16)
+    with BagWriter(tmp_path / "m.bag") as bag:
+        for i in range(0, 32000, 3200):
+            data = bytes(enc.encode(pcm[i:i + 3200].tobytes()))
+            if data:
+                bag.write("/audio", T.AUDIO_DATA, T0 + i * 62500, bag.msgs.audio_data(data))
+    a = extract_bag([tmp_path / "m.bag"], tmp_path / "t").manifest.streams.audio
+    assert a is not None and (a.channels, a.sample_rate_hz) == (1, 16000) and a.samples > 30000
+    # PCM without AudioInfo is not mistaken for MP3
+    write_bag(tmp_path / "p.bag", Spec(info=False, chunks=3))
+    with pytest.raises(UsageError, match="no AudioInfo"):
+        extract_bag([tmp_path / "p.bag"], tmp_path / "u")
+
+
+def test_a_lone_late_or_early_stamp_is_not_a_gap(tmp_path: Path) -> None:
+    """Chunk 7 stamped 40 ms late and chunk 11 45 ms early (tolerance 32 ms), chunks 15-16 lost."""
+    sig = np.random.default_rng(4).integers(-9999, 9999, (1024 * 24, 4)).astype(np.int16)
+    with BagWriter(tmp_path / "o.bag") as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(4, 16000))
+        for i in range(24):
+            if i in (15, 16):
+                continue
+            t = T0 + i * 64_000_000 + {7: 40_000_000, 11: -45_000_000}.get(i, 0)
+            bag.write("/a", T.AUDIO_DATA_STAMPED, T0 + i * 64_000_000 + 10**6,
+                      bag.msgs.audio_data_stamped(t, sig[i * 1024:(i + 1) * 1024].tobytes()))
+    a = extract_bag([tmp_path / "o.bag"], tmp_path / "t").manifest.streams.audio
+    assert a is not None and a.gaps == (Gap("gap", 15 * 1024, 2048, T0 + 17 * 64_000_000),)
+    expected = sig.copy()
+    expected[15 * 1024:17 * 1024] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
