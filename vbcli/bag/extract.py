@@ -24,7 +24,7 @@ import math
 import os
 import re
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -47,6 +47,7 @@ from vbcli.bag.audio import (
 )
 from vbcli.bag.frames import FrameWriter
 from vbcli.bag.mp3 import Edit, Mp3FrameCounter, is_mp3_start, splice
+from vbcli.bag.raw import Decoder, decoder
 from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
 from vbcli.bag.source import BagSource, Stop, open_bag
 from vbcli.bag.types import (
@@ -788,6 +789,31 @@ def extract_bag(
     return final
 
 
+def _decoders(src: BagSource, roles: dict[int, str], audio_type: str, use_header: bool) -> dict[int, Decoder]:
+    """Connection id -> ``raw -> tuple`` for the bulk roles (vbcli.bag.raw: fast where the layout is standard).
+
+    audio: ``(stamp_ns, payload)``; image: ``(stamp_ns, format, data)`` for
+    CompressedImage, ``(stamp_ns, msg)`` for Image; joint: ``(stamp_ns, names, positions)``.
+    """
+    slow: dict[str, Callable[[Any], tuple[Any, ...]]] = {
+        "audio": lambda msg: (_stamp(msg) if use_header else 0, _audio_payload(msg, audio_type)),
+        "joint": lambda msg: (_stamp(msg), msg.name, msg.position),
+    }
+    out: dict[int, Decoder] = {}
+    for conn in src.connections:
+        role = roles.get(conn.id)
+        if role == "image":
+            fn: Callable[[Any], tuple[Any, ...]] = (
+                (lambda msg: (_stamp(msg), str(msg.format), msg.data)) if conn.msgtype == COMPRESSED_IMAGE
+                else (lambda msg: (_stamp(msg), msg)))
+        elif role in slow:
+            fn = slow[role]
+        else:
+            continue
+        out[conn.id] = decoder(src.typestore, src.fmt, conn.msgtype, src.deserialize, fn)
+    return out
+
+
 def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat | None, audio: list[str],
               audio_type: str, info_topic: str | None, image: str | None, caminfo: str | None,
               joint: str | None, tf: str | None, start: int | None, stop: int | None, base_ns: int | None,
@@ -827,36 +853,38 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
         first_ns: int | None = None
         t0 = start if start is not None else src.start_ns
         total = ((stop if stop is not None else src.end_ns) - t0) / 1e9
+        decode = _decoders(src, roles, audio_type, use_header)
         for conn, t, raw in src.messages(wanted, start=start, stop=stop):
             role = roles[conn.id]
             if role == "audio":
                 if audio_state is not None:
-                    msg = src.deserialize(raw, audio_type)
-                    stamp = _stamp(msg) if use_header else t
-                    audio_state.add(lanes[conn.id], stamp, _audio_payload(msg, audio_type))
+                    stamp, payload = decode[conn.id](raw)
+                    audio_state.add(lanes[conn.id], stamp if use_header else t, payload)
             elif role == "image" and frames is not None:
-                msg = src.deserialize(raw, conn.msgtype)
-                stamp = _stamp(msg) if frame_header else t
+                stamp, *content = decode[conn.id](raw)
+                stamp = stamp if frame_header else t
                 if frames.wants(stamp):
-                    frames.add(stamp, msg, conn.msgtype)
+                    if conn.msgtype == COMPRESSED_IMAGE:
+                        frames.add_compressed(stamp, content[1], content[0])
+                    else:
+                        frames.add(stamp, content[0], conn.msgtype)
                     first_ns = stamp if first_ns is None else first_ns
             elif role == "caminfo":
                 if camera is None:
                     camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
             elif role == "joint":
-                msg = src.deserialize(raw, JOINT_STATE)
+                stamp, names, pos = decode[conn.id](raw)
                 if joints_table is None:
-                    joint_names = _choose_joints(opts.joints, [str(n) for n in msg.name], joint or "")
+                    joint_names = _choose_joints(opts.joints, [str(n) for n in names], joint or "")
                     joints_table = _Table(take / JOINTS_FILE, "joints", [_joint_column(n) for n in joint_names],
                                           joint or "")
                     stack.callback(joints_table.close)
-                if msg.name != last_names:  # the name -> position index changes rarely: cache it
-                    last_names = list(msg.name)
+                if names != last_names:  # the name -> position index changes rarely: cache it
+                    last_names = list(names)
                     index = {n: i for i, n in enumerate(last_names)}
                     picks = [index.get(n, -1) for n in joint_names]
-                pos = msg.position
                 values = [float(pos[i]) if 0 <= i < len(pos) else math.nan for i in picks]
-                joints_table.add(_stamp(msg) if frame_header else t, values)
+                joints_table.add(stamp if frame_header else t, values)
             elif role == "tf":
                 msg = src.deserialize(raw, TF_MESSAGE)
                 for tr in msg.transforms:

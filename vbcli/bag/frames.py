@@ -135,19 +135,16 @@ class FrameWriter:
 
     def add(self, stamp_ns: int, msg: Any, msgtype: str) -> None:
         """Write a kept ``Image``/``CompressedImage`` message."""
-        where = f"{self.topic} frame {self.received - 1}"
         if msgtype.endswith("CompressedImage"):
-            data = np.asarray(msg.data, dtype=np.uint8)
-            ext = _compressed_ext(data, str(msg.format), where)
-            shape = None
-            if not self.encoding:
-                img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-                if img is None:
-                    raise BagError(f"{where}: the {ext} data cannot be decoded")
-                shape = img.shape[:2]
-            self.add_bytes(stamp_ns, data.data, ext, shape, str(msg.format))
+            self.add_compressed(stamp_ns, msg.data, str(msg.format))
         else:
-            self.add_array(stamp_ns, image_array(msg, where), str(msg.encoding))
+            self.add_array(stamp_ns, image_array(msg, f"{self.topic} frame {self.received - 1}"), str(msg.encoding))
+
+    def add_compressed(self, stamp_ns: int, payload: Any, fmt: str) -> None:
+        """Write a kept CompressedImage's ``data`` (uint8 array or bytes) as it is; ``fmt`` is its ``format``."""
+        data = np.asarray(payload, dtype=np.uint8)
+        ext = _compressed_ext(data, fmt, f"{self.topic} frame {self.received - 1}")
+        self.add_bytes(stamp_ns, data.data, ext, None, fmt)
 
     def add_array(self, stamp_ns: int, arr: np.ndarray, label: str) -> None:
         """Write a decoded image (OpenCV channel order) losslessly: PNG, or TIFF for float/signed."""
