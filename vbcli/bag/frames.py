@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import logging
+import os
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -40,6 +41,7 @@ RAW_ENCODINGS: dict[str, tuple[str, int, str]] = {
     "bayer_gbrg16": ("u2", 1, ""), "bayer_grbg16": ("u2", 1, ""),
 }
 PNG_FLAGS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+_CREATE = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
 
 
 def image_array(msg: Any, where: str) -> np.ndarray:
@@ -93,6 +95,7 @@ class FrameWriter:
 
     def __init__(self, root: Path, topic: str, every: int = 1, max_fps: float | None = None) -> None:
         self.root = root
+        self._root = str(root)
         self.topic = topic
         self.every = max(1, every)
         self.period_ns = int(1e9 / max_fps) if max_fps else 0
@@ -186,11 +189,17 @@ class FrameWriter:
 
     def _write(self, batch: list[tuple[int, int, str, bytes | memoryview]]) -> None:
         """Hash and write frames (worker thread; hashlib and file writes release the GIL)."""
+        rows = []
         for index, stamp_ns, rel, payload in batch:
-            digest = hashlib.sha256(payload).hexdigest()
-            with open(self.root / rel, "wb") as out:
-                out.write(payload)
-            self._csv.writerow([index, stamp_ns, rel, digest])
+            rows.append((index, stamp_ns, rel, hashlib.sha256(payload).hexdigest()))
+            fd = os.open(os.path.join(self._root, rel), _CREATE, 0o666)
+            try:
+                view = memoryview(payload)
+                while view:  # os.write may write less than asked
+                    view = view[os.write(fd, view):]
+            finally:
+                os.close(fd)
+        self._csv.writerows(rows)
 
     def close(self) -> None:
         """Wait for the pending writes (raising the first failure) and close the index."""
