@@ -11,14 +11,17 @@ Then, each in its own process (so peak memory is per run):
 * extract: ``vbcli.bag.extract.extract_bag`` into a take in /tmp (frames written,
   hashed and indexed, audio streamed to WAV, joints to CSV, source hashed).
 
-Prints wall times, throughput in MB/s of bag, the ratio extract/floor and the
-peak resident memory of each process.  The bag and the take are deleted.
+Each stage runs ``--runs`` times (interleaved); prints the best wall and the
+best CPU time of each, throughput in MB/s of bag, the ratio extract/floor (by
+wall and by CPU time), the peak resident memory of each process and the load
+average before and after.  The bag and the take are deleted.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -147,6 +150,7 @@ def main() -> int:
     ap.add_argument("--stage", choices=["make", "floor", "extract", "hash"])
     ap.add_argument("--bag", type=Path)
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--runs", type=int, default=3, help="runs of each stage; the best is reported")
     ap.add_argument("--keep", action="store_true", help="keep the generated bag (for reruns with --bag)")
     args = ap.parse_args()
     if args.stage == "floor":
@@ -173,21 +177,32 @@ def main() -> int:
             print(f"generated {bag} in {time.perf_counter() - t:.1f} s: {meta['seconds']:.0f} s of recording, "
                   f"{meta['frames']} frames", flush=True)
         size_mb = bag_bytes(bag) / 1e6
-        child("floor", bag)  # warm the page cache, as for both runs below
-        floor = child("floor", bag)
-        ext = child("extract", bag, work / "take")
-        floor2 = child("floor", bag)
-        hashed = child("hash", bag)
-        fl = min((floor, floor2), key=lambda r: r["wall_s"])
-        print(f"bag       {size_mb:8.1f} MB ({args.format})")
-        for name, r, what in (("floor", fl, "AnyReader.messages + deserialize"),
-                              ("sha256", hashed, "hashing the bag file once (part of extract)"),
-                              ("extract", ext, f"{ext.get('frames', 0):.0f} frames, {ext.get('audio_s', 0):.1f} s audio")):
+        load0 = Path("/proc/loadavg").read_text().split()[0]
+        child("floor", bag)  # warm the page cache, as for the runs below
+        runs: dict[str, list[dict[str, float]]] = {"floor": [], "sha256": [], "extract": []}
+        for _ in range(args.runs):  # interleaved, so that a burst of load hits all three alike
+            runs["floor"].append(child("floor", bag))
+            shutil.rmtree(work / "take", ignore_errors=True)  # not inside the timed run (--overwrite would)
+            runs["extract"].append(child("extract", bag, work / "take"))
+            runs["sha256"].append(child("hash", bag))
+        load1 = Path("/proc/loadavg").read_text().split()[0]
+        best = {k: {"wall_s": min(r["wall_s"] for r in v), "cpu_s": min(r["cpu_s"] for r in v),
+                    "sys_s": min(r["sys_s"] for r in v), "peak_mb": max(r["peak_mb"] for r in v)}
+                for k, v in runs.items()}
+        ext = runs["extract"][0]
+        print(f"bag       {size_mb:8.1f} MB ({args.format}); best of {args.runs} runs each "
+              f"(wall and CPU separately), load average {load0} -> {load1} on {os.cpu_count()} cores")
+        for name, what in (("floor", "AnyReader.messages + deserialize"),
+                           ("sha256", "hashing the bag file once (part of extract)"),
+                           ("extract", f"{ext.get('frames', 0):.0f} frames, {ext.get('audio_s', 0):.1f} s audio")):
+            r = best[name]
             print(f"{name:<9} {r['wall_s']:8.2f} s wall  {r['cpu_s']:7.2f} s cpu ({r['sys_s']:5.2f} s kernel)  "
-                  f"{size_mb / r['wall_s']:8.1f} MB/s  "
-                  f"peak {r['peak_mb']:7.1f} MB  ({what})")
-        print(f"ratio     {100 * fl['wall_s'] / ext['wall_s']:8.1f} % of the floor's throughput by wall time, "
-              f"{100 * fl['cpu_s'] / ext['cpu_s']:.1f} % by CPU time (target >= 80 %); peak target <= 300 MB")
+                  f"{size_mb / r['wall_s']:8.1f} MB/s  peak {r['peak_mb']:7.1f} MB  ({what})")
+            print(f"{'':<9} runs: wall " + ", ".join(f"{x['wall_s']:.2f}" for x in runs[name]) + " s; cpu "
+                  + ", ".join(f"{x['cpu_s']:.2f}" for x in runs[name]) + " s")
+        fl, ex = best["floor"], best["extract"]
+        print(f"ratio     {100 * fl['wall_s'] / ex['wall_s']:8.1f} % of the floor's throughput by wall time, "
+              f"{100 * fl['cpu_s'] / ex['cpu_s']:.1f} % by CPU time (target >= 80 %); peak target <= 300 MB")
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)

@@ -114,7 +114,7 @@ def test_unreadable_messages_fall_back_to_deserialize(fmt: str) -> None:
 
 def take_digest(take: Path) -> dict[str, str]:
     return {str(p.relative_to(take)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(take.rglob("*")) if p.is_file() and p.name != "manifest.json"}
+            for p in sorted(take.rglob("*")) if p.is_file() and p.name != "take.json"}  # its times differ
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -128,3 +128,18 @@ def test_extract_fast_path_equals_slow_path(tmp_path: Path, fmt: str, monkeypatc
     digests = take_digest(tmp_path / "fast")
     assert {"audio.wav", "frames.csv", "joints.csv", "frames/000004.jpg"} <= set(digests)
     assert digests == take_digest(tmp_path / "slow")
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_joint_names_memo_tracks_changes(fmt: str) -> None:
+    store = T.typestore_for(fmt)  # type: ignore[arg-type]
+    m = T.Messages(store, fmt)  # type: ignore[arg-type]
+    ser = store.serialize_ros1 if fmt == "ros1" else store.serialize_cdr
+    dec = R.decoder(store, "ros1" if fmt == "ros1" else "ros2-sqlite3", T.JOINT_STATE,
+                    lambda r, mt: pytest.fail("slow path taken"), lambda x: x)
+    names = [["ab", "c"], ["ab", "c"], ["cd", "c"], ["ab", "cde"], ["ab", "c"], [], ["ab", "c"]]
+    for i, ns in enumerate(names):
+        msg = m.joint_state(1_700_000_000_000_000_000 + i, ns, [0.5 * i] * len(ns))
+        got = dec(bytes(ser(msg, T.JOINT_STATE)))
+        assert got[1] == ns and list(got[2]) == [0.5 * i] * len(ns)
+        got[1].append("x")  # the caller's list is its own: the memo is not changed by it

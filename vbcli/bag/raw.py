@@ -64,6 +64,14 @@ def _u32(raw: bytes, pos: int, cdr: bool) -> tuple[int, int]:
     return _U32.unpack_from(raw, pos)[0], pos + 4
 
 
+def _skip(raw: bytes, pos: int, cdr: bool) -> int:
+    """Position after the string (or ``uint8[]``) at ``pos``."""
+    size, pos = _u32(raw, pos, cdr)
+    if pos + size > len(raw):
+        raise _Unreadable
+    return pos + size
+
+
 def _string(raw: bytes, pos: int, cdr: bool) -> tuple[str, int]:
     """A string (ROS 1: length + bytes; CDR: length with the NUL + bytes + NUL)."""
     size, pos = _u32(raw, pos, cdr)
@@ -86,8 +94,7 @@ def _header(raw: bytes, cdr: bool) -> tuple[int, int]:
             raise _Unreadable
         _seq, sec, nsec = _ROS1_HEADER.unpack_from(raw, 0)
         pos = 12
-    _frame, pos = _string(raw, pos, cdr)
-    return sec * 1_000_000_000 + nsec, pos
+    return sec * 1_000_000_000 + nsec, _skip(raw, pos, cdr)  # frame_id is not needed
 
 
 def _bytes(raw: bytes, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
@@ -98,14 +105,24 @@ def _bytes(raw: bytes, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
     return np.frombuffer(raw, np.uint8, size, pos), pos + size
 
 
-def _strings(raw: bytes, pos: int, cdr: bool) -> tuple[list[str], int]:
-    """A ``string[]`` -> (list, position after it)."""
+def _strings(raw: bytes, pos: int, cdr: bool, memo: dict[str, Any]) -> tuple[list[str], int]:
+    """A ``string[]`` -> (list, position after it).
+
+    The encoding is self-delimiting, so the same bytes at the same position
+    (CDR alignment) read as the same list: ``memo`` keeps the last one, as a
+    JointState's names repeat message after message.
+    """
+    last = memo.get("strings")
+    if last is not None and last[0] == pos and raw.startswith(last[1], pos):
+        return list(last[2]), pos + len(last[1])
+    start = pos
     count, pos = _u32(raw, pos, cdr)
     out = []
     for _ in range(count):
         text, pos = _string(raw, pos, cdr)
         out.append(text)
-    return out, pos
+    memo["strings"] = (start, raw[start:pos], out)
+    return list(out), pos
 
 
 def _doubles(raw: bytes, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
@@ -126,32 +143,32 @@ def _start(raw: bytes, cdr: bool) -> int:
     return _CDR_START if cdr else 0
 
 
-def _compressed_image(raw: bytes, cdr: bool) -> Decoded:
+def _compressed_image(raw: bytes, cdr: bool, memo: dict[str, Any]) -> Decoded:
     stamp, pos = _header(raw, cdr)
     fmt, pos = _string(raw, pos, cdr)
     data, _ = _bytes(raw, pos, cdr)
     return stamp, fmt, data
 
 
-def _audio_data_stamped(raw: bytes, cdr: bool) -> Decoded:
+def _audio_data_stamped(raw: bytes, cdr: bool, memo: dict[str, Any]) -> Decoded:
     stamp, pos = _header(raw, cdr)
     data, _ = _bytes(raw, pos, cdr)
     return stamp, data
 
 
-def _audio_data(raw: bytes, cdr: bool) -> Decoded:
+def _audio_data(raw: bytes, cdr: bool, memo: dict[str, Any]) -> Decoded:
     data, _ = _bytes(raw, _start(raw, cdr), cdr)
     return 0, data
 
 
-def _joint_state(raw: bytes, cdr: bool) -> Decoded:
+def _joint_state(raw: bytes, cdr: bool, memo: dict[str, Any]) -> Decoded:
     stamp, pos = _header(raw, cdr)
-    names, pos = _strings(raw, pos, cdr)
+    names, pos = _strings(raw, pos, cdr, memo)
     position, _ = _doubles(raw, pos, cdr)
     return stamp, names, position
 
 
-FAST: dict[str, Callable[[bytes, bool], Decoded]] = {
+FAST: dict[str, Callable[[bytes, bool, dict[str, Any]], Decoded]] = {
     COMPRESSED_IMAGE: _compressed_image,
     AUDIO_DATA_STAMPED: _audio_data_stamped,
     AUDIO_DATA: _audio_data,
@@ -197,10 +214,13 @@ def decoder(store: Typestore, fmt: str, msgtype: str, deserialize: Callable[[byt
     if fast is None or not is_standard(store, msgtype, fmt):
         return slow_path
     cdr = fmt != "ros1"
+    memo: dict[str, Any] = {}  # state one decoder keeps between messages (see _strings)
 
     def fast_path(raw: bytes) -> Decoded:
+        if type(raw) is not bytes:  # the slicing above assumes bytes
+            return slow_path(raw)
         try:
-            return fast(raw, cdr)
+            return fast(raw, cdr, memo)
         except (_Unreadable, UnicodeDecodeError, ValueError):
             return slow_path(raw)
 
