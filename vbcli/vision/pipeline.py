@@ -165,9 +165,9 @@ class Timeline:
 
 def timeline_from_detections(
     stamps_ns: np.ndarray, detections: Sequence[Sequence[Detection]], intr: CameraIntrinsics,
-    mount: CameraMount | None = None, config: TrackerConfig | None = None,
+    mount: CameraMount | None = None, config: TrackerConfig | None = None, smooth: bool = False,
 ) -> Timeline:
-    """Bearings of every detection, then the tracker; one row per frame."""
+    """Bearings of every detection, then the tracker (``smooth``: and RTS smoother); one row per frame."""
     candidates = []
     for dets in detections:
         if dets:
@@ -176,7 +176,7 @@ def timeline_from_detections(
             candidates.append((pixels_to_aoi(u, v, intr, mount), np.array([d.score for d in dets])))
         else:
             candidates.append((np.zeros(0), np.zeros(0)))
-    samples = track_bearings(stamps_ns, candidates, config)
+    samples = track_bearings(stamps_ns, candidates, config, smooth=smooth)
     nan = math.nan
     boxes = [
         (dets[s.chosen].x, dets[s.chosen].y, dets[s.chosen].w, dets[s.chosen].h) if s.chosen >= 0 else (nan,) * 4
@@ -195,7 +195,12 @@ def timeline_from_detections(
 
 
 def add_azimuth(timeline: Timeline, take: Take) -> Timeline:
-    """Add ``azimuth_deg`` (robot base frame, CCW) when the take has the head pan joint."""
+    """Add the target's azimuth (deg, CCW) where the take has the poses for it.
+
+    ``azimuth_deg``: in the robot's base frame, ``AOI + head pan`` (joints
+    stream with ``head_pan_joint_rad``).  ``azimuth_odom_deg``: in the odom
+    frame, adding the base yaw (base_pose stream), wrapped to (-180, 180].
+    """
     joints = take.manifest.streams.joints
     if joints is None:
         return timeline
@@ -204,18 +209,24 @@ def add_azimuth(timeline: Timeline, take: Take) -> Timeline:
         return timeline
     cols = dict(timeline.columns)
     cols["azimuth_deg"] = azimuth_at(cols["stamp_ns"], cols["aoi_deg"], table["stamp_ns"], table[HEAD_PAN])
+    pose = take.manifest.streams.base_pose
+    if pose is not None:
+        base = take.read_table(pose)
+        if len(base["stamp_ns"]):
+            odom = azimuth_at(cols["stamp_ns"], cols["azimuth_deg"], base["stamp_ns"], np.unwrap(base["yaw_rad"]))
+            cols["azimuth_odom_deg"] = (odom + 180.0) % 360.0 - 180.0
     return Timeline(cols)
 
 
 def track_take(
     take: Take, detector: str = "sign", options: dict[str, Any] | None = None, jobs: int = 1,
-    config: TrackerConfig | None = None, progress: Progress | None = None,
+    config: TrackerConfig | None = None, progress: Progress | None = None, smooth: bool = False,
 ) -> Timeline:
     """The whole step: the take's frames -> AOI timeline (nothing is written)."""
     frames = take_frames(take)
     intr = camera_of(take, frames)
     dets = detect_frames(frames.paths, detector, options or {}, jobs, progress)
-    timeline = timeline_from_detections(frames.stamps_ns, dets, intr, take.geometry.camera, config)
+    timeline = timeline_from_detections(frames.stamps_ns, dets, intr, take.geometry.camera, config, smooth)
     return add_azimuth(timeline, take)
 
 
