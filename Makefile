@@ -128,9 +128,11 @@ CONDITIONS ?= NST-1 NST-2 VbST-1 VbST-2
 REPRO_METHODS ?= beamformit beamformit-aoi ds-aoi ref ds mvdr-aoi
 SEED ?= 1
 # Your own recordings instead of the simulation: BAGS="a.bag b.bag" REFS="a_refs b_refs"
-# (a Kaldi dir or an STM file per bag, same order; the condition is the bag's name).
+# (a Kaldi dir or an STM file per bag, same order; the condition is the bag's name);
+# optionally TRUTHS="a.truth b.truth" (ground-truth folders, for the tracking error).
 BAGS ?=
 REFS ?=
+TRUTHS ?=
 
 # take_rules(DIR, COND): track, beamform, score and evaluate the take DIR/COND.
 define take_rules
@@ -186,10 +188,10 @@ USER_DIR = $(RESULTS)/user
 USER_CONDS = $(foreach b,$(BAGS),$(basename $(notdir $(b))))
 define user_rules
 $(USER_DIR)/$(basename $(notdir $(1)))/audio.wav: $(1)
-	$$(VBEAM) extract $$(Q) $(1) --refs $(2) -o $(USER_DIR)/$(basename $(notdir $(1))) --overwrite
+	$$(VBEAM) extract $$(Q) $(1) --refs $(2) $(if $(3),--truth $(3)) -o $(USER_DIR)/$(basename $(notdir $(1))) --overwrite
 $(call take_rules,$(USER_DIR),$(basename $(notdir $(1))))
 endef
-$(foreach i,$(shell seq 1 $(words $(BAGS))),$(eval $(call user_rules,$(word $(i),$(BAGS)),$(word $(i),$(REFS)))))
+$(foreach i,$(shell seq 1 $(words $(BAGS))),$(eval $(call user_rules,$(word $(i),$(BAGS)),$(word $(i),$(REFS)),$(word $(i),$(TRUTHS)))))
 $(eval $(call report_rules,$(USER_DIR),$(USER_CONDS)))
 SNR_DIRS = $(USER_DIR)
 REPORTS = $(USER_DIR)/report/report.csv
