@@ -62,9 +62,10 @@ REFERENCE_PIECES = 200
 DELAYS_PADDING = 10
 #: Weight smoothing constant of the tool (g <- 0.95 g + 0.05 l).
 WEIGHT_ALPHA = 0.05
-#: Frames per batch in the GCC pass and hops per batch in the sum pass.
-GCC_BATCH = 48
-SUM_BATCH = 48
+#: Work per batch: FFT points per channel in the GCC pass (48 frames of 500 ms at 16 kHz)
+#: and block samples per channel in the sum pass (48 hops of 250 ms at 16 kHz).
+GCC_BATCH_POINTS = 48 * 16384
+SUM_BATCH_SAMPLES = 48 * 8000
 
 
 @dataclass(frozen=True)
@@ -396,15 +397,16 @@ def gcc_nbest(
     chans = src.channels
     nfft = fft_size(W)
     others = [c for c in range(chans) if c != reference]
-    delays = np.zeros((T, chans, nbest), dtype=np.int64)
+    delays = np.zeros((T, chans, nbest), dtype=np.int32)
     values = np.zeros((T, chans, nbest), dtype=np.float32)
     values[:, reference, 0] = 1.0
-    for k0 in range(0, T, GCC_BATCH):
-        k1 = min(T, k0 + GCC_BATCH)
-        chunk = src.read(k0 * S, (k1 - 1) * S + W)
+    batch = max(1, GCC_BATCH_POINTS // nfft)
+    for k0 in range(0, T, batch):
+        k1 = min(T, k0 + batch)
+        chunk = src.read(k0 * S, (k1 - 1) * S + W)[others + [reference]]  # the reference last
         frames = np.lib.stride_tricks.sliding_window_view(chunk, W, axis=1)[:, ::S][:, : k1 - k0]
         spec = spectra(frames, nfft, normalise=False)  # (C, B, F)
-        xc = gcc_phat_lags(spec[others], spec[reference][None], nfft, m, normalised=False)
+        xc = gcc_phat_lags(spec[:-1], spec[-1:], nfft, m, normalised=False)
         d, v = nbest_peaks(xc, m, nbest)  # (C-1, B, N)
         delays[k0:k1, others] = d.transpose(1, 0, 2)
         values[k0:k1, others] = v.transpose(1, 0, 2)
@@ -419,9 +421,12 @@ def gcc_nbest(
 def noise_threshold_value(values: np.ndarray, noise_percent: float) -> float:
     """Stage 4 threshold: ``sorted(frame sums of 1-best values != 1)[int(p T / 100)] / (C - 1)``."""
     T, chans = values.shape[:2]
-    first = values[:, :, 0].astype(np.float64)
-    sums = np.sort(np.where(first != 1, first, 0.0).sum(axis=1))
-    return float(sums[int(noise_percent * T / 100)] / (chans - 1))
+    sums = np.zeros(T, dtype=np.float32)
+    for c in range(chans):  # float32, channel by channel, as the tool accumulates
+        first = values[:, c, 0].astype(np.float32)
+        sums += np.where(first != 1, first, np.float32(0))
+    sums.sort()
+    return float(sums[int(noise_percent * T / 100)] / np.float32(chans - 1))
 
 
 def apply_noise_threshold(
@@ -436,7 +441,7 @@ def apply_noise_threshold(
     Returns:
         delays, values (copies) and the ``(T, C)`` noise mask.
     """
-    noise = values[:, :, 0] < threshold
+    noise = values[:, :, 0] < np.float32(threshold)
     delays = delays.copy()
     values = values.copy()
     first = noise[0]
@@ -541,10 +546,14 @@ def backtrace(R: np.ndarray, F: np.ndarray, previous: np.ndarray) -> np.ndarray:
 
 
 def _nbest_emission(values: np.ndarray) -> np.ndarray:
+    """``log10(v_i / sum_j v_j)``, ``-1000`` where ``v_i <= 0`` (in place on one float64 copy)."""
     v = values.astype(np.float64)
-    total = v.sum(axis=-1, keepdims=True)
+    positive = v > 0
+    out = np.full(v.shape, -1000.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(v > 0, np.log10(v / total), -1000.0)
+        v /= v.sum(axis=-1, keepdims=True)
+        np.log10(v, out=out, where=positive)
+    return out
 
 
 def viterbi_nbest(delays: np.ndarray, values: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
@@ -604,9 +613,8 @@ def viterbi_joint(delays: np.ndarray, values: np.ndarray, weight: float) -> np.n
     Returns the chosen slot (0 or 1) per frame and channel, ``(T, C)``.
     """
     T, chans, _ = delays.shape
-    v = values.astype(np.float64)
-    with np.errstate(divide="ignore"):
-        logv = np.where(v > 0, np.log10(np.where(v > 0, v, 1.0)), 0.0)
+    logv = np.zeros(values.shape)
+    np.log10(values, out=logv, where=values > 0, dtype=np.float64)
     best = np.zeros((T, chans), dtype=np.int64)
     frames = np.arange(T)
     for offset, size in _blocks(chans):
@@ -658,6 +666,7 @@ def select_delays(
     else:
         slot = np.zeros(delays.shape[:2], dtype=np.int64)
     pick = (slot != 0).astype(np.int64)[..., None]
+    delays = delays.astype(np.int64, copy=False)
     d1 = np.take_along_axis(delays, pick, axis=2)[..., 0]
     v1 = np.take_along_axis(values, pick, axis=2)[..., 0]
     d2 = np.take_along_axis(delays, 1 - pick, axis=2)[..., 0]
@@ -716,7 +725,7 @@ class _Weights:
     """Sequential weight state of stage 6 (smoothing across hops)."""
 
     def __init__(self, chans: int, reference: int, config: BeamformItConfig) -> None:
-        self.g = np.full(chans, 1.0 / chans)
+        self.g = np.full(chans, 1.0 / chans, dtype=np.float32)  # float in the tool
         self.reference = reference
         self.config = config
         self.chans = chans
@@ -727,15 +736,27 @@ class _Weights:
         out = np.empty_like(local)
         bad_limit = 1.0 / (cfg.bad_frames_ratio * (chans - 1)) if chans > 1 else -np.inf
         g = self.g
+        uniform = np.full(chans, 1.0 / chans, dtype=np.float32)
         for b in range(local.shape[0]):
-            g = np.where(noise[b], g, (1 - WEIGHT_ALPHA) * g + WEIGHT_ALPHA * local[b])
-            w = g.copy() if cfg.do_adapt_weights else np.full(chans, 1.0 / chans)
+            # computed in double, kept in float, as the tool's weights
+            g = np.where(noise[b], g, (1 - WEIGHT_ALPHA) * g.astype(np.float64) + WEIGHT_ALPHA * local[b]).astype(np.float32)
+            w = g.copy() if cfg.do_adapt_weights else uniform.copy()
             if cfg.do_avoid_bad_frames:
                 w[ratio[b] < bad_limit] = 0.0
-            total = w.sum()
-            out[b] = w / (total if total != 0 else 1.0)
+            total = _sequential_sum32(w)
+            out[b] = w / (total if total != 0 else np.float32(1))
         self.g = g
         return out
+
+
+def _sequential_sum32(w: np.ndarray) -> np.float32:
+    """Left-to-right float32 sum (numpy sums short arrays that way; longer ones pairwise)."""
+    if w.size < 8:
+        return np.float32(w.sum(dtype=np.float32))
+    total = np.float32(0)
+    for value in w:
+        total = np.float32(total + value)
+    return total
 
 
 FRACTIONAL_TAPS = 32
@@ -808,6 +829,7 @@ def sum_pass(
     w_all = np.zeros((T, chans))
     tail = np.zeros(S, dtype=np.float64)
     tri = ramp_units(np.array(2 * S), S, 2 * S)
+    batch = max(1, SUM_BATCH_SAMPLES // (2 * S))
     edge = (np.arange(T)[:, None] * S + delays < 0).any(axis=1)
     edge[T - 1] = True
     k = 0
@@ -828,7 +850,7 @@ def sum_pass(
             k1 = k + 1
         else:
             k1 = k + 1
-            while k1 < min(T, k + SUM_BATCH) and not edge[k1]:
+            while k1 < min(T, k + batch) and not edge[k1]:
                 k1 += 1
             starts = np.arange(k, k1)[:, None] * S + delays[k:k1]
             blocks = _blocks_at(src, starts, 2 * S, None if frac is None else frac[k:k1])
