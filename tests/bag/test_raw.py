@@ -107,9 +107,10 @@ def test_unreadable_messages_fall_back_to_deserialize(fmt: str) -> None:
     assert dec(raw)[0] == 1_700_000_000_000_000_001 and not calls
     truncated = raw[:-10]
     assert dec(truncated) == "slow" and calls == [truncated]
-    if fmt == "ros2":  # big-endian CDR: left to rosbags
-        big = b"\x00\x00" + raw[2:]
-        assert dec(big) == "slow" and calls[-1] == big
+    if fmt == "ros2":  # big-endian, parameter-list and XCDR2 encapsulations: left to rosbags
+        for kind in (b"\x00\x00", b"\x00\x03", b"\x00\x07"):
+            other = kind + raw[2:]
+            assert dec(other) == "slow" and calls[-1] == other
 
 
 def take_digest(take: Path) -> dict[str, str]:

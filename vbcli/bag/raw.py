@@ -47,7 +47,7 @@ Decoder = Callable[[bytes], Decoded]
 _U32 = struct.Struct("<I")
 _ROS1_HEADER = struct.Struct("<III")  # seq, secs, nsecs
 _CDR_STAMP = struct.Struct("<iI")  # sec, nanosec
-_CDR_LE = (b"\x00\x01", b"\x00\x03")  # CDR / PL_CDR little-endian encapsulation ids
+_CDR_LE = (b"\x00\x01",)  # plain little-endian CDR (XCDR1), what rmw writes; others: slow path
 _CDR_START = 4  # CDR alignment counts from after the 4-byte encapsulation header
 
 
