@@ -22,6 +22,21 @@ from vbcli.errors import OutputExistsError
 STDIO = "-"
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _publish_mode(path: Path, directory: bool = False) -> None:
+    """Give a temporary file or directory the mode a plain ``open``/``mkdir`` would have.
+
+    ``mkstemp``/``mkdtemp`` create private (0600/0700) entries; outputs
+    should respect the user's umask like any other file they create.
+    """
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
+
+
 def check_writable(path: Path, overwrite: bool) -> None:
     """Raise ``OutputExistsError`` if ``path`` exists and ``overwrite`` is false."""
     if not overwrite and (path.exists() or path.is_symlink()):
@@ -47,6 +62,7 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
     try:
         yield tmp
         check_writable(final, overwrite)
+        _publish_mode(tmp)
         os.replace(tmp, final)
     finally:
         if tmp.exists():
@@ -96,6 +112,7 @@ def atomic_dir(path: str | os.PathLike[str], overwrite: bool = False) -> Iterato
     try:
         yield tmp
         check_writable(final, overwrite)
+        _publish_mode(tmp, directory=True)
         aside = None
         if final.exists():
             aside = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=final.parent))
