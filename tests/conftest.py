@@ -76,9 +76,11 @@ def build_full_take(path: Path, seed: int = 0, seconds: float = 2.0) -> Path:
         truth = {"stamp_ns": stamps, "aoi_deg": [10.0, 9.6, 9.1, 8.6, 8.1], "head_pan_rad": [0.0] * 5, "in_view": [1] * 5}
         write_table(root / "truth/truth_aoi.csv", TABLES["truth_aoi"], truth)
         write_audio(root / "truth/clean.wav", audio[0], FS, "PCM_16")
+        write_audio(root / "truth/clean_early.wav", 0.5 * audio[0], FS, "PCM_16")
         tr = TruthStream(
             aoi=TableStream(file_ref(root, "truth/truth_aoi.csv"), "truth_aoi", 5, tuple(truth)),
             clean=AudioStream(file_ref(root, "truth/clean.wav"), FS, 1, n, "PCM_16", T0),
+            clean_early=AudioStream(file_ref(root, "truth/clean_early.wav"), FS, 1, n, "PCM_16", T0),
         )
         (root / "beams").mkdir()
         write_audio(root / "beams/ref.wav", audio[0], FS, "PCM_16")

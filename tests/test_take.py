@@ -57,6 +57,9 @@ def test_every_file_type_round_trips(full_take: Path) -> None:
     assert intr is not None and intr.fx == 525.0
     clean, _ = read_audio(take.file(s.truth.clean.file.path))
     assert np.allclose(clean[0], audio[0])
+    assert s.truth.clean_early is not None
+    early, _ = read_audio(take.file(s.truth.clean_early.file.path))
+    assert np.allclose(early[0], 0.5 * audio[0], atol=1 / 32768)
 
 
 def test_table_values_round_trip_exactly(tmp_path: Path) -> None:

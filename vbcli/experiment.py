@@ -373,7 +373,8 @@ def eval_means(eval_rows: Sequence[Mapping[str, str]]) -> str:
     for r in eval_rows:
         groups.setdefault((_num(r.get("snr_db")), r["beam"]), []).append(r)
     lines = [
-        "Against the clean reverberant speech image at ch1, over the reference segments; mean over conditions.",
+        "Against the early speech image at ch1 (direct path + first 50 ms; the reverberant image for takes "
+        "without clean_early.wav), over the reference segments; mean over conditions.",
         "",
         "| SNR (dB) | beam | takes | SI-SDR (dB) | PESQ (MOS-LQO) | STOI (0..1) |",
         "|---|---|---|---|---|---|",

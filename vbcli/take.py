@@ -35,7 +35,7 @@ from vbcli.fsio import atomic_dir, atomic_open, sha256_file, write_text
 from vbcli.geometry import ArrayGeometry, CameraIntrinsics
 
 SCHEMA_NAME = "vbeam.take"
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "1.1"
 MANIFEST = "take.json"
 
 T = TypeVar("T")
@@ -157,7 +157,8 @@ class TruthStream:
 
     aoi: TableStream | None = None
     positions: TableStream | None = None
-    clean: AudioStream | None = None
+    clean: AudioStream | None = None  # reverberant speech image at the reference microphone
+    clean_early: AudioStream | None = None  # since 1.1: its direct path + first 50 ms (eval reference)
     scene: FileRef | None = None
     made_by: str = ""
 
@@ -494,6 +495,7 @@ TRUTH_FILES = {
     "aoi": "truth_aoi.csv",
     "positions": "positions.csv",
     "clean": "clean.wav",
+    "clean_early": "clean_early.wav",
     "scene": "scene.json",
 }
 

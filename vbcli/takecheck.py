@@ -156,8 +156,9 @@ class _Checker:
             for tab in (s.truth.aoi, s.truth.positions):
                 if tab:
                     self.table(tab)
-            if s.truth.clean:
-                self.audio(s.truth.clean)
+            for clean in (s.truth.clean, s.truth.clean_early):
+                if clean:
+                    self.audio(clean)
             if s.truth.scene:
                 self.json_file(s.truth.scene)
         for beam in s.beams.values():
@@ -302,7 +303,9 @@ def describe_take(take: Take) -> dict[str, Any]:
     if s.references:
         st["references"] = {"utterances": s.references.utterances, "segments": s.references.segments is not None}
     if s.truth:
-        st["truth"] = {k: v is not None for k, v in (("aoi", s.truth.aoi), ("positions", s.truth.positions), ("clean", s.truth.clean))}
+        t = s.truth
+        st["truth"] = {k: v is not None for k, v in (("aoi", t.aoi), ("positions", t.positions), ("clean", t.clean),
+                                                     ("clean_early", t.clean_early))}
     if s.beams:
         st["beams"] = {k: {"file": b.audio.path, "samples": b.samples} for k, b in s.beams.items()}
     if s.scores:

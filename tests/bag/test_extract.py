@@ -246,12 +246,14 @@ def test_start_end_cut_audio_and_sidecar(tmp_path: Path) -> None:
     write_table(truth / "truth_aoi.csv", TABLES["truth_aoi"], rows)
     clean = np.arange(len(sig), dtype=np.int16)[:, None]
     sf.write(str(truth / "clean.wav"), clean, 16000, subtype="PCM_16")
+    sf.write(str(truth / "clean_early.wav"), -clean, 16000, subtype="PCM_16")
     (truth / "scene.json").write_text('{"room": [6, 5, 3]}')
     # the whole bag: the sidecar comes as it is
     m = extract_bag([tmp_path / "sim.bag"], tmp_path / "all").manifest
     assert m.streams.references is not None and m.streams.references.utterances == 2
     assert (tmp_path / "all/refs/segments").read_text() == (truth / "segments").read_text()
     assert m.streams.truth is not None and m.streams.truth.clean is not None
+    assert m.streams.truth.clean_early is not None and m.streams.truth.clean_early.file.path == "truth/clean_early.wav"
     # from 1.0 s to 2.5 s of the bag (the bag starts 1 us before the audio, at the AudioInfo)
     m = extract_bag([tmp_path / "sim.bag"], tmp_path / "cut", ExtractOptions(start_s=1.0, end_s=2.5)).manifest
     a = m.streams.audio
@@ -266,6 +268,8 @@ def test_start_end_cut_audio_and_sidecar(tmp_path: Path) -> None:
     assert (tmp_path / "cut/refs/text").read_text() == "spk-b good bye\n"
     c, _ = sf.read(str(tmp_path / "cut/truth/clean.wav"), dtype="int16")
     np.testing.assert_array_equal(c, clean[shift:shift + len(out), 0])
+    c, _ = sf.read(str(tmp_path / "cut/truth/clean_early.wav"), dtype="int16")
+    np.testing.assert_array_equal(c, -clean[shift:shift + len(out), 0])  # cut sample-aligned like clean.wav
     tab = read_table(tmp_path / "cut/truth/truth_aoi.csv", TABLES["truth_aoi"])
     assert tab["stamp_ns"][0] >= m.time_base_ns and tab["stamp_ns"][-1] <= m.time_base_ns + a.duration_s * 1e9
     frames = read_table(tmp_path / "cut/frames.csv", TABLES["frames"])

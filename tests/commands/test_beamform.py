@@ -1,3 +1,4 @@
+import dataclasses
 import io
 import json
 
@@ -174,9 +175,32 @@ def test_jobs_and_eval_table(tmp_path):
     res = invoke("beamform", takes[0], "--eval")
     assert res.exit_code == 0, res.output
     assert "SI-SDR (dB)" in res.output and "PESQ (MOS-LQO)" in res.output and "STOI (0..1)" in res.output
-    rows = {line.split()[1]: line.split() for line in res.output.splitlines()[2:]}
+    assert res.output.splitlines()[0].startswith("reference: the REVERBERANT")  # this take has no clean_early
+    rows = {line.split()[1]: line.split() for line in res.output.splitlines()[3:]}
     assert set(rows) == {"(input", "ds-aoi", "ref"}
     assert float(rows["ds-aoi"][2]) > float(rows["ref"][2]) + 3  # the beam beats the lone microphone
+
+
+def test_eval_prefers_the_early_image_and_says_which_reference(take):
+    assert invoke("beamform", take, "-m", "ref").exit_code == 0
+    res = invoke("beamform", take, "--eval")
+    assert res.exit_code == 0, res.output
+    assert res.output.splitlines()[0].startswith("reference: the REVERBERANT speech image")
+    reverberant = {line.split()[1]: float(line.split()[-4]) for line in res.output.splitlines()[3:]}
+    # an early image that differs from clean.wav: eval must score against it
+    t = Take.open(take)
+    s, _ = read_audio(take / "truth/clean.wav")
+    early = np.concatenate([np.zeros(40), s[0, :-40]])  # 2.5 ms later: only the lag finder can bridge it
+    early = early + 0.8 * np.roll(early, 4000)  # and a strong echo: SI-SDR must fall
+    write_audio(take / "truth/clean_early.wav", early, FS, "FLOAT")
+    stream = AudioStream(file_ref(take, "truth/clean_early.wav"), FS, 1, early.size, "FLOAT", BASE)
+    t.update(lambda m: m.with_streams(truth=dataclasses.replace(m.streams.truth, clean_early=stream)))
+    res = invoke("beamform", take, "--eval")
+    assert res.exit_code == 0, res.output
+    assert res.output.splitlines()[0].startswith("reference: the early speech image")
+    rows = {line.split()[1]: line.split() for line in res.output.splitlines()[3:]}
+    assert float(rows["ref"][-1]) == pytest.approx(-40.0, abs=0.5)  # the beam leads the new reference
+    assert float(rows["ref"][2]) < reverberant["ref"] - 3
 
 
 def test_eval_without_clean_reference(take):

@@ -65,6 +65,18 @@ def test_validate_finds_truncated_audio(full_take: Path) -> None:
     assert len(probs) == 1 and "audio.wav" in probs[0] and "truncated" in probs[0]
 
 
+def test_validate_checks_the_early_image_and_info_shows_it(full_take: Path) -> None:
+    res = run("info", str(full_take))
+    assert res.exit_code == 0 and "clean, clean_early" in res.output
+    assert json.loads(run("info", "--json", str(full_take)).output)["streams"]["truth"]["clean_early"] is True
+    path = full_take / "truth/clean_early.wav"
+    path.write_bytes(path.read_bytes()[:-1000])
+    probs = _problems(full_take)
+    assert len(probs) == 1 and "clean_early.wav" in probs[0] and "truncated" in probs[0]
+    path.unlink()
+    assert _problems(full_take) == [f"{path}: missing (listed in take.json)"]
+
+
 def test_validate_finds_modified_file(full_take: Path) -> None:
     path = full_take / "refs/text"
     text = path.read_text()

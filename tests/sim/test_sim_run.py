@@ -162,3 +162,59 @@ def test_robot_fan_level_at_the_reference_mic(tmp_path: Path) -> None:
     clean, _ = sf.read(res.truth_dir / "clean.wav")
     robot = (audio[0] - clean)[8000:]  # standing still: fans only (the loudspeakers are 90 dB down)
     assert 10 * math.log10(np.mean(robot**2)) == pytest.approx(TINY.robot_fan_dbfs, abs=0.5)
+
+
+def _si_sdr(est: np.ndarray, ref: np.ndarray) -> float:
+    target = (est @ ref) / (ref @ ref) * ref
+    return float(10 * np.log10(np.sum(target**2) / np.sum((est - target) ** 2)))
+
+
+def test_early_image_is_the_speech_through_direct_path_and_first_early_s(tmp_path: Path) -> None:
+    """clean_early.wav = dry speech * (ISM response at ch1 cut early_s after its direct sound), sample-aligned
+    with the bag; clean.wav = dry speech * the full response (independent reference: build_rirs + a hard cut)."""
+    import json
+
+    from scipy.signal import fftconvolve
+
+    from vbcli.sim.acoustics import build_rirs, image_sources
+    from vbcli.sim.speech import iter_flite_utterances
+
+    early_s = 0.03
+    scene = replace(TINY, snr_db=90.0, robot_noise=False)
+    req = SimRequest("NST-1", 1, 8, tmp_path / "early.bag", scene=scene,
+                     acoustics=AcousticParams(early_s=early_s, anchors=1), static_array=True)
+    res = simulate(req)
+    _, audio = read_bag(res.bag)
+    clean, fs = sf.read(res.truth_dir / TRUTH_FILES["clean"])
+    early, fs_e = sf.read(res.truth_dir / TRUTH_FILES["clean_early"])
+    assert fs == fs_e == 16000 and len(early) == len(clean) == audio.shape[1]
+    # the dry speech as the simulator drew it (first spawned seed), placed after the lead-in
+    rng = np.random.default_rng(np.random.SeedSequence(8).spawn(6)[0])
+    dry = np.zeros(len(clean))
+    u = next(iter(iter_flite_utterances(1, rng)))
+    at = int(round(scene.lead_in_s * fs))
+    dry[at:at + len(u.audio)] = u.audio
+    absorption = json.loads((res.truth_dir / TRUTH_FILES["scene"]).read_text())["acoustics"]["energy_absorption"]
+    mic = mic_positions(scene, KINECT.positions, 0.0, 0.0)[KINECT.reference][None]
+    full = build_rirs(image_sources(scene.room_m, scene.rt60_s, scene.target_xyz, fs=fs, absorption=absorption),
+                      mic, fs, int(0.5 * fs))[0]
+    direct = float(np.linalg.norm(mic[0] - np.asarray(scene.target_xyz))) / 343.0
+    cut = full * (np.arange(len(full)) < round((direct + early_s) * fs))
+    want_early = fftconvolve(dry, cut)[: len(clean)]
+    want_full = fftconvolve(dry, full)[: len(clean)]
+    assert _si_sdr(early, want_early) > 25.0  # the 2.5 ms split ramp is the only difference
+    assert _si_sdr(clean, want_full) > 25.0
+    assert _si_sdr(clean, want_early) < 15.0  # clean.wav really is reverberant
+    # less reverberation: after the speech stops, the early image is silent 60 ms on, clean.wav is not
+    last = at + int(np.nonzero(np.abs(u.audio) > 1e-4 * np.max(np.abs(u.audio)))[0][-1])  # the speech's offset
+    stop = last + int(round((direct + early_s + 0.005) * fs))
+    tail = slice(stop, stop + int(0.15 * fs))
+    print(f"tail energy after the offset: clean {np.sum(clean[tail] ** 2):.3g}, early {np.sum(early[tail] ** 2):.3g}")
+    assert np.sum(early[tail] ** 2) < 1e-6 * np.sum(clean[tail] ** 2)
+    before = clean[last - int(0.15 * fs):last]  # the last 150 ms of speech
+    print(f"clean.wav tail / last speech: {10 * np.log10(np.sum(clean[tail] ** 2) / np.sum(before ** 2)):.1f} dB")
+    assert np.sum(clean[tail] ** 2) > 1e-5 * np.sum(before**2)  # the reverberant tail (-37 dB here)
+    # sample-aligned with the bag's ch1 (noise 90 dB down): the cross-correlation peaks at lag 0
+    seg = slice(at, at + fs)
+    assert np.argmax(np.correlate(audio[0, seg], early[seg], "full")) - (fs - 1) == 0
+    assert _si_sdr(audio[0], clean) > 40.0

@@ -179,6 +179,15 @@ class EvalRow:
     take: str
     beam: str
     scores: Scores
+    reference: str = "clean_early"  # the truth stream scored against: "clean_early" or "clean"
+
+
+REFERENCES = {
+    "clean_early": "the early speech image at the reference mic (truth/clean_early.wav: direct path + "
+                   "first 50 ms of the room response)",
+    "clean": "the REVERBERANT speech image at the reference mic (truth/clean.wav: full room response; "
+             "the take has no clean_early.wav, beams that change the reverberation score low)",
+}
 
 
 def _segments(take: Take, rate: int) -> list[tuple[int, int]] | None:
@@ -199,15 +208,18 @@ def _segments(take: Take, rate: int) -> list[tuple[int, int]] | None:
 
 
 def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bool = True) -> list[EvalRow]:
-    """Score the take's beams (all, or ``beams``) against its clean reference."""
+    """Score the take's beams (all, or ``beams``) against its clean reference: the early speech image
+    ``truth.clean_early`` when the take has it, else the reverberant ``truth.clean``."""
     take = Take.open(take_path)
     truth = take.manifest.streams.truth
-    if truth is None or truth.clean is None:
+    stream = None if truth is None else truth.clean_early or truth.clean
+    if truth is None or stream is None:
         raise BeamformError(
-            f"{take.path}: the take has no clean reference (streams.truth.clean) to score against",
+            f"{take.path}: the take has no clean reference (streams.truth.clean_early or .clean) to score against",
             hint="--eval needs a simulated take (vbeam simulate, then vbeam extract)",
         )
-    clean, rate = read_audio(take.file(truth.clean.file.path))
+    which = "clean_early" if truth.clean_early is not None else "clean"
+    clean, rate = read_audio(take.file(stream.file.path))
     ref = clean[0]
     segments = _segments(take, rate)
     names = sorted(take.manifest.streams.beams) if beams is None else beams
@@ -215,7 +227,7 @@ def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bo
     if with_input and take.manifest.streams.audio is not None:
         audio, _ = read_audio(take.file(take.manifest.streams.audio.file.path))
         mic = take.geometry.reference
-        rows.append(EvalRow(str(take.path), f"(input ch{mic + 1})", score(audio[mic], ref, rate, segments)))
+        rows.append(EvalRow(str(take.path), f"(input ch{mic + 1})", score(audio[mic], ref, rate, segments), which))
     for name in names:
         beam = take.manifest.streams.beams.get(name)
         if beam is None:
@@ -223,13 +235,18 @@ def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bo
         sig, brate = read_audio(take.file(beam.audio.path))
         if brate != rate:
             raise BeamformError(f"{take.file(beam.audio.path)}: {brate} Hz, the clean reference is {rate} Hz")
-        rows.append(EvalRow(str(take.path), name, score(sig[0], ref, rate, segments)))
+        rows.append(EvalRow(str(take.path), name, score(sig[0], ref, rate, segments), which))
     return rows
 
 
 def format_eval(rows: list[EvalRow]) -> str:
     head = f"{'take':<24} {'beam':<18} {'SI-SDR (dB)':>12} {'PESQ (MOS-LQO)':>15} {'STOI (0..1)':>12} {'lag (samples)':>14}"
-    lines = [head, "-" * len(head)]
+    lines = []
+    for which in sorted({r.reference for r in rows}, reverse=True):
+        takes = sorted({Path(r.take).name for r in rows if r.reference == which})
+        scope = "" if len({r.reference for r in rows}) == 1 else f" ({', '.join(takes)})"
+        lines.append(f"reference{scope}: {REFERENCES[which]}")
+    lines += [head, "-" * len(head)]
     for r in rows:
         s = r.scores
         lines.append(f"{Path(r.take).name:<24} {r.beam:<18} {s.si_sdr_db:12.2f} {s.pesq_mos:15.2f} "
@@ -286,7 +303,8 @@ def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
 @click.option("--kaldi", is_flag=True, help="beamformit: the AMI/Kaldi settings.")
 @click.option("--fractional", is_flag=True, help="beamformit-aoi: keep fractional AOI delays.")
 @click.option("--eval", "do_eval", is_flag=True,
-              help="Score beams (SI-SDR, PESQ, STOI) against the take's clean reference; "
+              help="Score beams (SI-SDR, PESQ, STOI) against the take's early speech image "
+                   "(truth/clean_early.wav; clean.wav if absent); "
                    "without --method, scores the take's existing beams.")
 @overwrite_option
 @jobs_option(1)

@@ -261,9 +261,12 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     absorption = calibrated_absorption(scene.room_m, scene.rt60_s, scene.target_xyz, (rx, ry, rz), FS) \
         if req.acoustics.calibrate_rt60 else sabine(scene.rt60_s, scene.room_m)[0]
     late_s = req.acoustics.late_s if req.acoustics.late_s is not None else scene.rt60_s + 0.05
-    acoustics = [SourceAcoustics(scene.room_m, scene.rt60_s, xyz, anchor_mics, FS, BLOCK, req.acoustics.early_s,
-                                 late_s, absorption=absorption) for xyz in sources_xyz]
-    tv = TimeVaryingEarly(len(mics_local), acoustics[0].early_len, BLOCK, acoustics[0].nfft)
+    # the speech source's early part ends early_s after its direct sound reaches ch1 at P2: its ch1 output
+    # is the early speech image (clean_early.wav); the other sources split at early_s after emission
+    direct_s = float(np.linalg.norm(p2_mics[ref] - np.asarray(scene.target_xyz))) / 343.0
+    acoustics = [SourceAcoustics(scene.room_m, scene.rt60_s, xyz, anchor_mics, FS, BLOCK,
+                                 req.acoustics.early_s + (direct_s if k == 0 else 0.0), late_s, absorption=absorption)
+                 for k, xyz in enumerate(sources_xyz)]
     late = [[StreamingFIR(a.late[k], SUPER) for k in range(len(anchor_dx))] for a in acoustics]
     centre_p2, _ = array_pose(scene, 0.0, 0.0)
     rx, ry, rz = (float(v) for v in np.asarray(centre_p2) + np.asarray(scene.robot_noise_offset_m))
@@ -273,6 +276,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     robot_ac = MovingSourceAcoustics(scene.room_m, absorption, robot_rir, FS, BLOCK, req.acoustics.early_s)
     acoustics.append(robot_ac)
     late.append([StreamingFIR(robot_ac.late[0], SUPER)])
+    tvs = [TimeVaryingEarly(len(mics_local), a.early_len, BLOCK, a.nfft) for a in acoustics]
     robot_offset = np.asarray(robot_xyz)  # the robot body at P2; + (base offset, 0, 0) along the path
     h_speech = acoustics[0].early_rirs(p2_mics)[ref, : acoustics[0].split]
     speech_ref_energy = float(np.sum(h_speech**2) + np.sum(acoustics[0].late[len(anchor_dx) // 2][ref] ** 2))
@@ -284,7 +288,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
               for s in np.random.SeedSequence([req.seed, 7]).spawn(len(sources_xyz) - 1)]
     robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s)
     robot.fan_gain, robot.motion_gain = _robot_gains(scene, robot_rir[ref], robot)
-    robot_feed = RobotFeed(robot, acoustics[0].early_len)
+    robot_feed = RobotFeed(robot, robot_ac.early_len)
     timings["acoustics_setup"] = time.perf_counter() - t0
 
     # segments: when each utterance's direct sound reaches the reference microphone
@@ -347,13 +351,13 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
                     pan, rate = st.pan_rad, st.rate_rad_s
                 steps_done += 1
             ta = time.perf_counter()
-            out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tv, late, carry, anchor_dx,
-                                track, noises, robot_feed, robot_offset, req.acoustics)
-            speech_img, noise_img, robot_img = out
+            out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tvs, late, carry, anchor_dx,
+                                track, noises, robot_feed, robot_offset, req.acoustics, ref)
+            speech_img, noise_img, robot_img, early_img = out
             mask = _active_mask(s, SUPER, intervals)
             p_s += float(np.sum(speech_img[ref, mask] ** 2))
             p_n += float(np.sum(noise_img[ref, mask] ** 2))
-            block = np.concatenate([speech_img, noise_img, robot_img]).astype(np.float32)
+            block = np.concatenate([speech_img, noise_img, robot_img, early_img[None]]).astype(np.float32)
             spill.write(np.ascontiguousarray(block.T).tobytes())
             t_audio += time.perf_counter() - ta
             if progress:
@@ -384,8 +388,9 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     with atomic_dir(truth, req.overwrite) as tdir, BagWriter(bag_path, req.fmt, req.overwrite) as bag:
         n_ch = len(mics_local)
         with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
-                audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean:
-            clipped = _write_bag(bag, spill, jpegs, clean, frame_offsets, n_total, scene.fps, states,
+                audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean, \
+                audio_writer(tdir / TRUTH_FILES["clean_early"], FS, 1, "PCM_24") as clean_early:
+            clipped = _write_bag(bag, spill, jpegs, (clean, clean_early), frame_offsets, n_total, scene.fps, states,
                                  (speech_gain2, noise_gain), n_ch, ref)
         _write_refs(tdir, segments)
         write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
@@ -463,24 +468,27 @@ def _truth_tables(scene: Scene, renderer: CameraRenderer, traj: np.ndarray, n_to
     return (st_dx, st_v, st_pan, st_rate), truth_aoi_cols, positions_cols
 
 
-def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, clean: Any, frame_offsets: list[tuple[int, int]],
+def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, cleans: tuple[Any, Any], frame_offsets: list[tuple[int, int]],
                n_total: int, fps: float, states: tuple[np.ndarray, ...], gains: tuple[float, float],
                n_ch: int, ref: int) -> int:
-    """Pass 2: every topic in time order from the spills; returns the number of clipped samples."""
+    """Pass 2: every topic in time order from the spills (``cleans``: the clean.wav and clean_early.wav
+    writers); returns the number of clipped samples."""
     m = bag.msgs
+    width = 3 * n_ch + 1  # spill columns: speech, noise, robot images (n_ch each), early speech image at ref
     speech_gain2, noise_gain = gains
     st_dx, _, st_pan, st_rate = states
     clipped = 0
     for stamp, kind, k in _events(n_total, len(frame_offsets), fps, len(st_dx)):
         if kind == 0:
-            raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
-            raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
-            mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
+            raw = np.frombuffer(spill.read(CHUNK * width * 4), np.float32)
+            raw = raw.reshape(CHUNK, width).astype(np.float64)
+            mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:3 * n_ch]
             q = np.round(mix * 32768.0)
             clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
             pcm = np.clip(q, -32768, 32767).astype("<i2")
             bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
-            clean.write(speech_gain2 * raw[:, ref])
+            cleans[0].write(speech_gain2 * raw[:, ref])
+            cleans[1].write(speech_gain2 * raw[:, 3 * n_ch])
         elif kind == 1:
             bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
         elif kind == 2:
@@ -532,15 +540,17 @@ class RobotFeed:
 
 
 def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray, acoustics: list[SourceAcoustics],
-                  tv: TimeVaryingEarly, late: list[list[StreamingFIR]], carry: list[np.ndarray],
+                  tvs: list[TimeVaryingEarly], late: list[list[StreamingFIR]], carry: list[np.ndarray],
                   anchor_dx: np.ndarray, track: SpeechTrack, noises: list[RestaurantNoise], robot: RobotFeed,
-                  robot_offset: np.ndarray, params: AcousticParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Speech image, noise-loudspeaker image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``.
+                  robot_offset: np.ndarray, params: AcousticParams, ref: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Speech image, noise-loudspeaker image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``,
+    and the early speech image at microphone ``ref`` ``(SUPER,)`` (the speech's early part alone).
 
-    ``acoustics``: speech, the noise loudspeakers, then the robot body (last, moving with the base).
+    ``acoustics``: speech, the noise loudspeakers, then the robot body (last, moving with the base);
+    ``tvs`` their block convolvers.
     """
     n_m = len(mics_local)
-    le = acoustics[0].early_len
     centres = np.arange(s + BLOCK, s + SUPER + 1, BLOCK)
     steps = np.minimum(centres // STEP, len(traj) - 1)
     keys = [(int(round(traj[i, 0] / params.grid_x_m)), int(round(np.degrees(traj[i, 2]) / params.grid_pan_deg)))
@@ -549,7 +559,9 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
     w_late = anchor_weights(traj[sample_steps, 0], anchor_dx)
     n_src = len(acoustics)
     images = []
-    for j, ac in enumerate(acoustics):
+    early_img = np.zeros(SUPER)
+    for j, (ac, tv) in enumerate(zip(acoustics, tvs, strict=True)):
+        le = ac.early_len
         if j == 0:
             x = track.render(s - le + 1, SUPER + BLOCK + le - 1)
         elif j < n_src - 1:
@@ -569,13 +581,15 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
             acc[:, lo:lo + 2 * BLOCK] += tv.block_output(seg, spec)
         carry[j] = acc[:, SUPER:].copy()
         img = acc[:, :SUPER]
+        if j == 0:
+            early_img = img[ref].copy()
         xs = x[le - 1:le - 1 + SUPER]
         for a, fir in enumerate(late[j]):
             img += (w_late[a][None, :] if len(late[j]) > 1 else 1.0) * fir.process(xs)
         images.append(img)
     speech_img = images[0]
     noise_img = np.sum(images[1:-1], axis=0) if n_src > 2 else np.zeros_like(speech_img)
-    return speech_img, noise_img, images[-1]
+    return speech_img, noise_img, images[-1], early_img
 
 
 def _events(n_total: int, n_frames: int, fps: float, n_state: int) -> Iterator[tuple[int, int, int]]:
