@@ -52,8 +52,8 @@ DEMO_BEAMS = $(foreach m,$(METHODS),$(DEMO_TAKE)/beams/$(m).wav)
 DEMO_SCORES = $(foreach m,$(METHODS),$(DEMO_TAKE)/scores/$(m).json)
 
 .PHONY: demo demo-clean figures reproduce reproduce-clean reproduce-figures
-# Keep every intermediate product (beams of a take are inputs of its scores).
-.SECONDARY:
+# Every product is named in an explicit rule (beams: by the eval rules), so make never
+# treats one as intermediate and deletes it.
 
 demo: $(DEMO)/report/report.md $(DEMO)/eval.csv
 	@echo

@@ -329,7 +329,7 @@ def paper_comparison(report_rows: Sequence[Mapping[str, str]], snr_label: str = 
                 cells.append("n/a")
             else:
                 star = "*" if row is not None and _num(row.get("p_mapsswe")) < 0.05 else ""
-                cells.append(f"{-rel:+.1f}{star}")
+                cells.append(f"{0.0 - rel:+.1f}{star}")
         base = by_key.get((cond, "beamformit"))
         cells.append(f"{_num(base['wer_percent']):.1f}" if base else "n/a")
         lines.append("| " + " | ".join(cells) + " |")
