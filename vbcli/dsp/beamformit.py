@@ -403,10 +403,10 @@ def gcc_nbest(
     batch = max(1, GCC_BATCH_POINTS // nfft)
     for k0 in range(0, T, batch):
         k1 = min(T, k0 + batch)
-        chunk = src.read(k0 * S, (k1 - 1) * S + W)
+        chunk = src.read(k0 * S, (k1 - 1) * S + W)[others + [reference]]  # the reference last
         frames = np.lib.stride_tricks.sliding_window_view(chunk, W, axis=1)[:, ::S][:, : k1 - k0]
         spec = spectra(frames, nfft, normalise=False)  # (C, B, F)
-        xc = gcc_phat_lags(spec[others], spec[reference][None], nfft, m, normalised=False)
+        xc = gcc_phat_lags(spec[:-1], spec[-1:], nfft, m, normalised=False)
         d, v = nbest_peaks(xc, m, nbest)  # (C-1, B, N)
         delays[k0:k1, others] = d.transpose(1, 0, 2)
         values[k0:k1, others] = v.transpose(1, 0, 2)
@@ -421,9 +421,12 @@ def gcc_nbest(
 def noise_threshold_value(values: np.ndarray, noise_percent: float) -> float:
     """Stage 4 threshold: ``sorted(frame sums of 1-best values != 1)[int(p T / 100)] / (C - 1)``."""
     T, chans = values.shape[:2]
-    first = values[:, :, 0].astype(np.float64)
-    sums = np.sort(np.where(first != 1, first, 0.0).sum(axis=1))
-    return float(sums[int(noise_percent * T / 100)] / (chans - 1))
+    sums = np.zeros(T, dtype=np.float32)
+    for c in range(chans):  # float32, channel by channel, as the tool accumulates
+        first = values[:, c, 0].astype(np.float32)
+        sums += np.where(first != 1, first, np.float32(0))
+    sums.sort()
+    return float(sums[int(noise_percent * T / 100)] / np.float32(chans - 1))
 
 
 def apply_noise_threshold(
@@ -438,7 +441,7 @@ def apply_noise_threshold(
     Returns:
         delays, values (copies) and the ``(T, C)`` noise mask.
     """
-    noise = values[:, :, 0] < threshold
+    noise = values[:, :, 0] < np.float32(threshold)
     delays = delays.copy()
     values = values.copy()
     first = noise[0]
@@ -722,7 +725,7 @@ class _Weights:
     """Sequential weight state of stage 6 (smoothing across hops)."""
 
     def __init__(self, chans: int, reference: int, config: BeamformItConfig) -> None:
-        self.g = np.full(chans, 1.0 / chans)
+        self.g = np.full(chans, 1.0 / chans, dtype=np.float32)  # float in the tool
         self.reference = reference
         self.config = config
         self.chans = chans
@@ -733,15 +736,27 @@ class _Weights:
         out = np.empty_like(local)
         bad_limit = 1.0 / (cfg.bad_frames_ratio * (chans - 1)) if chans > 1 else -np.inf
         g = self.g
+        uniform = np.full(chans, 1.0 / chans, dtype=np.float32)
         for b in range(local.shape[0]):
-            g = np.where(noise[b], g, (1 - WEIGHT_ALPHA) * g + WEIGHT_ALPHA * local[b])
-            w = g.copy() if cfg.do_adapt_weights else np.full(chans, 1.0 / chans)
+            # computed in double, kept in float, as the tool's weights
+            g = np.where(noise[b], g, (1 - WEIGHT_ALPHA) * g.astype(np.float64) + WEIGHT_ALPHA * local[b]).astype(np.float32)
+            w = g.copy() if cfg.do_adapt_weights else uniform.copy()
             if cfg.do_avoid_bad_frames:
                 w[ratio[b] < bad_limit] = 0.0
-            total = w.sum()
-            out[b] = w / (total if total != 0 else 1.0)
+            total = _sequential_sum32(w)
+            out[b] = w / (total if total != 0 else np.float32(1))
         self.g = g
         return out
+
+
+def _sequential_sum32(w: np.ndarray) -> np.float32:
+    """Left-to-right float32 sum (numpy sums short arrays that way; longer ones pairwise)."""
+    if w.size < 8:
+        return np.float32(w.sum(dtype=np.float32))
+    total = np.float32(0)
+    for value in w:
+        total = np.float32(total + value)
+    return total
 
 
 FRACTIONAL_TAPS = 32

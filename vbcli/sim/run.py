@@ -52,6 +52,7 @@ from vbcli.errors import SimulationError
 from vbcli.fsio import atomic_dir, check_writable, write_text
 from vbcli.geometry import KINECT, KINECT_RGB, ArrayGeometry
 from vbcli.sim.acoustics import (
+    MovingSourceAcoustics,
     SourceAcoustics,
     StreamingFIR,
     TimeVaryingEarly,
@@ -269,7 +270,10 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     robot_xyz = (rx, ry, rz)
     robot_rir = build_rirs(image_sources(scene.room_m, scene.rt60_s, robot_xyz, fs=FS, absorption=absorption), p2_mics, FS,
                            acoustics[0].late_len)
-    robot_fir = StreamingFIR(robot_rir, SUPER)
+    robot_ac = MovingSourceAcoustics(scene.room_m, absorption, robot_rir, FS, BLOCK, req.acoustics.early_s)
+    acoustics.append(robot_ac)
+    late.append([StreamingFIR(robot_ac.late[0], SUPER)])
+    robot_offset = np.asarray(robot_xyz)  # the robot body at P2; + (base offset, 0, 0) along the path
     h_speech = acoustics[0].early_rirs(p2_mics)[ref, : acoustics[0].split]
     speech_ref_energy = float(np.sum(h_speech**2) + np.sum(acoustics[0].late[len(anchor_dx) // 2][ref] ** 2))
     speech_gain = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(speech_ref_energy)
@@ -280,6 +284,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
               for s in np.random.SeedSequence([req.seed, 7]).spawn(len(sources_xyz) - 1)]
     robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s)
     robot.fan_gain, robot.motion_gain = _robot_gains(scene, robot_rir[ref], robot)
+    robot_feed = RobotFeed(robot, acoustics[0].early_len)
     timings["acoustics_setup"] = time.perf_counter() - t0
 
     # segments: when each utterance's direct sound reaches the reference microphone
@@ -300,21 +305,20 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
 
     spill_path = work / "audio.f32"
     jpeg_path = work / "frames.jpg"
-    traj = np.zeros((n_super * SUPER // STEP + 2, 4))  # per 2 ms step: dx, v, pan, pan_rate
+    traj = np.zeros(((n_super * SUPER + BLOCK) // STEP + 2, 4))  # per 2 ms step: dx, v, pan, pan_rate
     frame_offsets: list[tuple[int, int]] = []
     p_s = 0.0
     p_n = 0.0
     t_cam = 0.0
     t_audio = 0.0
-    carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]
+    carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]  # incl. the robot
     pan, rate = 0.0, 0.0
     next_frame = 0
     steps_done = 0
     with open(spill_path, "wb") as spill, open(jpeg_path, "wb") as jpegs:
         for sb in range(n_super):
             s = sb * SUPER
-            # dynamics up to and including sample s + SUPER
-            last_step = (s + SUPER) // STEP
+            last_step = (s + SUPER + BLOCK) // STEP  # one block ahead: the robot noise is rendered in order
             while steps_done <= last_step:
                 t = steps_done * STEP / FS
                 if req.static_array:
@@ -344,7 +348,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
                 steps_done += 1
             ta = time.perf_counter()
             out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tv, late, carry, anchor_dx,
-                                track, noises, robot, robot_fir, req.acoustics)
+                                track, noises, robot_feed, robot_offset, req.acoustics)
             speech_img, noise_img, robot_img = out
             mask = _active_mask(s, SUPER, intervals)
             p_s += float(np.sum(speech_img[ref, mask] ** 2))
@@ -364,71 +368,25 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
 
     # ---- truth tables at STATE_HZ
-    n_state = int(math.floor((n_total / FS) * STATE_HZ)) + 1
+    states, truth_aoi_cols, positions_cols = _truth_tables(scene, renderer, traj_arr, n_total)
+    n_state = len(states[0])
+    aoi = truth_aoi_cols["aoi_deg"]
+    fixed_aoi = truth_aoi_cols["head_fixed_aoi_deg"]
     t_state = np.arange(n_state) / STATE_HZ
-    idx = np.minimum(np.round(t_state * FS / STEP).astype(int), len(traj_arr) - 1)
-    st_dx, st_v, st_pan, st_rate = (traj_arr[idx, k] for k in range(4))
-    aoi = aoi_of(scene, scene.target_xyz, st_dx, st_pan)
-    fixed_aoi = aoi_of(scene, scene.target_xyz, st_dx, np.zeros_like(st_pan))
-    centres, yaws = array_pose(scene, st_dx, st_pan)
-    in_view = np.array([renderer.in_view(c, float(y)) for c, y in zip(centres, yaws, strict=True)], int)
-    stamp_ns = START_NS + np.round(t_state * 1e9).astype(np.int64)
     speech_rows = np.zeros(n_state, bool)
     for a, b in intervals:
         speech_rows |= (t_state * FS >= a) & (t_state * FS < b)
-    truth_aoi_cols: dict[str, Any] = {
-        "stamp_ns": stamp_ns, "aoi_deg": aoi, "head_pan_rad": st_pan, "in_view": in_view,
-        "head_fixed_aoi_deg": fixed_aoi, "head_pan_rate_rad": st_rate,
-    }
-    for k, pos in enumerate(scene.noise_positions()):
-        truth_aoi_cols[f"noise{k + 1}_aoi_deg"] = aoi_of(scene, pos, st_dx, st_pan)
-    positions_cols: dict[str, Any] = {
-        "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
-        "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
-        "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
-    }
-    for name, xyz in [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]:
-        for axis, val in zip("xyz", xyz, strict=True):
-            positions_cols[f"{name}_{axis}_m"] = np.full(n_state, float(val))
     mean_aoi = float(np.mean(np.abs(aoi)))
     mean_aoi_speech = float(np.mean(np.abs(aoi[speech_rows]))) if np.any(speech_rows) else float("nan")
 
     # ---- pass 2: the bag
     t2 = time.perf_counter()
-    clipped = 0
     with atomic_dir(truth, req.overwrite) as tdir, BagWriter(bag_path, req.fmt, req.overwrite) as bag:
-        m = bag.msgs
         n_ch = len(mics_local)
         with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
                 audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean:
-            for stamp, kind, k in _events(n_total, n_frames, scene.fps, n_state):
-                if kind == 0:
-                    raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
-                    raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
-                    mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
-                    q = np.round(mix * 32768.0)
-                    clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
-                    pcm = np.clip(q, -32768, 32767).astype("<i2")
-                    bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
-                    clean.write(speech_gain2 * raw[:, ref])
-                elif kind == 1:
-                    bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
-                elif kind == 2:
-                    off, size = frame_offsets[k]
-                    jpegs.seek(off)
-                    data = jpegs.read(size)
-                    bag.write(TOPIC_IMAGE, COMPRESSED_IMAGE, stamp, m.compressed_image(stamp, CAMERA_FRAME, data))
-                    bag.write(TOPIC_CAMINFO, CAMERA_INFO, stamp, m.camera_info(
-                        stamp, CAMERA_FRAME, KINECT_RGB.width, KINECT_RGB.height, KINECT_RGB.fx, KINECT_RGB.fy,
-                        KINECT_RGB.cx, KINECT_RGB.cy))
-                else:
-                    dx, v, pn, pr = float(st_dx[k]), float(st_v[k]), float(st_pan[k]), float(st_rate[k])
-                    names = ["head_pan_joint", "head_tilt_joint", *BASE_JOINTS]
-                    bag.write("/joint_states", JOINT_STATE, stamp, m.joint_state(
-                        stamp, names, [pn, 0.0] + [-math.pi / 2] * 4, [pr, 0.0] + [0.0] * 4))
-                    # odom -> base_link: odom at P1's start pose; the base drives sideways (+x room = -y base)
-                    bag.write("/tf", TF_MESSAGE, stamp, m.tf(stamp, "odom", "base_link", 0.0,
-                                                             -(dx - float(st_dx[0])), 0.0, 0.0))
+            clipped = _write_bag(bag, spill, jpegs, clean, frame_offsets, n_total, scene.fps, states,
+                                 (speech_gain2, noise_gain), n_ch, ref)
         _write_refs(tdir, segments)
         write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
         write_table(tdir / TRUTH_FILES["positions"], TABLES["positions"], positions_cols, overwrite=True)
@@ -475,6 +433,75 @@ def _robot_gains(scene: Scene, rir_ref: np.ndarray, robot: RobotNoise) -> tuple[
     return fan_gain, motion_gain
 
 
+def _truth_tables(scene: Scene, renderer: CameraRenderer, traj: np.ndarray, n_total: int
+                  ) -> tuple[tuple[np.ndarray, ...], dict[str, Any], dict[str, Any]]:
+    """Robot states (dx, v, pan, pan rate) at STATE_HZ and the truth_aoi / positions columns."""
+    n_state = int(math.floor((n_total / FS) * STATE_HZ)) + 1
+    t_state = np.arange(n_state) / STATE_HZ
+    idx = np.minimum(np.round(t_state * FS / STEP).astype(int), len(traj) - 1)
+    st_dx, st_v, st_pan, st_rate = (traj[idx, k] for k in range(4))
+    aoi = aoi_of(scene, scene.target_xyz, st_dx, st_pan)
+    fixed_aoi = aoi_of(scene, scene.target_xyz, st_dx, np.zeros_like(st_pan))
+    centres, yaws = array_pose(scene, st_dx, st_pan)
+    in_view = np.array([renderer.in_view(c, float(y)) for c, y in zip(centres, yaws, strict=True)], int)
+    stamp_ns = START_NS + np.round(t_state * 1e9).astype(np.int64)
+    truth_aoi_cols: dict[str, Any] = {
+        "stamp_ns": stamp_ns, "aoi_deg": aoi, "head_pan_rad": st_pan, "in_view": in_view,
+        "head_fixed_aoi_deg": fixed_aoi, "head_pan_rate_rad": st_rate,
+    }
+    for k, pos in enumerate(scene.noise_positions()):
+        truth_aoi_cols[f"noise{k + 1}_aoi_deg"] = aoi_of(scene, pos, st_dx, st_pan)
+    positions_cols: dict[str, Any] = {
+        "stamp_ns": stamp_ns, "array_x_m": centres[:, 0], "array_y_m": centres[:, 1],
+        "array_z_m": centres[:, 2], "array_yaw_rad": yaws,
+        "base_x_m": scene.p2_x_m + st_dx, "base_y_m": np.full(n_state, scene.path_y_m),
+    }
+    named = [("target", scene.target_xyz)] + [(f"noise{k + 1}", p) for k, p in enumerate(scene.noise_positions())]
+    for name, xyz in named:
+        for axis, val in zip("xyz", xyz, strict=True):
+            positions_cols[f"{name}_{axis}_m"] = np.full(n_state, float(val))
+    return (st_dx, st_v, st_pan, st_rate), truth_aoi_cols, positions_cols
+
+
+def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, clean: Any, frame_offsets: list[tuple[int, int]],
+               n_total: int, fps: float, states: tuple[np.ndarray, ...], gains: tuple[float, float],
+               n_ch: int, ref: int) -> int:
+    """Pass 2: every topic in time order from the spills; returns the number of clipped samples."""
+    m = bag.msgs
+    speech_gain2, noise_gain = gains
+    st_dx, _, st_pan, st_rate = states
+    clipped = 0
+    for stamp, kind, k in _events(n_total, len(frame_offsets), fps, len(st_dx)):
+        if kind == 0:
+            raw = np.frombuffer(spill.read(CHUNK * 3 * n_ch * 4), np.float32)
+            raw = raw.reshape(CHUNK, 3 * n_ch).astype(np.float64)
+            mix = speech_gain2 * raw[:, :n_ch] + noise_gain * raw[:, n_ch:2 * n_ch] + raw[:, 2 * n_ch:]
+            q = np.round(mix * 32768.0)
+            clipped += int(np.count_nonzero((q > 32767) | (q < -32768)))
+            pcm = np.clip(q, -32768, 32767).astype("<i2")
+            bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
+            clean.write(speech_gain2 * raw[:, ref])
+        elif kind == 1:
+            bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
+        elif kind == 2:
+            off, size = frame_offsets[k]
+            jpegs.seek(off)
+            data = jpegs.read(size)
+            bag.write(TOPIC_IMAGE, COMPRESSED_IMAGE, stamp, m.compressed_image(stamp, CAMERA_FRAME, data))
+            bag.write(TOPIC_CAMINFO, CAMERA_INFO, stamp, m.camera_info(
+                stamp, CAMERA_FRAME, KINECT_RGB.width, KINECT_RGB.height, KINECT_RGB.fx, KINECT_RGB.fy,
+                KINECT_RGB.cx, KINECT_RGB.cy))
+        else:
+            dx, pn, pr = float(st_dx[k]), float(st_pan[k]), float(st_rate[k])
+            names = ["head_pan_joint", "head_tilt_joint", *BASE_JOINTS]
+            bag.write("/joint_states", JOINT_STATE, stamp, m.joint_state(
+                stamp, names, [pn, 0.0] + [-math.pi / 2] * 4, [pr, 0.0] + [0.0] * 4))
+            # odom -> base_link: odom at P1's start pose; the base drives sideways (+x room = -y base)
+            bag.write("/tf", TF_MESSAGE, stamp, m.tf(stamp, "odom", "base_link", 0.0,
+                                                     -(dx - float(st_dx[0])), 0.0, 0.0))
+    return clipped
+
+
 def _active_mask(start: int, n: int, intervals: list[tuple[int, int]]) -> np.ndarray:
     mask = np.zeros(n, bool)
     for a, b in intervals:
@@ -484,11 +511,34 @@ def _active_mask(start: int, n: int, intervals: list[tuple[int, int]]) -> np.nda
     return mask
 
 
+class RobotFeed:
+    """The robot's noise at its body, rendered in order, served as ``[s - early_len + 1, s + SUPER + BLOCK)``."""
+
+    def __init__(self, robot: RobotNoise, early_len: int) -> None:
+        self.robot = robot
+        self.keep = early_len - 1 + BLOCK
+        self.buf: np.ndarray | None = None
+
+    def window(self, s: int, traj: np.ndarray) -> np.ndarray:
+        def render(a: int, b: int) -> np.ndarray:
+            steps = np.minimum(np.arange(a, b) // STEP, len(traj) - 1)
+            return self.robot.render(traj[steps, 1], traj[steps, 3])
+
+        if self.buf is None:
+            self.buf = np.concatenate([np.zeros(self.keep - BLOCK), render(0, BLOCK)])
+        x = np.concatenate([self.buf, render(s + BLOCK, s + SUPER + BLOCK)])
+        self.buf = x[-self.keep:].copy()
+        return x
+
+
 def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray, acoustics: list[SourceAcoustics],
                   tv: TimeVaryingEarly, late: list[list[StreamingFIR]], carry: list[np.ndarray],
-                  anchor_dx: np.ndarray, track: SpeechTrack, noises: list[RestaurantNoise], robot: RobotNoise,
-                  robot_fir: StreamingFIR, params: AcousticParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Speech image, noise image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``."""
+                  anchor_dx: np.ndarray, track: SpeechTrack, noises: list[RestaurantNoise], robot: RobotFeed,
+                  robot_offset: np.ndarray, params: AcousticParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speech image, noise-loudspeaker image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``.
+
+    ``acoustics``: speech, the noise loudspeakers, then the robot body (last, moving with the base).
+    """
     n_m = len(mics_local)
     le = acoustics[0].early_len
     centres = np.arange(s + BLOCK, s + SUPER + 1, BLOCK)
@@ -496,16 +546,23 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
     keys = [(int(round(traj[i, 0] / params.grid_x_m)), int(round(np.degrees(traj[i, 2]) / params.grid_pan_deg)))
             for i in steps]
     sample_steps = np.minimum((s + np.arange(SUPER)) // STEP, len(traj) - 1)
-    dx_samples = traj[sample_steps, 0]
-    w_late = anchor_weights(dx_samples, anchor_dx)
+    w_late = anchor_weights(traj[sample_steps, 0], anchor_dx)
+    n_src = len(acoustics)
     images = []
     for j, ac in enumerate(acoustics):
-        x = track.render(s - le + 1, SUPER + BLOCK + le - 1) if j == 0 else noises[j - 1].render(s - le + 1, SUPER + BLOCK + le - 1)
+        if j == 0:
+            x = track.render(s - le + 1, SUPER + BLOCK + le - 1)
+        elif j < n_src - 1:
+            x = noises[j - 1].render(s - le + 1, SUPER + BLOCK + le - 1)
+        else:
+            x = robot.window(s, traj)
         acc = np.zeros((n_m, SUPER + BLOCK))
         acc[:, :BLOCK] = carry[j]
         for c, key in zip(centres, keys, strict=True):
-            def mics_fn(key: tuple[int, int] = key) -> np.ndarray:
-                return mic_positions(scene, mics_local, key[0] * params.grid_x_m, math.radians(key[1] * params.grid_pan_deg))
+            def mics_fn(key: tuple[int, int] = key, moving: bool = j == n_src - 1) -> np.ndarray:
+                dx = key[0] * params.grid_x_m
+                mics = mic_positions(scene, mics_local, dx, math.radians(key[1] * params.grid_pan_deg))
+                return np.vstack([mics, robot_offset + [dx, 0.0, 0.0]]) if moving else mics
             spec = ac.early_spectrum(key, mics_fn)
             lo = c - BLOCK - s  # offset of the window start in acc
             seg = x[lo:lo + le + 2 * BLOCK - 1]
@@ -514,14 +571,11 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
         img = acc[:, :SUPER]
         xs = x[le - 1:le - 1 + SUPER]
         for a, fir in enumerate(late[j]):
-            img += w_late[a][None, :] * fir.process(xs)
+            img += (w_late[a][None, :] if len(late[j]) > 1 else 1.0) * fir.process(xs)
         images.append(img)
     speech_img = images[0]
-    noise_img = np.sum(images[1:], axis=0) if len(images) > 1 else np.zeros_like(speech_img)
-    v = traj[sample_steps, 1]
-    pr = traj[sample_steps, 3]
-    robot_img = robot_fir.process(robot.render(v, pr))
-    return speech_img, noise_img, robot_img
+    noise_img = np.sum(images[1:-1], axis=0) if n_src > 2 else np.zeros_like(speech_img)
+    return speech_img, noise_img, images[-1]
 
 
 def _events(n_total: int, n_frames: int, fps: float, n_state: int) -> Iterator[tuple[int, int, int]]:
