@@ -42,6 +42,11 @@ METHODS := $(shell $(VBEAM) experiment methods 2>/dev/null)
 endif
 BASELINE ?= beamformit
 SCORE_JOBS ?= 1
+ifneq ($(filter demo figures reproduce,$(MAKECMDGOALS)),)
+ifeq ($(strip $(METHODS)),)
+$(error '$(VBEAM) experiment methods' listed no methods: run make install first, or pass VBEAM='python -m vbcli')
+endif
+endif
 
 # --- make demo: the sample bag through every step -------------------------
 DEMO ?= demo
@@ -79,11 +84,11 @@ $(DEMO)/sample.bag:
 $(DEMO_TAKE)/audio.wav: $(DEMO)/sample.bag
 	$(VBEAM) extract $(Q) $< -o $(DEMO_TAKE) --overwrite
 
-# track draws the AOI plot in the same pass (aoi.png is made with aoi.csv).
 $(DEMO_TAKE)/aoi.csv: $(DEMO_TAKE)/audio.wav
-	$(VBEAM) track $(Q) $(DEMO_TAKE) --plot $(DEMO)/aoi.png --overwrite
+	$(VBEAM) track $(Q) $(DEMO_TAKE) --overwrite
 
 $(DEMO)/aoi.png: $(DEMO_TAKE)/aoi.csv
+	$(VBEAM) experiment plot-aoi $(Q) $(DEMO_TAKE) -o $@ --overwrite
 
 $(DEMO_TAKE)/beams/%.wav: $(DEMO_TAKE)/audio.wav
 	@mkdir -p $(DEMO_LOGS)

@@ -98,3 +98,12 @@ def test_cli_aoi_curves_summary(full_take: Path, tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert "## WER, SNR 5 dB" in result.output and "| NST-1 | 6.0 | n/a | 12.2 | +12.5* | 80.0 |" in result.output
     assert "| take | n/a |  | 9.08 | 9.12 | 0.07 |" in result.output
+
+
+def test_plot_aoi_from_the_timeline(full_take: Path, tmp_path: Path) -> None:
+    png = tmp_path / "aoi.png"
+    result = CliRunner().invoke(cli, ["experiment", "plot-aoi", str(full_take), "-o", str(png)])
+    assert result.exit_code == 0, result.output
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    result = CliRunner().invoke(cli, ["experiment", "plot-aoi", str(full_take), "-o", str(png)])
+    assert result.exit_code == 1 and "exists" in result.output

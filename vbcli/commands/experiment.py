@@ -148,3 +148,19 @@ def _label(report_csv: str) -> str:
     parent = Path(report_csv).resolve().parent
     name = parent.parent.name if parent.name == "report" else parent.name
     return f"SNR {name[3:]} dB" if name.startswith("snr") else name
+
+
+@command.command("plot-aoi")
+@click.argument("take", type=click.Path(file_okay=False))
+@click.option("-o", "--output", metavar="FILE.png", required=True, help="The PNG to write.")
+@overwrite_option
+@common_options
+def plot_aoi(take: str, output: str, overwrite: bool) -> None:
+    """Draw TAKE's AOI timeline (aoi.csv) over time, with the truth when the take has it (as track --plot)."""
+    from vbcli.vision.pipeline import has_truth, truth_at
+    from vbcli.vision.plot import plot_timeline
+
+    opened = Take.open(take)
+    cols = opened.read_table(opened.require("aoi", "the take has no AOI timeline; run vbeam track TAKE first"))
+    truth = truth_at(opened, cols["stamp_ns"])[:2] if has_truth(opened) else None
+    plot_timeline(output, cols, truth, title=f"{Path(take).name}: AOI (deg, + = left of the MRA)", overwrite=overwrite)
