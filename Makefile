@@ -82,7 +82,7 @@ $(DEMO)/sample.bag:
 	$(VBEAM) simulate $(Q) --preset sample --seed $(DEMO_SEED) -o $@ --overwrite > $(DEMO)/simulate.txt
 
 $(DEMO_TAKE)/audio.wav: $(DEMO)/sample.bag
-	$(VBEAM) extract $(Q) $< -o $(DEMO_TAKE) --overwrite
+	$(VBEAM) extract $(Q) $< -o $(DEMO_TAKE) --overwrite > $(DEMO)/extract.txt
 
 $(DEMO_TAKE)/aoi.csv: $(DEMO_TAKE)/audio.wav
 	$(VBEAM) track $(Q) $(DEMO_TAKE) --overwrite
@@ -167,7 +167,7 @@ $(RESULTS)/snr$(1)/bags/$(2).bag:
 	$$(VBEAM) simulate $$(Q) --condition $(2) --utterances $$(UTTS) --snr $(1) --seed $$(SEED) -o $$@ --overwrite \
 	  > $(RESULTS)/snr$(1)/bags/$(2).txt
 $(RESULTS)/snr$(1)/$(2)/audio.wav: $(RESULTS)/snr$(1)/bags/$(2).bag
-	$$(VBEAM) extract $$(Q) $$< -o $(RESULTS)/snr$(1)/$(2) --overwrite
+	$$(VBEAM) extract $$(Q) $$< -o $(RESULTS)/snr$(1)/$(2) --overwrite > $(RESULTS)/snr$(1)/bags/$(2).extract.txt
 $(call take_rules,$(RESULTS)/snr$(1),$(2))
 endef
 
