@@ -42,6 +42,11 @@ METHODS := $(shell $(VBEAM) experiment methods 2>/dev/null)
 endif
 BASELINE ?= beamformit
 SCORE_JOBS ?= 1
+ifneq ($(filter demo figures reproduce,$(MAKECMDGOALS)),)
+ifeq ($(strip $(METHODS)),)
+$(error '$(VBEAM) experiment methods' listed no methods: run make install first, or pass VBEAM='python -m vbcli')
+endif
+endif
 
 # --- make demo: the sample bag through every step -------------------------
 DEMO ?= demo
@@ -52,8 +57,8 @@ DEMO_BEAMS = $(foreach m,$(METHODS),$(DEMO_TAKE)/beams/$(m).wav)
 DEMO_SCORES = $(foreach m,$(METHODS),$(DEMO_TAKE)/scores/$(m).json)
 
 .PHONY: demo demo-clean figures reproduce reproduce-clean reproduce-figures
-# Keep every intermediate product (beams of a take are inputs of its scores).
-.SECONDARY:
+# Every product is named in an explicit rule (beams: by the eval rules), so make never
+# treats one as intermediate and deletes it.
 
 demo: $(DEMO)/report/report.md $(DEMO)/eval.csv
 	@echo
@@ -77,13 +82,13 @@ $(DEMO)/sample.bag:
 	$(VBEAM) simulate $(Q) --preset sample --seed $(DEMO_SEED) -o $@ --overwrite > $(DEMO)/simulate.txt
 
 $(DEMO_TAKE)/audio.wav: $(DEMO)/sample.bag
-	$(VBEAM) extract $(Q) $< -o $(DEMO_TAKE) --overwrite
+	$(VBEAM) extract $(Q) $< -o $(DEMO_TAKE) --overwrite > $(DEMO)/extract.txt
 
-# track draws the AOI plot in the same pass (aoi.png is made with aoi.csv).
 $(DEMO_TAKE)/aoi.csv: $(DEMO_TAKE)/audio.wav
-	$(VBEAM) track $(Q) $(DEMO_TAKE) --plot $(DEMO)/aoi.png --overwrite
+	$(VBEAM) track $(Q) $(DEMO_TAKE) --overwrite
 
 $(DEMO)/aoi.png: $(DEMO_TAKE)/aoi.csv
+	$(VBEAM) experiment plot-aoi $(Q) $(DEMO_TAKE) -o $@ --overwrite
 
 $(DEMO_TAKE)/beams/%.wav: $(DEMO_TAKE)/audio.wav
 	@mkdir -p $(DEMO_LOGS)
@@ -162,7 +167,7 @@ $(RESULTS)/snr$(1)/bags/$(2).bag:
 	$$(VBEAM) simulate $$(Q) --condition $(2) --utterances $$(UTTS) --snr $(1) --seed $$(SEED) -o $$@ --overwrite \
 	  > $(RESULTS)/snr$(1)/bags/$(2).txt
 $(RESULTS)/snr$(1)/$(2)/audio.wav: $(RESULTS)/snr$(1)/bags/$(2).bag
-	$$(VBEAM) extract $$(Q) $$< -o $(RESULTS)/snr$(1)/$(2) --overwrite
+	$$(VBEAM) extract $$(Q) $$< -o $(RESULTS)/snr$(1)/$(2) --overwrite > $(RESULTS)/snr$(1)/bags/$(2).extract.txt
 $(call take_rules,$(RESULTS)/snr$(1),$(2))
 endef
 
