@@ -152,3 +152,17 @@ def _rewrite_keeping_ref(take: Path, rel: str, change) -> None:
 
     fix(data)
     manifest.write_text(json.dumps(data))
+
+
+def test_warnings_carry_the_vbeam_prefix_without_v_or_q(full_take: Path, capsys) -> None:
+    import logging
+
+    from vbcli.commands.options import LOG
+
+    run("info", str(full_take))
+    handlers = [h for h in LOG.handlers if getattr(h, "_vbeam", False)]
+    assert len(handlers) == 1
+    fmt = handlers[0].formatter
+    assert fmt is not None
+    record = logging.LogRecord("vbcli.x", logging.WARNING, __file__, 1, "careful", None, None)
+    assert fmt.format(record) == "vbeam: WARNING: careful"

@@ -124,6 +124,7 @@ class VbeamCommandGroup(click.Group):
     """A group whose subcommands' library errors become messages and exit codes."""
 
     def invoke(self, ctx: click.Context) -> Any:
+        _apply_logging()
         try:
             return super().invoke(ctx)
         except (VbeamError, OSError) as exc:
