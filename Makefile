@@ -51,6 +51,10 @@ endif
 # --- make demo: the sample bag through every step -------------------------
 DEMO ?= demo
 DEMO_SEED ?= 1
+# The sample preset is at the paper's 5 dB, where the bundled pocketsphinx model saturates
+# (about 100 % WER for every method); the demo runs it at 15 dB so that methods differ.
+# make demo DEMO_SNR=5 gives the paper's operating point.
+DEMO_SNR ?= 15
 DEMO_TAKE = $(DEMO)/NST-1
 DEMO_LOGS = $(DEMO)/logs
 DEMO_BEAMS = $(foreach m,$(METHODS),$(DEMO_TAKE)/beams/$(m).wav)
@@ -62,7 +66,7 @@ DEMO_SCORES = $(foreach m,$(METHODS),$(DEMO_TAKE)/scores/$(m).json)
 
 demo: $(DEMO)/report/report.md $(DEMO)/eval.csv
 	@echo
-	@echo "== vbeam demo: the sample bag (NST-1, 4 utterances, 5 dB SNR, RT60 0.5 s), every method"
+	@echo "== vbeam demo: the sample bag (NST-1, 4 utterances, $(DEMO_SNR) dB SNR, RT60 0.5 s), every method"
 	@echo
 	@cat $(DEMO)/report/report.md
 	@echo
@@ -79,7 +83,7 @@ demo: $(DEMO)/report/report.md $(DEMO)/eval.csv
 
 $(DEMO)/sample.bag:
 	@mkdir -p $(DEMO)
-	$(VBEAM) simulate $(Q) --preset sample --seed $(DEMO_SEED) -o $@ --overwrite > $(DEMO)/simulate.txt
+	$(VBEAM) simulate $(Q) --preset sample --seed $(DEMO_SEED) --snr $(DEMO_SNR) -o $@ --overwrite > $(DEMO)/simulate.txt
 
 $(DEMO_TAKE)/audio.wav: $(DEMO)/sample.bag
 	$(VBEAM) extract $(Q) $< -o $(DEMO_TAKE) --overwrite > $(DEMO)/extract.txt

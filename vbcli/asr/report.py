@@ -145,7 +145,7 @@ def plot_report(rep: Report, path: str | os.PathLike[str], title: str = "") -> N
 
     conds, methods = rep.conditions, rep.methods
     width = 0.8 / max(1, len(methods))
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.6 * len(conds) + 2), 4.0), dpi=120)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.6 * len(conds) + 2) + 1.6, 4.0), dpi=120)
     x = np.arange(len(conds))
     top = 0.0
     for j, m in enumerate(methods):
@@ -165,7 +165,7 @@ def plot_report(rep: Report, path: str | os.PathLike[str], title: str = "") -> N
     ax.set_ylabel("WER (%)")
     ax.set_ylim(0, max(1.0, top * 1.15))
     ax.set_title(title or "WER by condition and method (95 % bootstrap CI)")
-    ax.legend(title="method", fontsize=8)
+    ax.legend(title="method", fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(str(path), format="png")
