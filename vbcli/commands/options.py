@@ -90,9 +90,9 @@ def choice_of(registry: Mapping[str, Any]) -> click.Choice:
 
 
 class VbeamClickException(click.ClickException):
-    def __init__(self, message: str, exit_code: int) -> None:
-        super().__init__(message)
-        self.exit_code = exit_code
+    """A runtime failure reported to the user: exit code 1."""
+
+    exit_code = 1
 
 
 def translate(exc: BaseException) -> click.ClickException:
@@ -100,10 +100,10 @@ def translate(exc: BaseException) -> click.ClickException:
     if isinstance(exc, UsageError):
         return click.UsageError(str(exc))
     if isinstance(exc, VbeamError):
-        return VbeamClickException(str(exc), exc.exit_code)
+        return VbeamClickException(str(exc))
     if isinstance(exc, OSError):
         where = f"{exc.filename}: " if exc.filename else ""
-        return VbeamClickException(f"{where}{exc.strerror or exc}", 1)
+        return VbeamClickException(f"{where}{exc.strerror or exc}")
     raise exc  # pragma: no cover
 
 

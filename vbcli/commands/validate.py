@@ -26,4 +26,4 @@ def command(takes: tuple[str, ...], no_hash: bool) -> None:
             click.echo(f"{take}: ok", err=True)
         total += len(problems)
     if total:
-        raise VbeamClickException(f"{total} problem(s) found", 1)
+        raise VbeamClickException(f"{total} problem(s) found")
