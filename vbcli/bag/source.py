@@ -19,7 +19,7 @@ import logging
 import os
 import struct
 from collections import defaultdict
-from collections.abc import Generator, Iterator, Sequence
+from collections.abc import Generator, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -135,6 +135,27 @@ class BagSource:
                  stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
         raise NotImplementedError
 
+    def _tally(self, records: Iterable[tuple[int, int]], conns: dict[int, Connection], ros: str) -> int:
+        """Count a scan's ``(connection id, stamp)`` records; set connections, span and typestore.
+
+        ``conns`` is read after ``records`` is exhausted (a scan discovers its
+        connections while it yields).  Returns the number of messages.
+        """
+        counts: dict[int, int] = defaultdict(int)
+        first: int | None = None
+        last: int | None = None
+        total = 0
+        for conn_id, stamp in records:
+            counts[conn_id] += 1
+            total += 1
+            first = stamp if first is None else min(first, stamp)
+            last = stamp if last is None else max(last, stamp)
+        self.connections = [c._replace(msgcount=counts[c.id]) for c in conns.values()]
+        self.start_ns = first or 0
+        self.end_ns = (last + 1) if last is not None else 0
+        self.typestore = _store_from(self.connections, ros)
+        return total
+
     def close(self) -> None:
         pass
 
@@ -230,23 +251,9 @@ class Ros1Scan(BagSource):
         self.recovered = True
         self.path = path
         self._conns: dict[int, Connection] = {}
-        counts: dict[int, int] = defaultdict(int)
-        first: int | None = None
-        last: int | None = None
-        total = 0
-        for kind, item in self._records(collect=True):
-            if kind == "msg":
-                conn_id, stamp, _ = item
-                counts[conn_id] += 1
-                total += 1
-                first = stamp if first is None else min(first, stamp)
-                last = stamp if last is None else max(last, stamp)
-        self.connections = [c._replace(msgcount=counts[c.id]) for c in self._conns.values()]
-        self.start_ns = first or 0
-        self.end_ns = (last + 1) if last is not None else 0
-        self.typestore = _store_from(self.connections, "ros1")
+        records = ((item[0], item[1]) for kind, item in self._records(collect=True) if kind == "msg")
+        self._total = self._tally(records, self._conns, "ros1")
         self._scan_stop = self._stop_info
-        self._total = total
 
     def _records(self, collect: bool) -> Iterator[tuple[str, Any]]:
         """Records in file order: ("msg", (conn, time, raw)); stops at the first incomplete one."""
@@ -398,17 +405,7 @@ class McapScan(BagSource):
         self.path = path
         self._schemas: dict[int, tuple[str, str, str]] = {}
         self._conns: dict[int, Connection] = {}
-        counts: dict[int, int] = defaultdict(int)
-        first: int | None = None
-        last: int | None = None
-        for conn_id, stamp, _ in self._records(collect=True):
-            counts[conn_id] += 1
-            first = stamp if first is None else min(first, stamp)
-            last = stamp if last is None else max(last, stamp)
-        self.connections = [c._replace(msgcount=counts[c.id]) for c in self._conns.values()]
-        self.start_ns = first or 0
-        self.end_ns = (last + 1) if last is not None else 0
-        self.typestore = _store_from(self.connections, "ros2")
+        self._tally(((conn_id, stamp) for conn_id, stamp, _ in self._records(collect=True)), self._conns, "ros2")
         self.stopped = self._stop_info
 
     def _records(self, collect: bool) -> Iterator[tuple[int, int, bytes]]:
