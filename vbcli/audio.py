@@ -6,12 +6,14 @@ Block readers and writers keep memory flat in the recording's length.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import soundfile as sf
+from scipy.signal import resample_poly
 
 from vbcli.errors import AudioFormatError
 from vbcli.fsio import atomic_path
@@ -49,6 +51,15 @@ def iter_blocks(
     with handle:
         for chunk in handle.blocks(blocksize=block, overlap=overlap, dtype=dtype, always_2d=True):
             yield np.ascontiguousarray(chunk.T)
+
+
+def resample(signal: np.ndarray, rate: int, target: int) -> np.ndarray:
+    """Polyphase resampling along the last axis from ``rate`` to ``target`` Hz (exact integer ratio)."""
+    x = np.asarray(signal, dtype=np.float64)
+    if int(rate) == int(target):
+        return x
+    g = math.gcd(int(rate), int(target))
+    return resample_poly(x, int(target) // g, int(rate) // g, axis=-1)
 
 
 def subtype_for(name: str) -> str:

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 import soundfile as sf
-from scipy.signal import resample_poly
 
 from vbcli.asr.refs import Utterance
+from vbcli.audio import resample
 from vbcli.errors import AudioFormatError, ScoreError
 from vbcli.fsio import sha256_file
 
@@ -106,10 +106,7 @@ class AudioSource:
 
 def to_pcm16(signal: np.ndarray, rate: int) -> np.ndarray:
     """Float samples at ``rate`` Hz -> int16 at 16 kHz (polyphase resampling when needed)."""
-    x = np.asarray(signal, dtype=np.float64)
-    if rate != DECODER_RATE_HZ:
-        g = np.gcd(int(rate), DECODER_RATE_HZ)
-        x = resample_poly(x, DECODER_RATE_HZ // g, int(rate) // g)
+    x = resample(signal, rate, DECODER_RATE_HZ)
     return np.clip(np.round(x * 32768.0), -32768, 32767).astype(np.int16)
 
 

@@ -15,10 +15,10 @@ cross-correlation and shifts the beam onto the reference first.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import gcd
 
 import numpy as np
 
+from vbcli.audio import resample
 from vbcli.errors import BeamformError
 
 PESQ_RATE = 16000
@@ -104,7 +104,6 @@ def score(
     speech parts (concatenated).  The alignment lag is found on the whole
     signals.
     """
-    import scipy.signal
     from pesq import pesq as pesq_fn
     from pystoi import stoi as stoi_fn
 
@@ -116,12 +115,7 @@ def score(
     if len(ref) < sample_rate // 4:
         raise BeamformError(f"too little speech to score ({len(ref)} samples at {sample_rate} Hz)")
     sdr = si_sdr(est, ref)
-    if sample_rate != PESQ_RATE:
-        g = gcd(PESQ_RATE, sample_rate)
-        est16 = scipy.signal.resample_poly(est, PESQ_RATE // g, sample_rate // g)
-        ref16 = scipy.signal.resample_poly(ref, PESQ_RATE // g, sample_rate // g)
-    else:
-        est16, ref16 = est, ref
+    est16, ref16 = resample(est, sample_rate, PESQ_RATE), resample(ref, sample_rate, PESQ_RATE)
     try:
         mos = float(pesq_fn(PESQ_RATE, ref16, est16, "wb"))
     except Exception as exc:  # the pesq package raises its own error types
