@@ -1,11 +1,21 @@
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vbcli.errors import OutputExistsError
-from vbcli.fsio import atomic_dir, atomic_open, atomic_path, write_text
+from vbcli.fsio import (
+    FINGERPRINT_BLOCK,
+    FINGERPRINT_BLOCKS,
+    atomic_dir,
+    atomic_open,
+    atomic_path,
+    fingerprint_file,
+    write_text,
+)
 
 
 def test_interrupted_write_leaves_previous_file_intact(tmp_path: Path) -> None:
@@ -68,3 +78,35 @@ def test_outputs_respect_the_umask(tmp_path: Path) -> None:
         os.umask(old)
     assert (tmp_path / "f.txt").stat().st_mode & 0o777 == 0o644
     assert (tmp_path / "d").stat().st_mode & 0o777 == 0o755
+
+
+def test_fingerprint_of_a_small_file_covers_every_byte(tmp_path: Path) -> None:
+    path = tmp_path / "small.bin"
+    data = np.random.default_rng(1).bytes(100_000)
+    path.write_bytes(data)
+    want = hashlib.sha256(b"vbeam-fingerprint-1\0" + len(data).to_bytes(8, "little") + data).hexdigest()
+    assert fingerprint_file(path) == "fp1:" + want
+    path.write_bytes(data[:5000] + b"\0" + data[5001:])
+    assert fingerprint_file(path) != "fp1:" + want
+
+
+def test_fingerprint_of_a_large_file_samples_blocks(tmp_path: Path) -> None:
+    size = FINGERPRINT_BLOCKS * FINGERPRINT_BLOCK * 3 + 12345
+    data = bytearray(np.random.default_rng(2).bytes(size))
+    path = tmp_path / "big.bin"
+    path.write_bytes(data)
+    fp = fingerprint_file(path)
+    last = size - FINGERPRINT_BLOCK
+    offsets = [last * k // (FINGERPRINT_BLOCKS - 1) for k in range(FINGERPRINT_BLOCKS)]
+    digest = hashlib.sha256(b"vbeam-fingerprint-1\0" + size.to_bytes(8, "little"))
+    for off in offsets:
+        digest.update(data[off:off + FINGERPRINT_BLOCK])
+    assert fp == "fp1:" + digest.hexdigest()
+    # a byte inside a sampled block changes it, the last byte too; a byte between blocks does not
+    for at, changes in ((offsets[7] + 10, True), (size - 1, True), (offsets[7] + FINGERPRINT_BLOCK + 10, False)):
+        changed = bytearray(data)
+        changed[at] ^= 0xFF
+        path.write_bytes(changed)
+        assert (fingerprint_file(path) != fp) is changes
+    path.write_bytes(data + b"x")  # the size is part of it
+    assert fingerprint_file(path) != fp

@@ -129,6 +129,35 @@ def atomic_dir(path: str | os.PathLike[str], overwrite: bool = False) -> Iterato
             shutil.rmtree(tmp)
 
 
+FINGERPRINT_BLOCKS = 64
+FINGERPRINT_BLOCK = 1 << 16
+
+
+def fingerprint_file(path: str | os.PathLike[str]) -> str:
+    """A cheap content fingerprint of a file: ``fp1:`` + hex SHA-256 of its size and sampled blocks.
+
+    The digest covers the size (8 bytes, little-endian) and ``FINGERPRINT_BLOCKS``
+    blocks of ``FINGERPRINT_BLOCK`` bytes at evenly spaced offsets from the first
+    byte to the last (the whole file when it is smaller than that).  It tells
+    files apart as a hash does for all practical purposes (different
+    recordings differ in their first, last and sampled bytes) while reading
+    4 MiB of a file of any size; unlike :func:`sha256_file` it does not prove
+    that every byte is the same.
+    """
+    digest = hashlib.sha256(b"vbeam-fingerprint-1\0")
+    with open(path, "rb") as handle:
+        size = os.fstat(handle.fileno()).st_size
+        digest.update(size.to_bytes(8, "little"))
+        if size <= FINGERPRINT_BLOCKS * FINGERPRINT_BLOCK:
+            while chunk := handle.read(1 << 20):
+                digest.update(chunk)
+        else:
+            last = size - FINGERPRINT_BLOCK
+            for k in range(FINGERPRINT_BLOCKS):
+                digest.update(os.pread(handle.fileno(), FINGERPRINT_BLOCK, last * k // (FINGERPRINT_BLOCKS - 1)))
+    return "fp1:" + digest.hexdigest()
+
+
 def sha256_file(path: str | os.PathLike[str], block: int = 1 << 20) -> str:
     """Hex SHA-256 of a file, read in blocks (memory flat in the file size)."""
     digest = hashlib.sha256()

@@ -35,7 +35,7 @@ from vbcli.fsio import atomic_dir, atomic_open, sha256_file, write_text
 from vbcli.geometry import ArrayGeometry, CameraIntrinsics
 
 SCHEMA_NAME = "vbeam.take"
-SCHEMA_VERSION = "1.1"
+SCHEMA_VERSION = "1.2"
 MANIFEST = "take.json"
 
 T = TypeVar("T")
@@ -55,9 +55,18 @@ class FileRef:
 
 @dataclass(frozen=True)
 class SourceFile:
+    """An input file: its SHA-256 when it was hashed in full (``None`` otherwise, since 1.2) and,
+    since 1.2, its sampled fingerprint (``vbcli.fsio.fingerprint_file``)."""
+
     path: str
-    sha256: str
+    sha256: str | None
     bytes: int
+    fingerprint: str | None = None
+
+    @property
+    def identity(self) -> str:
+        """The strongest identity recorded: the SHA-256, else the fingerprint."""
+        return self.sha256 or self.fingerprint or ""
 
 
 @dataclass(frozen=True)

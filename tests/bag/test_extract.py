@@ -16,6 +16,7 @@ from vbcli.bag import types as T
 from vbcli.bag.extract import ExtractOptions, extract_bag, list_bag
 from vbcli.bag.writer import BagWriter
 from vbcli.errors import AudioFormatError, BagError, OutputExistsError, UsageError
+from vbcli.fsio import fingerprint_file, sha256_file
 from vbcli.take import TABLES, Gap, Take, read_table
 from vbcli.takecheck import validate_take
 
@@ -590,3 +591,36 @@ def test_a_lone_late_or_early_stamp_is_not_a_gap(tmp_path: Path) -> None:
     expected = sig.copy()
     expected[15 * 1024:17 * 1024] = 0
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
+
+
+def test_source_files_fingerprinted_or_hashed_in_full(tmp_path: Path) -> None:
+    bag = bag_path(tmp_path, "ros1")
+    write_bag(bag, Spec(chunks=10))
+    quick = extract_bag([bag], tmp_path / "quick").manifest
+    (f,) = quick.source.files
+    assert f.sha256 is None and f.fingerprint == fingerprint_file(bag) and f.bytes == bag.stat().st_size
+    assert quick.provenance[-1].inputs == {str(bag): f.fingerprint}
+    full = extract_bag([bag], tmp_path / "full", ExtractOptions(source_hash="full")).manifest
+    (g,) = full.source.files
+    assert g.sha256 == sha256_file(bag) and g.fingerprint == f.fingerprint
+    assert full.provenance[-1].inputs == {str(bag): g.sha256}
+    # the take reads back (schema 1.2 with optional sha256)
+    assert Take.open(tmp_path / "quick").manifest.source.files == quick.source.files
+
+
+def test_split_bags_whose_connection_ids_mean_other_topics(tmp_path: Path) -> None:
+    """ROS 1 connection ids restart in every file: file b numbers its topics the other way round."""
+    sig = np.random.default_rng(4).integers(-999, 999, (1024 * 10, 4)).astype(np.int16)
+    for part, chunks in (("a", range(0, 5)), ("b", range(5, 10))):
+        with BagWriter(tmp_path / f"rec_{part}.bag") as bag:
+            if part == "b":  # /joint_states becomes connection 0 here
+                bag.write("/joint_states", T.JOINT_STATE, T0 + chunks[0],
+                          bag.msgs.joint_state(T0 + chunks[0], ["head_pan_joint"], [0.5]))
+            bag.write("/audio_info", T.AUDIO_INFO, T0 + chunks[0], bag.msgs.audio_info(4, 16000))
+            for i in chunks:
+                t = T0 + i * 64_000_000
+                bag.write("/a", T.AUDIO_DATA_STAMPED, t, bag.msgs.audio_data_stamped(t, sig[i * 1024:(i + 1) * 1024].tobytes()))
+                bag.write("/joint_states", T.JOINT_STATE, t + 1, bag.msgs.joint_state(t, ["head_pan_joint"], [0.01 * i]))
+    m = extract_bag([tmp_path / "rec_a.bag", tmp_path / "rec_b.bag"], tmp_path / "t").manifest
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert m.streams.joints is not None and m.streams.joints.rows == 11

@@ -49,7 +49,7 @@ from vbcli.bag.frames import FrameWriter
 from vbcli.bag.mp3 import Edit, Mp3FrameCounter, is_mp3_start, splice
 from vbcli.bag.raw import Decoder, decoder
 from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
-from vbcli.bag.source import BagSource, Stop, open_bag
+from vbcli.bag.source import BagSource, Raw, Stop, conn_key, open_bag
 from vbcli.bag.types import (
     AUDIO_DATA,
     AUDIO_DATA_STAMPED,
@@ -61,7 +61,7 @@ from vbcli.bag.types import (
     TF_MESSAGE,
 )
 from vbcli.errors import AudioFormatError, BagError, GeometryError, UsageError
-from vbcli.fsio import sha256_file, write_text
+from vbcli.fsio import fingerprint_file, sha256_file, write_text
 from vbcli.geometry import (
     KINECT,
     ArrayGeometry,
@@ -136,6 +136,7 @@ class ExtractOptions:
     refs: Path | None = None
     truth: Path | None = None
     allow_truncated: bool = False
+    source_hash: Literal["fingerprint", "full"] = "fingerprint"  # how the bag files are identified
 
     def parameters(self) -> dict[str, Any]:
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(self).items()}
@@ -317,7 +318,7 @@ def _stamp(msg: Any) -> int:
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
 
 
-def _first(src: BagSource, conn: Any, start: int | None, stop: int | None) -> tuple[int, bytes] | None:
+def _first(src: BagSource, conn: Any, start: int | None, stop: int | None) -> tuple[int, Raw] | None:
     gen = src.messages([conn], start=start, stop=stop)
     try:
         for _c, t, raw in gen:
@@ -392,18 +393,20 @@ def resolve_geometry(spec: str | None, channel_order: str | None, channels: int)
     return geo
 
 
-def _source_files(paths: Sequence[Path]) -> list[SourceFile]:
+def source_files(paths: Sequence[Path], full_hash: bool) -> list[SourceFile]:
+    """The input files (a ROS 2 bag directory: its files), each fingerprinted, and hashed in full if asked."""
     out = []
     for p in paths:
         files = sorted(x for x in p.iterdir() if x.is_file()) if p.is_dir() else [p]
         for f in files:
-            out.append(SourceFile(str(f), sha256_file(f), f.stat().st_size))
+            out.append(SourceFile(str(f), sha256_file(f, 1 << 22) if full_hash else None, f.stat().st_size,
+                                  fingerprint_file(f)))
     return out
 
 
 def _provenance(params: dict[str, Any], files: list[SourceFile]) -> Any:
     entry = provenance("extract", params)
-    return dataclasses.replace(entry, inputs={f.path: f.sha256 for f in files})
+    return dataclasses.replace(entry, inputs={f.path: f.identity for f in files})
 
 
 class _Table:
@@ -654,8 +657,12 @@ def extract_bag(
     overwrite: bool = False,
     progress: Progress | None = None,
     argv_params: dict[str, Any] | None = None,
+    jobs: int = 0,
 ) -> Result:
-    """Extract one recording (one ROS 2 bag or ROS 1 bag files) into the take ``out``."""
+    """Extract one recording (one ROS 2 bag or ROS 1 bag files) into the take ``out``.
+
+    ``jobs``: processes that hash and write the frames (0: one per core); the take does not depend on it.
+    """
     paths = [Path(b) for b in bags]
     with ExitStack() as stack:
         src = stack.enter_context(open_bag(paths))
@@ -703,7 +710,7 @@ def extract_bag(
                 LOG.warning("%s: the audio header stamps are zero: using the bag receive times", audio[0])
                 early_notes.append("audio header stamps are zero: receive times used")
 
-        def first_sample_ns(got: tuple[int, bytes]) -> int:
+        def first_sample_ns(got: tuple[int, Raw]) -> int:
             """ROS time of the first sample of an audio message (receive time, raw bytes)."""
             t, raw = got
             msg = src.deserialize(raw, audio_type)
@@ -725,13 +732,13 @@ def extract_bag(
             whole = _first(src, conns[audio[0]][0], None, None) if start is not None else None
             origin_ns = first_sample_ns(whole) if whole is not None else base_ns
 
-        # The bag is hashed in a thread while the pass reads it (hashlib releases the GIL).
+        # --source-hash full: the bag is hashed in a thread while the pass reads it (hashlib releases the GIL)
         hasher = stack.enter_context(ThreadPoolExecutor(max_workers=1, thread_name_prefix="vbeam-hash"))
-        files_future = hasher.submit(_source_files, paths)
+        files_future = hasher.submit(source_files, paths, opts.source_hash == "full")
         params = opts.parameters() | (argv_params or {})
         take = stack.enter_context(create_take(out, overwrite))
         result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, image, caminfo, joint, tf,
-                           start, stop, base_ns, use_header, frame_header, progress)
+                           start, stop, base_ns, use_header, frame_header, progress, jobs or os.cpu_count() or 1)
         geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
         streams: dict[str, Any] = result["streams"]
         if not any(streams.values()):
@@ -789,7 +796,8 @@ def extract_bag(
     return final
 
 
-def _decoders(src: BagSource, roles: dict[int, str], audio_type: str, use_header: bool) -> dict[int, Decoder]:
+def _decoders(src: BagSource, roles: dict[tuple[int, int], str], audio_type: str,
+              use_header: bool) -> dict[tuple[int, int], Decoder]:
     """Connection id -> ``raw -> tuple`` for the bulk roles (vbcli.bag.raw: fast where the layout is standard).
 
     audio: ``(stamp_ns, payload)``; image: ``(stamp_ns, format, data)`` for
@@ -799,9 +807,9 @@ def _decoders(src: BagSource, roles: dict[int, str], audio_type: str, use_header
         "audio": lambda msg: (_stamp(msg) if use_header else 0, _audio_payload(msg, audio_type)),
         "joint": lambda msg: (_stamp(msg), msg.name, msg.position),
     }
-    out: dict[int, Decoder] = {}
+    out: dict[tuple[int, int], Decoder] = {}
     for conn in src.connections:
-        role = roles.get(conn.id)
+        role = roles.get(conn_key(conn))
         if role == "image":
             fn: Callable[[Any], tuple[Any, ...]] = (
                 (lambda msg: (_stamp(msg), str(msg.format), msg.data)) if conn.msgtype == COMPRESSED_IMAGE
@@ -810,21 +818,21 @@ def _decoders(src: BagSource, roles: dict[int, str], audio_type: str, use_header
             fn = slow[role]
         else:
             continue
-        out[conn.id] = decoder(src.typestore, src.fmt, conn.msgtype, src.deserialize, fn)
+        out[conn_key(conn)] = decoder(src.typestore, src.fmt, conn.msgtype, src.deserialize, fn)
     return out
 
 
 def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat | None, audio: list[str],
               audio_type: str, info_topic: str | None, image: str | None, caminfo: str | None,
               joint: str | None, tf: str | None, start: int | None, stop: int | None, base_ns: int | None,
-              use_header: bool, frame_header: bool, progress: Progress | None) -> dict[str, Any]:
+              use_header: bool, frame_header: bool, progress: Progress | None, jobs: int) -> dict[str, Any]:
     conns = _conns_by_topic(src)
-    lanes = {c.id: i for i, t in enumerate(audio) for c in conns[t]}
-    roles: dict[int, str] = {c.id: "audio" for t in audio for c in conns[t]}
+    lanes = {conn_key(c): i for i, t in enumerate(audio) for c in conns[t]}
+    roles: dict[tuple[int, int], str] = {conn_key(c): "audio" for t in audio for c in conns[t]}
     for role, topic in (("image", image), ("caminfo", caminfo), ("joint", joint), ("tf", tf)):
         if topic:
-            roles.update({c.id: role for c in conns[topic]})
-    wanted = [c for c in src.connections if c.id in roles]
+            roles.update({conn_key(c): role for c in conns[topic]})
+    wanted = [c for c in src.connections if conn_key(c) in roles]
     notes: list[str] = []
     streams: dict[str, Any] = {}
     with ExitStack() as stack:
@@ -840,9 +848,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 handle = stack.enter_context(audio_writer(take / AUDIO_FILE, fmt.rate, channels, fmt.subtype))
                 sink = _BlockSink(handle, fmt.rate)
             audio_state = _AudioState(fmt, audio, audio_type, base_ns, opts, sink, spool, use_header)
-        frames = FrameWriter(take, image, opts.every, opts.max_fps) if image else None
-        if frames:
-            stack.callback(frames.close)
+        frames = stack.enter_context(FrameWriter(take, image, opts.every, opts.max_fps, jobs)) if image else None
         camera: dict[str, Any] | None = None
         joints_table: _Table | None = None
         joint_names: list[str] = []
@@ -855,17 +861,18 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
         total = ((stop if stop is not None else src.end_ns) - t0) / 1e9
         decode = _decoders(src, roles, audio_type, use_header)
         for conn, t, raw in src.messages(wanted, start=start, stop=stop):
-            role = roles[conn.id]
+            key = conn_key(conn)
+            role = roles[key]
             if role == "audio":
                 if audio_state is not None:
-                    stamp, payload = decode[conn.id](raw)
-                    audio_state.add(lanes[conn.id], stamp if use_header else t, payload)
+                    stamp, payload = decode[key](raw)
+                    audio_state.add(lanes[key], stamp if use_header else t, payload)
             elif role == "image" and frames is not None:
-                stamp, *content = decode[conn.id](raw)
+                stamp, *content = decode[key](raw)
                 stamp = stamp if frame_header else t
                 if frames.wants(stamp):
                     if conn.msgtype == COMPRESSED_IMAGE:
-                        frames.add_compressed(stamp, content[1], content[0])
+                        frames.add_compressed(stamp, content[1], content[0], src.locate(content[1]))
                     else:
                         frames.add(stamp, content[0], conn.msgtype)
                     first_ns = stamp if first_ns is None else first_ns
@@ -873,7 +880,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 if camera is None:
                     camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
             elif role == "joint":
-                stamp, names, pos = decode[conn.id](raw)
+                stamp, names, pos = decode[key](raw)
                 if joints_table is None:
                     joint_names = _choose_joints(opts.joints, [str(n) for n in names], joint or "")
                     joints_table = _Table(take / JOINTS_FILE, "joints", [_joint_column(n) for n in joint_names],

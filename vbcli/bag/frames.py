@@ -11,18 +11,14 @@
 
 from __future__ import annotations
 
-import csv
-import hashlib
 import logging
-import os
-from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from vbcli.bag.framesink import FrameSink, SinkError
 from vbcli.errors import BagError
 from vbcli.take import FRAMES_DIR, FRAMES_INDEX, TABLES
 
@@ -41,7 +37,6 @@ RAW_ENCODINGS: dict[str, tuple[str, int, str]] = {
     "bayer_gbrg16": ("u2", 1, ""), "bayer_grbg16": ("u2", 1, ""),
 }
 PNG_FLAGS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
-_CREATE = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
 
 
 def image_array(msg: Any, where: str) -> np.ndarray:
@@ -90,19 +85,13 @@ class FrameWriter:
     strictly increasing) and counted in ``dropped``.
     """
 
-    BATCH = 8  # frames handed to the writer thread at a time
-    MAX_PENDING = 4  # batches queued for the writer thread (bounds memory)
-
-    def __init__(self, root: Path, topic: str, every: int = 1, max_fps: float | None = None) -> None:
+    def __init__(self, root: Path, topic: str, every: int = 1, max_fps: float | None = None,
+                 workers: int = 1) -> None:
         self.root = root
-        self._root = str(root)
         self.topic = topic
         self.every = max(1, every)
         self.period_ns = int(1e9 / max_fps) if max_fps else 0
         (root / FRAMES_DIR).mkdir(exist_ok=True)
-        self._handle = open(root / FRAMES_INDEX, "w", encoding="utf-8", newline="")  # noqa: SIM115 (close())
-        self._csv = csv.writer(self._handle, lineterminator="\n")
-        self._csv.writerow(TABLES["frames"].header_for())
         self.received = 0
         self.count = 0
         self.dropped = 0
@@ -113,10 +102,9 @@ class FrameWriter:
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self._slot: int | None = None
-        # One writer thread: frames are hashed and written in order while the bag is read.
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vbeam-frames")
-        self._pending: deque[Future[None]] = deque()
-        self._batch: list[tuple[int, int, str, bytes | memoryview]] = []
+        # Worker processes hash and write the frames (and stream the index) while the bag is read.
+        self._sink = FrameSink(str(root), str(root / FRAMES_INDEX), TABLES["frames"].header_for(), workers)
+        self._done = False
 
     def wants(self, stamp_ns: int) -> bool:
         """Thinning decision for the next received frame (counts it as received)."""
@@ -143,11 +131,15 @@ class FrameWriter:
         else:
             self.add_array(stamp_ns, image_array(msg, f"{self.topic} frame {self.received - 1}"), str(msg.encoding))
 
-    def add_compressed(self, stamp_ns: int, payload: Any, fmt: str) -> None:
-        """Write a kept CompressedImage's ``data`` (uint8 array or bytes) as it is; ``fmt`` is its ``format``."""
+    def add_compressed(self, stamp_ns: int, payload: Any, fmt: str, where: tuple[str, int] | None = None) -> None:
+        """Write a kept CompressedImage's ``data`` (uint8 array or bytes) as it is; ``fmt`` is its ``format``.
+
+        ``where``: ``(file, byte offset)`` of ``payload`` in the bag when it lies there contiguously
+        (the writer then reads it back from the file instead of receiving it).
+        """
         data = np.asarray(payload, dtype=np.uint8)
         ext = _compressed_ext(data, fmt, f"{self.topic} frame {self.received - 1}")
-        self.add_bytes(stamp_ns, data.data, ext, None, fmt)
+        self.add_bytes(stamp_ns, data.data, ext, None, fmt, where)
 
     def add_array(self, stamp_ns: int, arr: np.ndarray, label: str) -> None:
         """Write a decoded image (OpenCV channel order) losslessly: PNG, or TIFF for float/signed."""
@@ -158,7 +150,7 @@ class FrameWriter:
         self.add_bytes(stamp_ns, buf.tobytes(), ext, arr.shape[:2], label)
 
     def add_bytes(self, stamp_ns: int, payload: bytes | memoryview, ext: str, shape: tuple[int, ...] | None,
-                  label: str) -> None:
+                  label: str, where: tuple[str, int] | None = None) -> None:
         """Write an encoded frame as it is; ``shape`` (height, width) is needed for the first one."""
         if not self.encoding:
             if shape is None:
@@ -170,9 +162,10 @@ class FrameWriter:
             self.ros_encoding = label
             self.encoding = {"jpg": "jpeg", "jpeg": "jpeg", "tif": "tiff"}.get(ext, ext)
         rel = f"{FRAMES_DIR}/{self.count:06d}.{ext}"
-        self._batch.append((self.count, stamp_ns, rel, payload))
-        if len(self._batch) >= self.BATCH:
-            self._submit()
+        if where is not None:
+            self._sink.add((self.count, stamp_ns, rel, None, where[0], where[1], len(payload)))
+        else:
+            self._sink.add((self.count, stamp_ns, rel, bytes(payload), "", 0, 0))
         if self.first_ns is None:
             self.first_ns = stamp_ns
         if self.period_ns:
@@ -180,34 +173,30 @@ class FrameWriter:
         self.last_ns = stamp_ns
         self.count += 1
 
-    def _submit(self) -> None:
-        if self._batch:
-            self._pending.append(self._pool.submit(self._write, self._batch))
-            self._batch = []
-        while len(self._pending) > self.MAX_PENDING or (self._pending and self._pending[0].done()):
-            self._pending.popleft().result()  # re-raises a failed write
+    def __enter__(self) -> FrameWriter:
+        return self
 
-    def _write(self, batch: list[tuple[int, int, str, bytes | memoryview]]) -> None:
-        """Hash and write frames (worker thread; hashlib and file writes release the GIL)."""
-        rows = []
-        for index, stamp_ns, rel, payload in batch:
-            rows.append((index, stamp_ns, rel, hashlib.sha256(payload).hexdigest()))
-            fd = os.open(os.path.join(self._root, rel), _CREATE, 0o666)
-            try:
-                view = memoryview(payload)
-                while view:  # os.write may write less than asked
-                    view = view[os.write(fd, view):]
-            finally:
-                os.close(fd)
-        self._csv.writerows(rows)
+    def __exit__(self, exc_type: type[BaseException] | None, *_: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
     def close(self) -> None:
-        """Wait for the pending writes (raising the first failure) and close the index."""
+        """Wait for the worker to write the pending frames (raising its failure); frames.csv is complete."""
+        if self._done:
+            return
+        self._done = True
         try:
-            self._submit()
-            while self._pending:
-                self._pending.popleft().result()
-        finally:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            if not self._handle.closed:
-                self._handle.close()
+            written = self._sink.close()
+        except SinkError as exc:
+            raise BagError(f"{self.topic}: writing frames into {self.root / FRAMES_DIR} failed: {exc.strerror}"
+                           + (f" ({exc.filename})" if exc.filename else ""),
+                           hint="check the free space and permissions of the output directory") from exc
+        if written != self.count:
+            raise BagError(f"{self.topic}: the frame writer wrote {written} of {self.count} frames")
+
+    def abort(self) -> None:
+        """Stop writing (the take is discarded)."""
+        self._done = True
+        self._sink.abort()

@@ -42,7 +42,8 @@ from vbcli.bag.types import (
 )
 
 Decoded = tuple[Any, ...]
-Decoder = Callable[[bytes], Decoded]
+Raw = bytes | memoryview
+Decoder = Callable[[Raw], Decoded]
 
 _U32 = struct.Struct("<I")
 _ROS1_HEADER = struct.Struct("<III")  # seq, secs, nsecs
@@ -55,7 +56,7 @@ class _Unreadable(Exception):
     """The fast path cannot read this message (the slow path decides what it is)."""
 
 
-def _u32(raw: bytes, pos: int, cdr: bool) -> tuple[int, int]:
+def _u32(raw: Raw, pos: int, cdr: bool) -> tuple[int, int]:
     """A uint32 at ``pos`` (CDR: aligned to 4) -> (value, position after it)."""
     if cdr:
         pos += -(pos - _CDR_START) % 4
@@ -64,7 +65,7 @@ def _u32(raw: bytes, pos: int, cdr: bool) -> tuple[int, int]:
     return _U32.unpack_from(raw, pos)[0], pos + 4
 
 
-def _skip(raw: bytes, pos: int, cdr: bool) -> int:
+def _skip(raw: Raw, pos: int, cdr: bool) -> int:
     """Position after the string (or ``uint8[]``) at ``pos``."""
     size, pos = _u32(raw, pos, cdr)
     if pos + size > len(raw):
@@ -72,17 +73,16 @@ def _skip(raw: bytes, pos: int, cdr: bool) -> int:
     return pos + size
 
 
-def _string(raw: bytes, pos: int, cdr: bool) -> tuple[str, int]:
+def _string(raw: Raw, pos: int, cdr: bool) -> tuple[str, int]:
     """A string (ROS 1: length + bytes; CDR: length with the NUL + bytes + NUL)."""
     size, pos = _u32(raw, pos, cdr)
     end = pos + size
     if end > len(raw):
         raise _Unreadable
-    text = raw[pos:end - 1] if cdr and size else raw[pos:end]
-    return text.decode(), end
+    return str(raw[pos:end - 1] if cdr and size else raw[pos:end], "utf-8"), end
 
 
-def _header(raw: bytes, cdr: bool) -> tuple[int, int]:
+def _header(raw: Raw, cdr: bool) -> tuple[int, int]:
     """``std_msgs/Header`` at the start of the message -> (stamp in ns, position after it)."""
     if cdr:
         if raw[:2] not in _CDR_LE or len(raw) < _CDR_START + 8:
@@ -97,7 +97,7 @@ def _header(raw: bytes, cdr: bool) -> tuple[int, int]:
     return sec * 1_000_000_000 + nsec, _skip(raw, pos, cdr)  # frame_id is not needed
 
 
-def _bytes(raw: bytes, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
+def _bytes(raw: Raw, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
     """A ``uint8[]`` -> (view of its bytes, position after it)."""
     size, pos = _u32(raw, pos, cdr)
     if pos + size > len(raw):
@@ -105,7 +105,7 @@ def _bytes(raw: bytes, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
     return np.frombuffer(raw, np.uint8, size, pos), pos + size
 
 
-def _strings(raw: bytes, pos: int, cdr: bool, memo: dict[str, Any]) -> tuple[list[str], int]:
+def _strings(raw: Raw, pos: int, cdr: bool, memo: dict[str, Any]) -> tuple[list[str], int]:
     """A ``string[]`` -> (list, position after it).
 
     The encoding is self-delimiting, so the same bytes at the same position
@@ -113,7 +113,7 @@ def _strings(raw: bytes, pos: int, cdr: bool, memo: dict[str, Any]) -> tuple[lis
     JointState's names repeat message after message.
     """
     last = memo.get("strings")
-    if last is not None and last[0] == pos and raw.startswith(last[1], pos):
+    if last is not None and last[0] == pos and raw[pos:pos + len(last[1])] == last[1]:
         return list(last[2]), pos + len(last[1])
     start = pos
     count, pos = _u32(raw, pos, cdr)
@@ -121,11 +121,11 @@ def _strings(raw: bytes, pos: int, cdr: bool, memo: dict[str, Any]) -> tuple[lis
     for _ in range(count):
         text, pos = _string(raw, pos, cdr)
         out.append(text)
-    memo["strings"] = (start, raw[start:pos], out)
+    memo["strings"] = (start, bytes(raw[start:pos]), out)
     return list(out), pos
 
 
-def _doubles(raw: bytes, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
+def _doubles(raw: Raw, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
     """A ``float64[]`` -> (array, position after it); CDR aligns the elements to 8."""
     count, pos = _u32(raw, pos, cdr)
     if cdr and count:
@@ -136,39 +136,39 @@ def _doubles(raw: bytes, pos: int, cdr: bool) -> tuple[np.ndarray, int]:
     return np.frombuffer(raw, "<f8", count, pos), end
 
 
-def _start(raw: bytes, cdr: bool) -> int:
+def _start(raw: Raw, cdr: bool) -> int:
     """Position of the first field of a message without header."""
     if cdr and raw[:2] not in _CDR_LE:
         raise _Unreadable
     return _CDR_START if cdr else 0
 
 
-def _compressed_image(raw: bytes, cdr: bool, memo: dict[str, Any]) -> Decoded:
+def _compressed_image(raw: Raw, cdr: bool, memo: dict[str, Any]) -> Decoded:
     stamp, pos = _header(raw, cdr)
     fmt, pos = _string(raw, pos, cdr)
     data, _ = _bytes(raw, pos, cdr)
     return stamp, fmt, data
 
 
-def _audio_data_stamped(raw: bytes, cdr: bool, memo: dict[str, Any]) -> Decoded:
+def _audio_data_stamped(raw: Raw, cdr: bool, memo: dict[str, Any]) -> Decoded:
     stamp, pos = _header(raw, cdr)
     data, _ = _bytes(raw, pos, cdr)
     return stamp, data
 
 
-def _audio_data(raw: bytes, cdr: bool, memo: dict[str, Any]) -> Decoded:
+def _audio_data(raw: Raw, cdr: bool, memo: dict[str, Any]) -> Decoded:
     data, _ = _bytes(raw, _start(raw, cdr), cdr)
     return 0, data
 
 
-def _joint_state(raw: bytes, cdr: bool, memo: dict[str, Any]) -> Decoded:
+def _joint_state(raw: Raw, cdr: bool, memo: dict[str, Any]) -> Decoded:
     stamp, pos = _header(raw, cdr)
     names, pos = _strings(raw, pos, cdr, memo)
     position, _ = _doubles(raw, pos, cdr)
     return stamp, names, position
 
 
-FAST: dict[str, Callable[[bytes, bool, dict[str, Any]], Decoded]] = {
+FAST: dict[str, Callable[[Raw, bool, dict[str, Any]], Decoded]] = {
     COMPRESSED_IMAGE: _compressed_image,
     AUDIO_DATA_STAMPED: _audio_data_stamped,
     AUDIO_DATA: _audio_data,
@@ -203,11 +203,11 @@ def _nested(fielddefs: Any) -> list[str]:
     return out
 
 
-def decoder(store: Typestore, fmt: str, msgtype: str, deserialize: Callable[[bytes, str], Any],
+def decoder(store: Typestore, fmt: str, msgtype: str, deserialize: Callable[[Raw, str], Any],
             slow: Callable[[Any], Decoded]) -> Decoder:
     """``raw -> tuple`` for ``msgtype``: the fast path where it applies, else ``slow(deserialize(raw))``."""
 
-    def slow_path(raw: bytes) -> Decoded:
+    def slow_path(raw: Raw) -> Decoded:
         return slow(deserialize(raw, msgtype))
 
     fast = FAST.get(msgtype)
@@ -216,9 +216,7 @@ def decoder(store: Typestore, fmt: str, msgtype: str, deserialize: Callable[[byt
     cdr = fmt != "ros1"
     memo: dict[str, Any] = {}  # state one decoder keeps between messages (see _strings)
 
-    def fast_path(raw: bytes) -> Decoded:
-        if type(raw) is not bytes:  # the slicing above assumes bytes
-            return slow_path(raw)
+    def fast_path(raw: Raw) -> Decoded:
         try:
             return fast(raw, cdr, memo)
         except (_Unreadable, UnicodeDecodeError, ValueError):

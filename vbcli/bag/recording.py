@@ -18,18 +18,17 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
 import soundfile as sf
 
 from vbcli.audio import audio_info, audio_writer
-from vbcli.bag.extract import Result, _provenance, resolve_geometry
+from vbcli.bag.extract import Result, _provenance, resolve_geometry, source_files
 from vbcli.bag.frames import FrameWriter
 from vbcli.bag.sidecar import Window, has_truth, import_references, import_truth
 from vbcli.errors import AudioFormatError, UsageError
-from vbcli.fsio import sha256_file
 from vbcli.progress import Progress
 from vbcli.take import (
     AUDIO_FILE,
@@ -38,7 +37,6 @@ from vbcli.take import (
     AudioStream,
     FramesStream,
     Source,
-    SourceFile,
     create_take,
     file_ref,
     new_manifest,
@@ -63,6 +61,7 @@ class RecordingOptions:
     max_fps: float | None = None
     refs: Path | None = None
     truth: Path | None = None
+    source_hash: Literal["fingerprint", "full"] = "fingerprint"
 
     def parameters(self) -> dict[str, Any]:
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(self).items()}
@@ -109,7 +108,7 @@ def extract_recording(
     subtype = info.subtype if info.subtype in WAV_SUBTYPES else "PCM_16"
     dtype = WAV_SUBTYPES[subtype]
     inputs = [src] + [p for p in (opts.video,) if p]
-    files = [SourceFile(str(p), sha256_file(p), p.stat().st_size) for p in inputs]
+    files = source_files(inputs, full_hash=opts.source_hash == "full")
     with create_take(out, overwrite) as take:
         samples = 0
         with audio_writer(take / AUDIO_FILE, info.samplerate, info.channels, subtype) as handle:
@@ -132,8 +131,7 @@ def extract_recording(
         notes = [f"audio copied from {src.name} ({info.subtype})"]
         frames = None
         if opts.frames_dir or opts.video:
-            frames = FrameWriter(take, str(opts.frames_dir or opts.video), opts.every, opts.max_fps)
-            try:
+            with FrameWriter(take, str(opts.frames_dir or opts.video), opts.every, opts.max_fps) as frames:
                 if opts.frames_dir:
                     images = _frame_files(opts.frames_dir)
                     for path, stamp in _stamped_frames(images, opts.fps, opts.start_ns):
@@ -146,8 +144,6 @@ def extract_recording(
                     assert opts.video is not None
                     fps = _read_video(opts.video, frames, opts.fps, opts.start_ns)
                     notes.append(f"frames decoded from {opts.video.name} at {fps:g} fps, stored as PNG")
-            finally:
-                frames.close()
             if frames.count:
                 streams["frames"] = FramesStream(
                     index=file_ref(take, FRAMES_INDEX), directory=FRAMES_DIR, count=frames.count,

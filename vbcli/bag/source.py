@@ -32,16 +32,23 @@ from rosbags.interfaces import (
     MessageDefinition,
     MessageDefinitionFormat,
 )
-from rosbags.rosbag1.reader import decompressors
+from rosbags.rosbag1.reader import ReaderError, decompressors
 from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from vbcli.bag.ros1index import IndexedMessages, supports
 from vbcli.bag.types import typestore_for
 from vbcli.errors import BagError
 
 LOG = logging.getLogger("vbcli.bag")
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
+Raw = bytes | memoryview  # a message's serialised bytes (a view into its chunk for indexed ROS 1 bags)
+
+
+def conn_key(conn: Connection) -> tuple[int, int]:
+    """A connection's identity across the files of one recording (ids repeat from one ROS 1 file to the next)."""
+    return id(getattr(conn, "owner", None)), conn.id
 
 
 @dataclass(frozen=True)
@@ -106,6 +113,14 @@ class BagSource:
         self.end_ns = 0
         self.stopped: Stop | None = None
         self.recovered = False  # True: read by the sequential ROS 1 scan (index missing)
+        self.indexed: IndexedMessages | None = None  # the current indexed ROS 1 pass, if any
+
+    def locate(self, arr: Any) -> tuple[str, int] | None:
+        """``(bag file, byte offset)`` where a view of the message just read lies in the file, or None."""
+        if self.indexed is None:
+            return None
+        where = self.indexed.locate(arr)
+        return None if where is None else (self.indexed.paths[where[0]], where[1])
 
     @property
     def name(self) -> str:
@@ -123,7 +138,9 @@ class BagSource:
     def duration_s(self) -> float:
         return max(0, self.end_ns - self.start_ns) / 1e9
 
-    def deserialize(self, raw: bytes, msgtype: str) -> Any:
+    def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
+        if type(raw) is memoryview:
+            raw = bytes(raw)
         try:
             if self.fmt == "ros1":
                 return self.typestore.deserialize_ros1(raw, msgtype)
@@ -132,7 +149,7 @@ class BagSource:
             raise BagError(f"{self.name}: a {msgtype} message cannot be decoded: {exc}") from exc
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         raise NotImplementedError
 
     def _tally(self, records: Iterable[tuple[int, int]], conns: dict[int, Connection], ros: str) -> int:
@@ -196,15 +213,22 @@ class AnySource(BagSource):
             self.end_ns = self.reader.end_time
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         count = 0
         last: int | None = None
         try:
-            for conn, stamp, raw in self.reader.messages(connections=list(connections), start=start, stop=stop):
+            conns = list(connections)
+            gen: Iterable[tuple[Connection, int, Raw]]
+            if self.fmt == "ros1" and supports(conns):
+                gen = self.indexed = IndexedMessages(conns, start, stop)
+            else:
+                gen = self.reader.messages(connections=conns, start=start, stop=stop)
+            for conn, stamp, raw in gen:
                 count += 1
                 last = stamp
                 yield conn, stamp, raw
-        except (AnyReaderError, OSError, ValueError, KeyError, struct.error, EOFError, RuntimeError) as exc:
+        except (AnyReaderError, ReaderError, OSError, ValueError, KeyError, struct.error, EOFError,
+                RuntimeError) as exc:
             self.stopped = Stop(self.name, f"{type(exc).__name__}: {exc}", None, last, count)
             LOG.warning("%s", self.stopped.describe(self.start_ns))
 
@@ -336,7 +360,7 @@ class Ros1Scan(BagSource):
         )
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         wanted = {c.id: c for c in (connections or self.connections)}
         for _kind, (conn_id, stamp, raw) in self._records(collect=False):
             conn = wanted.get(conn_id)
@@ -497,7 +521,7 @@ class McapScan(BagSource):
             pos = start + length
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         wanted = {c.id: c for c in (connections or self.connections)}
         for conn_id, stamp, raw in self._records(collect=False):
             conn = wanted.get(conn_id)

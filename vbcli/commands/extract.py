@@ -10,7 +10,13 @@ import click
 from vbcli.bag.audio import SAMPLE_FORMATS
 from vbcli.bag.extract import ExtractOptions, extract_bag, format_listing, list_bag
 from vbcli.bag.recording import RecordingOptions, extract_recording
-from vbcli.commands.options import common_options, overwrite_option, progress
+from vbcli.commands.options import (
+    common_options,
+    jobs_option,
+    overwrite_option,
+    progress,
+    resolve_jobs,
+)
 from vbcli.errors import UsageError
 from vbcli.take import Take
 from vbcli.takecheck import describe_take, format_description
@@ -53,11 +59,15 @@ PATH = click.Path(path_type=Path)
 @click.option("--refs", type=PATH, help="References: a Kaldi dir (text, segments, utt2spk) or an STM file.")
 @click.option("--truth", type=PATH, help="Ground-truth dir (truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json).")
 @click.option("--allow-truncated", is_flag=True, help="Accept the readable part of a truncated bag (exit 0).")
+@click.option("--source-hash", type=click.Choice(["fingerprint", "full"]), default="fingerprint", show_default=True,
+              help="How take.json identifies the input files: a fingerprint (size + 4 MiB of sampled blocks, "
+              "SHA-256) or also the SHA-256 of every byte (reads the whole bag a second time).")
 @click.option("--frames", "frames_dir", type=PATH, help="Plain recording: a folder of images.")
 @click.option("--video", type=PATH, help="Plain recording: a video file.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), help="Plain recording: frame rate.")
 @click.option("--start-ns", type=int, default=0, show_default=True,
               help="Plain recording: ROS time (ns) of the first audio sample.")
+@jobs_option(0)
 @overwrite_option
 @common_options
 def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_json: bool,
@@ -67,7 +77,7 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
             rate: int | None, audio_stamp: str, stamps: str, gap_tolerance_ms: float | None, every: int,
             max_fps: float | None, geometry: str | None, channel_order: str | None, refs: Path | None,
             truth: Path | None, allow_truncated: bool, frames_dir: Path | None, video: Path | None,
-            fps: float | None, start_ns: int, overwrite: bool) -> None:
+            fps: float | None, start_ns: int, source_hash: str, jobs: int, overwrite: bool) -> None:
     """Extract audio, frames, intrinsics, joints, references and truth into a take.
 
     INPUTS are one ROS 2 bag (directory), one or more ROS 1 .bag files, or a
@@ -83,7 +93,8 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     pose keep their own stamps.  References and truth found beside a
     simulator bag (BAG.truth/) are brought in and cut with --start/--end.
     A truncated bag: the readable part is extracted, the stop is reported
-    and the exit status is 1 unless --allow-truncated.
+    and the exit status is 1 unless --allow-truncated.  --jobs: processes
+    that hash and write the frames (the take does not depend on it).
     """
     plain = inputs[0].suffix.lower() in AUDIO_SUFFIXES
     if list_only:
@@ -103,7 +114,8 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
                 inputs[0], output,
                 RecordingOptions(geometry=geometry, channel_order=channel_order, frames_dir=frames_dir,
                                  video=video, fps=fps, start_ns=start_ns, every=every, max_fps=max_fps,
-                                 refs=refs, truth=truth),
+                                 refs=refs, truth=truth,
+                                 source_hash=source_hash),  # type: ignore[arg-type]
                 overwrite=overwrite, progress=bar,
             )
         else:
@@ -118,8 +130,9 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
                 stamps=stamps,  # type: ignore[arg-type]
                 gap_tolerance_ms=gap_tolerance_ms, every=every, max_fps=max_fps, geometry=geometry,
                 channel_order=channel_order, refs=refs, truth=truth, allow_truncated=allow_truncated,
+                source_hash=source_hash,  # type: ignore[arg-type]
             )
-            result = extract_bag(inputs, output, opts, overwrite=overwrite, progress=bar)
+            result = extract_bag(inputs, output, opts, overwrite=overwrite, progress=bar, jobs=resolve_jobs(jobs))
     finally:
         bar.close()
     if result.stopped:

@@ -1,0 +1,120 @@
+"""Frame files written by worker processes: content, index order, hashes, failures."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.bag.bagmaker import Spec, jpeg, write_bag
+from vbcli.bag.extract import extract_bag
+from vbcli.bag.frames import FrameWriter
+from vbcli.bag.framesink import FrameSink, SinkError
+from vbcli.errors import BagError
+
+HEADER = ["index", "stamp_ns", "file", "sha256"]
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_bytes_and_file_ranges_in_index_order(tmp_path: Path, workers: int) -> None:
+    rng = np.random.default_rng(5)
+    source = tmp_path / "source.bin"
+    blob = rng.bytes(200_000)
+    source.write_bytes(blob)
+    (tmp_path / "frames").mkdir()
+    sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER, workers)
+    want = {}
+    for i in range(100):  # more than a few batches per worker
+        rel = f"frames/{i:06d}.jpg"
+        if i % 2:
+            payload = rng.bytes(int(rng.integers(1, 5000)))
+            sink.add((i, 1000 + i, rel, payload, "", 0, 0))
+        else:
+            offset, length = int(rng.integers(0, 150_000)), int(rng.integers(1, 50_000))
+            payload = blob[offset:offset + length]
+            sink.add((i, 1000 + i, rel, None, str(source), offset, length))
+        want[rel] = payload
+    assert sink.close() == 100
+    index = rows(tmp_path / "frames.csv")
+    assert [int(r["index"]) for r in index] == list(range(100))
+    assert [int(r["stamp_ns"]) for r in index] == [1000 + i for i in range(100)]
+    for r in index:
+        data = (tmp_path / r["file"]).read_bytes()
+        assert data == want[r["file"]]
+        assert r["sha256"] == hashlib.sha256(data).hexdigest()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frames", "frames.csv", "source.bin"]  # no parts left
+
+
+def test_a_failing_write_is_reported_with_the_file(tmp_path: Path) -> None:
+    sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER, 2)
+    for i in range(40):
+        sink.add((i, i, f"missing-dir/{i}.jpg", b"x" * 10, "", 0, 0))
+    with pytest.raises(SinkError) as err:
+        sink.close()
+    assert "missing-dir" in str(err.value.filename) and "No such file" in err.value.strerror
+    assert not list(tmp_path.glob("frames.csv*"))  # no index left behind
+
+
+def test_a_range_past_the_end_of_the_file_is_an_error(tmp_path: Path) -> None:
+    (tmp_path / "src").write_bytes(b"abc")
+    (tmp_path / "frames").mkdir()
+    sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER)
+    sink.add((0, 0, "frames/0.jpg", None, str(tmp_path / "src"), 1, 10))
+    with pytest.raises(SinkError, match="fewer than 10 bytes at byte 1"):
+        sink.close()
+
+
+def test_frame_writer_turns_failures_into_bag_errors(tmp_path: Path) -> None:
+    writer = FrameWriter(tmp_path, "/camera", workers=1)
+    writer.add_bytes(0, jpeg(0), "jpg", None, "jpeg")
+    os.rmdir(tmp_path / "frames")  # the worker's write will fail
+    with pytest.raises(BagError, match="writing frames into .*frames failed"):
+        writer.close()
+
+
+def test_abort_stops_the_workers(tmp_path: Path) -> None:
+    (tmp_path / "frames").mkdir()
+    sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER, 2)
+    procs = [w.proc for w in sink._workers]
+    sink.add((0, 0, "frames/0.jpg", b"x", "", 0, 0))
+    sink.abort()
+    assert all(p.poll() is not None for p in procs)
+    assert not list(tmp_path.glob("frames.csv*"))
+
+
+def test_works_from_a_script_without_a_main_guard(tmp_path: Path) -> None:
+    """multiprocessing's spawn would re-run such a script in the child; the worker is a plain subprocess."""
+    bag = tmp_path / "rec.bag"
+    write_bag(bag, Spec(frames=6, chunks=10))
+    script = tmp_path / "script.py"
+    script.write_text(f"from vbcli.bag.extract import extract_bag\n"
+                      f"print(extract_bag([{str(bag)!r}], {str(tmp_path / 'take')!r}).manifest.streams.frames.count)\n")
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "6"
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
+def test_extract_output_does_not_depend_on_jobs(tmp_path: Path, fmt: str) -> None:
+    bag = tmp_path / ("rec.bag" if fmt == "ros1" else "rec")
+    write_bag(bag, Spec(fmt=fmt, frames=50, chunks=60))
+    for jobs in (1, 2):
+        extract_bag([bag], tmp_path / f"t{jobs}", jobs=jobs)
+    assert (tmp_path / "t1" / "frames.csv").read_bytes() == (tmp_path / "t2" / "frames.csv").read_bytes()
+    index = rows(tmp_path / "t1" / "frames.csv")
+    assert len(index) == 50
+    for i, r in enumerate(index):
+        assert (tmp_path / "t1" / r["file"]).read_bytes() == jpeg(i)

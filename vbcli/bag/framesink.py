@@ -1,0 +1,232 @@
+"""Frame files hashed and written by a separate process while the bag is read.
+
+Writing a take's frames means hashing and copying most of the bag's bytes.
+In a thread that work waits for the interpreter lock, which the reading
+loop holds nearly all the time, so it does not overlap; in a process it
+runs on the other core.  The reading process sends small jobs through a
+pipe: for a frame whose bytes lie contiguous in a bag file (an uncompressed
+ROS 1 chunk) only ``(file, offset, length)``, which the worker reads back
+from the page cache; otherwise the encoded bytes themselves.
+
+The worker streams the frame index (``frames.csv``) as it goes, so memory
+does not grow with the number of frames.  This module imports only the
+standard library: a spawned worker starts in tens of milliseconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import hashlib
+import heapq
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+# (index, stamp_ns, relative path, payload or None, source file, offset, length)
+Job = tuple[int, int, str, Any, str, int, int]
+
+BATCH = 16  # jobs per message to the worker
+_CREATE = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
+
+
+def _write(fd: int, payload: Any) -> None:
+    view = memoryview(payload)
+    while view:  # os.write may write less than asked
+        view = view[os.write(fd, view):]
+
+
+def _serve(conn: Connection, reply: Connection, root: str, index_path: str) -> None:
+    """The worker: jobs in, frame files and index rows (no header) out; replies ``("ok", n)`` or ``("error", ...)``."""
+    fds: dict[str, int] = {}
+    buf = bytearray()  # one reused read buffer: no fresh pages per frame
+    count = 0
+    try:
+        with open(index_path, "w", encoding="utf-8", newline="") as handle:
+            rows = csv.writer(handle, lineterminator="\n")
+            while (batch := conn.recv()) is not None:
+                out = []
+                for index, stamp_ns, rel, payload, src, offset, length in batch:
+                    if payload is None:
+                        if src not in fds:
+                            fds[src] = os.open(src, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+                        if len(buf) < length:
+                            buf = bytearray(length + length // 4)
+                        payload = memoryview(buf)[:length]
+                        if os.preadv(fds[src], [payload], offset) != length:
+                            raise OSError(0, f"{src} has fewer than {length} bytes at byte {offset} "
+                                             "(changed while it was read?)", src)
+                    digest = hashlib.sha256(payload).hexdigest()
+                    path = os.path.join(root, rel)
+                    fd = os.open(path, _CREATE, 0o666)
+                    try:
+                        _write(fd, payload)
+                    finally:
+                        os.close(fd)
+                    out.append((index, stamp_ns, rel, digest))
+                rows.writerows(out)
+                count += len(out)
+        reply.send(("ok", count))
+    except OSError as exc:
+        reply.send(("error", exc.errno, exc.strerror or str(exc), exc.filename))
+    finally:
+        for fd in fds.values():
+            os.close(fd)
+
+
+class SinkError(OSError):
+    """The frame worker failed (its OSError, re-raised in the reading process)."""
+
+
+class _Worker:
+    """One ``python -m vbcli.bag.framesink`` process and its two pipes."""
+
+    def __init__(self, root: str, index_path: str) -> None:
+        jobs_r, jobs_w = os.pipe()
+        reply_r, reply_w = os.pipe()
+        env = dict(os.environ)
+        here = str(Path(__file__).resolve().parents[2])  # the directory holding vbcli, wherever it was imported from
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (here, env.get("PYTHONPATH")) if p)
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "vbcli.bag.framesink", str(jobs_r), str(reply_w), root, index_path],
+                pass_fds=(jobs_r, reply_w), stdin=subprocess.DEVNULL, env=env,
+            )
+        except BaseException:
+            os.close(jobs_w)
+            os.close(reply_r)
+            raise
+        finally:
+            os.close(jobs_r)
+            os.close(reply_w)
+        self.index_path = index_path
+        self.jobs = Connection(jobs_w, readable=False)
+        self.reply = Connection(reply_r, writable=False)
+        self.closed = False
+
+    def send(self, batch: list[Job] | None) -> None:
+        if self.reply.poll():  # the worker stopped early: it replied with its error
+            self.finish()
+        try:
+            self.jobs.send(batch)
+        except (BrokenPipeError, ConnectionResetError):
+            self.finish()
+
+    def finish(self) -> int:
+        self.closed = True
+        self.jobs.close()
+        try:
+            reply = self.reply.recv()
+        except (EOFError, ConnectionResetError) as exc:
+            raise SinkError(0, f"the frame writer process ended without a reply (exit status "
+                               f"{self.proc.wait()})") from exc
+        finally:
+            self.reply.close()
+            self.proc.wait()
+        if reply[0] == "error":
+            raise SinkError(reply[1] or 0, reply[2], reply[3])
+        return int(reply[1])
+
+    def kill(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.proc.kill()
+            self.proc.wait()
+            self.jobs.close()
+            self.reply.close()
+
+
+class FrameSink:
+    """The reading side: queue jobs, then :meth:`close` waits for the workers and re-raises a failure.
+
+    ``workers`` processes take batches of jobs in turn; each streams its rows
+    to a part of the index, and :meth:`close` merges the parts (in frame
+    order, streaming) into ``index_path`` under ``header``.  A worker is
+    ``python -m vbcli.bag.framesink`` started with ``subprocess`` (not
+    ``multiprocessing``, which would re-import the caller's main module).
+    """
+
+    def __init__(self, root: str, index_path: str, header: Sequence[str], workers: int = 1) -> None:
+        self._index = index_path
+        self._header = list(header)
+        self._workers: list[_Worker] = []
+        try:
+            for k in range(max(1, workers)):
+                self._workers.append(_Worker(root, f"{index_path}.part{k}"))
+        except BaseException:
+            self.abort()
+            raise
+        self._batch: list[Job] = []
+        self._turn = 0
+        self._closed = False
+
+    def add(self, job: Job) -> None:
+        self._batch.append(job)
+        if len(self._batch) >= BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._batch:
+            batch, self._batch = self._batch, []
+            self._workers[self._turn].send(batch)
+            self._turn = (self._turn + 1) % len(self._workers)
+
+    def close(self) -> int:
+        """Send the last jobs, wait for the workers, merge the index; the number of frames written."""
+        if self._closed:
+            return 0
+        self._closed = True
+        try:
+            self._flush()
+            for w in self._workers:
+                w.send(None)
+            count = sum(w.finish() for w in self._workers)
+            _merge([w.index_path for w in self._workers], self._index, self._header)
+        except BaseException:
+            self.abort()
+            raise
+        return count
+
+    def abort(self) -> None:
+        """Stop the workers without waiting for their jobs (the take is being discarded)."""
+        self._closed = True
+        for w in self._workers:
+            w.kill()
+        for w in self._workers:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(w.index_path)
+
+
+def _merge(parts: Sequence[str], out: str, header: Sequence[str]) -> None:
+    """Index parts (rows ``index,...`` ascending in each) -> one file in index order; the parts are removed."""
+    handles = [open(p, encoding="utf-8", newline="") for p in parts]  # noqa: SIM115 (closed below)
+    try:
+        with open(out, "w", encoding="utf-8", newline="") as dst:
+            csv.writer(dst, lineterminator="\n").writerow(header)
+            dst.writelines(heapq.merge(*handles, key=lambda line: int(line.split(",", 1)[0])))
+    finally:
+        for h in handles:
+            h.close()
+    for p in parts:
+        os.unlink(p)
+
+
+def main(argv: Sequence[str]) -> int:
+    """Worker entry point: ``JOBS_FD REPLY_FD ROOT INDEX_PART_PATH``."""
+    jobs_fd, reply_fd, root, index_path = argv
+    jobs = Connection(int(jobs_fd), writable=False)
+    reply = Connection(int(reply_fd), readable=False)
+    try:
+        _serve(jobs, reply, root, index_path)
+    finally:
+        jobs.close()
+        reply.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
