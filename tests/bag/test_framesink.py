@@ -15,7 +15,7 @@ import pytest
 from tests.bag.bagmaker import Spec, jpeg, write_bag
 from vbcli.bag.extract import extract_bag
 from vbcli.bag.frames import FrameWriter
-from vbcli.bag.framesink import FrameSink, SinkError
+from vbcli.bag.framesink import FrameSink, SinkError, write_file
 from vbcli.errors import BagError
 
 HEADER = ["index", "stamp_ns", "file", "sha256"]
@@ -37,13 +37,14 @@ def test_bytes_and_file_ranges_in_index_order(tmp_path: Path, workers: int) -> N
     want = {}
     for i in range(100):  # more than a few batches per worker
         rel = f"frames/{i:06d}.jpg"
-        if i % 2:
+        if i % 2:  # written by the caller, hashed by a worker
             payload = rng.bytes(int(rng.integers(1, 5000)))
-            sink.add((i, 1000 + i, rel, payload, "", 0, 0))
-        else:
+            write_file(str(tmp_path / rel), payload)
+            sink.add((i, 1000 + i, rel, "", 0, len(payload)))
+        else:  # copied from a range of the source file by a worker
             offset, length = int(rng.integers(0, 150_000)), int(rng.integers(1, 50_000))
             payload = blob[offset:offset + length]
-            sink.add((i, 1000 + i, rel, None, str(source), offset, length))
+            sink.add((i, 1000 + i, rel, str(source), offset, length))
         want[rel] = payload
     assert sink.close() == 100
     index = rows(tmp_path / "frames.csv")
@@ -57,9 +58,10 @@ def test_bytes_and_file_ranges_in_index_order(tmp_path: Path, workers: int) -> N
 
 
 def test_a_failing_write_is_reported_with_the_file(tmp_path: Path) -> None:
+    (tmp_path / "src").write_bytes(b"x" * 100)
     sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER, 2)
     for i in range(40):
-        sink.add((i, i, f"missing-dir/{i}.jpg", b"x" * 10, "", 0, 0))
+        sink.add((i, i, f"missing-dir/{i}.jpg", str(tmp_path / "src"), 0, 10))
     with pytest.raises(SinkError) as err:
         sink.close()
     assert "missing-dir" in str(err.value.filename) and "No such file" in err.value.strerror
@@ -70,24 +72,31 @@ def test_a_range_past_the_end_of_the_file_is_an_error(tmp_path: Path) -> None:
     (tmp_path / "src").write_bytes(b"abc")
     (tmp_path / "frames").mkdir()
     sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER)
-    sink.add((0, 0, "frames/0.jpg", None, str(tmp_path / "src"), 1, 10))
+    sink.add((0, 0, "frames/0.jpg", str(tmp_path / "src"), 1, 10))
     with pytest.raises(SinkError, match="fewer than 10 bytes at byte 1"):
         sink.close()
 
 
 def test_frame_writer_turns_failures_into_bag_errors(tmp_path: Path) -> None:
+    (tmp_path / "src").write_bytes(jpeg(0))
     writer = FrameWriter(tmp_path, "/camera", workers=1)
-    writer.add_bytes(0, jpeg(0), "jpg", None, "jpeg")
+    writer.add_bytes(0, jpeg(0), "jpg", None, "jpeg", (str(tmp_path / "src"), 0))
     os.rmdir(tmp_path / "frames")  # the worker's write will fail
     with pytest.raises(BagError, match="writing frames into .*frames failed"):
         writer.close()
+    (tmp_path / "second").mkdir()
+    writer = FrameWriter(tmp_path / "second", "/camera", workers=1)
+    os.rmdir(tmp_path / "second" / "frames")  # the caller's own write fails
+    with pytest.raises(BagError, match="cannot write frame 0 into"):
+        writer.add_bytes(0, jpeg(0), "jpg", None, "jpeg")
+    writer.abort()
 
 
 def test_abort_stops_the_workers(tmp_path: Path) -> None:
     (tmp_path / "frames").mkdir()
     sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER, 2)
     procs = [w.proc for w in sink._workers]
-    sink.add((0, 0, "frames/0.jpg", b"x", "", 0, 0))
+    sink.add((0, 0, "frames/0.jpg", "", 0, 1))
     sink.abort()
     assert all(p.poll() is not None for p in procs)
     assert not list(tmp_path.glob("frames.csv*"))

@@ -12,13 +12,14 @@
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
-from vbcli.bag.framesink import FrameSink, SinkError
+from vbcli.bag.framesink import FrameSink, SinkError, write_file
 from vbcli.errors import BagError
 from vbcli.take import FRAMES_DIR, FRAMES_INDEX, TABLES
 
@@ -88,6 +89,7 @@ class FrameWriter:
     def __init__(self, root: Path, topic: str, every: int = 1, max_fps: float | None = None,
                  workers: int = 1) -> None:
         self.root = root
+        self._root = str(root)
         self.topic = topic
         self.every = max(1, every)
         self.period_ns = int(1e9 / max_fps) if max_fps else 0
@@ -163,9 +165,15 @@ class FrameWriter:
             self.encoding = {"jpg": "jpeg", "jpeg": "jpeg", "tif": "tiff"}.get(ext, ext)
         rel = f"{FRAMES_DIR}/{self.count:06d}.{ext}"
         if where is not None:
-            self._sink.add((self.count, stamp_ns, rel, None, where[0], where[1], len(payload)))
+            self._sink.add((self.count, stamp_ns, rel, where[0], where[1], len(payload)))
         else:
-            self._sink.add((self.count, stamp_ns, rel, bytes(payload), "", 0, 0))
+            try:
+                write_file(os.path.join(self._root, rel), payload)
+            except OSError as exc:
+                raise BagError(f"{self.topic}: cannot write frame {self.count} into {self.root / FRAMES_DIR}: "
+                               f"{exc.strerror}", hint="check the free space and permissions of the output "
+                               "directory") from exc
+            self._sink.add((self.count, stamp_ns, rel, "", 0, len(payload)))
         if self.first_ns is None:
             self.first_ns = stamp_ns
         if self.period_ns:

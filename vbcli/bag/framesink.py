@@ -4,9 +4,10 @@ Writing a take's frames means hashing and copying most of the bag's bytes.
 In a thread that work waits for the interpreter lock, which the reading
 loop holds nearly all the time, so it does not overlap; in a process it
 runs on the other core.  The reading process sends small jobs through a
-pipe: for a frame whose bytes lie contiguous in a bag file (an uncompressed
-ROS 1 chunk) only ``(file, offset, length)``, which the worker reads back
-from the page cache; otherwise the encoded bytes themselves.
+pipe, never the frames themselves: for a frame whose bytes lie contiguous
+in a bag file (an uncompressed ROS 1 chunk) ``(file, offset, length)``,
+which the worker copies from the page cache into the frame file; for any
+other frame the reading process writes the file and the worker hashes it.
 
 The worker streams the frame index (``frames.csv``) as it goes, so memory
 does not grow with the number of frames.  This module imports only the
@@ -27,47 +28,61 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-# (index, stamp_ns, relative path, payload or None, source file, offset, length)
-Job = tuple[int, int, str, Any, str, int, int]
+# (index, stamp_ns, path relative to the take, source file or "", offset, length):
+# with a source, the worker copies ``length`` bytes at ``offset`` of it into the frame file;
+# without, the frame file was written by the reading process and the worker hashes it.
+Job = tuple[int, int, str, str, int, int]
 
 BATCH = 16  # jobs per message to the worker
 _CREATE = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
+_READ = os.O_RDONLY | getattr(os, "O_CLOEXEC", 0)
 
 
-def _write(fd: int, payload: Any) -> None:
-    view = memoryview(payload)
-    while view:  # os.write may write less than asked
-        view = view[os.write(fd, view):]
+def write_file(path: str, payload: Any) -> None:
+    """Write ``payload`` (bytes-like) to ``path`` with plain system calls."""
+    fd = os.open(path, _CREATE, 0o666)
+    try:
+        view = memoryview(payload)
+        while view:  # os.write may write less than asked
+            view = view[os.write(fd, view):]
+    finally:
+        os.close(fd)
+
+
+def _read(fd: int, buf: bytearray, length: int, offset: int, name: str) -> tuple[bytearray, memoryview]:
+    if len(buf) < length:
+        buf = bytearray(length + length // 4)  # reused between frames: no fresh pages per frame
+    view = memoryview(buf)[:length]
+    if os.preadv(fd, [view], offset) != length:
+        raise OSError(0, f"{name} has fewer than {length} bytes at byte {offset} (changed while it was read?)", name)
+    return buf, view
 
 
 def _serve(conn: Connection, reply: Connection, root: str, index_path: str) -> None:
     """The worker: jobs in, frame files and index rows (no header) out; replies ``("ok", n)`` or ``("error", ...)``."""
     fds: dict[str, int] = {}
-    buf = bytearray()  # one reused read buffer: no fresh pages per frame
+    buf = bytearray()
     count = 0
     try:
         with open(index_path, "w", encoding="utf-8", newline="") as handle:
             rows = csv.writer(handle, lineterminator="\n")
             while (batch := conn.recv()) is not None:
                 out = []
-                for index, stamp_ns, rel, payload, src, offset, length in batch:
-                    if payload is None:
-                        if src not in fds:
-                            fds[src] = os.open(src, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
-                        if len(buf) < length:
-                            buf = bytearray(length + length // 4)
-                        payload = memoryview(buf)[:length]
-                        if os.preadv(fds[src], [payload], offset) != length:
-                            raise OSError(0, f"{src} has fewer than {length} bytes at byte {offset} "
-                                             "(changed while it was read?)", src)
-                    digest = hashlib.sha256(payload).hexdigest()
+                for index, stamp_ns, rel, src, offset, length in batch:
                     path = os.path.join(root, rel)
-                    fd = os.open(path, _CREATE, 0o666)
-                    try:
-                        _write(fd, payload)
-                    finally:
-                        os.close(fd)
-                    out.append((index, stamp_ns, rel, digest))
+                    if src:
+                        if src not in fds:
+                            fds[src] = os.open(src, _READ)
+                        buf, view = _read(fds[src], buf, length, offset, src)
+                        write_file(path, view)
+                    else:
+                        fd = os.open(path, _READ)
+                        try:
+                            buf, view = _read(fd, buf, length, 0, path)
+                        finally:
+                            os.close(fd)
+                    out.append((index, stamp_ns, rel, hashlib.sha256(view).hexdigest()))
+                    view.release()
                 rows.writerows(out)
                 count += len(out)
         reply.send(("ok", count))

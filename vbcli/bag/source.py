@@ -36,7 +36,7 @@ from rosbags.rosbag1.reader import ReaderError, decompressors
 from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from vbcli.bag.ros1index import IndexedMessages, supports
+from vbcli.bag.mapped import Mapped, mapped_messages
 from vbcli.bag.types import typestore_for
 from vbcli.errors import BagError
 
@@ -113,7 +113,7 @@ class BagSource:
         self.end_ns = 0
         self.stopped: Stop | None = None
         self.recovered = False  # True: read by the sequential ROS 1 scan (index missing)
-        self.indexed: IndexedMessages | None = None  # the current indexed ROS 1 pass, if any
+        self.indexed: Mapped | None = None  # the current memory-mapped pass (ROS 1 indexed, MCAP), if any
 
     def locate(self, arr: Any) -> tuple[str, int] | None:
         """``(bag file, byte offset)`` where a view of the message just read lies in the file, or None."""
@@ -219,8 +219,9 @@ class AnySource(BagSource):
         try:
             conns = list(connections)
             gen: Iterable[tuple[Connection, int, Raw]]
-            if self.fmt == "ros1" and supports(conns):
-                gen = self.indexed = IndexedMessages(conns, start, stop)
+            mapped = mapped_messages(conns, self.fmt, start, stop)
+            if mapped is not None:
+                gen = self.indexed = mapped
             else:
                 gen = self.reader.messages(connections=conns, start=start, stop=stop)
             for conn, stamp, raw in gen:

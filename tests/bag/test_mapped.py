@@ -1,7 +1,8 @@
-"""The indexed ROS 1 reader yields what rosbags' own reader yields, in the same order."""
+"""The memory-mapped readers (ROS 1 indexed, MCAP) yield what rosbags' own readers yield, in the same order."""
 
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,8 @@ from rosbags.rosbag1 import Writer
 
 from tests.bag.bagmaker import T0, Spec, jpeg, write_bag
 from vbcli.bag import types as T
+from vbcli.bag.mapped import McapMessages, Ros1Messages, _ros1
 from vbcli.bag.raw import decoder
-from vbcli.bag.ros1index import IndexedMessages, supports
 from vbcli.bag.source import open_bag
 from vbcli.bag.writer import BagWriter
 
@@ -30,8 +31,8 @@ def indexed(paths: list[Path], start: int | None = None, stop: int | None = None
             topics: set[str] | None = None) -> list[tuple[str, int, bytes]]:
     with AnyReader(paths, default_typestore=STORE) as reader:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
-        assert supports(conns)
-        return [(c.topic, t, bytes(raw)) for c, t, raw in IndexedMessages(conns, start, stop)]
+        assert _ros1(conns)
+        return [(c.topic, t, bytes(raw)) for c, t, raw in Ros1Messages(conns, start, stop)]
 
 
 def mixed_bag(path: Path, compression: str | None = None, chunk_threshold: int | None = None) -> None:
@@ -137,3 +138,78 @@ def test_a_damaged_record_stops_reading_with_a_message(tmp_path: Path) -> None:
         got = list(src.messages(src.connections))
         assert src.stopped is not None and "expected message data" in src.stopped.reason
         assert 19 <= len(got) < total
+
+
+def mcap_bag(path: Path, zstd: bool = False) -> None:
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    store = T.typestore_for("ros2")
+    m = T.Messages(store, "ros2")
+    rng = np.random.default_rng(4)
+    writer = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if zstd:
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with writer:
+        writer.storage.chunk_threshold = 4096  # type: ignore[union-attr]  # several chunks
+        a = writer.add_connection("/audio", T.AUDIO_DATA_STAMPED, typestore=store)
+        f = writer.add_connection("/image/compressed", T.COMPRESSED_IMAGE, typestore=store)
+        j = writer.add_connection("/joint_states", T.JOINT_STATE, typestore=store)
+        for i in range(60):
+            t = T0 + i * 10_000_000
+            writer.write(a, t, store.serialize_cdr(m.audio_data_stamped(t, rng.bytes(512)), T.AUDIO_DATA_STAMPED))
+            if i % 3 == 0:
+                writer.write(f, t, store.serialize_cdr(m.compressed_image(t, "cam", jpeg(i)), T.COMPRESSED_IMAGE))
+            writer.write(j, t - 5, store.serialize_cdr(m.joint_state(t, ["a"], [0.1 * i]), T.JOINT_STATE))
+
+
+def mapped_vs_rosbags(bag: Path, start: int | None = None, stop: int | None = None,
+                      topics: set[str] | None = None) -> tuple[list, list]:
+    with open_bag([bag]) as src:
+        conns = [c for c in src.connections if topics is None or c.topic in topics]
+        got = [(c.topic, t, bytes(raw)) for c, t, raw in src.messages(conns, start, stop)]
+        assert isinstance(src.indexed, McapMessages) and src.stopped is None
+        want = [(c.topic, t, bytes(raw)) for c, t, raw in src.reader.messages(conns, start, stop)]
+    return got, want
+
+
+@pytest.mark.parametrize("zstd", [False, True])
+def test_mcap_same_messages_and_order_as_rosbags(tmp_path: Path, zstd: bool) -> None:
+    bag = tmp_path / "rec"
+    mcap_bag(bag, zstd)
+    got, want = mapped_vs_rosbags(bag)
+    assert len(want) == 140 and got == want
+    lo, hi = T0 + 95_000_000, T0 + 305_000_000
+    got, want = mapped_vs_rosbags(bag, lo, hi, {"/image/compressed", "/joint_states"})
+    assert got == want and 0 < len(got) < 140
+
+
+def test_mcap_frames_are_located_and_crc_checked(tmp_path: Path) -> None:
+    bag = tmp_path / "rec"
+    mcap_bag(bag)
+    (mcap,) = bag.glob("*.mcap")
+    data = bytearray(mcap.read_bytes())
+    with open_bag([bag]) as src:
+        conns = [c for c in src.connections if c.msgtype == T.COMPRESSED_IMAGE]
+        decode = decoder(src.typestore, "ros2-mcap", T.COMPRESSED_IMAGE, src.deserialize, lambda m: (0, "", m.data))
+        for n, (_c, _t, raw) in enumerate(src.messages(conns)):
+            payload = decode(raw)[2]
+            where = src.locate(payload)
+            assert where is not None and where[0] == str(mcap)
+            assert data[where[1]:where[1] + payload.size] == jpeg(3 * n)
+        chunks = list(conns[0].owner.storages[0].chunks)  # close() empties the list
+    # write the right CRC into every chunk: still read; then break one byte of a chunk's data
+    for chunk in chunks:
+        begin = chunk.chunk_start_offset + 9 + 40 + len(chunk.compression)
+        crc = zlib.crc32(data[begin:begin + chunk.compressed_size])
+        data[chunk.chunk_start_offset + 9 + 24:chunk.chunk_start_offset + 9 + 28] = crc.to_bytes(4, "little")
+    mcap.write_bytes(bytes(data))
+    with open_bag([bag]) as src:
+        assert len(list(src.messages(src.connections))) == 140 and src.stopped is None
+    last = chunks[-1]
+    data[last.chunk_start_offset + 9 + 40 + len(last.compression) + 30] ^= 0xFF
+    mcap.write_bytes(bytes(data))
+    with open_bag([bag]) as src:
+        got = list(src.messages(src.connections))
+        assert src.stopped is not None and "CRC mismatch" in src.stopped.reason and len(got) < 140

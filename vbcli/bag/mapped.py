@@ -1,0 +1,290 @@
+"""Messages of indexed ROS 1 bags and MCAP files, read through their memory map.
+
+rosbags' readers copy every chunk (``read`` into bytes, then a ``BytesIO``),
+copy every message out of it again and parse each record in Python objects
+(ROS 1: a generic ``Header`` per record and a ``heapq.merge`` over the
+per-connection indexes).  For a bag of camera frames that work, not the
+disk, is the cost.  The readers here use what rosbags has already read at
+open (ROS 1: ``Reader.indexes`` and ``Reader.chunks``; MCAP: the chunk
+index) and yield the same messages in the same order, but
+
+* map the file (``mmap``) and yield each message's data as a read-only
+  ``memoryview`` of it when its chunk is uncompressed: only the pages a
+  consumer touches are read, and a frame's bytes are copied only when they
+  are written out (:meth:`Mapped.locate` gives their offset in the file);
+* decompress compressed chunks with rosbags' own decompressors (and check an
+  MCAP chunk's CRC where it has one, as rosbags does);
+* ROS 1: order the index with one stable numpy sort (ties keep connection
+  order, as ``heapq.merge`` does); 32 bytes per selected message.
+
+:func:`mapped_messages` picks the reader for a set of connections, or None
+when they are not from such a file (ROS 2 sqlite3, a recovery scan).
+"""
+
+from __future__ import annotations
+
+import heapq
+import mmap
+import struct
+import zlib
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import Connection
+from rosbags.rosbag1.reader import Compression, decompressors
+from rosbags.rosbag2.storage_mcap import decompress as mcap_decompress
+
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_MCAP_MSG = struct.Struct("<HIQ")  # channel id, sequence, log time
+_MCAP_MESSAGE = 0x05
+_OP_MSGDATA = 2
+_OP_CONNECTION = 7
+_BLOCK = 4096  # index entries turned into Python ints at a time
+
+
+_IDENTITY = decompressors[Compression.NONE.value]
+
+
+class IndexMismatch(ValueError):
+    """A chunk's record disagrees with the bag's index (a damaged bag)."""
+
+
+def _ros1(connections: Sequence[Connection]) -> bool:
+    """All connections belong to open rosbags ROS 1 readers whose index this module can use."""
+    for conn in connections:
+        owner = getattr(conn, "owner", None)
+        if owner is None or not hasattr(owner, "indexes") or not hasattr(owner, "chunks"):
+            return False
+        if getattr(owner, "bio", None) is None or conn.id not in owner.indexes:
+            return False
+    return True
+
+
+def _order(connections: Sequence[Connection], start: int | None,
+           stop: int | None) -> tuple[np.ndarray, list[Any], list[Connection]]:
+    """Index entries of ``connections`` in rosbags' order: ``(n, 4)`` rows (time, reader, chunk_pos, offset)."""
+    readers: list[Any] = []
+    rows = []
+    which = []
+    for rank, conn in enumerate(connections):
+        owner: Any = conn.owner
+        if owner not in readers:
+            readers.append(owner)
+        entries = owner.indexes[conn.id]
+        if not entries:
+            continue
+        arr = np.array(entries, dtype=np.int64).reshape(-1, 3)  # IndexData(time, chunk_pos, offset)
+        keep = np.ones(len(arr), bool)
+        if start is not None:
+            keep &= arr[:, 0] >= start
+        if stop is not None:
+            keep &= arr[:, 0] < stop
+        arr = arr[keep]
+        block = np.empty((len(arr), 4), np.int64)
+        block[:, 0] = arr[:, 0]
+        block[:, 1] = readers.index(owner)
+        block[:, 2:] = arr[:, 1:]
+        rows.append(block)
+        which.append(np.full(len(arr), rank, np.int64))
+    if not rows:
+        return np.empty((0, 5), np.int64), readers, list(connections)
+    table = np.concatenate(rows)
+    ranks = np.concatenate(which)
+    # heapq.merge in rosbags: by time; equal times by connection (the order given), then index order.
+    # AnyReader merges several bags by time too, the bags in an arbitrary order: here, the order opened.
+    order = np.lexsort((ranks, table[:, 1], table[:, 0]))
+    return np.column_stack([table[order], ranks[order]]), readers, list(connections)
+
+
+def _record(view: memoryview, pos: int) -> tuple[int, int, int, int]:
+    """The record at ``pos`` of a chunk -> (op, conn id or -1, data start, data end)."""
+    (hlen,) = _U32.unpack_from(view, pos)
+    pos += 4
+    end = pos + hlen
+    op = -1
+    conn = -1
+    while pos < end:
+        (flen,) = _U32.unpack_from(view, pos)
+        pos += 4
+        field = view[pos:pos + flen]
+        if field[:3] == b"op=":
+            op = field[3]
+        elif field[:5] == b"conn=":
+            (conn,) = _U32.unpack_from(field, 5)
+        pos += flen
+    if pos != end:
+        raise IndexMismatch(f"record header at chunk offset {end - hlen - 4} is malformed")
+    (dlen,) = _U32.unpack_from(view, end)
+    start = end + 4
+    if start + dlen > len(view):
+        raise IndexMismatch(f"record at chunk offset {end - hlen - 4} runs past the end of its chunk")
+    return op, conn, start, start + dlen
+
+
+class Mapped:
+    """Memory maps of the files messages are read from, and where a message's bytes lie in them."""
+
+    def __init__(self, files: Sequence[Any]) -> None:
+        self._files = list(files)  # objects with an open ``bio`` and a ``path``
+        self.paths = [str(f.path) for f in self._files]
+        self._maps: dict[int, tuple[mmap.mmap, memoryview, int]] = {}  # file -> (map, view, address)
+
+    def _map(self, rdr: int) -> tuple[mmap.mmap, memoryview, int]:
+        if rdr not in self._maps:
+            mm = mmap.mmap(self._files[rdr].bio.fileno(), 0, access=mmap.ACCESS_READ)
+            self._maps[rdr] = (mm, memoryview(mm), np.frombuffer(mm, np.uint8, 1).ctypes.data)
+        return self._maps[rdr]
+
+    def __iter__(self) -> Iterator[tuple[Connection, int, memoryview]]:
+        raise NotImplementedError
+
+    def locate(self, arr: np.ndarray) -> tuple[int, int] | None:
+        """``(file index into paths, byte offset)`` of ``arr``'s bytes in the bag, or None.
+
+        ``arr`` must view a message yielded from an uncompressed chunk
+        (``np.frombuffer`` of it); None for anything else.
+        """
+        if not arr.flags.c_contiguous or arr.dtype.itemsize != 1:
+            return None
+        base = arr.base
+        while isinstance(base, np.ndarray):
+            base = base.base
+        if not isinstance(base, memoryview):
+            return None
+        for rdr, (mm, _, address) in self._maps.items():
+            if base.obj is mm:
+                at = arr.ctypes.data - address
+                return (rdr, at) if at >= 0 and at + arr.size <= len(mm) else None
+        return None
+
+
+class Ros1Messages(Mapped):
+    """``(connection, receive time ns, data)`` of indexed ROS 1 bags, as rosbags' ``AnyReader.messages``."""
+
+    def __init__(self, connections: Sequence[Connection], start: int | None = None,
+                 stop: int | None = None) -> None:
+        table, readers, conns = _order(connections, start, stop)
+        super().__init__(readers)
+        self._table, self._readers, self._conns = table, readers, conns
+
+    def __iter__(self) -> Iterator[tuple[Connection, int, memoryview]]:
+        current: tuple[int, int] = (-1, -1)
+        view = memoryview(b"")
+        conns, readers = self._conns, self._readers
+        for first in range(0, len(self._table), _BLOCK):
+            for time, rdr, chunk_pos, offset, rank in self._table[first:first + _BLOCK].tolist():
+                if (rdr, chunk_pos) != current:
+                    chunk = readers[rdr].chunks[chunk_pos]
+                    mm, whole, _ = self._map(rdr)
+                    end = chunk.datapos + chunk.datasize
+                    if end > len(mm):
+                        raise EOFError(f"chunk at byte {chunk_pos} ends at byte {end}, the file at {len(mm)}")
+                    if chunk.decompressor is _IDENTITY:
+                        view = whole[chunk.datapos:end]
+                    else:
+                        view = memoryview(chunk.decompressor(bytes(whole[chunk.datapos:end]))).toreadonly()
+                    current = (rdr, chunk_pos)
+                conn = conns[rank]
+                op, cid, lo, hi = _record(view, offset)
+                while op == _OP_CONNECTION:  # rosbags skips connection records the index points at
+                    op, cid, lo, hi = _record(view, hi)
+                if op != _OP_MSGDATA or cid != conn.id:
+                    raise IndexMismatch(f"chunk at byte {chunk_pos}, offset {offset}: expected message data "
+                                        f"of connection {conn.id}, found op {op} connection {cid}")
+                yield conn, time, view[lo:hi]
+
+
+
+class McapMessages(Mapped):
+    """``(connection, log time ns, data)`` of a ROS 2 MCAP bag, as rosbags' ``Reader.messages``.
+
+    The bag's files are read one after the other (as rosbags does); in each,
+    the chunks that hold wanted messages in the window are merged by time,
+    ties in file order.
+    """
+
+    def __init__(self, connections: Sequence[Connection], start: int | None = None,
+                 stop: int | None = None) -> None:
+        owner: Any = connections[0].owner
+        super().__init__(owner.storages)
+        self._wanted = list(connections)
+        self._start, self._stop = start, stop
+
+    def __iter__(self) -> Iterator[tuple[Connection, int, memoryview]]:
+        for rank, storage in enumerate(self._files):
+            channels = {c.id: conn for c in storage.connections
+                        for conn in self._wanted if (conn.topic, conn.msgtype) == (c.topic, c.msgtype)}
+            gens = []
+            for chunk in storage.chunks:
+                if ((self._start is not None and chunk.message_end_time < self._start)
+                        or (self._stop is not None and chunk.message_start_time >= self._stop)
+                        or not any(chunk.channel_count.get(cid, 0) for cid in channels)):
+                    continue
+                lo = chunk.message_start_time if self._start is None else self._start
+                hi = chunk.message_end_time + 1 if self._stop is None else self._stop
+                gens.append(self._chunk(rank, chunk, channels, lo, hi))
+            for time, _at, _pos, conn, data in heapq.merge(*gens):
+                if conn is not None:
+                    yield conn, time, data
+
+    def _chunk(self, rank: int, chunk: Any, channels: dict[int, Connection], lo: int,
+               hi: int) -> Iterator[tuple[int, int, int, Connection | None, memoryview]]:
+        """A chunk's messages in ``[lo, hi)`` sorted by time; first a marker at its start time (read lazily)."""
+        at = chunk.chunk_start_offset
+        yield chunk.message_start_time, at, -1, None, memoryview(b"")
+        _mm, whole, _ = self._map(rank)
+        begin = at + 9 + 40 + len(chunk.compression)  # op, length, 3 times + CRC, compression, size
+        end = begin + chunk.compressed_size
+        if end > len(whole):
+            raise EOFError(f"MCAP chunk at byte {at} ends at byte {end}, the file at {len(whole)}")
+        (crc,) = _U32.unpack_from(whole, at + 9 + 24)
+        if chunk.compression:
+            view = memoryview(mcap_decompress(bytes(whole[begin:end]), chunk.compression,
+                                              chunk.uncompressed_size, crc)).toreadonly()
+        else:
+            view = whole[begin:end]
+            if crc and zlib.crc32(view) != crc:
+                raise IndexMismatch(f"MCAP chunk at byte {at}: CRC mismatch (the file is damaged)")
+        out = []
+        pos, size = 0, len(view)
+        while pos < size:
+            op = view[pos]
+            (length,) = _U64.unpack_from(view, pos + 1)
+            body = pos + 9
+            if body + length > size:
+                raise IndexMismatch(f"MCAP chunk at byte {at}: a record runs past the chunk's end")
+            if op == _MCAP_MESSAGE:
+                cid, _seq, log_time = _MCAP_MSG.unpack_from(view, body)
+                conn = channels.get(cid)
+                if conn is not None and lo <= log_time < hi:
+                    out.append((log_time, at, pos, conn, view[body + 22:body + length]))
+            pos = body + length
+        out.sort(key=_time_of)  # stable: ties keep their order in the chunk
+        yield from out
+
+
+def _time_of(item: tuple[int, int, int, Any, memoryview]) -> int:
+    return item[0]
+
+
+def _mcap(connections: Sequence[Connection]) -> bool:
+    owners = {id(getattr(c, "owner", None)) for c in connections}
+    if len(owners) != 1:
+        return False
+    storages: Any = getattr(connections[0].owner, "storages", None)
+    return bool(storages) and all(type(s).__name__ == "McapReader" and getattr(s, "bio", None) is not None
+                                  and hasattr(s, "chunks") for s in storages)
+
+
+def mapped_messages(connections: Sequence[Connection], fmt: str, start: int | None = None,
+                    stop: int | None = None) -> Mapped | None:
+    """The mapped reader for ``connections`` of an open rosbags reader, or None where there is none."""
+    if not connections:
+        return None
+    if fmt == "ros1" and _ros1(connections):
+        return Ros1Messages(connections, start, stop)
+    if fmt == "ros2-mcap" and _mcap(connections):
+        return McapMessages(connections, start, stop)
+    return None
