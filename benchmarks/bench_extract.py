@@ -8,13 +8,17 @@ CompressedImage frames at 30 fps with CameraInfo, JointState at 100 Hz.
 Then, each in its own process (so peak memory is per run):
 
 * floor: ``AnyReader.messages`` over the same topics + ``deserialize`` of each message;
-* extract: ``vbcli.bag.extract.extract_bag`` into a take in /tmp (frames written,
-  hashed and indexed, audio streamed to WAV, joints to CSV, source hashed).
+* extract: ``vbcli.bag.extract.extract_bag`` into a take in /tmp with the
+  defaults (frames written, hashed and indexed by ``--jobs`` worker processes,
+  one per core; audio streamed to WAV; joints to CSV; the bag fingerprinted);
+* extract-full: the same with ``--source-hash full`` (the bag also hashed in full).
 
 Each stage runs ``--runs`` times (interleaved); prints the best wall and the
-best CPU time of each, throughput in MB/s of bag, the ratio extract/floor (by
-wall and by CPU time), the peak resident memory of each process and the load
-average before and after.  The bag and the take are deleted.
+best CPU time of each (extract: the process and its workers), throughput in
+MB/s of bag, the ratio extract/floor by wall time (the target) and by CPU
+time, the peak resident memory (extract: of the process, and of the largest
+worker) and the load average before and after.  The bag and the take are
+deleted.
 """
 
 from __future__ import annotations
@@ -125,15 +129,26 @@ def run_hash(bag: Path) -> dict[str, float]:
     return {"wall_s": time.perf_counter() - start, "cpu_s": cpu_s() - cpu0, "sys_s": sys_s() - sys0, "peak_mb": peak_rss_mb()}
 
 
-def run_extract(bag: Path, out: Path) -> dict[str, float]:
-    from vbcli.bag.extract import extract_bag
+def children() -> tuple[float, float, float]:
+    """CPU (user + kernel), kernel time and peak RSS (MB) of this process's finished children."""
+    import resource
 
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime, r.ru_stime, r.ru_maxrss / 1024.0
+
+
+def run_extract(bag: Path, out: Path, full: bool) -> dict[str, float]:
+    from vbcli.bag.extract import ExtractOptions, extract_bag
+
+    opts = ExtractOptions(source_hash="full" if full else "fingerprint")
     start, cpu0, sys0 = time.perf_counter(), cpu_s(), sys_s()
-    res = extract_bag([bag], out, overwrite=True)
+    res = extract_bag([bag], out, opts, overwrite=True)
     wall = time.perf_counter() - start
+    kid_cpu, kid_sys, kid_peak = children()
     s = res.manifest.streams
-    return {"wall_s": wall, "cpu_s": cpu_s() - cpu0, "sys_s": sys_s() - sys0, "frames": s.frames.count if s.frames else 0,
-            "audio_s": s.audio.duration_s if s.audio else 0.0, "peak_mb": peak_rss_mb()}
+    return {"wall_s": wall, "cpu_s": cpu_s() - cpu0 + kid_cpu, "sys_s": sys_s() - sys0 + kid_sys,
+            "main_cpu_s": cpu_s() - cpu0, "frames": s.frames.count if s.frames else 0,
+            "audio_s": s.audio.duration_s if s.audio else 0.0, "peak_mb": peak_rss_mb(), "worker_peak_mb": kid_peak}
 
 
 def child(stage: str, bag: Path, out: Path | None = None) -> dict[str, float]:
@@ -147,7 +162,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--gb", type=float, default=2.0)
     ap.add_argument("--format", default="ros1", choices=["ros1", "ros2-sqlite3", "ros2-mcap"])
-    ap.add_argument("--stage", choices=["make", "floor", "extract", "hash"])
+    ap.add_argument("--stage", choices=["make", "floor", "extract", "extract-full", "hash"])
     ap.add_argument("--bag", type=Path)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--runs", type=int, default=3, help="runs of each stage; the best is reported")
@@ -162,8 +177,8 @@ def main() -> int:
     if args.stage == "hash":
         print(json.dumps(run_hash(args.bag)))
         return 0
-    if args.stage == "extract":
-        print(json.dumps(run_extract(args.bag, args.out)))
+    if args.stage in ("extract", "extract-full"):
+        print(json.dumps(run_extract(args.bag, args.out, args.stage == "extract-full")))
         return 0
     work = Path(tempfile.mkdtemp(prefix="vbeam-bench-extract-", dir="/tmp"))
     try:
@@ -179,30 +194,37 @@ def main() -> int:
         size_mb = bag_bytes(bag) / 1e6
         load0 = Path("/proc/loadavg").read_text().split()[0]
         child("floor", bag)  # warm the page cache, as for the runs below
-        runs: dict[str, list[dict[str, float]]] = {"floor": [], "sha256": [], "extract": []}
-        for _ in range(args.runs):  # interleaved, so that a burst of load hits all three alike
-            runs["floor"].append(child("floor", bag))
-            shutil.rmtree(work / "take", ignore_errors=True)  # not inside the timed run (--overwrite would)
-            runs["extract"].append(child("extract", bag, work / "take"))
-            runs["sha256"].append(child("hash", bag))
+        runs: dict[str, list[dict[str, float]]] = {"floor": [], "extract": [], "extract-full": [], "sha256": []}
+        for _ in range(args.runs):  # interleaved, so that a burst of load hits all alike
+            for stage in runs:
+                shutil.rmtree(work / "take", ignore_errors=True)  # not inside the timed run (--overwrite would)
+                runs[stage].append(child(stage, bag, work / "take") if stage.startswith("extract")
+                                   else child("hash" if stage == "sha256" else stage, bag))
         load1 = Path("/proc/loadavg").read_text().split()[0]
         best = {k: {"wall_s": min(r["wall_s"] for r in v), "cpu_s": min(r["cpu_s"] for r in v),
-                    "sys_s": min(r["sys_s"] for r in v), "peak_mb": max(r["peak_mb"] for r in v)}
+                    "sys_s": min(r["sys_s"] for r in v), "peak_mb": max(r["peak_mb"] for r in v),
+                    "worker_peak_mb": max(r.get("worker_peak_mb", 0.0) for r in v)}
                 for k, v in runs.items()}
         ext = runs["extract"][0]
         print(f"bag       {size_mb:8.1f} MB ({args.format}); best of {args.runs} runs each "
               f"(wall and CPU separately), load average {load0} -> {load1} on {os.cpu_count()} cores")
         for name, what in (("floor", "AnyReader.messages + deserialize"),
-                           ("sha256", "hashing the bag file once (part of extract)"),
-                           ("extract", f"{ext.get('frames', 0):.0f} frames, {ext.get('audio_s', 0):.1f} s audio")):
+                           ("extract", f"{ext.get('frames', 0):.0f} frames, {ext.get('audio_s', 0):.1f} s audio; "
+                                       "CPU and peak include the frame workers"),
+                           ("extract-full", "the same with --source-hash full"),
+                           ("sha256", "hashing the bag file once (what --source-hash full adds)")):
             r = best[name]
-            print(f"{name:<9} {r['wall_s']:8.2f} s wall  {r['cpu_s']:7.2f} s cpu ({r['sys_s']:5.2f} s kernel)  "
-                  f"{size_mb / r['wall_s']:8.1f} MB/s  peak {r['peak_mb']:7.1f} MB  ({what})")
-            print(f"{'':<9} runs: wall " + ", ".join(f"{x['wall_s']:.2f}" for x in runs[name]) + " s; cpu "
+            workers = f" (workers {r['worker_peak_mb']:.1f} MB)" if r["worker_peak_mb"] else ""
+            print(f"{name:<12} {r['wall_s']:8.2f} s wall  {r['cpu_s']:7.2f} s cpu ({r['sys_s']:5.2f} s kernel)  "
+                  f"{size_mb / r['wall_s']:8.1f} MB/s  peak {r['peak_mb']:7.1f} MB{workers}  ({what})")
+            print(f"{'':<12} runs: wall " + ", ".join(f"{x['wall_s']:.2f}" for x in runs[name]) + " s; cpu "
                   + ", ".join(f"{x['cpu_s']:.2f}" for x in runs[name]) + " s")
-        fl, ex = best["floor"], best["extract"]
-        print(f"ratio     {100 * fl['wall_s'] / ex['wall_s']:8.1f} % of the floor's throughput by wall time, "
-              f"{100 * fl['cpu_s'] / ex['cpu_s']:.1f} % by CPU time (target >= 80 %); peak target <= 300 MB")
+        fl = best["floor"]
+        for name in ("extract", "extract-full"):
+            ex = best[name]
+            print(f"ratio {name:<12} {100 * fl['wall_s'] / ex['wall_s']:6.1f} % of the floor's throughput by wall "
+                  f"time, {100 * fl['cpu_s'] / ex['cpu_s']:.1f} % by CPU time (target >= 80 % by wall); "
+                  "peak target <= 300 MB")
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)

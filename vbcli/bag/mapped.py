@@ -140,6 +140,19 @@ class Mapped:
     def __iter__(self) -> Iterator[tuple[Connection, int, memoryview]]:
         raise NotImplementedError
 
+    def _release(self, rdr: int, start: int, end: int) -> None:
+        """Unmap the pages of ``[start, end)`` from this process (the page cache keeps them).
+
+        Touching a mapped page maps its neighbours too, so without this the
+        resident size would grow to the bag's size; a view still held simply
+        faults its pages back in.
+        """
+        mm = self._maps[rdr][0]
+        lo = start - start % mmap.PAGESIZE
+        hi = min(len(mm), end + (-end) % mmap.PAGESIZE)
+        if hi > lo:
+            mm.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+
     def locate(self, arr: np.ndarray) -> tuple[int, int] | None:
         """``(file index into paths, byte offset)`` of ``arr``'s bytes in the bag, or None.
 
@@ -176,6 +189,9 @@ class Ros1Messages(Mapped):
         for first in range(0, len(self._table), _BLOCK):
             for time, rdr, chunk_pos, offset, rank in self._table[first:first + _BLOCK].tolist():
                 if (rdr, chunk_pos) != current:
+                    if current[0] >= 0:
+                        done = readers[current[0]].chunks[current[1]]
+                        self._release(current[0], done.datapos, done.datapos + done.datasize)
                     chunk = readers[rdr].chunks[chunk_pos]
                     mm, whole, _ = self._map(rdr)
                     end = chunk.datapos + chunk.datasize
@@ -194,7 +210,9 @@ class Ros1Messages(Mapped):
                     raise IndexMismatch(f"chunk at byte {chunk_pos}, offset {offset}: expected message data "
                                         f"of connection {conn.id}, found op {op} connection {cid}")
                 yield conn, time, view[lo:hi]
-
+        if current[0] >= 0:
+            done = readers[current[0]].chunks[current[1]]
+            self._release(current[0], done.datapos, done.datapos + done.datasize)
 
 
 class McapMessages(Mapped):
@@ -263,6 +281,7 @@ class McapMessages(Mapped):
             pos = body + length
         out.sort(key=_time_of)  # stable: ties keep their order in the chunk
         yield from out
+        self._release(rank, at, end)
 
 
 def _time_of(item: tuple[int, int, int, Any, memoryview]) -> int:
