@@ -129,3 +129,54 @@ def write_bag(path: Path, spec: Spec) -> np.ndarray:
                 bag.write("/tf", T.TF_MESSAGE, t + 1_000_000, m.tf(t, "odom", "base_link", 0.01 * i, 0.5, 0.0,
                                                                     0.02 * i))
     return sig
+
+
+def mp3_packets(pcm: np.ndarray, rate: int, step: int, kbps: int = 64, flush: bool = False) -> list[bytes]:
+    """``pcm`` (samples, channels) int16 through LAME (lameenc), one packet per ``step`` input samples.
+
+    Without ``flush`` the stream ends as a live one is cut (the encoder's last frames never come).
+    """
+    import lameenc
+
+    enc = lameenc.Encoder()
+    enc.set_bit_rate(kbps)
+    enc.set_in_sample_rate(rate)
+    enc.set_channels(pcm.shape[1])
+    enc.set_quality(2)
+    packets = [bytes(enc.encode(np.ascontiguousarray(pcm[i:i + step]).tobytes())) for i in range(0, len(pcm), step)]
+    if flush:
+        packets[-1] += bytes(enc.flush())
+    return packets
+
+
+def lame_info_frame(first: bytes, frames: int, delay: int, padding: int, crc_ok: bool = True) -> bytes:
+    """A LAME "Info" tag frame (rev 1) for a CBR stream whose first frame header is ``first[:4]``.
+
+    The layout of the LAME tag specification: the Xing header (flags, frame
+    and byte counts, TOC, quality) after the side information, then the LAME
+    extension with the 12-bit encoder delay and padding, closed by the
+    CRC-16 of the frame up to it.
+    """
+    import struct
+
+    from vbcli.bag.mp3 import crc16, frame_at
+
+    head = bytearray(first[:4])
+    head[1] |= 1  # no CRC protection
+    head[2] &= 0xFD  # no padding slot
+    got = frame_at(bytes(head), 0)
+    assert got is not None
+    frame = bytearray(got[0])
+    frame[:4] = head
+    mpeg1, mono = (head[1] >> 3) & 3 == 3, head[3] >> 6 == 3
+    at = 4 + ((17 if mono else 32) if mpeg1 else (9 if mono else 17))
+    frame[at:at + 8] = b"Info" + struct.pack(">I", 0xF)
+    frame[at + 8:at + 16] = struct.pack(">II", frames, frames * got[0])
+    frame[at + 16:at + 116] = bytes(range(0, 200, 2))
+    frame[at + 116:at + 120] = struct.pack(">I", 57)
+    lame = at + 120
+    frame[lame:lame + 11] = b"LAME3.100" + bytes([0x01, 70])
+    frame[lame + 21:lame + 24] = bytes([delay >> 4, ((delay & 0xF) << 4) | (padding >> 8), padding & 0xFF])
+    crc = crc16(bytes(frame[:lame + 34])) ^ (0 if crc_ok else 1)
+    frame[lame + 34:lame + 36] = struct.pack(">H", crc)
+    return bytes(frame)

@@ -551,8 +551,8 @@ def test_mp3_dropped_packets_become_a_gap_in_time(tmp_path: Path) -> None:
     onsets = np.flatnonzero((env[1:] > 3000) & (env[:-1] <= 3000)) / rate
     onsets = onsets[onsets < 3.6]  # (the stream's cut-off last frame may click)
     assert len(onsets) == 2
-    assert onsets[0] == pytest.approx(1.0, abs=0.1)  # plus the codec delay (~70 ms)
-    assert onsets[1] - onsets[0] == pytest.approx(2.0, abs=0.04)  # within a frame (36 ms) of the truth
+    assert onsets[0] == pytest.approx(1.0, abs=0.01)  # the codec delay (69 ms) is removed
+    assert onsets[1] - onsets[0] == pytest.approx(2.0, abs=0.01)
 
 
 def test_mp3_without_audio_info_is_recognised(tmp_path: Path) -> None:

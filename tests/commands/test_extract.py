@@ -159,3 +159,19 @@ def test_geometry_mismatch_is_a_usage_error(tmp_path: Path) -> None:
     res = run(tmp_path / "s.bag", "-o", tmp_path / "t", "--channel-order", "1,1")
     assert res.exit_code == 2 and "permutation" in res.output
     assert not (tmp_path / "t").exists()
+
+
+def test_mp3_delay_option_values(tmp_path: Path) -> None:
+    bag = tmp_path / "r.bag"
+    write_bag(bag, Spec(chunks=4))
+    res = run(bag, "-o", tmp_path / "t", "--mp3-delay", "-5")
+    assert res.exit_code == 2 and "'-5' is not 'auto' or a whole number of samples" in res.output
+    res = run(bag, "-o", tmp_path / "t", "--mp3-delay", "auto")
+    assert res.exit_code == 0, res.output
+    res = run(bag, "-o", tmp_path / "u", "--mp3-delay", "1105")  # PCM: ignored (with a warning)
+    assert res.exit_code == 0
+    assert read_wav_frames(tmp_path / "t") == read_wav_frames(tmp_path / "u") == 4 * 1024
+
+
+def read_wav_frames(take: Path) -> int:
+    return sf.info(str(take / "audio.wav")).frames

@@ -162,7 +162,8 @@ class SampleClock:
         """Where the chunk's stamp puts it minus where the sample count puts it (samples)."""
         return round((self.first_sample_ns(stamp_ns, n) - self.base_ns) * self.rate / 1e9) - self.written
 
-    def place(self, stamp_ns: int, n: int, bias: int = 0, confirm: int | None = None) -> tuple[int, int]:
+    def place(self, stamp_ns: int, n: int, bias: int = 0, confirm: int | None = None,
+              quantum: int = 1) -> tuple[int, int]:
         """(zeros to write before the chunk, samples to drop from its start); updates the count.
 
         ``bias`` (samples) is a known steady lag of the stamps behind the
@@ -172,6 +173,8 @@ class SampleClock:
         only when the next chunk confirms it, so one late or early stamp
         (jitter, a delayed packet) never splices the audio; a real drop moves
         every later stamp.  The smaller of the two offsets is used.
+        ``quantum``: audio is lost or repeated in whole units of this many
+        samples (MPEG frames): a gap or overlap is rounded to a multiple.
         """
         self.messages += 1
         if self._prev_stamp is not None and stamp_ns < self._prev_stamp:
@@ -193,6 +196,8 @@ class SampleClock:
             else:
                 delta = 0  # a lone outlier stamp
         zeros = trim = 0
+        if abs(delta) > tol and quantum > 1:
+            delta = quantum * round(delta / quantum)
         if delta > tol:
             zeros = delta
             self.gaps.append(Gap("gap", self.written, delta, stamp_ns))

@@ -46,7 +46,15 @@ from vbcli.bag.audio import (
     format_from_info,
 )
 from vbcli.bag.frames import FrameWriter
-from vbcli.bag.mp3 import Edit, Mp3FrameCounter, is_mp3_start, splice
+from vbcli.bag.mp3 import (
+    Edit,
+    InfoTag,
+    Mp3FrameCounter,
+    blank_tag,
+    codec_trim,
+    is_mp3_start,
+    splice,
+)
 from vbcli.bag.raw import Decoder, decoder
 from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
 from vbcli.bag.source import BagSource, Stop, open_bag
@@ -126,6 +134,7 @@ class ExtractOptions:
     audio_format: str | None = None  # S16LE, S32LE, F32LE..., or mp3
     channels: int | None = None
     rate: int | None = None
+    mp3_delay: int | None = None  # MP3 codec delay to remove (samples); None: the LAME tag's or LAME's standard
     audio_stamp: StampAt = "first"  # which sample a chunk's stamp marks
     stamps: Literal["auto", "header", "receive"] = "auto"
     gap_tolerance_ms: float | None = None  # default: half a chunk
@@ -601,11 +610,10 @@ class _AudioState:
                 # steady amount: measure it (median of recent offsets) and take it off
                 lag = int(np.median(self.lags)) if self.lags else 0
                 offset = self.mp3_clock.offset(stamp_ns, n)
-                zeros, trim = self.mp3_clock.place(stamp_ns, n, bias=lag)
-                if zeros or trim:
+                zeros, trim = self.mp3_clock.place(stamp_ns, n, bias=lag, quantum=self.counter.spf)
+                if zeros or trim:  # lost or repeated whole frames: later offsets keep their steady lag
                     self.edits.append(Edit(self.encoded, zeros, trim))
-                    self.lags.clear()
-                else:
+                elif self.encoded:  # (the first packet's offset is 0 by definition: not a lag)
                     self.lags.append(offset)
                 self.encoded += n
             return
@@ -692,6 +700,8 @@ def extract_bag(
         frame_header = opts.stamps != "receive"
 
         fmt = _audio_format(src, opts, info_topic, audio) if audio else None
+        if opts.mp3_delay is not None and fmt is not None and fmt.coding != "mp3":
+            LOG.warning("--mp3-delay is for MP3 audio; %s carries %s: ignored", audio[0], fmt.describe())
         if fmt is None or fmt.coding != "mp3":  # check --geometry/--channel-order before the long pass
             resolve_geometry(opts.geometry, opts.channel_order,
                              0 if fmt is None else (len(audio) if len(audio) > 1 else fmt.channels))
@@ -906,12 +916,14 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
             if fmt is not None and fmt.coding == "mp3":
                 assert spool is not None
                 spool.close()
-                gaps = audio_state.finish()
+                counter = audio_state.counter
+                trim = codec_trim(counter.tag, counter.frames, counter.rate or fmt.rate, opts.mp3_delay)
+                gaps = trim.gaps(audio_state.finish())
                 channels, rate, samples = _decode_mp3(take / ".audio.mp3.partial", take / AUDIO_FILE, fmt,
-                                                      audio_state.edits, audio_state.encoded)
+                                                      trim.edits(audio_state.edits, audio_state.encoded),
+                                                      audio_state.encoded, counter.tag)
                 (take / ".audio.mp3.partial").unlink()
-                notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; the codec delay "
-                             "(~1100 samples with LAME) is not removed")
+                notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; " + trim.note)
                 subtype = "PCM_16"
             else:
                 gaps = audio_state.finish()
@@ -984,8 +996,11 @@ def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str
     return wanted
 
 
-def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int) -> tuple[int, int, int]:
+def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int,
+                tag: InfoTag | None = None) -> tuple[int, int, int]:
     """Decode the concatenated MP3 packets into ``out`` (PCM_16) in blocks, splicing in the gaps."""
+    if tag is not None:  # every frame decoded, none trimmed by the decoder: the edits are at frame samples
+        blank_tag(spool, tag)
     try:
         info = sf.info(str(spool))
     except (RuntimeError, sf.LibsndfileError) as exc:

@@ -19,6 +19,22 @@ AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".aif", ".aiff")
 PATH = click.Path(path_type=Path)
 
 
+class AutoOrSamples(click.ParamType):
+    """'auto' (None) or a whole number of samples >= 0."""
+
+    name = "auto|SAMPLES"
+
+    def convert(self, value: object, param: click.Parameter | None, ctx: click.Context | None) -> int | None:
+        if value is None or isinstance(value, int):
+            return value
+        text = str(value).strip().lower()
+        if text == "auto":
+            return None
+        if text.isdigit():
+            return int(text)
+        self.fail(f"{value!r} is not 'auto' or a whole number of samples (0 or more)", param, ctx)
+
+
 @click.command("extract")
 @click.argument("inputs", nargs=-1, required=True, type=PATH)
 @click.option("-o", "--output", type=PATH, help="The take directory to create.")
@@ -39,6 +55,9 @@ PATH = click.Path(path_type=Path)
               help="Sample format when the bag has no AudioInfo (or to override it).")
 @click.option("--channels", type=click.IntRange(min=1), help="Audio channels (no AudioInfo).")
 @click.option("--rate", type=click.IntRange(min=1), help="Audio sample rate in Hz (no AudioInfo).")
+@click.option("--mp3-delay", type=AutoOrSamples(), default="auto", show_default=True,
+              help="MP3 codec delay (encoder + decoder) removed from the audio's start, samples; auto: the "
+              "stream's LAME tag, else LAME's standard 576 + 529 = 1105 (0 keeps the decoder's output).")
 @click.option("--audio-stamp", type=click.Choice(["first", "end"]), default="first", show_default=True,
               help="Which sample an audio chunk's stamp marks: its first, or the end of the chunk.")
 @click.option("--stamps", type=click.Choice(["auto", "header", "receive"]), default="auto", show_default=True,
@@ -64,7 +83,7 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
             audio_topic: str | None, audio_info_topic: str | None, image_topic: str | None,
             camera_info_topic: str | None, joint_topic: str | None, tf_topic: str | None, joints: str | None,
             start_s: float | None, end_s: float | None, audio_format: str | None, channels: int | None,
-            rate: int | None, audio_stamp: str, stamps: str, gap_tolerance_ms: float | None, every: int,
+            rate: int | None, mp3_delay: int | None, audio_stamp: str, stamps: str, gap_tolerance_ms: float | None, every: int,
             max_fps: float | None, geometry: str | None, channel_order: str | None, refs: Path | None,
             truth: Path | None, allow_truncated: bool, frames_dir: Path | None, video: Path | None,
             fps: float | None, start_ns: int, overwrite: bool) -> None:
@@ -78,7 +97,9 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     the samples so far by more than the tolerance (half a chunk; at least
     50 ms with receive times), and whose successor confirms it, is
     preceded by zeros (a gap); one stamped earlier is trimmed (an overlap);
-    both are listed in take.json.  Audio
+    both are listed in take.json.  MP3 audio loses its codec delay (the
+    LAME tag's, else LAME's 1105 samples; --mp3-delay), so that sample 0
+    is the first encoded sample.  Audio
     stamps that go backwards are an error.  Frames, joints and the base
     pose keep their own stamps.  References and truth found beside a
     simulator bag (BAG.truth/) are brought in and cut with --start/--end.
@@ -114,6 +135,7 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
                 audio_topic=audio_topic, audio_info_topic=audio_info_topic, image_topic=image_topic,
                 camera_info_topic=camera_info_topic, joint_topic=joint_topic, tf_topic=tf_topic, joints=joints,
                 start_s=start_s, end_s=end_s, audio_format=audio_format, channels=channels, rate=rate,
+                mp3_delay=mp3_delay,
                 audio_stamp=audio_stamp,  # type: ignore[arg-type]
                 stamps=stamps,  # type: ignore[arg-type]
                 gap_tolerance_ms=gap_tolerance_ms, every=every, max_fps=max_fps, geometry=geometry,
