@@ -39,6 +39,13 @@ def test_gaps_round_trip() -> None:
     assert from_dict(Gap, to_dict(gap)) == gap
     with pytest.raises(TakeError, match="not one of"):
         from_dict(Gap, {**to_dict(gap), "kind": "hole"})
+    one = Gap("gap", 1024, 512, 17, channel="ch2")
+    assert to_dict(one)["channel"] == "ch2" and from_dict(Gap, to_dict(one)) == one
+    assert to_dict(gap)["channel"] is None
+    # schema 1.1 gaps have no channel: all channels
+    assert from_dict(Gap, {"kind": "gap", "start_sample": 1, "length_samples": 2, "stamp_ns": 3}).channel is None
+    with pytest.raises(TakeError, match="expected a string"):
+        from_dict(Gap, {**to_dict(gap), "channel": 2})
 
 
 def test_every_file_type_round_trips(full_take: Path) -> None:

@@ -35,7 +35,7 @@ from vbcli.fsio import atomic_dir, atomic_open, sha256_file, write_text
 from vbcli.geometry import ArrayGeometry, CameraIntrinsics
 
 SCHEMA_NAME = "vbeam.take"
-SCHEMA_VERSION = "1.1"
+SCHEMA_VERSION = "1.2"
 MANIFEST = "take.json"
 
 T = TypeVar("T")
@@ -79,6 +79,7 @@ class Gap:
     start_sample: int  # index in the take's audio where it happened
     length_samples: int
     stamp_ns: int  # ROS time of the packet that revealed it
+    channel: str | None = None  # since 1.2: the one channel it is in (a channel_names entry); None: all
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,8 @@ from vbcli.take import (
     to_dict,
 )
 
+GAPS_SHOWN = 10  # gaps and overlaps listed one per line by format_description
+
 
 @dataclass(frozen=True)
 class Problem:
@@ -109,8 +111,12 @@ class _Checker:
         if stream.channel_names and len(stream.channel_names) != stream.channels:
             self.add(path, f"{len(stream.channel_names)} channel names for {stream.channels} channels")
         for gap in stream.gaps:
+            where = f"{gap.kind} at sample {gap.start_sample} (+{gap.length_samples}) in {gap.channel or 'all channels'}"
             if not 0 <= gap.start_sample <= stream.samples or gap.length_samples <= 0:
-                self.add(path, f"{gap.kind} at sample {gap.start_sample} (+{gap.length_samples}) is out of range")
+                self.add(path, f"{where} is out of range")
+            if gap.channel is not None and gap.channel not in stream.channel_names:
+                self.add(path, f"{where}: no channel {gap.channel!r} in channel_names "
+                         f"({', '.join(stream.channel_names) or 'none'})")
 
     def table(self, stream: TableStream, strict: bool = False) -> dict[str, np.ndarray] | None:
         if not self.ref(stream.file):
@@ -291,6 +297,9 @@ def describe_take(take: Take) -> dict[str, Any]:
             "gaps": sum(1 for g in s.audio.gaps if g.kind == "gap"),
             "gap_samples": sum(g.length_samples for g in s.audio.gaps if g.kind == "gap"),
             "overlaps": sum(1 for g in s.audio.gaps if g.kind == "overlap"),
+            "gap_list": [{"kind": g.kind, "start_sample": g.start_sample, "length_samples": g.length_samples,
+                          "start_s": round(g.start_sample / s.audio.sample_rate_hz, 6), "channel": g.channel}
+                         for g in s.audio.gaps],
         }
     if s.frames:
         st["frames"] = {"count": s.frames.count, "size_px": [s.frames.width, s.frames.height], "encoding": s.frames.encoding}
@@ -329,6 +338,11 @@ def format_description(desc: dict[str, Any]) -> str:
             f"{a['samples']} samples ({a['duration_s']:.3f} s), {a['gaps']} gaps ({a['gap_samples']} samples), "
             f"{a['overlaps']} overlaps"
         )
+        for g in a["gap_list"][:GAPS_SHOWN]:
+            lines.append(f"{g['kind']:<9} {g['channel'] or 'all channels'}: at sample {g['start_sample']} "
+                         f"({g['start_s']:.3f} s), {g['length_samples']} samples")
+        if len(a["gap_list"]) > GAPS_SHOWN:
+            lines.append(f"{'':<9} ... {len(a['gap_list']) - GAPS_SHOWN} more (vbeam info --json lists all)")
     if "frames" in st:
         f = st["frames"]
         lines.append(f"frames    {f['count']} frames, {f['size_px'][0]}x{f['size_px'][1]} px, {f['encoding']}")

@@ -23,6 +23,7 @@ class Spec:
     chunk: int = 1024  # samples per message
     chunks: int = 40
     drop: tuple[int, ...] = ()  # chunk indices left out of the bag (gaps)
+    lane_drop: tuple[tuple[int, int], ...] = ()  # (channel, chunk) left out of one per-channel topic only
     repeat: tuple[int, ...] = ()  # chunk indices written twice (overlap)
     stamped: bool = True  # AudioDataStamped (header) or AudioData (receive time)
     info: bool = True  # write AudioInfo
@@ -107,6 +108,8 @@ def write_bag(path: Path, spec: Spec) -> np.ndarray:
                 recv = stamp + 2_000_000
                 lanes = [block[:, c:c + 1] for c in range(spec.channels)] if spec.per_channel else [block]
                 for c, lane in enumerate(lanes):
+                    if (c, i) in spec.lane_drop:
+                        continue
                     topic = f"/audio/channel{c}" if spec.per_channel else spec.audio_topic
                     payload = np.ascontiguousarray(lane).tobytes()
                     if spec.stamped:

@@ -7,8 +7,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vbcli.bag.audio import Assembler, AudioFormat, SampleClock, channel_number
+from vbcli.bag.audio import (
+    Assembler,
+    AudioFormat,
+    SampleClock,
+    channel_number,
+    describe_gaps,
+    merge_lanes,
+)
 from vbcli.errors import AudioFormatError, BagError
+from vbcli.take import Gap
 
 RATE = 16000
 
@@ -118,3 +126,28 @@ def test_confirmation_by_the_next_chunk() -> None:
     clock2.place(0, n)
     assert clock2.place(late, n, confirm=700) == (600, 0)
     assert clock2.gaps[0].length_samples == 600
+
+
+def test_merge_lanes_names_one_channel_and_joins_all() -> None:
+    lanes = ["/a/ch0", "/a/ch1", "/a/ch2"]
+    gaps = [Gap("gap", 512, 256, 30 + i, lane) for i, lane in enumerate(lanes)]  # the same gap in every lane
+    gaps += [Gap("gap", 1024, 256, 50, "/a/ch1"), Gap("gap", 1024, 256, 51, "/a/ch2")]  # in two of three
+    assert merge_lanes(gaps, lanes) == [Gap("gap", 512, 256, 30, None), Gap("gap", 1024, 256, 50, "/a/ch1"),
+                                        Gap("gap", 1024, 256, 51, "/a/ch2")]
+    assert merge_lanes([Gap("overlap", 9, 3, 1)], ["/a"]) == [Gap("overlap", 9, 3, 1)]
+
+
+def test_describe_gaps_says_where_and_which_channel() -> None:
+    gaps = [Gap("gap", 100 * i, 10, 0, "ch2" if i % 2 else None) for i in range(7)] + [Gap("overlap", 5, 2, 0)]
+    text = describe_gaps(gaps, most=5)
+    assert text.startswith("7 gaps (70 samples zero-filled: 10 at sample 0 in all channels, 10 at sample 100 in ch2,")
+    assert "10 at sample 400 in all channels, 2 more), 1 overlaps (2 samples trimmed: 2 at sample 5 in all" in text
+    assert describe_gaps([]) == "0 gaps (0 samples zero-filled), 0 overlaps (0 samples trimmed)"
+
+
+def test_clock_rounds_mp3_gaps_to_whole_frames() -> None:
+    clock = SampleClock(RATE, 0, 100, "first", "/mp3", channel="ch1")
+    clock.place(0, 576, quantum=576)
+    late = 576 + 1000  # 1000 samples missing by the stamp: whole 576-sample frames are lost, so 2 frames
+    assert clock.place(round(late * 1e9 / RATE), 576, quantum=576) == (1152, 0)
+    assert clock.gaps == [Gap("gap", 576, 1152, round(late * 1e9 / RATE), "ch1")]

@@ -590,3 +590,27 @@ def test_a_lone_late_or_early_stamp_is_not_a_gap(tmp_path: Path) -> None:
     expected = sig.copy()
     expected[15 * 1024:17 * 1024] = 0
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
+
+
+@pytest.mark.parametrize(("order", "name"), [(None, "ch2"), ("4,3,2,1", "ch3")])
+def test_per_channel_gap_names_its_channel(tmp_path: Path, order: str | None, name: str) -> None:
+    """channel1 (the 2nd topic) loses chunk 4, every channel chunk 7, channel3 its last chunk."""
+    spec = Spec(channels=4, per_channel=True, chunks=10, chunk=256, drop=(7,), lane_drop=((1, 4), (3, 9)))
+    sig = write_bag(tmp_path / "p.bag", spec)
+    m = extract_bag([tmp_path / "p.bag"], tmp_path / "t",
+                    ExtractOptions(audio_topic="audio/channel*", channel_order=order)).manifest
+    a = m.streams.audio
+    assert a is not None
+    last = a.channel_names[3]
+    assert a.gaps == (Gap("gap", 4 * 256, 256, chunk_ns(spec, 5), name),
+                      Gap("gap", 7 * 256, 256, chunk_ns(spec, 8), None),
+                      Gap("gap", 9 * 256, 256, chunk_ns(spec, 8), last))
+    expected = sig.copy()
+    expected[4 * 256:5 * 256, 1] = 0
+    expected[7 * 256:8 * 256] = 0
+    expected[9 * 256:, 3] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)  # the other channels keep their audio
+    assert validate_take(tmp_path / "t") == []
+    stored = Take.open(tmp_path / "t").manifest
+    assert stored.version == "1.2" and stored.streams.audio is not None
+    assert [g.channel for g in stored.streams.audio.gaps] == [name, None, last]

@@ -178,3 +178,37 @@ def test_warnings_carry_the_vbeam_prefix_without_v_or_q(full_take: Path, capsys)
     assert fmt is not None
     record = logging.LogRecord("vbcli.x", logging.WARNING, __file__, 1, "careful", None, None)
     assert fmt.format(record) == "vbeam: WARNING: careful"
+
+
+def _set_gaps(take: Path, gaps: list[dict], version: str | None = None) -> None:
+    manifest = take / "take.json"
+    data = json.loads(manifest.read_text())
+    data["streams"]["audio"]["gaps"] = gaps
+    if version:
+        data["version"] = version
+    manifest.write_text(json.dumps(data))
+
+
+def test_info_and_validate_show_the_channel_of_a_gap(full_take: Path) -> None:
+    _set_gaps(full_take, [{"kind": "gap", "start_sample": 1600, "length_samples": 320, "stamp_ns": 5, "channel": "ch2"},
+                          {"kind": "overlap", "start_sample": 8000, "length_samples": 16, "stamp_ns": 6,
+                           "channel": None}])
+    assert validate_take(full_take) == []
+    res = run("info", str(full_take))
+    assert res.exit_code == 0
+    assert "gap       ch2: at sample 1600 (0.100 s), 320 samples" in res.output
+    assert "overlap   all channels: at sample 8000 (0.500 s), 16 samples" in res.output
+    listed = json.loads(run("info", "--json", str(full_take)).output)["streams"]["audio"]["gap_list"]
+    assert [(g["channel"], g["start_sample"], g["length_samples"]) for g in listed] == [("ch2", 1600, 320),
+                                                                                        (None, 8000, 16)]
+    _set_gaps(full_take, [{"kind": "gap", "start_sample": 1600, "length_samples": 320, "stamp_ns": 5, "channel": "ch9"}])
+    assert _problems(full_take) == [f"{full_take / 'audio.wav'}: gap at sample 1600 (+320) in ch9: no channel "
+                                    "'ch9' in channel_names (ch1, ch2, ch3, ch4)"]
+
+
+def test_a_1_1_take_without_gap_channels_still_reads(full_take: Path) -> None:
+    _set_gaps(full_take, [{"kind": "gap", "start_sample": 1600, "length_samples": 320, "stamp_ns": 5}], version="1.1")
+    assert validate_take(full_take) == []
+    res = run("info", str(full_take))
+    assert res.exit_code == 0 and "(vbeam.take 1.1)" in res.output
+    assert "gap       all channels: at sample 1600 (0.100 s), 320 samples" in res.output

@@ -13,8 +13,9 @@ a clock jump or mixed-up recordings, which no trimming can repair.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -141,8 +142,9 @@ class SampleClock:
     """
 
     def __init__(self, rate: int, base_ns: int, tolerance: int | None, stamp_at: StampAt, where: str,
-                 min_tolerance: int = 0) -> None:
+                 min_tolerance: int = 0, channel: str | None = None) -> None:
         self.rate = rate
+        self.channel = channel  # recorded in its gaps: the lane of a per-channel topic, None for all channels
         self.min_tolerance = min_tolerance
         self.base_ns = base_ns
         self.tolerance = tolerance
@@ -200,10 +202,10 @@ class SampleClock:
             delta = quantum * round(delta / quantum)
         if delta > tol:
             zeros = delta
-            self.gaps.append(Gap("gap", self.written, delta, stamp_ns))
+            self.gaps.append(Gap("gap", self.written, delta, stamp_ns, self.channel))
         elif -delta > tol:
             trim = min(-delta, n)
-            self.gaps.append(Gap("overlap", self.written, trim, stamp_ns))
+            self.gaps.append(Gap("overlap", self.written, trim, stamp_ns, self.channel))
         self.received += n
         self.trimmed += trim
         self.written += zeros + n - trim
@@ -276,3 +278,34 @@ def channel_number(topic: str) -> int | None:
 
 def samples_for(duration_ns: int, rate: int) -> int:
     return int(math.floor(duration_ns * rate / 1e9 + 1e-9))
+
+
+def merge_lanes(gaps: list[Gap], lanes: Sequence[str]) -> list[Gap]:
+    """Per-lane gaps -> the take's: one gap found at the same place in every lane is ``channel=None``.
+
+    ``gaps`` carry their lane in ``channel`` (a name in ``lanes``); with a
+    single lane (an interleaved topic) every gap is in all channels.
+    """
+    groups: dict[tuple[str, int, int], list[Gap]] = {}
+    for g in gaps:
+        groups.setdefault((g.kind, g.start_sample, g.length_samples), []).append(g)
+    out = []
+    for same in groups.values():
+        if len(lanes) <= 1 or {g.channel for g in same} >= set(lanes):
+            out.append(dataclasses.replace(same[0], stamp_ns=min(g.stamp_ns for g in same), channel=None))
+        else:
+            out.extend(same)
+    return sorted(out, key=lambda g: (g.start_sample, g.kind, g.channel or ""))
+
+
+def describe_gaps(gaps: Sequence[Gap], most: int = 5) -> str:
+    """``2 gaps (512 samples zero-filled: ...), 0 overlaps (...)``, naming where each is and in which channel."""
+    parts = []
+    for kind, done in (("gap", "zero-filled"), ("overlap", "trimmed")):
+        these = [g for g in gaps if g.kind == kind]
+        where = ", ".join(f"{g.length_samples} at sample {g.start_sample} in {g.channel or 'all channels'}"
+                          for g in these[:most])
+        more = f", {len(these) - most} more" if len(these) > most else ""
+        parts.append(f"{len(these)} {kind}s ({sum(g.length_samples for g in these)} samples {done}"
+                     f"{': ' + where + more if these else ''})")
+    return ", ".join(parts)

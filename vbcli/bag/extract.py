@@ -42,8 +42,10 @@ from vbcli.bag.audio import (
     SampleClock,
     StampAt,
     channel_number,
+    describe_gaps,
     format_from_frame,
     format_from_info,
+    merge_lanes,
 )
 from vbcli.bag.frames import FrameWriter
 from vbcli.bag.mp3 import (
@@ -573,7 +575,8 @@ class _AudioState:
         self.channels = len(topics) if len(topics) > 1 else fmt.channels
         tol = None if opts.gap_tolerance_ms is None else round(opts.gap_tolerance_ms * fmt.rate / 1000)
         floor = 0 if header else round(RECEIVE_TOLERANCE_S * fmt.rate)
-        self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t, floor) for t in topics]
+        self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t, floor,
+                                   channel=t if len(topics) > 1 else None) for t in topics]
         dtype = np.dtype(SAMPLE_FORMATS[fmt.sample_format][0]).newbyteorder("=")
         self.assembler = Assembler(len(topics), dtype, sink)
         self.spool = spool
@@ -642,7 +645,7 @@ class _AudioState:
             for lane, pad in enumerate(pads):
                 if pad:
                     start = self.assembler.total - pad
-                    gaps.add(Gap("gap", start, pad, self.last_stamp[lane]))
+                    gaps.add(Gap("gap", start, pad, self.last_stamp[lane], self.clocks[lane].channel))
         if self.fmt.coding != "mp3" or self.mp3_clock is not None:
             for clock in self.clocks:
                 gaps.update(clock.gaps)
@@ -652,7 +655,7 @@ class _AudioState:
                         "their stamps: the stamps do not advance with the samples",
                         hint="check --rate and --audio-stamp, or use the bag receive times (--stamps receive)",
                     )
-        return sorted(gaps, key=lambda g: (g.start_sample, g.kind))
+        return merge_lanes(list(gaps), self.topics)
 
 
 def extract_bag(
@@ -753,8 +756,13 @@ def extract_bag(
         if audio and streams.get("audio") is None:
             LOG.warning("%s: no audio messages in the extracted span: the take has no audio", audio[0])
         time_base = base_ns if base_ns is not None and streams.get("audio") else result["first_ns"]
-        if streams.get("audio") is not None:
-            streams["audio"] = dataclasses.replace(streams["audio"], channel_names=geometry.channel_names)
+        if streams.get("audio") is not None:  # per-channel gaps: topic -> the channel's name
+            names = dict(zip(audio, geometry.channel_names, strict=True)) if len(audio) > 1 else {}
+            gaps = tuple(dataclasses.replace(g, channel=names.get(g.channel, g.channel)) if g.channel else g
+                         for g in streams["audio"].gaps)
+            streams["audio"] = dataclasses.replace(streams["audio"], channel_names=geometry.channel_names, gaps=gaps)
+            if gaps:
+                LOG.warning("audio: %s", describe_gaps(gaps))
         # references and ground truth
         refs_src = opts.refs
         truth_src = opts.truth
@@ -937,11 +945,6 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                     file=file_ref(take, AUDIO_FILE), sample_rate_hz=rate, channels=channels, samples=samples,
                     sample_format=subtype, start_ns=base_ns or 0, gaps=tuple(gaps), made_by="extract",
                 )
-                n_gaps = sum(1 for g in gaps if g.kind == "gap")
-                if gaps:
-                    LOG.warning("audio: %d gaps (%d samples zero-filled), %d overlaps (%d samples trimmed)",
-                                n_gaps, sum(g.length_samples for g in gaps if g.kind == "gap"),
-                                len(gaps) - n_gaps, sum(g.length_samples for g in gaps if g.kind == "overlap"))
                 notes.append(f"audio: {audio_state.fmt.describe()} from {audio_state.fmt.origin}; chunk stamps "
                              f"mark the {opts.audio_stamp} sample")
         else:
