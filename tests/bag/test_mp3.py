@@ -170,3 +170,31 @@ def test_mp3_gap_at_its_place_after_the_trim(tmp_path: Path) -> None:
         span = slice(round((on - 0.15) * rate), round((on + 0.15) * rate))
         sel[span] = ref[span]
         assert abs(lag_of(sel, out[:, 0])) <= 2, on
+
+
+def test_mp3_cut_mid_frame_still_decodes(tmp_path: Path) -> None:
+    """--start lands inside a frame (packets are LAME's byte chunks): the partial frame is skipped."""
+    rate = 16000
+    pcm = bursts(rate, 1, 4.0, (1.6, 2.5, 3.3))
+    mp3_bag(tmp_path / "a.bag", pcm, rate, rate // 10)
+    m = extract_bag([tmp_path / "a.bag"], tmp_path / "t", ExtractOptions(start_s=1.0)).manifest
+    a = m.streams.audio
+    assert a is not None and "the stream starts mid-frame: its first" in m.source.notes
+    out, _ = sf.read(str(tmp_path / "t/audio.wav"), dtype="float64", always_2d=True)
+    first = round((m.time_base_ns - T0) * rate / 1e9)
+    assert first == rate
+    assert 3 * rate - 4 * 576 < a.samples < 3 * rate  # less the trim and the frames the cut stream never got
+    # the time base is the first packet's stamp: late by the encoder's packet lag, under 3 frames here
+    assert 0 <= lag_of(pcm[first:, 0].astype(float), out[:, 0]) < 3 * 576
+
+
+def test_counter_skips_a_partial_first_frame_and_a_false_sync() -> None:
+    data = b"".join(mp3_packets(bursts(16000, 1, 1.0, (0.5,)), 16000, 16000))
+    whole = Mp3FrameCounter()
+    whole.feed(data)
+    junk = bytes(range(7, 40)) + b"\xff\xf3\x64\xc4" + bytes(20)  # a plausible MPEG-2 header not followed by one
+    counter = Mp3FrameCounter()
+    counted = sum(counter.feed(junk + data[i:i + 100]) if i == 0 else counter.feed(data[i:i + 100])
+                  for i in range(0, len(data), 100))
+    assert counter.start == len(junk) and whole.start == 0
+    assert (counter.frames, counted) == (whole.frames, whole.frames * 576)

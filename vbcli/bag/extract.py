@@ -52,9 +52,9 @@ from vbcli.bag.mp3 import (
     Edit,
     InfoTag,
     Mp3FrameCounter,
-    blank_tag,
     codec_trim,
     is_mp3_start,
+    prepare_stream,
     splice,
 )
 from vbcli.bag.raw import Decoder, decoder
@@ -929,9 +929,11 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 gaps = trim.gaps(audio_state.finish())
                 channels, rate, samples = _decode_mp3(take / ".audio.mp3.partial", take / AUDIO_FILE, fmt,
                                                       trim.edits(audio_state.edits, audio_state.encoded),
-                                                      audio_state.encoded, counter.tag)
+                                                      audio_state.encoded, counter.start or 0, counter.tag)
                 (take / ".audio.mp3.partial").unlink()
-                notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; " + trim.note)
+                notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; " + trim.note
+                             + (f"; the stream starts mid-frame: its first {counter.start} bytes skipped"
+                                if counter.start else ""))
                 subtype = "PCM_16"
             else:
                 gaps = audio_state.finish()
@@ -999,11 +1001,10 @@ def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str
     return wanted
 
 
-def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int,
+def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int, start: int = 0,
                 tag: InfoTag | None = None) -> tuple[int, int, int]:
     """Decode the concatenated MP3 packets into ``out`` (PCM_16) in blocks, splicing in the gaps."""
-    if tag is not None:  # every frame decoded, none trimmed by the decoder: the edits are at frame samples
-        blank_tag(spool, tag)
+    prepare_stream(spool, start, tag)  # every frame decoded, none trimmed: the edits are at frame samples
     try:
         info = sf.info(str(spool))
     except (RuntimeError, sf.LibsndfileError) as exc:

@@ -7,7 +7,7 @@ same sample clock as PCM: a packet stamped late is a gap, one stamped early
 an overlap.  The stream is decoded once at the end (libsndfile/mpg123), and
 ``splice`` applies the gaps (zeros) and overlaps (trims) at their decoded
 sample positions: the decoder outputs every frame's samples (a Xing/Info
-tag frame is blanked first, ``blank_tag``, so that mpg123 does not apply
+tag frame is blanked first, ``prepare_stream``, so that mpg123 does not apply
 its own gapless trimming), so decoded sample ``i`` is frame sample ``i``.
 
 The codec delay: decoded sample ``d`` is encoder input sample ``d - D``,
@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -116,11 +117,25 @@ def info_tag(frame: bytes, offset: int = 0) -> InfoTag | None:
                    (d[0] << 4) | (d[1] >> 4), ((d[1] & 0xF) << 8) | d[2])
 
 
-def blank_tag(path: str | os.PathLike[str], tag: InfoTag) -> None:
-    """Overwrite the tag's marker in the file: the frame then decodes as ``tag.samples`` of silence."""
-    with open(path, "r+b") as handle:
-        handle.seek(tag.offset)
-        handle.write(bytes(4))
+def prepare_stream(path: str | os.PathLike[str], start: int, tag: InfoTag | None) -> None:
+    """Make the spooled stream ``path`` decodable frame by frame, in place.
+
+    The bytes before ``start`` (the tail of a frame whose head is not in
+    the bag: recording began mid-stream) are cut, so the decoder finds the
+    stream's format; a tag frame's marker is overwritten, so that the frame
+    decodes as ``tag.samples`` of silence and the decoder applies no
+    gapless trimming of its own.
+    """
+    if start:
+        tmp = f"{os.fspath(path)}.cut"
+        with open(path, "rb") as src, open(tmp, "wb") as dst:
+            src.seek(start)
+            shutil.copyfileobj(src, dst, 1 << 20)
+        os.replace(tmp, path)
+    if tag is not None:
+        with open(path, "r+b") as handle:
+            handle.seek(tag.offset - start)
+            handle.write(bytes(4))
 
 
 def is_mp3_start(data: bytes) -> bool:
@@ -141,6 +156,7 @@ class Mp3FrameCounter:
         self.frames = 0
         self.spf = 1  # samples per frame (1152 MPEG-1, 576 MPEG-2/2.5)
         self.tag: InfoTag | None = None  # a Xing/Info frame opening the stream
+        self.start: int | None = None  # stream byte offset of the first frame (or ID3 tag): bytes before are cut
         self._offset = 0  # stream byte offset of the buffer's start
 
     def feed(self, data: bytes) -> int:
@@ -154,17 +170,26 @@ class Mp3FrameCounter:
                 size = (buf[pos + 6] << 21) | (buf[pos + 7] << 14) | (buf[pos + 8] << 7) | buf[pos + 9]
                 if pos + 10 + size > len(buf):
                     break
+                if self.start is None:
+                    self.start = self._offset + pos
                 pos += 10 + size
                 continue
             frame = frame_at(buf, pos)
             if frame is None:
                 pos += 1  # not a Layer III frame header: resynchronise
                 continue
-            size, spf, self.rate, self.channels = frame
+            size, spf, rate, channels = frame
             if pos + size > len(buf):
                 break
-            if not self.frames:
+            if not self.frames:  # the first frame (the stream may start mid-frame): the next header confirms it
+                if pos + size + 4 > len(buf):
+                    break
+                if frame_at(buf, pos + size) is None:
+                    pos += 1
+                    continue
+                self.start = self._offset + pos if self.start is None else self.start
                 self.tag = info_tag(buf[pos:pos + size], self._offset + pos)
+            self.rate, self.channels = rate, channels
             samples += spf
             self.spf = spf
             self.frames += 1
