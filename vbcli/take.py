@@ -88,6 +88,7 @@ class Gap:
     start_sample: int  # index in the take's audio where it happened
     length_samples: int
     stamp_ns: int  # ROS time of the packet that revealed it
+    channel: str | None = None  # since 1.2: the one channel it is in (a channel_names entry); None: all
 
 
 @dataclass(frozen=True)

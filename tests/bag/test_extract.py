@@ -552,8 +552,8 @@ def test_mp3_dropped_packets_become_a_gap_in_time(tmp_path: Path) -> None:
     onsets = np.flatnonzero((env[1:] > 3000) & (env[:-1] <= 3000)) / rate
     onsets = onsets[onsets < 3.6]  # (the stream's cut-off last frame may click)
     assert len(onsets) == 2
-    assert onsets[0] == pytest.approx(1.0, abs=0.1)  # plus the codec delay (~70 ms)
-    assert onsets[1] - onsets[0] == pytest.approx(2.0, abs=0.04)  # within a frame (36 ms) of the truth
+    assert onsets[0] == pytest.approx(1.0, abs=0.01)  # the codec delay (69 ms) is removed
+    assert onsets[1] - onsets[0] == pytest.approx(2.0, abs=0.01)
 
 
 def test_mp3_without_audio_info_is_recognised(tmp_path: Path) -> None:
@@ -624,3 +624,27 @@ def test_split_bags_whose_connection_ids_mean_other_topics(tmp_path: Path) -> No
     m = extract_bag([tmp_path / "rec_a.bag", tmp_path / "rec_b.bag"], tmp_path / "t").manifest
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
     assert m.streams.joints is not None and m.streams.joints.rows == 11
+
+
+@pytest.mark.parametrize(("order", "name"), [(None, "ch2"), ("4,3,2,1", "ch3")])
+def test_per_channel_gap_names_its_channel(tmp_path: Path, order: str | None, name: str) -> None:
+    """channel1 (the 2nd topic) loses chunk 4, every channel chunk 7, channel3 its last chunk."""
+    spec = Spec(channels=4, per_channel=True, chunks=10, chunk=256, drop=(7,), lane_drop=((1, 4), (3, 9)))
+    sig = write_bag(tmp_path / "p.bag", spec)
+    m = extract_bag([tmp_path / "p.bag"], tmp_path / "t",
+                    ExtractOptions(audio_topic="audio/channel*", channel_order=order)).manifest
+    a = m.streams.audio
+    assert a is not None
+    last = a.channel_names[3]
+    assert a.gaps == (Gap("gap", 4 * 256, 256, chunk_ns(spec, 5), name),
+                      Gap("gap", 7 * 256, 256, chunk_ns(spec, 8), None),
+                      Gap("gap", 9 * 256, 256, chunk_ns(spec, 8), last))
+    expected = sig.copy()
+    expected[4 * 256:5 * 256, 1] = 0
+    expected[7 * 256:8 * 256] = 0
+    expected[9 * 256:, 3] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)  # the other channels keep their audio
+    assert validate_take(tmp_path / "t") == []
+    stored = Take.open(tmp_path / "t").manifest
+    assert stored.version == "1.2" and stored.streams.audio is not None
+    assert [g.channel for g in stored.streams.audio.gaps] == [name, None, last]

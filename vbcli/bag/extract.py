@@ -42,11 +42,21 @@ from vbcli.bag.audio import (
     SampleClock,
     StampAt,
     channel_number,
+    describe_gaps,
     format_from_frame,
     format_from_info,
+    merge_lanes,
 )
 from vbcli.bag.frames import FrameWriter
-from vbcli.bag.mp3 import Edit, Mp3FrameCounter, is_mp3_start, splice
+from vbcli.bag.mp3 import (
+    Edit,
+    InfoTag,
+    Mp3FrameCounter,
+    codec_trim,
+    is_mp3_start,
+    prepare_stream,
+    splice,
+)
 from vbcli.bag.raw import Decoder, decoder
 from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
 from vbcli.bag.source import BagSource, Raw, Stop, conn_key, open_bag
@@ -126,6 +136,7 @@ class ExtractOptions:
     audio_format: str | None = None  # S16LE, S32LE, F32LE..., or mp3
     channels: int | None = None
     rate: int | None = None
+    mp3_delay: int | None = None  # MP3 codec delay to remove (samples); None: the LAME tag's or LAME's standard
     audio_stamp: StampAt = "first"  # which sample a chunk's stamp marks
     stamps: Literal["auto", "header", "receive"] = "auto"
     gap_tolerance_ms: float | None = None  # default: half a chunk
@@ -567,7 +578,8 @@ class _AudioState:
         self.channels = len(topics) if len(topics) > 1 else fmt.channels
         tol = None if opts.gap_tolerance_ms is None else round(opts.gap_tolerance_ms * fmt.rate / 1000)
         floor = 0 if header else round(RECEIVE_TOLERANCE_S * fmt.rate)
-        self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t, floor) for t in topics]
+        self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t, floor,
+                                   channel=t if len(topics) > 1 else None) for t in topics]
         dtype = np.dtype(SAMPLE_FORMATS[fmt.sample_format][0]).newbyteorder("=")
         self.assembler = Assembler(len(topics), dtype, sink)
         self.spool = spool
@@ -604,11 +616,10 @@ class _AudioState:
                 # steady amount: measure it (median of recent offsets) and take it off
                 lag = int(np.median(self.lags)) if self.lags else 0
                 offset = self.mp3_clock.offset(stamp_ns, n)
-                zeros, trim = self.mp3_clock.place(stamp_ns, n, bias=lag)
-                if zeros or trim:
+                zeros, trim = self.mp3_clock.place(stamp_ns, n, bias=lag, quantum=self.counter.spf)
+                if zeros or trim:  # lost or repeated whole frames: later offsets keep their steady lag
                     self.edits.append(Edit(self.encoded, zeros, trim))
-                    self.lags.clear()
-                else:
+                elif self.encoded:  # (the first packet's offset is 0 by definition: not a lag)
                     self.lags.append(offset)
                 self.encoded += n
             return
@@ -637,7 +648,7 @@ class _AudioState:
             for lane, pad in enumerate(pads):
                 if pad:
                     start = self.assembler.total - pad
-                    gaps.add(Gap("gap", start, pad, self.last_stamp[lane]))
+                    gaps.add(Gap("gap", start, pad, self.last_stamp[lane], self.clocks[lane].channel))
         if self.fmt.coding != "mp3" or self.mp3_clock is not None:
             for clock in self.clocks:
                 gaps.update(clock.gaps)
@@ -647,7 +658,7 @@ class _AudioState:
                         "their stamps: the stamps do not advance with the samples",
                         hint="check --rate and --audio-stamp, or use the bag receive times (--stamps receive)",
                     )
-        return sorted(gaps, key=lambda g: (g.start_sample, g.kind))
+        return merge_lanes(list(gaps), self.topics)
 
 
 def extract_bag(
@@ -699,6 +710,8 @@ def extract_bag(
         frame_header = opts.stamps != "receive"
 
         fmt = _audio_format(src, opts, info_topic, audio) if audio else None
+        if opts.mp3_delay is not None and fmt is not None and fmt.coding != "mp3":
+            LOG.warning("--mp3-delay is for MP3 audio; %s carries %s: ignored", audio[0], fmt.describe())
         if fmt is None or fmt.coding != "mp3":  # check --geometry/--channel-order before the long pass
             resolve_geometry(opts.geometry, opts.channel_order,
                              0 if fmt is None else (len(audio) if len(audio) > 1 else fmt.channels))
@@ -750,8 +763,13 @@ def extract_bag(
         if audio and streams.get("audio") is None:
             LOG.warning("%s: no audio messages in the extracted span: the take has no audio", audio[0])
         time_base = base_ns if base_ns is not None and streams.get("audio") else result["first_ns"]
-        if streams.get("audio") is not None:
-            streams["audio"] = dataclasses.replace(streams["audio"], channel_names=geometry.channel_names)
+        if streams.get("audio") is not None:  # per-channel gaps: topic -> the channel's name
+            names = dict(zip(audio, geometry.channel_names, strict=True)) if len(audio) > 1 else {}
+            gaps = tuple(dataclasses.replace(g, channel=names.get(g.channel, g.channel)) if g.channel else g
+                         for g in streams["audio"].gaps)
+            streams["audio"] = dataclasses.replace(streams["audio"], channel_names=geometry.channel_names, gaps=gaps)
+            if gaps:
+                LOG.warning("audio: %s", describe_gaps(gaps))
         # references and ground truth
         refs_src = opts.refs
         truth_src = opts.truth
@@ -913,12 +931,16 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
             if fmt is not None and fmt.coding == "mp3":
                 assert spool is not None
                 spool.close()
-                gaps = audio_state.finish()
+                counter = audio_state.counter
+                trim = codec_trim(counter.tag, counter.frames, counter.rate or fmt.rate, opts.mp3_delay)
+                gaps = trim.gaps(audio_state.finish())
                 channels, rate, samples = _decode_mp3(take / ".audio.mp3.partial", take / AUDIO_FILE, fmt,
-                                                      audio_state.edits, audio_state.encoded)
+                                                      trim.edits(audio_state.edits, audio_state.encoded),
+                                                      audio_state.encoded, counter.start or 0, counter.tag)
                 (take / ".audio.mp3.partial").unlink()
-                notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; the codec delay "
-                             "(~1100 samples with LAME) is not removed")
+                notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; " + trim.note
+                             + (f"; the stream starts mid-frame: its first {counter.start} bytes skipped"
+                                if counter.start else ""))
                 subtype = "PCM_16"
             else:
                 gaps = audio_state.finish()
@@ -932,11 +954,6 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                     file=file_ref(take, AUDIO_FILE), sample_rate_hz=rate, channels=channels, samples=samples,
                     sample_format=subtype, start_ns=base_ns or 0, gaps=tuple(gaps), made_by="extract",
                 )
-                n_gaps = sum(1 for g in gaps if g.kind == "gap")
-                if gaps:
-                    LOG.warning("audio: %d gaps (%d samples zero-filled), %d overlaps (%d samples trimmed)",
-                                n_gaps, sum(g.length_samples for g in gaps if g.kind == "gap"),
-                                len(gaps) - n_gaps, sum(g.length_samples for g in gaps if g.kind == "overlap"))
                 notes.append(f"audio: {audio_state.fmt.describe()} from {audio_state.fmt.origin}; chunk stamps "
                              f"mark the {opts.audio_stamp} sample")
         else:
@@ -991,8 +1008,10 @@ def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str
     return wanted
 
 
-def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int) -> tuple[int, int, int]:
+def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int, start: int = 0,
+                tag: InfoTag | None = None) -> tuple[int, int, int]:
     """Decode the concatenated MP3 packets into ``out`` (PCM_16) in blocks, splicing in the gaps."""
+    prepare_stream(spool, start, tag)  # every frame decoded, none trimmed: the edits are at frame samples
     try:
         info = sf.info(str(spool))
     except (RuntimeError, sf.LibsndfileError) as exc:
