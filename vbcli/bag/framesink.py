@@ -108,7 +108,8 @@ class _Worker:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (here, env.get("PYTHONPATH")) if p)
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "vbcli.bag.framesink", str(jobs_r), str(reply_w), root, index_path],
+                # -S: the worker needs only the standard library and vbcli (on PYTHONPATH); starts faster
+                [sys.executable, "-S", "-m", "vbcli.bag.framesink", str(jobs_r), str(reply_w), root, index_path],
                 pass_fds=(jobs_r, reply_w), stdin=subprocess.DEVNULL, env=env,
             )
         except BaseException:
