@@ -5,8 +5,10 @@ from __future__ import annotations
 import csv
 import hashlib
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -90,6 +92,17 @@ def test_frame_writer_turns_failures_into_bag_errors(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="cannot write frame 0 into"):
         writer.add_bytes(0, jpeg(0), "jpg", None, "jpeg")
     writer.abort()
+
+
+def test_workers_leave_ctrl_c_to_the_reading_process(tmp_path: Path) -> None:
+    (tmp_path / "src").write_bytes(b"abcdef")
+    (tmp_path / "frames").mkdir()
+    sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER, 1)
+    sink.add((0, 0, "frames/0.jpg", str(tmp_path / "src"), 2, 3))
+    time.sleep(0.3)  # let the worker install its handler
+    os.kill(sink._workers[0].proc.pid, signal.SIGINT)
+    assert sink.close() == 1
+    assert (tmp_path / "frames" / "0.jpg").read_bytes() == b"cde"
 
 
 def test_abort_stops_the_workers(tmp_path: Path) -> None:

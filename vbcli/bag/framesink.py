@@ -21,6 +21,7 @@ import csv
 import hashlib
 import heapq
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -86,11 +87,20 @@ def _serve(conn: Connection, reply: Connection, root: str, index_path: str) -> N
                 rows.writerows(out)
                 count += len(out)
         reply.send(("ok", count))
+    except EOFError:
+        return  # the reading process went away without closing: nothing to report to
     except OSError as exc:
-        reply.send(("error", exc.errno, exc.strerror or str(exc), exc.filename))
+        _reply(reply, ("error", exc.errno, exc.strerror or str(exc), exc.filename))
+    except Exception as exc:  # noqa: BLE001 (reported to the reading process, which raises it)
+        _reply(reply, ("error", 0, f"{type(exc).__name__}: {exc}", None))
     finally:
         for fd in fds.values():
             os.close(fd)
+
+
+def _reply(reply: Connection, message: tuple[Any, ...]) -> None:
+    with contextlib.suppress(OSError):  # the reading process may be gone already
+        reply.send(message)
 
 
 class SinkError(OSError):
@@ -234,6 +244,7 @@ def _merge(parts: Sequence[str], out: str, header: Sequence[str]) -> None:
 def main(argv: Sequence[str]) -> int:
     """Worker entry point: ``JOBS_FD REPLY_FD ROOT INDEX_PART_PATH``."""
     jobs_fd, reply_fd, root, index_path = argv
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the reading process stops us
     jobs = Connection(int(jobs_fd), writable=False)
     reply = Connection(int(reply_fd), readable=False)
     try:
