@@ -99,10 +99,15 @@ def test_workers_leave_ctrl_c_to_the_reading_process(tmp_path: Path) -> None:
     (tmp_path / "frames").mkdir()
     sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER, 1)
     sink.add((0, 0, "frames/0.jpg", str(tmp_path / "src"), 2, 3))
-    time.sleep(0.3)  # let the worker install its handler
+    sink._flush()
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "frames" / "0.jpg").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)  # the worker has started (and installed its handler) once it wrote a frame
     os.kill(sink._workers[0].proc.pid, signal.SIGINT)
-    assert sink.close() == 1
+    sink.add((1, 1, "frames/1.jpg", str(tmp_path / "src"), 0, 2))
+    assert sink.close() == 2
     assert (tmp_path / "frames" / "0.jpg").read_bytes() == b"cde"
+    assert (tmp_path / "frames" / "1.jpg").read_bytes() == b"ab"
 
 
 def test_abort_stops_the_workers(tmp_path: Path) -> None:
