@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import apsw
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import (
     Connection,
@@ -42,6 +43,7 @@ from vbcli.errors import BagError
 LOG = logging.getLogger("vbcli.bag")
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,7 @@ class Stop:
     offset_bytes: int | None  # byte offset in the file (ROS 1 scan), None when unknown
     last_ns: int | None  # receive time of the last message read
     messages: int  # messages read before the stop
+    skipped: str = ""  # damage read past (sqlite3 scan); with reason "" reading went on to the end
 
     def describe(self, start_ns: int | None = None) -> str:
         where = f" at byte {self.offset_bytes}" if self.offset_bytes is not None else ""
@@ -60,7 +63,9 @@ class Stop:
         if self.last_ns is not None:
             rel = f" ({(self.last_ns - start_ns) / 1e9:.3f} s into the bag)" if start_ns is not None else ""
             when = f"; last message read at {self.last_ns} ns{rel}"
-        return f"{self.path}: reading stopped{where}: {self.reason}; {self.messages} messages read{when}"
+        head = f"reading stopped{where}: {self.reason}" if self.reason else "read to the end"
+        skipped = f"; {self.skipped}" if self.skipped else ""
+        return f"{self.path}: {head}{skipped}; {self.messages} messages read{when}"
 
 
 @dataclass(frozen=True)
@@ -199,11 +204,20 @@ class AnySource(BagSource):
                  stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
         count = 0
         last: int | None = None
+        same = 0  # messages yielded at stamp ``last``
         try:
             for conn, stamp, raw in self.reader.messages(connections=list(connections), start=start, stop=stop):
                 count += 1
+                same = same + 1 if stamp == last else 1
                 last = stamp
                 yield conn, stamp, raw
+        except apsw.Error as exc:  # a damaged page in a sqlite3 bag: the recovery scan reads on past it
+            from vbcli.bag.sqlite3scan import read_on
+
+            db = _sqlite_file(self.paths[0])
+            if db is None:
+                raise BagError(f"{self.name}: {exc} after {count} messages") from exc
+            self.stopped = yield from read_on(db, self.paths[0], connections, exc, count, last, same, start, stop)
         except (AnyReaderError, OSError, ValueError, KeyError, struct.error, EOFError, RuntimeError) as exc:
             self.stopped = Stop(self.name, f"{type(exc).__name__}: {exc}", None, last, count)
             LOG.warning("%s", self.stopped.describe(self.start_ns))
@@ -534,9 +548,15 @@ def open_bag(paths: Sequence[str | os.PathLike[str]]) -> BagSource:
     target: list[Path] = items
     if fmt != "ros1":
         target = [_ros2_target(items[0])]
+    db = _sqlite_file(items[0]) if fmt == "ros2-sqlite3" else None
+    if db is not None and (not (db.parent / "metadata.yaml").is_file() or db.with_name(db.name + "-wal").exists()):
+        return _sqlite_scan(db, items[0], "no metadata.yaml (the recorder did not close the bag)"
+                            if not (db.parent / "metadata.yaml").is_file() else "a write-ahead log is left over")
     try:
         return AnySource(target, fmt)
     except BagError as exc:
+        if db is not None and _has_magic(db, SQLITE_MAGIC):
+            return _sqlite_scan(db, items[0], exc.message)
         if fmt == "ros1" and len(items) == 1 and _has_magic(items[0], ROS1_MAGIC):
             LOG.warning("%s; scanning the file sequentially", exc.message)
             scan = Ros1Scan(items[0])
@@ -554,6 +574,30 @@ def _ros2_target(path: Path) -> Path:
     if path.is_file() and (path.parent / "metadata.yaml").is_file():
         return path.parent
     return path
+
+
+def _sqlite_file(path: Path) -> Path | None:
+    """The bag's one .db3 file (None: a split bag, left to rosbags and metadata.yaml)."""
+    if path.is_file():
+        return path
+    files = sorted(path.glob("*.db3"))
+    if len(files) > 1 and not (path / "metadata.yaml").is_file():
+        raise BagError(f"{path}: {len(files)} .db3 files and no metadata.yaml to say how they fit together",
+                       hint="extract them one at a time, or rebuild metadata.yaml with 'ros2 bag reindex'")
+    return files[0] if len(files) == 1 else None
+
+
+def _sqlite_scan(db: Path, name: Path, why: str) -> BagSource:
+    """A sqlite3 bag read by the recovery scan (vbcli.bag.sqlite3scan), with a warning saying why and what was lost."""
+    from vbcli.bag.sqlite3scan import Sqlite3Scan
+
+    wal = db.with_name(db.name + "-wal")
+    LOG.warning("%s: %s; reading %s%s directly", name, why, db.name,
+                f" and its write-ahead log {wal.name}" if wal.exists() else "")
+    scan = Sqlite3Scan(db, name)
+    if scan.stopped is None:
+        LOG.warning("%s: all %d messages were read, nothing lost", name, sum(c.msgcount for c in scan.connections))
+    return scan
 
 
 def _has_magic(path: Path, magic: bytes) -> bool:
