@@ -24,6 +24,14 @@ from vbcli.takecheck import validate_take
 SPEC = Spec(fmt="ros2-sqlite3", chunks=200)
 
 
+@pytest.fixture
+def warnings(caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch) -> pytest.LogCaptureFixture:
+    """The vbcli.bag warnings (a CLI run earlier in the process stops vbcli's propagation to the root logger)."""
+    monkeypatch.setattr(logging.getLogger("vbcli"), "propagate", True)
+    caplog.set_level(logging.WARNING, logger="vbcli.bag")
+    return caplog
+
+
 def make(tmp: Path, spec: Spec = SPEC) -> tuple[Path, np.ndarray]:
     bag = tmp / "rec"
     return bag, write_bag(bag, spec)
@@ -73,14 +81,14 @@ def audio_chunk(spec: Spec, stamp_recv: int) -> int:
     return next(i for i in range(spec.chunks) if chunk_ns(spec, i) + 2_000_000 == stamp_recv)
 
 
-def test_killed_recorder_without_metadata_reads_everything(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_killed_recorder_without_metadata_reads_everything(tmp_path: Path,
+                                                           warnings: pytest.LogCaptureFixture) -> None:
     bag, sig = make(tmp_path)
     (bag / "metadata.yaml").unlink()
-    with caplog.at_level(logging.WARNING, logger="vbcli.bag"):
-        res = extract_bag([bag], tmp_path / "t")
+    res = extract_bag([bag], tmp_path / "t")
     assert res.stopped is None
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
-    assert "no metadata.yaml" in caplog.text and "all 201 messages were read, nothing lost" in caplog.text
+    assert "no metadata.yaml" in warnings.text and "all 201 messages were read, nothing lost" in warnings.text
     assert validate_take(tmp_path / "t") == []
     res = CliRunner().invoke(cli, ["extract", str(bag / "rec.db3"), "-o", str(tmp_path / "t2")])
     assert res.exit_code == 0, res.output
@@ -204,3 +212,50 @@ def test_listing_a_bag_without_metadata(tmp_path: Path) -> None:
             "/kinect/audio": 20}
         stamps = [t for _c, t, _r in src.messages(src.connections)]
         assert stamps == sorted(stamps) and len(stamps) == 27
+
+
+def test_damaged_payload_found_while_reading(tmp_path: Path, warnings: pytest.LogCaptureFixture) -> None:
+    """rosbags opens the bag (its checks do not read message data) and fails mid-way: the scan reads on."""
+    bag, sig = make(tmp_path)
+    db = bag / "rec.db3"
+    by_id = {i: stamp for i, _topic, stamp in rows(db)}
+    leaves = dict(leaf_pages(db))
+    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as con:
+        pageno = {path: no for path, no in con.execute("SELECT path, pageno FROM dbstat WHERE name='messages'")}
+        overflow = [(path, no) for path, no in pageno.items() if path.endswith("+000000")]
+    path, no = overflow[len(overflow) // 2]  # '/02a/005+000000': the first overflow page of cell 5 of leaf /02a/
+    leaf, cell = path.split("/")[1], int(path.split("/")[2][:3], 16)
+    lost = leaves[pageno[f"/{leaf}/"]][cell]
+    data = bytearray(db.read_bytes())
+    size = int.from_bytes(data[16:18], "big")
+    data[(no - 1) * size:no * size] = np.random.default_rng(2).integers(0, 256, size, dtype=np.uint8).tobytes()
+    db.write_bytes(bytes(data))
+    res = extract_bag([bag], tmp_path / "t", ExtractOptions(allow_truncated=True))
+    assert "reading on with the recovery scan" in warnings.text
+    assert res.stopped is not None and f"skipped unreadable messages: ids {lost} " in res.stopped.describe()
+    k = audio_chunk(SPEC, by_id[lost])
+    expected = sig.copy()
+    expected[k * SPEC.chunk:(k + 1) * SPEC.chunk] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
+
+
+def test_rows_out_of_time_order_come_out_sorted(tmp_path: Path) -> None:
+    """A recorder's threads can insert rows a little out of receive-time order; messages() sorts them."""
+    from tests.bag.bagmaker import T0
+    from vbcli.bag import types as T
+    from vbcli.bag.writer import BagWriter
+
+    rng = np.random.default_rng(3)
+    stamps = [T0 + i * 10_000_000 + int(rng.integers(0, 35_000_000)) for i in range(300)]  # up to 3 rows late
+    with BagWriter(tmp_path / "o", "ros2-sqlite3") as bag:
+        for i, t in enumerate(stamps):
+            bag.write("/a" if i % 2 else "/b", T.AUDIO_INFO, t, bag.msgs.audio_info(1, 16000 + i))
+    (tmp_path / "o" / "metadata.yaml").unlink()
+    with open_bag([tmp_path / "o"]) as src:
+        got = [(t, src.deserialize(raw, T.AUDIO_INFO).sample_rate) for _c, t, raw in src.messages(src.connections)]
+        assert src.stopped is None
+    assert [t for t, _ in got] == sorted(stamps)
+    assert [r for _, r in got] == [16000 + i for i in sorted(range(300), key=lambda i: (stamps[i], i))]
+    with open_bag([tmp_path / "o"]) as src:
+        window = [t for _c, t, _r in src.messages(src.connections, start=T0 + 1_000_000_000, stop=T0 + 2_000_000_000)]
+    assert window == sorted(t for t in stamps if T0 + 1_000_000_000 <= t < T0 + 2_000_000_000)

@@ -556,7 +556,7 @@ def open_bag(paths: Sequence[str | os.PathLike[str]]) -> BagSource:
         return AnySource(target, fmt)
     except BagError as exc:
         if db is not None and _has_magic(db, SQLITE_MAGIC):
-            return _sqlite_scan(db, items[0], exc.message)
+            return _sqlite_scan(db, items[0], f"rosbags cannot open it ({exc.__cause__ or exc.message})")
         if fmt == "ros1" and len(items) == 1 and _has_magic(items[0], ROS1_MAGIC):
             LOG.warning("%s; scanning the file sequentially", exc.message)
             scan = Ros1Scan(items[0])
