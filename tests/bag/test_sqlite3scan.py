@@ -259,3 +259,41 @@ def test_rows_out_of_time_order_come_out_sorted(tmp_path: Path) -> None:
     with open_bag([tmp_path / "o"]) as src:
         window = [t for _c, t, _r in src.messages(src.connections, start=T0 + 1_000_000_000, stop=T0 + 2_000_000_000)]
     assert window == sorted(t for t in stamps if T0 + 1_000_000_000 <= t < T0 + 2_000_000_000)
+
+
+def test_write_ahead_log_in_a_read_only_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without -shm and a writable folder SQLite cannot open the log (SQLITE_CANTOPEN, seen as a non-root user
+    on a 555 folder): the database is read alone and the stop says the log was left out."""
+    bag, sig = make(tmp_path)
+    (bag / "metadata.yaml").unlink()
+    kill_mid_write(bag / "rec.db3", keep=120)
+    (bag / "rec.db3-shm").unlink()
+    connect = sqlite3.connect
+
+    def refuse(database: str, **kw: object) -> sqlite3.Connection:
+        if "mode=ro" in database:
+            raise sqlite3.OperationalError("unable to open database file")
+        return connect(database, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr("vbcli.bag.sqlite3scan.sqlite3.connect", refuse)
+    with pytest.raises(BagError, match=r"read to the end; its write-ahead log rec.db3-wal cannot be read here .*"
+                                       r"the messages in the log are left out; 120 messages read") as err:
+        extract_bag([bag], tmp_path / "t")
+    assert "--allow-truncated" in str(err.value)
+    out = read_wav(tmp_path / "t")
+    np.testing.assert_array_equal(out, sig[: len(out)])
+    assert len(out) == 119 * SPEC.chunk  # the AudioInfo and 119 audio messages are in the database itself
+
+
+def test_nothing_is_written_beside_a_database_in_wal_mode(tmp_path: Path) -> None:
+    bag, sig = make(tmp_path)
+    (bag / "metadata.yaml").unlink()
+    kill_mid_write(bag / "rec.db3", keep=120)
+    with sqlite3.connect(bag / "rec.db3") as con:  # checkpoints: the log is folded in and removed
+        con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    con.close()
+    (bag / "rec.db3-wal").unlink(missing_ok=True)
+    (bag / "rec.db3-shm").unlink(missing_ok=True)
+    extract_bag([bag], tmp_path / "t")
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert sorted(p.name for p in bag.iterdir()) == ["rec.db3"]

@@ -6,12 +6,14 @@ last transactions), a ``.db3`` copied short, and a ``.db3`` with a damaged
 page.  ``Sqlite3Scan`` reads the rosbag2 schema with Python's ``sqlite3``
 directly, read-only:
 
-* ``mode=ro`` so that a write-ahead log is read (rosbags opens with
-  ``immutable=1``, which ignores it).  SQLite then needs the ``-shm`` index
-  beside the database, and (re)builds it when it is missing or stale, so the
-  folder must be writable unless ``-shm`` is there; the ``.db3`` and
-  ``-wal`` are never written.  Where that fails the database is read without
-  its log and the stop says what was left out.
+* With a ``-wal`` file, ``mode=ro`` so that the write-ahead log is read
+  (rosbags opens with ``immutable=1``, which ignores it).  SQLite then needs
+  the ``-shm`` index beside the database, and (re)builds it when it is
+  missing or stale, so the folder must be writable unless ``-shm`` is there;
+  the ``.db3`` and ``-wal`` are never written.  Where that fails the
+  database is read without its log and the stop says what was left out.
+  Without one, ``immutable=1`` (``mode=ro`` would leave an empty ``-wal``
+  and ``-shm`` beside a database in WAL mode).
 * ``PRAGMA writable_schema`` makes SQLite trust the file's real size over the
   page count in its header, so a file cut short opens.
 * Rows are read in id (insertion) order straight from the table b-tree, never
@@ -102,7 +104,7 @@ class Sqlite3Scan(BagSource):
     def _connect(self) -> sqlite3.Connection:
         quoted = urllib.parse.quote(str(self.db.resolve()))
         try:
-            con = self._open(f"file:{quoted}?mode=ro")
+            con = self._open(f"file:{quoted}?{'mode=ro' if self.wal.exists() else 'immutable=1'}")
         except sqlite3.OperationalError as exc:
             if not self.wal.exists():
                 raise self._unreadable(exc) from exc

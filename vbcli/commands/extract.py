@@ -82,8 +82,11 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     stamps that go backwards are an error.  Frames, joints and the base
     pose keep their own stamps.  References and truth found beside a
     simulator bag (BAG.truth/) are brought in and cut with --start/--end.
-    A truncated bag: the readable part is extracted, the stop is reported
-    and the exit status is 1 unless --allow-truncated.
+    A truncated or corrupt bag: the readable part is extracted, the stop
+    (and any damage skipped) is reported and the exit status is 1 unless
+    --allow-truncated.  A ROS 1 bag without its index and an MCAP without
+    its summary are scanned; a ROS 2 sqlite3 bag without metadata.yaml (a
+    killed recorder) is read from its .db3 and .db3-wal, past damaged pages.
     """
     plain = inputs[0].suffix.lower() in AUDIO_SUFFIXES
     if list_only:
