@@ -297,3 +297,12 @@ def test_nothing_is_written_beside_a_database_in_wal_mode(tmp_path: Path) -> Non
     extract_bag([bag], tmp_path / "t")
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
     assert sorted(p.name for p in bag.iterdir()) == ["rec.db3"]
+
+
+def test_split_bag_without_metadata_is_refused_clearly(tmp_path: Path) -> None:
+    bag, _ = make(tmp_path, Spec(fmt="ros2-sqlite3", chunks=5))
+    (bag / "metadata.yaml").unlink()
+    (bag / "rec_1.db3").write_bytes((bag / "rec.db3").read_bytes())
+    res = CliRunner().invoke(cli, ["extract", str(bag), "-o", str(tmp_path / "t")])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert f"{bag}: 2 .db3 files and no metadata.yaml" in res.output and "ros2 bag reindex" in res.output
