@@ -33,10 +33,11 @@ from rosbags.interfaces import (
     MessageDefinition,
     MessageDefinitionFormat,
 )
-from rosbags.rosbag1.reader import decompressors
+from rosbags.rosbag1.reader import ReaderError, decompressors
 from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from vbcli.bag.mapped import Mapped, mapped_messages
 from vbcli.bag.types import typestore_for
 from vbcli.errors import BagError
 
@@ -44,6 +45,12 @@ LOG = logging.getLogger("vbcli.bag")
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
+Raw = bytes | memoryview  # a message's serialised bytes (a view into its chunk for indexed ROS 1 bags)
+
+
+def conn_key(conn: Connection) -> tuple[int, int]:
+    """A connection's identity across the files of one recording (ids repeat from one ROS 1 file to the next)."""
+    return id(getattr(conn, "owner", None)), conn.id
 
 
 @dataclass(frozen=True)
@@ -111,6 +118,14 @@ class BagSource:
         self.end_ns = 0
         self.stopped: Stop | None = None
         self.recovered = False  # True: read by the sequential ROS 1 scan (index missing)
+        self.indexed: Mapped | None = None  # the current memory-mapped pass (ROS 1 indexed, MCAP), if any
+
+    def locate(self, arr: Any) -> tuple[str, int] | None:
+        """``(bag file, byte offset)`` where a view of the message just read lies in the file, or None."""
+        if self.indexed is None:
+            return None
+        where = self.indexed.locate(arr)
+        return None if where is None else (self.indexed.paths[where[0]], where[1])
 
     @property
     def name(self) -> str:
@@ -128,7 +143,9 @@ class BagSource:
     def duration_s(self) -> float:
         return max(0, self.end_ns - self.start_ns) / 1e9
 
-    def deserialize(self, raw: bytes, msgtype: str) -> Any:
+    def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
+        if type(raw) is memoryview:
+            raw = bytes(raw)
         try:
             if self.fmt == "ros1":
                 return self.typestore.deserialize_ros1(raw, msgtype)
@@ -137,7 +154,7 @@ class BagSource:
             raise BagError(f"{self.name}: a {msgtype} message cannot be decoded: {exc}") from exc
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         raise NotImplementedError
 
     def _tally(self, records: Iterable[tuple[int, int]], conns: dict[int, Connection], ros: str) -> int:
@@ -201,12 +218,19 @@ class AnySource(BagSource):
             self.end_ns = self.reader.end_time
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         count = 0
         last: int | None = None
         same = 0  # messages yielded at stamp ``last``
         try:
-            for conn, stamp, raw in self.reader.messages(connections=list(connections), start=start, stop=stop):
+            conns = list(connections)
+            gen: Iterable[tuple[Connection, int, Raw]]
+            mapped = mapped_messages(conns, self.fmt, start, stop)
+            if mapped is not None:
+                gen = self.indexed = mapped
+            else:
+                gen = self.reader.messages(connections=conns, start=start, stop=stop)
+            for conn, stamp, raw in gen:
                 count += 1
                 same = same + 1 if stamp == last else 1
                 last = stamp
@@ -218,7 +242,8 @@ class AnySource(BagSource):
             if db is None:
                 raise BagError(f"{self.name}: {exc} after {count} messages") from exc
             self.stopped = yield from read_on(db, self.paths[0], connections, exc, count, last, same, start, stop)
-        except (AnyReaderError, OSError, ValueError, KeyError, struct.error, EOFError, RuntimeError) as exc:
+        except (AnyReaderError, ReaderError, OSError, ValueError, KeyError, struct.error, EOFError,
+                RuntimeError) as exc:
             self.stopped = Stop(self.name, f"{type(exc).__name__}: {exc}", None, last, count)
             LOG.warning("%s", self.stopped.describe(self.start_ns))
 
@@ -350,7 +375,7 @@ class Ros1Scan(BagSource):
         )
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         wanted = {c.id: c for c in (connections or self.connections)}
         for _kind, (conn_id, stamp, raw) in self._records(collect=False):
             conn = wanted.get(conn_id)
@@ -511,7 +536,7 @@ class McapScan(BagSource):
             pos = start + length
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
-                 stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
+                 stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         wanted = {c.id: c for c in (connections or self.connections)}
         for conn_id, stamp, raw in self._records(collect=False):
             conn = wanted.get(conn_id)

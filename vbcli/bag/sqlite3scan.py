@@ -46,7 +46,7 @@ from rosbags.interfaces import (
     MessageDefinitionFormat,
 )
 
-from vbcli.bag.source import SQLITE_MAGIC, BagSource, Stop
+from vbcli.bag.source import SQLITE_MAGIC, BagSource, Raw, Stop
 from vbcli.errors import BagError
 
 LOG = logging.getLogger("vbcli.bag")
@@ -378,7 +378,7 @@ def _header_size(db: Path) -> int | None:
 
 
 def read_on(db: Path, name: Path, connections: Sequence[Connection], exc: Exception, count: int, last: int | None,
-            same: int, start: int | None, stop: int | None) -> Generator[tuple[Connection, int, bytes], None, Stop | None]:
+            same: int, start: int | None, stop: int | None) -> Generator[tuple[Connection, int, Raw], None, Stop | None]:
     """Go on where rosbags failed on a damaged page, after ``count`` messages, ``same`` of them at ``last``.
 
     Yields the caller's connections; returns the scan's Stop (None: nothing was lost after all).

@@ -10,13 +10,35 @@ import click
 from vbcli.bag.audio import SAMPLE_FORMATS
 from vbcli.bag.extract import ExtractOptions, extract_bag, format_listing, list_bag
 from vbcli.bag.recording import RecordingOptions, extract_recording
-from vbcli.commands.options import common_options, overwrite_option, progress
+from vbcli.commands.options import (
+    common_options,
+    jobs_option,
+    overwrite_option,
+    progress,
+    resolve_jobs,
+)
 from vbcli.errors import UsageError
 from vbcli.take import Take
 from vbcli.takecheck import describe_take, format_description
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".aif", ".aiff")
 PATH = click.Path(path_type=Path)
+
+
+class AutoOrSamples(click.ParamType):
+    """'auto' (None) or a whole number of samples >= 0."""
+
+    name = "auto|SAMPLES"
+
+    def convert(self, value: object, param: click.Parameter | None, ctx: click.Context | None) -> int | None:
+        if value is None or isinstance(value, int):
+            return value
+        text = str(value).strip().lower()
+        if text == "auto":
+            return None
+        if text.isdigit():
+            return int(text)
+        self.fail(f"{value!r} is not 'auto' or a whole number of samples (0 or more)", param, ctx)
 
 
 @click.command("extract")
@@ -39,6 +61,9 @@ PATH = click.Path(path_type=Path)
               help="Sample format when the bag has no AudioInfo (or to override it).")
 @click.option("--channels", type=click.IntRange(min=1), help="Audio channels (no AudioInfo).")
 @click.option("--rate", type=click.IntRange(min=1), help="Audio sample rate in Hz (no AudioInfo).")
+@click.option("--mp3-delay", type=AutoOrSamples(), default="auto", show_default=True,
+              help="MP3 codec delay (encoder + decoder) removed from the audio's start, samples; auto: the "
+              "stream's LAME tag, else LAME's standard 576 + 529 = 1105 (0 keeps the decoder's output).")
 @click.option("--audio-stamp", type=click.Choice(["first", "end"]), default="first", show_default=True,
               help="Which sample an audio chunk's stamp marks: its first, or the end of the chunk.")
 @click.option("--stamps", type=click.Choice(["auto", "header", "receive"]), default="auto", show_default=True,
@@ -53,21 +78,25 @@ PATH = click.Path(path_type=Path)
 @click.option("--refs", type=PATH, help="References: a Kaldi dir (text, segments, utt2spk) or an STM file.")
 @click.option("--truth", type=PATH, help="Ground-truth dir (truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json).")
 @click.option("--allow-truncated", is_flag=True, help="Accept the readable part of a truncated bag (exit 0).")
+@click.option("--source-hash", type=click.Choice(["fingerprint", "full"]), default="fingerprint", show_default=True,
+              help="How take.json identifies the input files: a fingerprint (size + 4 MiB of sampled blocks, "
+              "SHA-256) or also the SHA-256 of every byte (reads the whole bag a second time).")
 @click.option("--frames", "frames_dir", type=PATH, help="Plain recording: a folder of images.")
 @click.option("--video", type=PATH, help="Plain recording: a video file.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), help="Plain recording: frame rate.")
 @click.option("--start-ns", type=int, default=0, show_default=True,
               help="Plain recording: ROS time (ns) of the first audio sample.")
+@jobs_option(0)
 @overwrite_option
 @common_options
 def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_json: bool,
             audio_topic: str | None, audio_info_topic: str | None, image_topic: str | None,
             camera_info_topic: str | None, joint_topic: str | None, tf_topic: str | None, joints: str | None,
             start_s: float | None, end_s: float | None, audio_format: str | None, channels: int | None,
-            rate: int | None, audio_stamp: str, stamps: str, gap_tolerance_ms: float | None, every: int,
+            rate: int | None, mp3_delay: int | None, audio_stamp: str, stamps: str, gap_tolerance_ms: float | None, every: int,
             max_fps: float | None, geometry: str | None, channel_order: str | None, refs: Path | None,
             truth: Path | None, allow_truncated: bool, frames_dir: Path | None, video: Path | None,
-            fps: float | None, start_ns: int, overwrite: bool) -> None:
+            fps: float | None, start_ns: int, source_hash: str, jobs: int, overwrite: bool) -> None:
     """Extract audio, frames, intrinsics, joints, references and truth into a take.
 
     INPUTS are one ROS 2 bag (directory), one or more ROS 1 .bag files, or a
@@ -78,7 +107,9 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     the samples so far by more than the tolerance (half a chunk; at least
     50 ms with receive times), and whose successor confirms it, is
     preceded by zeros (a gap); one stamped earlier is trimmed (an overlap);
-    both are listed in take.json.  Audio
+    both are listed in take.json.  MP3 audio loses its codec delay (the
+    LAME tag's, else LAME's 1105 samples; --mp3-delay), so that sample 0
+    is the first encoded sample.  Audio
     stamps that go backwards are an error.  Frames, joints and the base
     pose keep their own stamps.  References and truth found beside a
     simulator bag (BAG.truth/) are brought in and cut with --start/--end.
@@ -87,6 +118,8 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     --allow-truncated.  A ROS 1 bag without its index and an MCAP without
     its summary are scanned; a ROS 2 sqlite3 bag without metadata.yaml (a
     killed recorder) is read from its .db3 and .db3-wal, past damaged pages.
+    --jobs: processes that hash and write the frames (the take does not
+    depend on it).
     """
     plain = inputs[0].suffix.lower() in AUDIO_SUFFIXES
     if list_only:
@@ -106,7 +139,8 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
                 inputs[0], output,
                 RecordingOptions(geometry=geometry, channel_order=channel_order, frames_dir=frames_dir,
                                  video=video, fps=fps, start_ns=start_ns, every=every, max_fps=max_fps,
-                                 refs=refs, truth=truth),
+                                 refs=refs, truth=truth,
+                                 source_hash=source_hash),  # type: ignore[arg-type]
                 overwrite=overwrite, progress=bar,
             )
         else:
@@ -117,12 +151,14 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
                 audio_topic=audio_topic, audio_info_topic=audio_info_topic, image_topic=image_topic,
                 camera_info_topic=camera_info_topic, joint_topic=joint_topic, tf_topic=tf_topic, joints=joints,
                 start_s=start_s, end_s=end_s, audio_format=audio_format, channels=channels, rate=rate,
+                mp3_delay=mp3_delay,
                 audio_stamp=audio_stamp,  # type: ignore[arg-type]
                 stamps=stamps,  # type: ignore[arg-type]
                 gap_tolerance_ms=gap_tolerance_ms, every=every, max_fps=max_fps, geometry=geometry,
                 channel_order=channel_order, refs=refs, truth=truth, allow_truncated=allow_truncated,
+                source_hash=source_hash,  # type: ignore[arg-type]
             )
-            result = extract_bag(inputs, output, opts, overwrite=overwrite, progress=bar)
+            result = extract_bag(inputs, output, opts, overwrite=overwrite, progress=bar, jobs=resolve_jobs(jobs))
     finally:
         bar.close()
     if result.stopped:

@@ -1,0 +1,215 @@
+"""The memory-mapped readers (ROS 1 indexed, MCAP) yield what rosbags' own readers yield, in the same order."""
+
+from __future__ import annotations
+
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag1 import Writer
+
+from tests.bag.bagmaker import T0, Spec, jpeg, write_bag
+from vbcli.bag import types as T
+from vbcli.bag.mapped import McapMessages, Ros1Messages, _ros1
+from vbcli.bag.raw import decoder
+from vbcli.bag.source import open_bag
+from vbcli.bag.writer import BagWriter
+
+STORE = T.typestore_for("ros1")
+
+
+def rosbags_messages(paths: list[Path], start: int | None = None, stop: int | None = None,
+                     topics: set[str] | None = None) -> list[tuple[str, int, bytes]]:
+    with AnyReader(paths, default_typestore=STORE) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        return [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages(connections=conns, start=start, stop=stop)]
+
+
+def indexed(paths: list[Path], start: int | None = None, stop: int | None = None,
+            topics: set[str] | None = None) -> list[tuple[str, int, bytes]]:
+    with AnyReader(paths, default_typestore=STORE) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        assert _ros1(conns)
+        return [(c.topic, t, bytes(raw)) for c, t, raw in Ros1Messages(conns, start, stop)]
+
+
+def mixed_bag(path: Path, compression: str | None = None, chunk_threshold: int | None = None) -> None:
+    """Audio, frames and joints, some sharing a receive time (ties), in several chunks."""
+    rng = np.random.default_rng(3)
+    writer = Writer(path)
+    if compression:
+        writer.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
+    if chunk_threshold:
+        writer.chunk_threshold = chunk_threshold  # rosbags has no setter; several chunks per bag
+    m = T.Messages(STORE, "ros1")
+    with writer:
+        a = writer.add_connection("/audio", T.AUDIO_DATA_STAMPED, typestore=STORE)
+        f = writer.add_connection("/image/compressed", T.COMPRESSED_IMAGE, typestore=STORE)
+        j = writer.add_connection("/joint_states", T.JOINT_STATE, typestore=STORE)
+        for i in range(60):
+            t = T0 + i * 10_000_000
+            writer.write(a, t, STORE.serialize_ros1(m.audio_data_stamped(t, rng.bytes(512)), T.AUDIO_DATA_STAMPED))
+            if i % 3 == 0:  # same receive time as the audio chunk: a tie
+                writer.write(f, t, STORE.serialize_ros1(m.compressed_image(t, "cam", jpeg(i)), T.COMPRESSED_IMAGE))
+            writer.write(j, t + 5, STORE.serialize_ros1(m.joint_state(t, ["a", "b"], [0.1 * i, -0.1]), T.JOINT_STATE))
+
+
+@pytest.mark.parametrize(("compression", "threshold"), [(None, None), (None, 4096), ("bz2", 4096), ("lz4", 8192)])
+def test_same_messages_and_order_as_rosbags(tmp_path: Path, compression: str | None, threshold: int | None) -> None:
+    bag = tmp_path / "mixed.bag"
+    mixed_bag(bag, compression, threshold)
+    want = rosbags_messages([bag])
+    assert len(want) == 60 + 20 + 60
+    assert indexed([bag]) == want
+    # a window and a subset of topics (the stop is exclusive, as in rosbags)
+    lo, hi = T0 + 100_000_000, T0 + 300_000_000
+    assert indexed([bag], lo, hi, {"/audio", "/joint_states"}) == rosbags_messages([bag], lo, hi,
+                                                                                    {"/audio", "/joint_states"})
+    assert indexed([bag], hi, hi) == []
+
+
+def test_split_bags_merge_by_time(tmp_path: Path) -> None:
+    paths = []
+    for part in range(2):
+        path = tmp_path / f"part{part}.bag"
+        with BagWriter(path) as bag:
+            # the second file adds its connections in the other order: the ids mean other topics
+            order = ["/audio", "/joint_states"] if part == 0 else ["/joint_states", "/audio"]
+            for k in range(20):
+                t = T0 + (2 * k + part) * 1_000_000
+                for topic in order:
+                    if topic == "/audio":
+                        bag.write(topic, T.AUDIO_DATA_STAMPED, t, bag.msgs.audio_data_stamped(t, bytes([k, part]) * 8))
+                    else:
+                        bag.write(topic, T.JOINT_STATE, t, bag.msgs.joint_state(t, ["a"], [float(k)]))
+        paths.append(path)
+    got = indexed(paths)
+    assert got == rosbags_messages(paths)
+    assert [t for _, t, _ in got] == sorted(t for _, t, _ in got)
+    assert len(got) == 80
+
+
+def test_locate_points_at_the_frame_bytes_in_the_file(tmp_path: Path) -> None:
+    bag = tmp_path / "rec.bag"
+    write_bag(bag, Spec(frames=5, chunks=8))
+    data = bag.read_bytes()
+    with open_bag([bag]) as src:
+        conns = [c for c in src.connections if c.msgtype == T.COMPRESSED_IMAGE]
+        decode = decoder(src.typestore, "ros1", T.COMPRESSED_IMAGE, src.deserialize, lambda m: (0, "", m.data))
+        n = 0
+        for _c, _t, raw in src.messages(conns):
+            _stamp, _fmt, payload = decode(raw)
+            where = src.locate(payload)
+            assert where is not None and where[0] == str(bag)
+            assert data[where[1]:where[1] + payload.size] == jpeg(n)
+            assert src.locate(np.array(payload)) is None  # a copy is not in the file
+            n += 1
+        assert n == 5
+
+
+def test_compressed_chunks_are_not_located(tmp_path: Path) -> None:
+    bag = tmp_path / "bz2.bag"
+    mixed_bag(bag, "bz2", 4096)
+    with open_bag([bag]) as src:
+        conns = [c for c in src.connections if c.msgtype == T.COMPRESSED_IMAGE]
+        decode = decoder(src.typestore, "ros1", T.COMPRESSED_IMAGE, src.deserialize, lambda m: (0, "", m.data))
+        seen = [src.locate(decode(raw)[2]) for _c, _t, raw in src.messages(conns)]
+    assert len(seen) == 20 and all(w is None for w in seen)
+
+
+def test_a_damaged_record_stops_reading_with_a_message(tmp_path: Path) -> None:
+    bag = tmp_path / "rec.bag"
+    write_bag(bag, Spec(chunks=30))
+    with open_bag([bag]) as src:
+        total = len(list(src.messages(src.connections)))
+        assert src.stopped is None
+        conns = [c for c in src.connections if c.topic == "/kinect/audio"]
+        raw = list(src.messages(conns))[19][2]
+        assert src.indexed is not None
+        where = src.indexed.locate(np.frombuffer(raw, np.uint8))
+    assert where is not None
+    data = bytearray(bag.read_bytes())
+    op_at = data.rfind(b"op=\x02", 0, where[1])  # the op field of the 20th audio record's header
+    data[op_at + 3] = 9  # an op no record has
+    bag.write_bytes(bytes(data))
+    with open_bag([bag]) as src:
+        got = list(src.messages(src.connections))
+        assert src.stopped is not None and "expected message data" in src.stopped.reason
+        assert 19 <= len(got) < total
+
+
+def mcap_bag(path: Path, zstd: bool = False) -> None:
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    store = T.typestore_for("ros2")
+    m = T.Messages(store, "ros2")
+    rng = np.random.default_rng(4)
+    writer = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if zstd:
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with writer:
+        writer.storage.chunk_threshold = 4096  # type: ignore[union-attr]  # several chunks
+        a = writer.add_connection("/audio", T.AUDIO_DATA_STAMPED, typestore=store)
+        f = writer.add_connection("/image/compressed", T.COMPRESSED_IMAGE, typestore=store)
+        j = writer.add_connection("/joint_states", T.JOINT_STATE, typestore=store)
+        for i in range(60):
+            t = T0 + i * 10_000_000
+            writer.write(a, t, store.serialize_cdr(m.audio_data_stamped(t, rng.bytes(512)), T.AUDIO_DATA_STAMPED))
+            if i % 3 == 0:
+                writer.write(f, t, store.serialize_cdr(m.compressed_image(t, "cam", jpeg(i)), T.COMPRESSED_IMAGE))
+            writer.write(j, t - 5, store.serialize_cdr(m.joint_state(t, ["a"], [0.1 * i]), T.JOINT_STATE))
+
+
+def mapped_vs_rosbags(bag: Path, start: int | None = None, stop: int | None = None,
+                      topics: set[str] | None = None) -> tuple[list, list]:
+    with open_bag([bag]) as src:
+        conns = [c for c in src.connections if topics is None or c.topic in topics]
+        got = [(c.topic, t, bytes(raw)) for c, t, raw in src.messages(conns, start, stop)]
+        assert isinstance(src.indexed, McapMessages) and src.stopped is None
+        want = [(c.topic, t, bytes(raw)) for c, t, raw in src.reader.messages(conns, start, stop)]
+    return got, want
+
+
+@pytest.mark.parametrize("zstd", [False, True])
+def test_mcap_same_messages_and_order_as_rosbags(tmp_path: Path, zstd: bool) -> None:
+    bag = tmp_path / "rec"
+    mcap_bag(bag, zstd)
+    got, want = mapped_vs_rosbags(bag)
+    assert len(want) == 140 and got == want
+    lo, hi = T0 + 95_000_000, T0 + 305_000_000
+    got, want = mapped_vs_rosbags(bag, lo, hi, {"/image/compressed", "/joint_states"})
+    assert got == want and 0 < len(got) < 140
+
+
+def test_mcap_frames_are_located_and_crc_checked(tmp_path: Path) -> None:
+    bag = tmp_path / "rec"
+    mcap_bag(bag)
+    (mcap,) = bag.glob("*.mcap")
+    data = bytearray(mcap.read_bytes())
+    with open_bag([bag]) as src:
+        conns = [c for c in src.connections if c.msgtype == T.COMPRESSED_IMAGE]
+        decode = decoder(src.typestore, "ros2-mcap", T.COMPRESSED_IMAGE, src.deserialize, lambda m: (0, "", m.data))
+        for n, (_c, _t, raw) in enumerate(src.messages(conns)):
+            payload = decode(raw)[2]
+            where = src.locate(payload)
+            assert where is not None and where[0] == str(mcap)
+            assert data[where[1]:where[1] + payload.size] == jpeg(3 * n)
+        chunks = list(conns[0].owner.storages[0].chunks)  # close() empties the list
+    # write the right CRC into every chunk: still read; then break one byte of a chunk's data
+    for chunk in chunks:
+        begin = chunk.chunk_start_offset + 9 + 40 + len(chunk.compression)
+        crc = zlib.crc32(data[begin:begin + chunk.compressed_size])
+        data[chunk.chunk_start_offset + 9 + 24:chunk.chunk_start_offset + 9 + 28] = crc.to_bytes(4, "little")
+    mcap.write_bytes(bytes(data))
+    with open_bag([bag]) as src:
+        assert len(list(src.messages(src.connections))) == 140 and src.stopped is None
+    last = chunks[-1]
+    data[last.chunk_start_offset + 9 + 40 + len(last.compression) + 30] ^= 0xFF
+    mcap.write_bytes(bytes(data))
+    with open_bag([bag]) as src:
+        got = list(src.messages(src.connections))
+        assert src.stopped is not None and "CRC mismatch" in src.stopped.reason and len(got) < 140
