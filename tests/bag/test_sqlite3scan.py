@@ -216,27 +216,40 @@ def test_listing_a_bag_without_metadata(tmp_path: Path) -> None:
 
 def test_damaged_payload_found_while_reading(tmp_path: Path, warnings: pytest.LogCaptureFixture) -> None:
     """rosbags opens the bag (its checks do not read message data) and fails mid-way: the scan reads on."""
-    bag, sig = make(tmp_path)
+    spec = Spec(fmt="ros2-sqlite3", chunks=200, frames=60)
+    bag, sig = make(tmp_path, spec)
     db = bag / "rec.db3"
-    by_id = {i: stamp for i, _topic, stamp in rows(db)}
+    by_id = {i: (topic, stamp) for i, topic, stamp in rows(db)}
     leaves = dict(leaf_pages(db))
     with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as con:
         pageno = {path: no for path, no in con.execute("SELECT path, pageno FROM dbstat WHERE name='messages'")}
-        overflow = [(path, no) for path, no in pageno.items() if path.endswith("+000000")]
-    path, no = overflow[len(overflow) // 2]  # '/02a/005+000000': the first overflow page of cell 5 of leaf /02a/
-    leaf, cell = path.split("/")[1], int(path.split("/")[2][:3], 16)
-    lost = leaves[pageno[f"/{leaf}/"]][cell]
+
+    def owner(path: str) -> int:  # '/02a/005+000000': an overflow page of cell 5 of leaf /02a/ -> its row id
+        leaf, cell = path.split("/")[1], int(path.split("/")[2][:3], 16)
+        return leaves[pageno[f"/{leaf}/"]][cell]
+
+    # the first overflow page of an audio message that an image message precedes, past the middle
+    path, no = next((path, no) for path, no in sorted(pageno.items(), key=lambda kv: kv[1])
+                    if no > len(pageno) // 2 and path.endswith("+000000")
+                    and by_id[owner(path)][0] == "/kinect/audio" and by_id[owner(path) - 1][0] != "/kinect/audio")
+    lost = owner(path)
     data = bytearray(db.read_bytes())
     size = int.from_bytes(data[16:18], "big")
     data[(no - 1) * size:no * size] = np.random.default_rng(2).integers(0, 256, size, dtype=np.uint8).tobytes()
     db.write_bytes(bytes(data))
     res = extract_bag([bag], tmp_path / "t", ExtractOptions(allow_truncated=True))
     assert "reading on with the recovery scan" in warnings.text
-    assert res.stopped is not None and f"skipped unreadable messages: ids {lost} " in res.stopped.describe()
-    k = audio_chunk(SPEC, by_id[lost])
+    assert res.stopped is not None
+    assert f"skipped unreadable messages: ids {lost} (database disk image is malformed); {len(by_id) - 1} messages " \
+           "read" in res.stopped.describe()
+    k = audio_chunk(spec, by_id[lost][1])
     expected = sig.copy()
-    expected[k * SPEC.chunk:(k + 1) * SPEC.chunk] = 0
+    expected[k * spec.chunk:(k + 1) * spec.chunk] = 0
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
+    with open_bag([bag]) as src:  # not opened by rosbags after all: the bag was fine by its checks
+        audio = [c for c in src.connections if c.topic == "/kinect/audio"]
+        assert sum(1 for _ in src.messages(audio)) == spec.chunks - 1
+        assert src.stopped is not None and f"ids {lost} (" in src.stopped.describe()  # the images are not lost
 
 
 def test_rows_out_of_time_order_come_out_sorted(tmp_path: Path) -> None:

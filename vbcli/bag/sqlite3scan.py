@@ -162,8 +162,7 @@ class Sqlite3Scan(BagSource):
 
     # ------------------------------------------------------------------ rows
 
-    def _rows(self, cols: str, damage: list[Damage], where: str = "",
-              args: Sequence[Any] = ()) -> Iterator[tuple[Any, ...]]:
+    def _rows(self, cols: str, damage: list[Damage], args: Sequence[Any] = ()) -> Iterator[tuple[Any, ...]]:
         """``SELECT id, topic_id, timestamp<cols>`` in id order, only rows that make sense.
 
         What cannot be read is skipped and appended to ``damage``: stretches
@@ -173,8 +172,7 @@ class Sqlite3Scan(BagSource):
         ``BATCH``; Python's sqlite3 steps one row ahead and drops the row
         before an error, so after an error the scan re-reads one row a query.
         """
-        sql = (f"SELECT id, topic_id, timestamp{cols} FROM messages NOT INDEXED WHERE id >= ? {where} "
-               "ORDER BY id LIMIT ?")
+        sql = f"SELECT id, topic_id, timestamp{cols} FROM messages NOT INDEXED WHERE id >= ? ORDER BY id LIMIT ?"
         seek: int | None = MIN_ID  # the next id to read; only ever grows
         last: int | None = None  # the last good id
         bad = 0  # nonsense rows since the last good one
@@ -183,7 +181,7 @@ class Sqlite3Scan(BagSource):
             limit = 1 if careful else BATCH
             start, count = seek, 0
             try:
-                for row in self._con.execute(sql, (seek, *args, limit)):
+                for row in self._con.execute(sql, (*args, seek, limit)):
                     count += 1
                     if not self._valid(row, start):
                         bad += 1
@@ -212,8 +210,9 @@ class Sqlite3Scan(BagSource):
             bad, careful = 0, False
 
     def _valid(self, row: tuple[Any, ...], start: int) -> bool:
+        """Fields that make sense (the data: bytes, or 0 for a row ``messages()`` does not want)."""
         return (None not in row and isinstance(row[0], int) and row[0] >= start and row[1] in self._topic_ids
-                and isinstance(row[2], int) and (len(row) < 4 or isinstance(row[3], bytes))
+                and isinstance(row[2], int) and (len(row) < 4 or isinstance(row[3], bytes) or row[3] == 0)
                 and row[0] not in self._torn)
 
     def _torn_rows(self) -> set[int]:
@@ -253,7 +252,7 @@ class Sqlite3Scan(BagSource):
 
         def probe(at: int) -> tuple[bool, int | None]:  # (readable, first id >= at or None: no more rows)
             try:
-                row = self._con.execute(sql, (at, *args, 1)).fetchone()
+                row = self._con.execute(sql, (*args, at, 1)).fetchone()
             except sqlite3.DatabaseError:
                 return False, None
             if row is None:
@@ -293,7 +292,7 @@ class Sqlite3Scan(BagSource):
             LOG.info("%s: rows arrive up to %.3f s behind the newest stamp; reordered by time", self.db,
                      self._lateness / 1e9)
 
-    def _stop(self, damage: list[Damage]) -> Stop | None:
+    def _stop(self, damage: list[Damage], lost: int = 0) -> Stop | None:
         """The damage found (or a log left out) as a Stop, None when everything was read."""
         if not damage and not self.wal_skipped:
             return None
@@ -311,7 +310,7 @@ class Sqlite3Scan(BagSource):
             if expected is not None and size < expected:
                 reason = f"the file is cut short (its header says {expected} bytes); " + reason
                 offset = size
-        return Stop(str(self.db), reason, offset, self.end_ns - 1 if self.end_ns else None, self._total,
+        return Stop(str(self.db), reason, offset, self.end_ns - 1 if self.end_ns else None, self._total - lost,
                     skipped="; ".join(notes))
 
     # ------------------------------------------------------------------ messages
@@ -319,18 +318,21 @@ class Sqlite3Scan(BagSource):
     def messages(self, connections: Sequence[Connection], start: int | None = None,
                  stop: int | None = None) -> Generator[tuple[Connection, int, bytes], None, None]:
         wanted = {c.id: c for c in (connections or self.connections)}
-        where = f"AND topic_id IN ({','.join('?' * len(wanted))})"
+        # every row is read (so that damage is found and reported as in the first pass), the data only where wanted
+        cond = f"topic_id IN ({','.join('?' * len(wanted))})"
         args: list[Any] = list(wanted)
         if start is not None:
-            where += " AND timestamp >= ?"
+            cond += " AND timestamp >= ?"
             args.append(start)
         if stop is not None:
-            where += " AND timestamp < ?"
+            cond += " AND timestamp < ?"
             args.append(stop)
         held: list[tuple[int, int, int, bytes]] = []  # (timestamp, id, topic id, data)
         latest: int | None = None
         damage: list[Damage] = []
-        for row_id, topic_id, stamp, data in self._rows(", data", damage, where, args):
+        for row_id, topic_id, stamp, data in self._rows(f", CASE WHEN {cond} THEN data ELSE 0 END", damage, args):
+            if not isinstance(data, bytes):
+                continue
             if not self._lateness:
                 yield wanted[topic_id], stamp, data
                 continue
@@ -343,10 +345,15 @@ class Sqlite3Scan(BagSource):
             stamp_, _, tid, raw = heapq.heappop(held)
             yield wanted[tid], stamp_, raw
         if len(damage) > len(self._damage):  # damage only the payloads show (overflow pages)
-            self.stopped = self._stop(damage)
+            self.stopped = self._stop(damage, lost=sum(_lost(d) for d in damage if d not in self._damage))
 
     def close(self) -> None:
         self._con.close()
+
+
+def _lost(d: Damage) -> int:
+    """Rows lost between the good ids around a damaged stretch (rosbag2's ids have no holes of their own)."""
+    return 0 if d.after is None or d.resume is None else d.resume - d.after - 1
 
 
 def _span(d: Damage) -> str:
