@@ -54,6 +54,7 @@ LOG = logging.getLogger("vbcli.bag")
 MIN_ID = -(2**63)
 MAX_ID = 2**63 - 1
 BATCH = 256  # rows a query
+LATE_WARN_NS = 10_000_000_000  # a reorder window this long is worth a warning (memory)
 TAIL = 16  # last rows checked against a page the end of the file cuts in two
 MSGDEF_FORMATS = {"ros2msg": MessageDefinitionFormat.MSG, "ros2idl": MessageDefinitionFormat.IDL}
 
@@ -289,8 +290,9 @@ class Sqlite3Scan(BagSource):
                 self._lateness = latest - stamp
             yield topic_id, stamp
         if self._lateness:
-            LOG.info("%s: rows arrive up to %.3f s behind the newest stamp; reordered by time", self.db,
-                     self._lateness / 1e9)
+            LOG.log(logging.WARNING if self._lateness > LATE_WARN_NS else logging.INFO,
+                    "%s: rows arrive up to %.3f s behind the newest stamp; reordered by time (the messages of "
+                    "that span are held in memory)", self.db, self._lateness / 1e9)
 
     def _stop(self, damage: list[Damage], lost: int = 0) -> Stop | None:
         """The damage found (or a log left out) as a Stop, None when everything was read."""
