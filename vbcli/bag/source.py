@@ -10,7 +10,9 @@ cut short) cannot be opened by rosbags; ``open_bag`` then falls back to a
 sequential scan of its chunks (``Ros1Scan``) that yields every complete
 message and records where the file stopped (``BagSource.stopped``).  Errors
 while iterating any bag are caught the same way: the messages read so far
-stand and ``stopped`` says where reading ended.
+stand and ``stopped`` says where reading ended.  An MCAP without its summary
+is scanned by ``McapScan``; a ROS 2 sqlite3 bag without metadata.yaml, with a
+left-over ``-wal``, or damaged, by ``vbcli.bag.sqlite3scan.Sqlite3Scan``.
 """
 
 from __future__ import annotations
@@ -117,7 +119,7 @@ class BagSource:
         self.start_ns = 0
         self.end_ns = 0
         self.stopped: Stop | None = None
-        self.recovered = False  # True: read by the sequential ROS 1 scan (index missing)
+        self.recovered = False  # True: read by a recovery scan (ROS 1, MCAP, sqlite3)
         self.indexed: Mapped | None = None  # the current memory-mapped pass (ROS 1 indexed, MCAP), if any
 
     def locate(self, arr: Any) -> tuple[str, int] | None:
