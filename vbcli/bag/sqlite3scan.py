@@ -112,7 +112,10 @@ class Sqlite3Scan(BagSource):
             # read-only folder without -shm: SQLite cannot index the log; read the database alone
             self.wal_skipped = (f"its write-ahead log {self.wal.name} cannot be read here ({exc}: the folder is "
                                 f"read-only and has no {self.db.name}-shm); the messages in the log are left out")
-            con = self._open(f"file:{quoted}?immutable=1")
+            try:
+                con = self._open(f"file:{quoted}?immutable=1")
+            except sqlite3.OperationalError as again:
+                raise self._unreadable(again) from again
         return con
 
     def _open(self, uri: str) -> sqlite3.Connection:
