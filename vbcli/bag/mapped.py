@@ -42,6 +42,7 @@ _MCAP_MESSAGE = 0x05
 _OP_MSGDATA = 2
 _OP_CONNECTION = 7
 _BLOCK = 4096  # index entries turned into Python ints at a time
+_AROUND = 1 << 18  # released around a finished chunk: more than the kernel's fault-around window
 
 
 _IDENTITY = decompressors[Compression.NONE.value]
@@ -143,11 +144,14 @@ class Mapped:
     def _release(self, rdr: int, start: int, end: int) -> None:
         """Unmap the pages of ``[start, end)`` from this process (the page cache keeps them).
 
-        Touching a mapped page maps its neighbours too, so without this the
-        resident size would grow to the bag's size; a view still held simply
-        faults its pages back in.
+        Touching a mapped page maps its neighbours too (Linux maps up to 64 KiB
+        around a fault), so without this the resident size would grow to the
+        bag's size; the range is widened by ``_AROUND`` on both sides for the
+        pages faults at its edges mapped.  A view still held simply faults its
+        pages back in.
         """
         mm = self._maps[rdr][0]
+        start, end = max(0, start - _AROUND), end + _AROUND  # what faults near the edges mapped too
         lo = start - start % mmap.PAGESIZE
         hi = min(len(mm), end + (-end) % mmap.PAGESIZE)
         if hi > lo:
