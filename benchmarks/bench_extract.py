@@ -130,7 +130,7 @@ def run_hash(bag: Path) -> dict[str, float]:
 
 
 def children() -> tuple[float, float, float]:
-    """CPU (user + kernel), kernel time and peak RSS (MB) of this process's finished children."""
+    """CPU (user + kernel), kernel time and peak RSS (MB, see run_extract) of this process's finished children."""
     import resource
 
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -138,17 +138,30 @@ def children() -> tuple[float, float, float]:
 
 
 def run_extract(bag: Path, out: Path, full: bool) -> dict[str, float]:
+    from vbcli.bag import framesink
     from vbcli.bag.extract import ExtractOptions, extract_bag
+
+    # the workers' own peak (VmHWM; RUSAGE_CHILDREN would count the pages they shared with this
+    # process between fork and exec)
+    worker_peak = [0]
+    close = framesink.FrameSink.close
+
+    def recording_close(self: framesink.FrameSink) -> int:
+        n = close(self)
+        worker_peak[0] = max(worker_peak[0], self.peak_kb)
+        return n
+
+    framesink.FrameSink.close = recording_close  # type: ignore[method-assign]
 
     opts = ExtractOptions(source_hash="full" if full else "fingerprint")
     start, cpu0, sys0 = time.perf_counter(), cpu_s(), sys_s()
     res = extract_bag([bag], out, opts, overwrite=True)
     wall = time.perf_counter() - start
-    kid_cpu, kid_sys, kid_peak = children()
+    kid_cpu, kid_sys, _ = children()
     s = res.manifest.streams
     return {"wall_s": wall, "cpu_s": cpu_s() - cpu0 + kid_cpu, "sys_s": sys_s() - sys0 + kid_sys,
             "main_cpu_s": cpu_s() - cpu0, "frames": s.frames.count if s.frames else 0,
-            "audio_s": s.audio.duration_s if s.audio else 0.0, "peak_mb": peak_rss_mb(), "worker_peak_mb": kid_peak}
+            "audio_s": s.audio.duration_s if s.audio else 0.0, "peak_mb": peak_rss_mb(), "worker_peak_mb": worker_peak[0] / 1024.0}
 
 
 def child(stage: str, bag: Path, out: Path | None = None) -> dict[str, float]:
@@ -206,7 +219,9 @@ def main() -> int:
                     "worker_peak_mb": max(r.get("worker_peak_mb", 0.0) for r in v)}
                 for k, v in runs.items()}
         ext = runs["extract"][0]
-        print(f"bag       {size_mb:8.1f} MB ({args.format}); best of {args.runs} runs each "
+        from vbcli.bag.source import bag_format
+
+        print(f"bag       {size_mb:8.1f} MB ({bag_format(bag)}); best of {args.runs} runs each "
               f"(wall and CPU separately), load average {load0} -> {load1} on {os.cpu_count()} cores")
         for name, what in (("floor", "AnyReader.messages + deserialize"),
                            ("extract", f"{ext.get('frames', 0):.0f} frames, {ext.get('audio_s', 0):.1f} s audio; "

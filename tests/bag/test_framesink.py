@@ -145,3 +145,13 @@ def test_extract_output_does_not_depend_on_jobs(tmp_path: Path, fmt: str) -> Non
     assert len(index) == 50
     for i, r in enumerate(index):
         assert (tmp_path / "t1" / r["file"]).read_bytes() == jpeg(i)
+
+
+def test_workers_report_their_own_peak_memory(tmp_path: Path) -> None:
+    (tmp_path / "frames").mkdir()
+    (tmp_path / "src").write_bytes(bytes(300_000))
+    sink = FrameSink(str(tmp_path), str(tmp_path / "frames.csv"), HEADER, 2)
+    for i in range(4):
+        sink.add((i, i, f"frames/{i}.jpg", str(tmp_path / "src"), 0, 300_000))
+    sink.close()
+    assert 1_000 < sink.peak_kb < 100_000  # a small interpreter, not the pages it shared with its parent

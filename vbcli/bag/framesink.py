@@ -59,8 +59,24 @@ def _read(fd: int, buf: bytearray, length: int, offset: int, name: str) -> tuple
     return buf, view
 
 
+def _peak_kb() -> int:
+    """This process's peak resident size in KiB since exec (VmHWM; ru_maxrss would count the pages it
+    shared with the reading process between fork and exec), 0 where /proc is not there."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
 def _serve(conn: Connection, reply: Connection, root: str, index_path: str) -> None:
-    """The worker: jobs in, frame files and index rows (no header) out; replies ``("ok", n)`` or ``("error", ...)``."""
+    """The worker: jobs in, frame files and index rows (no header) out.
+
+    Replies ``("ok", frames, peak resident KiB)`` or ``("error", errno, message, file)``.
+    """
     fds: dict[str, int] = {}
     buf = bytearray()
     count = 0
@@ -86,7 +102,7 @@ def _serve(conn: Connection, reply: Connection, root: str, index_path: str) -> N
                     view.release()
                 rows.writerows(out)
                 count += len(out)
-        reply.send(("ok", count))
+        reply.send(("ok", count, _peak_kb()))
     except EOFError:
         return  # the reading process went away without closing: nothing to report to
     except OSError as exc:
@@ -130,6 +146,7 @@ class _Worker:
             os.close(jobs_r)
             os.close(reply_w)
         self.index_path = index_path
+        self.peak_kb = 0  # the worker's own peak resident size, known once it finished
         self.jobs = Connection(jobs_w, readable=False)
         self.reply = Connection(reply_r, writable=False)
         self.closed = False
@@ -155,6 +172,7 @@ class _Worker:
             self.proc.wait()
         if reply[0] == "error":
             raise SinkError(reply[1] or 0, reply[2], reply[3])
+        self.peak_kb = int(reply[2])
         return int(reply[1])
 
     def kill(self) -> None:
@@ -189,6 +207,7 @@ class FrameSink:
         self._batch: list[Job] = []
         self._turn = 0
         self._closed = False
+        self.peak_kb = 0  # the largest worker's peak resident size, after close()
 
     def add(self, job: Job) -> None:
         self._batch.append(job)
@@ -211,6 +230,7 @@ class FrameSink:
             for w in self._workers:
                 w.send(None)
             count = sum(w.finish() for w in self._workers)
+            self.peak_kb = max(w.peak_kb for w in self._workers)
             _merge([w.index_path for w in self._workers], self._index, self._header)
         except BaseException:
             self.abort()
