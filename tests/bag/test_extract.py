@@ -292,6 +292,8 @@ def test_truncated_ros1_bag(tmp_path: Path) -> None:
     assert 0.4 * len(sig) < len(out) < 0.65 * len(sig)
     np.testing.assert_array_equal(out, sig[: len(out)])
     assert "truncated" in m.source.notes
+    assert list_bag([tmp_path / "cut.bag"])["format"] == "ros1 (index missing: chunks read by scanning)"
+    assert list_bag([tmp_path / "full.bag"])["format"] == "ros1"
 
 
 def test_empty_and_missing(tmp_path: Path) -> None:

@@ -114,6 +114,11 @@ PRISMATIC_JOINTS = frozenset({"torso_lift_joint", "l_gripper_joint", "r_gripper_
 ODOM_FRAMES = ("odom", "odom_combined")
 BASE_FRAMES = ("base_link", "base_footprint")
 NONE = "none"  # a topic option set to this skips the stream
+RECOVERED = {  # what --list says of a bag read by a recovery scan
+    "ros1": "index missing: chunks read by scanning",
+    "ros2-mcap": "summary missing: records read by scanning",
+    "ros2-sqlite3": "no metadata.yaml, a left-over write-ahead log or a damaged database: rows read by scanning",
+}
 HARK_RATE = 16000  # HarkWave does not carry its rate: HARK's default unless --rate
 HARK_SCALE = 32768.0
 RECEIVE_TOLERANCE_S = 0.05
@@ -172,7 +177,7 @@ def list_bag(paths: Sequence[str | os.PathLike[str]]) -> dict[str, Any]:
         duration = src.duration_s
         return {
             "bag": [str(p) for p in paths],
-            "format": src.fmt + (" (index missing: read by scanning)" if src.recovered else ""),
+            "format": src.fmt + (f" ({RECOVERED.get(src.fmt, 'read by scanning')})" if src.recovered else ""),
             "start_ns": src.start_ns,
             "duration_s": round(duration, 3),
             "messages": sum(t.count for t in src.topics()),
