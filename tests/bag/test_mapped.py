@@ -213,3 +213,29 @@ def test_mcap_frames_are_located_and_crc_checked(tmp_path: Path) -> None:
     with open_bag([bag]) as src:
         got = list(src.messages(src.connections))
         assert src.stopped is not None and "CRC mismatch" in src.stopped.reason and len(got) < 140
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
+def test_damaged_bytes_give_a_take_or_a_clear_error(tmp_path: Path, fmt: str) -> None:
+    """Random bytes overwritten inside a bag: extract either reads it or raises a VbeamError, nothing else."""
+    from vbcli.bag.extract import ExtractOptions, extract_bag
+    from vbcli.errors import VbeamError
+
+    bag = tmp_path / ("rec.bag" if fmt == "ros1" else "rec")
+    write_bag(bag, Spec(fmt=fmt, frames=12, chunks=40, joints=30))
+    target = bag if fmt == "ros1" else next(bag.glob("*.mcap"))
+    clean = target.read_bytes()
+    rng = np.random.default_rng(11)
+    outcomes = {"ok": 0, "error": 0}
+    for trial in range(12):
+        data = bytearray(clean)
+        for at in rng.integers(len(data) // 10, len(data) * 9 // 10, 8):
+            data[at] = int(rng.integers(0, 256))
+        target.write_bytes(bytes(data))
+        try:
+            extract_bag([bag], tmp_path / f"t{trial}", ExtractOptions(allow_truncated=True), jobs=1)
+            outcomes["ok"] += 1
+        except VbeamError as exc:
+            assert str(exc)
+            outcomes["error"] += 1
+    assert outcomes["ok"] >= 1  # most flipped bytes land in frame or audio data, which stays readable

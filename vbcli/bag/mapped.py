@@ -65,7 +65,11 @@ def _ros1(connections: Sequence[Connection]) -> bool:
 
 def _order(connections: Sequence[Connection], start: int | None,
            stop: int | None) -> tuple[np.ndarray, list[Any], list[Connection]]:
-    """Index entries of ``connections`` in rosbags' order: ``(n, 4)`` rows (time, reader, chunk_pos, offset)."""
+    """Index entries of ``connections`` in rosbags' order.
+
+    Returns ``(n, 5)`` rows (time, reader, chunk position, offset in the chunk, connection rank),
+    the readers (rosbags ROS 1 ``Reader`` objects) and the connections by rank.
+    """
     readers: list[Any] = []
     rows = []
     which = []
@@ -110,7 +114,7 @@ def _record(view: memoryview, pos: int) -> tuple[int, int, int, int]:
         (flen,) = _U32.unpack_from(view, pos)
         pos += 4
         field = view[pos:pos + flen]
-        if field[:3] == b"op=":
+        if field[:3] == b"op=" and flen == 4:
             op = field[3]
         elif field[:5] == b"conn=":
             (conn,) = _U32.unpack_from(field, 5)

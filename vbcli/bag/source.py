@@ -244,7 +244,7 @@ class AnySource(BagSource):
             if db is None:
                 raise BagError(f"{self.name}: {exc} after {count} messages") from exc
             self.stopped = yield from read_on(db, self.paths[0], connections, exc, count, last, same, start, stop)
-        except (AnyReaderError, ReaderError, OSError, ValueError, KeyError, struct.error, EOFError,
+        except (AnyReaderError, ReaderError, OSError, ValueError, KeyError, IndexError, struct.error, EOFError,
                 RuntimeError) as exc:
             self.stopped = Stop(self.name, f"{type(exc).__name__}: {exc}", None, last, count)
             LOG.warning("%s", self.stopped.describe(self.start_ns))
