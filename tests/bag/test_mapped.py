@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import zlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -43,17 +44,24 @@ def mixed_bag(path: Path, compression: str | None = None, chunk_threshold: int |
         writer.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
     if chunk_threshold:
         writer.chunk_threshold = chunk_threshold  # rosbags has no setter; several chunks per bag
-    m = T.Messages(STORE, "ros1")
     with writer:
-        a = writer.add_connection("/audio", T.AUDIO_DATA_STAMPED, typestore=STORE)
-        f = writer.add_connection("/image/compressed", T.COMPRESSED_IMAGE, typestore=STORE)
-        j = writer.add_connection("/joint_states", T.JOINT_STATE, typestore=STORE)
-        for i in range(60):
-            t = T0 + i * 10_000_000
-            writer.write(a, t, STORE.serialize_ros1(m.audio_data_stamped(t, rng.bytes(512)), T.AUDIO_DATA_STAMPED))
-            if i % 3 == 0:  # same receive time as the audio chunk: a tie
-                writer.write(f, t, STORE.serialize_ros1(m.compressed_image(t, "cam", jpeg(i)), T.COMPRESSED_IMAGE))
-            writer.write(j, t + 5, STORE.serialize_ros1(m.joint_state(t, ["a", "b"], [0.1 * i, -0.1]), T.JOINT_STATE))
+        write_mixed(writer, "ros1", rng, joint_lag=5)
+
+
+def write_mixed(writer: Any, ros: str, rng: np.random.Generator, joint_lag: int) -> None:
+    """60 audio chunks, a frame every 3rd at the same receive time (a tie), joints ``joint_lag`` ns off."""
+    store = T.typestore_for(ros)
+    m = T.Messages(store, ros)
+    ser = store.serialize_ros1 if ros == "ros1" else store.serialize_cdr
+    a = writer.add_connection("/audio", T.AUDIO_DATA_STAMPED, typestore=store)
+    f = writer.add_connection("/image/compressed", T.COMPRESSED_IMAGE, typestore=store)
+    j = writer.add_connection("/joint_states", T.JOINT_STATE, typestore=store)
+    for i in range(60):
+        t = T0 + i * 10_000_000
+        writer.write(a, t, ser(m.audio_data_stamped(t, rng.bytes(512)), T.AUDIO_DATA_STAMPED))
+        if i % 3 == 0:
+            writer.write(f, t, ser(m.compressed_image(t, "cam", jpeg(i)), T.COMPRESSED_IMAGE))
+        writer.write(j, t + joint_lag, ser(m.joint_state(t, ["a", "b"], [0.1 * i, -0.1]), T.JOINT_STATE))
 
 
 @pytest.mark.parametrize(("compression", "threshold"), [(None, None), (None, 4096), ("bz2", 4096), ("lz4", 8192)])
@@ -145,23 +153,13 @@ def mcap_bag(path: Path, zstd: bool = False) -> None:
     from rosbags.rosbag2 import Writer as Writer2
     from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-    store = T.typestore_for("ros2")
-    m = T.Messages(store, "ros2")
     rng = np.random.default_rng(4)
     writer = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
     if zstd:
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     with writer:
         writer.storage.chunk_threshold = 4096  # type: ignore[union-attr]  # several chunks
-        a = writer.add_connection("/audio", T.AUDIO_DATA_STAMPED, typestore=store)
-        f = writer.add_connection("/image/compressed", T.COMPRESSED_IMAGE, typestore=store)
-        j = writer.add_connection("/joint_states", T.JOINT_STATE, typestore=store)
-        for i in range(60):
-            t = T0 + i * 10_000_000
-            writer.write(a, t, store.serialize_cdr(m.audio_data_stamped(t, rng.bytes(512)), T.AUDIO_DATA_STAMPED))
-            if i % 3 == 0:
-                writer.write(f, t, store.serialize_cdr(m.compressed_image(t, "cam", jpeg(i)), T.COMPRESSED_IMAGE))
-            writer.write(j, t - 5, store.serialize_cdr(m.joint_state(t, ["a"], [0.1 * i]), T.JOINT_STATE))
+        write_mixed(writer, "ros2", rng, joint_lag=-5)
 
 
 def mapped_vs_rosbags(bag: Path, start: int | None = None, stop: int | None = None,
