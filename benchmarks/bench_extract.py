@@ -55,7 +55,7 @@ def sys_s() -> float:
 T0 = 1_700_000_000_000_000_000
 
 
-def make_bag(path: Path, gb: float, fmt: str) -> dict[str, float]:
+def make_bag(path: Path, gb: float, fmt: str, raw: bool = False) -> dict[str, float]:
     import cv2
     import numpy as np
 
@@ -68,7 +68,9 @@ def make_bag(path: Path, gb: float, fmt: str) -> dict[str, float]:
         img = cv2.GaussianBlur(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), (3, 3), 0)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
         jpegs.append(buf.tobytes())
-    frame_bytes = sum(map(len, jpegs)) / len(jpegs)
+    frames_raw = [cv2.GaussianBlur(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), (3, 3), 0)
+                  for _ in range(4)] if raw else []
+    frame_bytes = 640 * 480 * 3 if raw else sum(map(len, jpegs)) / len(jpegs)
     audio_rate = 16000 * 4 * 2  # bytes/s
     seconds = gb * 1e9 / (30 * frame_bytes + audio_rate)
     chunk = 1024
@@ -89,6 +91,9 @@ def make_bag(path: Path, gb: float, fmt: str) -> dict[str, float]:
         for t, kind, i in events:
             if kind == 0:
                 bag.write("/kinect/audio", T.AUDIO_DATA_STAMPED, t + 1_000_000, m.audio_data_stamped(t, audio))
+            elif kind == 1 and raw:
+                bag.write("/kinect/rgb/image_raw", T.IMAGE, t + 3_000_000,
+                          m.image(t, "rgb", frames_raw[i % len(frames_raw)], "rgb8"))
             elif kind == 1:
                 bag.write("/kinect/rgb/image_raw/compressed", T.COMPRESSED_IMAGE, t + 3_000_000,
                           m.compressed_image(t, "rgb", jpegs[i % len(jpegs)]))
@@ -107,7 +112,7 @@ def run_floor(bag: Path) -> dict[str, float]:
 
     from vbcli.bag.types import typestore_for
 
-    topics = {"/kinect/audio", "/kinect/audio_info", "/kinect/rgb/image_raw/compressed",
+    topics = {"/kinect/audio", "/kinect/audio_info", "/kinect/rgb/image_raw/compressed", "/kinect/rgb/image_raw",
               "/kinect/rgb/camera_info", "/joint_states"}
     start, cpu0, sys0 = time.perf_counter(), cpu_s(), sys_s()
     n = 0
@@ -175,6 +180,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--gb", type=float, default=2.0)
     ap.add_argument("--format", default="ros1", choices=["ros1", "ros2-sqlite3", "ros2-mcap"])
+    ap.add_argument("--raw-images", action="store_true", help="raw rgb8 Image frames instead of JPEG")
     ap.add_argument("--stage", choices=["make", "floor", "extract", "extract-full", "hash"])
     ap.add_argument("--bag", type=Path)
     ap.add_argument("--out", type=Path)
@@ -185,7 +191,7 @@ def main() -> int:
         print(json.dumps(run_floor(args.bag)))
         return 0
     if args.stage == "make":
-        print(json.dumps(make_bag(args.bag, args.gb, args.format)))
+        print(json.dumps(make_bag(args.bag, args.gb, args.format, args.raw_images)))
         return 0
     if args.stage == "hash":
         print(json.dumps(run_hash(args.bag)))
@@ -201,7 +207,8 @@ def main() -> int:
             # in a child, so that this process stays small: Linux carries the peak RSS across exec
             meta = json.loads(subprocess.run(
                 [sys.executable, __file__, "--stage", "make", "--bag", str(bag), "--gb", str(args.gb),
-                 "--format", args.format], capture_output=True, text=True, check=True).stdout.splitlines()[-1])
+                 "--format", args.format] + (["--raw-images"] if args.raw_images else []),
+                capture_output=True, text=True, check=True).stdout.splitlines()[-1])
             print(f"generated {bag} in {time.perf_counter() - t:.1f} s: {meta['seconds']:.0f} s of recording, "
                   f"{meta['frames']} frames", flush=True)
         size_mb = bag_bytes(bag) / 1e6

@@ -218,7 +218,8 @@ def test_raw_images_lossless(tmp_path: Path, encoding: str) -> None:
         want = want[..., ::-1]  # stored so that cv2 reads BGR
     np.testing.assert_array_equal(img, want)
     assert m.streams.frames is not None
-    assert m.streams.frames.encoding == ("tiff" if encoding == "32FC1" else "png")
+    assert m.streams.frames.encoding == {"32FC1": "tiff", "rgb8": "ppm", "bgr8": "ppm"}.get(encoding, "pgm")
+    assert frames["file"][1].endswith("." + m.streams.frames.encoding)
 
 
 def test_thinning(tmp_path: Path) -> None:

@@ -45,7 +45,7 @@ from vbcli.take import (
 
 LOG = logging.getLogger("vbcli.bag")
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
 WAV_SUBTYPES = {"PCM_16": "int16", "PCM_24": "int32", "PCM_32": "int32", "FLOAT": "float32", "DOUBLE": "float64"}
 
 
@@ -143,7 +143,8 @@ def extract_recording(
                 else:
                     assert opts.video is not None
                     fps = _read_video(opts.video, frames, opts.fps, opts.start_ns)
-                    notes.append(f"frames decoded from {opts.video.name} at {fps:g} fps, stored as PNG")
+                    notes.append(f"frames decoded from {opts.video.name} at {fps:g} fps, stored losslessly "
+                                 f"({frames.encoding or 'none'})")
             if frames.count:
                 streams["frames"] = FramesStream(
                     index=file_ref(take, FRAMES_INDEX), directory=FRAMES_DIR, count=frames.count,
