@@ -206,10 +206,12 @@ def test_mp3_audio_data(tmp_path: Path, channels: int) -> None:
     assert "MP3" in m.source.notes
 
 
-@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "mono8", "16UC1", "32FC1"])
-def test_raw_images_lossless(tmp_path: Path, encoding: str) -> None:
-    write_bag(tmp_path / "i.bag", Spec(chunks=4, frames=3, raw_images=encoding))
-    m = extract_bag([tmp_path / "i.bag"], tmp_path / "t").manifest
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-sqlite3"])  # frames copied by the workers / written here
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "mono8", "16UC1", "mono16", "32FC1"])
+def test_raw_images_lossless(tmp_path: Path, encoding: str, fmt: str) -> None:
+    bag = bag_path(tmp_path, fmt, "i")
+    write_bag(bag, Spec(fmt=fmt, chunks=4, frames=3, raw_images=encoding))
+    m = extract_bag([bag], tmp_path / "t").manifest
     take = Take.open(tmp_path / "t")
     frames = read_table(take.file("frames.csv"), TABLES["frames"])
     img = cv2.imread(str(take.file(frames["file"][1])), cv2.IMREAD_UNCHANGED)

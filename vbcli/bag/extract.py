@@ -824,7 +824,8 @@ def _decoders(src: BagSource, roles: dict[tuple[int, int], str], audio_type: str
     """Connection id -> ``raw -> tuple`` for the bulk roles (vbcli.bag.raw: fast where the layout is standard).
 
     audio: ``(stamp_ns, payload)``; image: ``(stamp_ns, format, data)`` for
-    CompressedImage, ``(stamp_ns, msg)`` for Image; joint: ``(stamp_ns, names, positions)``.
+    CompressedImage, ``(stamp_ns, height, width, encoding, is_bigendian, step, data)`` for Image;
+    joint: ``(stamp_ns, names, positions)``.
     """
     slow: dict[str, Callable[[Any], tuple[Any, ...]]] = {
         "audio": lambda msg: (_stamp(msg) if use_header else 0, _audio_payload(msg, audio_type)),
@@ -836,7 +837,8 @@ def _decoders(src: BagSource, roles: dict[tuple[int, int], str], audio_type: str
         if role == "image":
             fn: Callable[[Any], tuple[Any, ...]] = (
                 (lambda msg: (_stamp(msg), str(msg.format), msg.data)) if conn.msgtype == COMPRESSED_IMAGE
-                else (lambda msg: (_stamp(msg), msg)))
+                else (lambda msg: (_stamp(msg), int(msg.height), int(msg.width), str(msg.encoding),
+                                   int(msg.is_bigendian), int(msg.step), msg.data)))
         elif role in slow:
             fn = slow[role]
         else:
@@ -897,7 +899,8 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                     if conn.msgtype == COMPRESSED_IMAGE:
                         frames.add_compressed(stamp, content[1], content[0], src.locate(content[1]))
                     else:
-                        frames.add(stamp, content[0], conn.msgtype)
+                        height, width, encoding, bigendian, step, data = content
+                        frames.add_raw(stamp, height, width, encoding, bigendian, step, data, src.locate(data))
                     first_ns = stamp if first_ns is None else first_ns
             elif role == "caminfo":
                 if camera is None:

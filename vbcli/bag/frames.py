@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
-from vbcli.bag.framesink import FrameSink, SinkError, write_file
+from vbcli.bag.framesink import TRANSFORMS, FrameSink, SinkError, write_file
 from vbcli.errors import BagError
 from vbcli.take import FRAMES_DIR, FRAMES_INDEX, TABLES
 
@@ -61,6 +62,18 @@ def image_array(msg: Any, where: str) -> np.ndarray:
     elif order == "rgba":
         arr = arr[..., [2, 1, 0, 3]]
     return np.ascontiguousarray(arr)
+
+
+@dataclass(frozen=True)
+class _ImageFields:
+    """The fields of a ``sensor_msgs/Image`` that :func:`image_array` reads."""
+
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: Any
 
 
 def lossless_format(arr: np.ndarray) -> str:
@@ -138,12 +151,31 @@ class FrameWriter:
             return False
         return True
 
-    def add(self, stamp_ns: int, msg: Any, msgtype: str) -> None:
-        """Write a kept ``Image``/``CompressedImage`` message."""
-        if msgtype.endswith("CompressedImage"):
-            self.add_compressed(stamp_ns, msg.data, str(msg.format))
-        else:
-            self.add_array(stamp_ns, image_array(msg, f"{self.topic} frame {self.received - 1}"), str(msg.encoding))
+    def add_raw(self, stamp_ns: int, height: int, width: int, encoding: str, bigendian: int, step: int,
+                data: Any, where: tuple[str, int] | None = None) -> None:
+        """Write a kept ``sensor_msgs/Image`` (its fields; ``data`` a uint8 array) losslessly.
+
+        8-bit grey/colour and 16-bit grey rows without padding become PGM/PPM straight from the
+        bytes (``where``: their place in the bag, for the worker to copy from); anything else is
+        decoded (:func:`image_array`) and encoded (:meth:`add_array`).
+        """
+        where_s = f"{self.topic} frame {self.received - 1}"
+        dtype, chans, order = RAW_ENCODINGS.get(encoding, ("", 0, ""))
+        size = np.dtype(dtype).itemsize if dtype else 0
+        direct = (dtype in ("u1", "u2") and chans in (1, 3) and not (size == 2 and chans == 3)
+                  and step == width * chans * size and width > 0 and height > 0)
+        if not direct:
+            msg = _ImageFields(height, width, encoding, bigendian, step, data)
+            self.add_array(stamp_ns, image_array(msg, where_s), encoding)
+            return
+        payload = np.asarray(data, dtype=np.uint8)[: height * step]
+        if payload.size < height * step:
+            raise BagError(f"{where_s}: {encoding} image {width}x{height} with step {step} needs "
+                           f"{height * step} bytes, has {payload.size}")
+        transform = "swap3" if order == "bgr" else "swap16" if size == 2 and not bigendian else ""
+        header = f"P{5 if chans == 1 else 6}\n{width} {height}\n{255 if size == 1 else 65535}\n".encode()
+        self.add_bytes(stamp_ns, payload.data, "pgm" if chans == 1 else "ppm", (height, width), encoding,
+                       where, header, transform)
 
     def add_compressed(self, stamp_ns: int, payload: Any, fmt: str, where: tuple[str, int] | None = None) -> None:
         """Write a kept CompressedImage's ``data`` (uint8 array or bytes) as it is; ``fmt`` is its ``format``.
@@ -164,8 +196,12 @@ class FrameWriter:
         self.add_bytes(stamp_ns, buf.tobytes(), ext, arr.shape[:2], label)
 
     def add_bytes(self, stamp_ns: int, payload: bytes | memoryview, ext: str, shape: tuple[int, ...] | None,
-                  label: str, where: tuple[str, int] | None = None) -> None:
-        """Write an encoded frame as it is; ``shape`` (height, width) is needed for the first one."""
+                  label: str, where: tuple[str, int] | None = None, prefix: bytes = b"",
+                  transform: str = "") -> None:
+        """Write an encoded frame as it is; ``shape`` (height, width) is needed for the first one.
+
+        The file is ``prefix`` + ``payload`` through ``transform`` (``framesink.TRANSFORMS``).
+        """
         if not self.encoding:
             if shape is None:
                 img = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_UNCHANGED)
@@ -177,15 +213,17 @@ class FrameWriter:
             self.encoding = {"jpg": "jpeg", "jpeg": "jpeg", "tif": "tiff"}.get(ext, ext)
         rel = f"{FRAMES_DIR}/{self.count:06d}.{ext}"
         if where is not None:
-            self._sink.add((self.count, stamp_ns, rel, where[0], where[1], len(payload)))
+            self._sink.add((self.count, stamp_ns, rel, where[0], where[1], len(payload), prefix, transform))
         else:
+            if transform:
+                payload = TRANSFORMS[transform](memoryview(payload))
             try:
-                write_file(os.path.join(self._root, rel), payload)
+                write_file(os.path.join(self._root, rel), payload, prefix)
             except OSError as exc:
                 raise BagError(f"{self.topic}: cannot write frame {self.count} into {self.root / FRAMES_DIR}: "
                                f"{exc.strerror}", hint="check the free space and permissions of the output "
                                "directory") from exc
-            self._sink.add((self.count, stamp_ns, rel, "", 0, len(payload)))
+            self._sink.add((self.count, stamp_ns, rel, "", 0, len(prefix) + len(payload), b"", ""))
         if self.first_ns is None:
             self.first_ns = stamp_ns
         if self.period_ns:

@@ -29,25 +29,43 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-# (index, stamp_ns, path relative to the take, source file or "", offset, length):
-# with a source, the worker copies ``length`` bytes at ``offset`` of it into the frame file;
+# (index, stamp_ns, path relative to the take, source file or "", offset, length, prefix, transform):
+# with a source, the worker copies ``length`` bytes at ``offset`` of it into the frame file, after
+# ``prefix`` (a file header, usually b"") and through ``transform`` (TRANSFORMS; "" for none);
 # without, the frame file was written by the reading process and the worker hashes it.
-Job = tuple[int, int, str, str, int, int]
+Job = tuple[int, int, str, str, int, int, bytes, str]
 
 BATCH = 16  # jobs per message to the worker
 _CREATE = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
 _READ = os.O_RDONLY | getattr(os, "O_CLOEXEC", 0)
 
 
-def write_file(path: str, payload: Any) -> None:
-    """Write ``payload`` (bytes-like) to ``path`` with plain system calls."""
+def write_file(path: str, payload: Any, prefix: bytes = b"") -> None:
+    """Write ``prefix`` + ``payload`` (bytes-like) to ``path`` with plain system calls."""
     fd = os.open(path, _CREATE, 0o666)
     try:
-        view = memoryview(payload)
-        while view:  # os.write may write less than asked
-            view = view[os.write(fd, view):]
+        for part in (prefix, payload):
+            view = memoryview(part)
+            while view:  # os.write may write less than asked
+                view = view[os.write(fd, view):]
     finally:
         os.close(fd)
+
+
+def _swap3(data: memoryview) -> bytes:
+    import numpy as np  # only workers that convert pixels pay for the import
+
+    return np.frombuffer(data, np.uint8).reshape(-1, 3)[:, ::-1].tobytes()
+
+
+def _swap16(data: memoryview) -> bytes:
+    import numpy as np
+
+    return np.frombuffer(data, "<u2").astype(">u2").tobytes()
+
+
+# pixel conversions a worker applies on the way: BGR <-> RGB of 8-bit pixels; 16-bit little- <-> big-endian
+TRANSFORMS = {"swap3": _swap3, "swap16": _swap16}
 
 
 def _read(fd: int, buf: bytearray, length: int, offset: int, name: str) -> tuple[bytearray, memoryview]:
@@ -85,20 +103,24 @@ def _serve(conn: Connection, reply: Connection, root: str, index_path: str) -> N
             rows = csv.writer(handle, lineterminator="\n")
             while (batch := conn.recv()) is not None:
                 out = []
-                for index, stamp_ns, rel, src, offset, length in batch:
+                for index, stamp_ns, rel, src, offset, length, prefix, transform in batch:
                     path = os.path.join(root, rel)
+                    digest = hashlib.sha256(prefix)
                     if src:
                         if src not in fds:
                             fds[src] = os.open(src, _READ)
                         buf, view = _read(fds[src], buf, length, offset, src)
-                        write_file(path, view)
+                        data = TRANSFORMS[transform](view) if transform else view
+                        write_file(path, data, prefix)
                     else:
                         fd = os.open(path, _READ)
                         try:
                             buf, view = _read(fd, buf, length, 0, path)
                         finally:
                             os.close(fd)
-                    out.append((index, stamp_ns, rel, hashlib.sha256(view).hexdigest()))
+                        data = view
+                    digest.update(data)
+                    out.append((index, stamp_ns, rel, digest.hexdigest()))
                     view.release()
                 rows.writerows(out)
                 count += len(out)
@@ -119,6 +141,17 @@ def _reply(reply: Connection, message: tuple[Any, ...]) -> None:
         reply.send(message)
 
 
+def _worker_path() -> list[str]:
+    """The directories holding vbcli and numpy, wherever they were installed (the worker runs without site)."""
+    import importlib.util
+
+    paths = [str(Path(__file__).resolve().parents[2])]
+    spec = importlib.util.find_spec("numpy")
+    if spec is not None and spec.origin:
+        paths.append(str(Path(spec.origin).resolve().parents[1]))
+    return list(dict.fromkeys(paths))
+
+
 class SinkError(OSError):
     """The frame worker failed (its OSError, re-raised in the reading process)."""
 
@@ -130,11 +163,10 @@ class _Worker:
         jobs_r, jobs_w = os.pipe()
         reply_r, reply_w = os.pipe()
         env = dict(os.environ)
-        here = str(Path(__file__).resolve().parents[2])  # the directory holding vbcli, wherever it was imported from
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (here, env.get("PYTHONPATH")) if p)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (*_worker_path(), env.get("PYTHONPATH")) if p)
         try:
             self.proc = subprocess.Popen(
-                # -S: the worker needs only the standard library and vbcli (on PYTHONPATH); starts faster
+                # -S: the worker needs only the standard library, vbcli and numpy (on PYTHONPATH); starts faster
                 [sys.executable, "-S", "-m", "vbcli.bag.framesink", str(jobs_r), str(reply_w), root, index_path],
                 pass_fds=(jobs_r, reply_w), stdin=subprocess.DEVNULL, env=env,
             )

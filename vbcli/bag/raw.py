@@ -17,6 +17,7 @@ function applied to rosbags' ``deserialize`` -- both give the same tuple.
 Tuples (``stamp_ns`` = header stamp in ns, 0 for a type without header):
 
 * CompressedImage: ``(stamp_ns, format, data)``
+* Image: ``(stamp_ns, height, width, encoding, is_bigendian, step, data)``
 * AudioData / AudioDataStamped: ``(stamp_ns, data)``
 * JointState: ``(stamp_ns, names, positions)``
 
@@ -37,6 +38,7 @@ from vbcli.bag.types import (
     AUDIO_DATA,
     AUDIO_DATA_STAMPED,
     COMPRESSED_IMAGE,
+    IMAGE,
     JOINT_STATE,
     typestore_for,
 )
@@ -150,6 +152,19 @@ def _compressed_image(raw: Raw, cdr: bool, memo: dict[str, Any]) -> Decoded:
     return stamp, fmt, data
 
 
+def _image(raw: Raw, cdr: bool, memo: dict[str, Any]) -> Decoded:
+    stamp, pos = _header(raw, cdr)
+    height, pos = _u32(raw, pos, cdr)
+    width, pos = _u32(raw, pos, cdr)
+    encoding, pos = _string(raw, pos, cdr)
+    if pos + 1 > len(raw):
+        raise _Unreadable
+    bigendian = raw[pos]
+    step, pos = _u32(raw, pos + 1, cdr)
+    data, _ = _bytes(raw, pos, cdr)
+    return stamp, height, width, encoding, bigendian, step, data
+
+
 def _audio_data_stamped(raw: Raw, cdr: bool, memo: dict[str, Any]) -> Decoded:
     stamp, pos = _header(raw, cdr)
     data, _ = _bytes(raw, pos, cdr)
@@ -170,6 +185,7 @@ def _joint_state(raw: Raw, cdr: bool, memo: dict[str, Any]) -> Decoded:
 
 FAST: dict[str, Callable[[Raw, bool, dict[str, Any]], Decoded]] = {
     COMPRESSED_IMAGE: _compressed_image,
+    IMAGE: _image,
     AUDIO_DATA_STAMPED: _audio_data_stamped,
     AUDIO_DATA: _audio_data,
     JOINT_STATE: _joint_state,
