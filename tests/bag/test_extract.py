@@ -653,3 +653,31 @@ def test_per_channel_gap_names_its_channel(tmp_path: Path, order: str | None, na
     stored = Take.open(tmp_path / "t").manifest
     assert stored.version == "1.2" and stored.streams.audio is not None
     assert [g.channel for g in stored.streams.audio.gaps] == [name, None, last]
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
+def test_compressed_depth_png_behind_its_header(tmp_path: Path, fmt: str) -> None:
+    rng = np.random.default_rng(6)
+    depths = [rng.integers(0, 8000, (24, 32), dtype=np.uint16) for _ in range(3)]
+    bag = bag_path(tmp_path, fmt)
+    with BagWriter(bag, fmt) as w:
+        for k, d in enumerate(depths):
+            ok, png = cv2.imencode(".png", d)
+            header = np.array([0], "<i4").tobytes() + np.array([0.0, 0.0], "<f4").tobytes()  # format, quantisation
+            t = T0 + k * 100_000_000
+            w.write("/camera/depth/image_raw/compressedDepth", T.COMPRESSED_IMAGE, t,
+                    w.msgs.compressed_image(t, "depth", header + png.tobytes(), "16UC1; compressedDepth png"))
+    m = extract_bag([bag], tmp_path / "t").manifest
+    assert m.streams.frames is not None and m.streams.frames.encoding == "png"
+    frames = read_table(Take.open(tmp_path / "t").file("frames.csv"), TABLES["frames"])
+    for rel, want in zip(frames["file"], depths, strict=True):
+        np.testing.assert_array_equal(cv2.imread(str(tmp_path / "t" / rel), cv2.IMREAD_UNCHANGED), want)
+
+
+def test_compressed_frames_that_are_not_jpeg_or_png_are_refused(tmp_path: Path) -> None:
+    bag = tmp_path / "odd.bag"
+    with BagWriter(bag) as w:
+        w.write("/camera/image/compressed", T.COMPRESSED_IMAGE, T0, w.msgs.compressed_image(T0, "c", b"\x00\x01junk", "jpeg"))
+    with pytest.raises(BagError, match=r"format 'jpeg' is not JPEG or PNG \(data starts 00016a756e6b\)"):
+        extract_bag([bag], tmp_path / "t")
+    assert not (tmp_path / "t").exists()

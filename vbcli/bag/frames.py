@@ -1,8 +1,8 @@
 """Camera frames from bag messages: written as recorded (CompressedImage) or losslessly (Image).
 
 * ``sensor_msgs/CompressedImage``: the bytes are written unchanged
-  (``frames/000000.jpg`` or ``.png``, from the data's magic bytes, else the
-  ``format`` string).
+  (``frames/000000.jpg`` or ``.png``, from the data's magic bytes); of
+  image_transport's ``compressedDepth`` the PNG behind its 12-byte header.
 * ``sensor_msgs/Image``: 8- and 16-bit encodings become binary PPM (colour;
   rgb8 is stored so that ``cv2.imread`` gives the right BGR image) or PGM
   (mono8, mono16, 16UC1, Bayer mosaics, as grey), with alpha PNG; float and
@@ -87,18 +87,22 @@ def lossless_format(arr: np.ndarray) -> str:
     return {1: "pgm", 3: "ppm"}.get(channels, "png")
 
 
-def _compressed_ext(data: np.ndarray, fmt: str, where: str) -> str:
-    head = bytes(data[:8])
+COMPRESSED_DEPTH_HEADER = 12  # image_transport's compressedDepth: int32 format + float32[2] depth quantisation
+
+
+def _compressed_ext(data: np.ndarray, fmt: str, where: str) -> tuple[str, int]:
+    """The frame's file format from its magic bytes, and how many leading bytes are not the image."""
+    head = bytes(data[:COMPRESSED_DEPTH_HEADER + 8])
     if head.startswith(b"\xff\xd8"):
-        return "jpg"
+        return "jpg", 0
     if head.startswith(b"\x89PNG"):
-        return "png"
-    low = fmt.lower()
-    if "jpeg" in low or "jpg" in low:
-        return "jpg"
-    if "png" in low:
-        return "png"
-    raise BagError(f"{where}: compressed image format {fmt!r} is not JPEG or PNG",
+        return "png", 0
+    if "compresseddepth" in fmt.lower().replace(" ", ""):
+        if head[COMPRESSED_DEPTH_HEADER:].startswith(b"\x89PNG"):
+            return "png", COMPRESSED_DEPTH_HEADER  # a 16-bit PNG of the depth in mm behind the header
+        raise BagError(f"{where}: compressedDepth image ({fmt!r}) that is not PNG (RVL?)",
+                       hint="vbeam reads compressedDepth PNG; republish the depth as raw Image or PNG")
+    raise BagError(f"{where}: compressed image format {fmt!r} is not JPEG or PNG (data starts {head[:8].hex()})",
                    hint="vbeam writes CompressedImage bytes as they are and reads JPEG/PNG frames")
 
 
@@ -184,7 +188,10 @@ class FrameWriter:
         (the writer then reads it back from the file instead of receiving it).
         """
         data = np.asarray(payload, dtype=np.uint8)
-        ext = _compressed_ext(data, fmt, f"{self.topic} frame {self.received - 1}")
+        ext, skip = _compressed_ext(data, fmt, f"{self.topic} frame {self.received - 1}")
+        if skip:
+            data = data[skip:]
+            where = None if where is None else (where[0], where[1] + skip)
         self.add_bytes(stamp_ns, data.data, ext, None, fmt, where)
 
     def add_array(self, stamp_ns: int, arr: np.ndarray, label: str) -> None:
