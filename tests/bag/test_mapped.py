@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import zlib
 from pathlib import Path
 from typing import Any
@@ -237,3 +238,25 @@ def test_damaged_bytes_give_a_take_or_a_clear_error(tmp_path: Path, fmt: str) ->
             assert str(exc)
             outcomes["error"] += 1
     assert outcomes["ok"] >= 1  # most flipped bytes land in frame or audio data, which stays readable
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])
+def test_a_bag_cut_short_while_it_is_read_stops_cleanly(tmp_path: Path, fmt: str) -> None:
+    """Touching a memory map past the end of its file would kill the process (SIGBUS): each chunk's
+    end is checked against the file's size before the chunk is read."""
+    bag = tmp_path / ("rec.bag" if fmt == "ros1" else "rec")
+    write_bag(bag, Spec(fmt=fmt, chunks=400, frames=40))
+    target = bag if fmt == "ros1" else next(bag.glob("*.mcap"))
+    with open_bag([bag]) as src:
+        owner = src.connections[0].owner
+        if fmt == "ros1":
+            ends = sorted(c.datapos + c.datasize for c in owner.chunks.values())
+        else:
+            ends = sorted(c.chunk_start_offset + c.chunk_length for c in owner.storages[0].chunks)
+        assert len(ends) >= 3
+        gen = src.messages(src.connections)
+        next(gen)  # inside the first chunk: cut the file in the second
+        os.truncate(target, (ends[0] + ends[1]) // 2)
+        rest = list(gen)
+        assert len(rest) > 0
+        assert src.stopped is not None and "cut short while it was read" in src.stopped.reason

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import heapq
 import mmap
+import os
 import struct
 import zlib
 from collections.abc import Iterator, Sequence
@@ -145,6 +146,13 @@ class Mapped:
     def __iter__(self) -> Iterator[tuple[Connection, int, memoryview]]:
         raise NotImplementedError
 
+    def _check(self, rdr: int, end: int, what: str) -> None:
+        """The file still reaches ``end``: touching a page of a map beyond the end of its file would
+        kill the process (SIGBUS), so a bag cut short while it is read stops here instead."""
+        size = os.fstat(self._files[rdr].bio.fileno()).st_size
+        if end > min(size, len(self._maps[rdr][0])):
+            raise EOFError(f"{what} ends at byte {end}, the file at {size} (cut short while it was read?)")
+
     def _release(self, rdr: int, start: int, end: int) -> None:
         """Unmap the pages of ``[start, end)`` from this process (the page cache keeps them).
 
@@ -201,10 +209,9 @@ class Ros1Messages(Mapped):
                         done = readers[current[0]].chunks[current[1]]
                         self._release(current[0], done.datapos, done.datapos + done.datasize)
                     chunk = readers[rdr].chunks[chunk_pos]
-                    mm, whole, _ = self._map(rdr)
+                    _mm, whole, _ = self._map(rdr)
                     end = chunk.datapos + chunk.datasize
-                    if end > len(mm):
-                        raise EOFError(f"chunk at byte {chunk_pos} ends at byte {end}, the file at {len(mm)}")
+                    self._check(rdr, end, f"chunk at byte {chunk_pos}")
                     if chunk.decompressor is _IDENTITY:
                         view = whole[chunk.datapos:end]
                     else:
@@ -263,8 +270,7 @@ class McapMessages(Mapped):
         _mm, whole, _ = self._map(rank)
         begin = at + 9 + 40 + len(chunk.compression)  # op, length, 3 times + CRC, compression, size
         end = begin + chunk.compressed_size
-        if end > len(whole):
-            raise EOFError(f"MCAP chunk at byte {at} ends at byte {end}, the file at {len(whole)}")
+        self._check(rank, end, f"MCAP chunk at byte {at}")
         (crc,) = _U32.unpack_from(whole, at + 9 + 24)
         if chunk.compression:
             view = memoryview(mcap_decompress(bytes(whole[begin:end]), chunk.compression,
