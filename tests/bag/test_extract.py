@@ -206,7 +206,7 @@ def test_mp3_audio_data(tmp_path: Path, channels: int) -> None:
     assert "MP3" in m.source.notes
 
 
-@pytest.mark.parametrize("fmt", ["ros1", "ros2-sqlite3"])  # frames copied by the workers / written here
+@pytest.mark.parametrize("fmt", FORMATS)  # ROS 1 and MCAP: copied by the workers; sqlite3: written here
 @pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "mono8", "16UC1", "mono16", "32FC1"])
 def test_raw_images_lossless(tmp_path: Path, encoding: str, fmt: str) -> None:
     bag = bag_path(tmp_path, fmt, "i")
