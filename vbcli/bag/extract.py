@@ -114,6 +114,7 @@ PRISMATIC_JOINTS = frozenset({"torso_lift_joint", "l_gripper_joint", "r_gripper_
 ODOM_FRAMES = ("odom", "odom_combined")
 BASE_FRAMES = ("base_link", "base_footprint")
 NONE = "none"  # a topic option set to this skips the stream
+MAX_FRAME_WORKERS = 4  # more do not help: reading the bag is then the limit
 RECOVERED = {  # what --list says of a bag read by a recovery scan
     "ros1": "index missing: chunks read by scanning",
     "ros2-mcap": "summary missing: records read by scanning",
@@ -677,7 +678,8 @@ def extract_bag(
 ) -> Result:
     """Extract one recording (one ROS 2 bag or ROS 1 bag files) into the take ``out``.
 
-    ``jobs``: processes that hash and write the frames (0: one per core); the take does not depend on it.
+    ``jobs``: processes that hash and write the frames (0: one per core, at most ``MAX_FRAME_WORKERS``);
+    the take does not depend on it.
     """
     paths = [Path(b) for b in bags]
     with ExitStack() as stack:
@@ -756,7 +758,8 @@ def extract_bag(
         params = opts.parameters() | (argv_params or {})
         take = stack.enter_context(create_take(out, overwrite))
         result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, image, caminfo, joint, tf,
-                           start, stop, base_ns, use_header, frame_header, progress, jobs or os.cpu_count() or 1)
+                           start, stop, base_ns, use_header, frame_header, progress,
+                           jobs or min(MAX_FRAME_WORKERS, os.cpu_count() or 1))
         geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
         streams: dict[str, Any] = result["streams"]
         if not any(streams.values()):

@@ -15,7 +15,6 @@ from vbcli.commands.options import (
     jobs_option,
     overwrite_option,
     progress,
-    resolve_jobs,
 )
 from vbcli.errors import UsageError
 from vbcli.take import Take
@@ -158,7 +157,7 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
                 channel_order=channel_order, refs=refs, truth=truth, allow_truncated=allow_truncated,
                 source_hash=source_hash,  # type: ignore[arg-type]
             )
-            result = extract_bag(inputs, output, opts, overwrite=overwrite, progress=bar, jobs=resolve_jobs(jobs))
+            result = extract_bag(inputs, output, opts, overwrite=overwrite, progress=bar, jobs=jobs)
     finally:
         bar.close()
     if result.stopped:
