@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import soundfile as sf
-from scipy.signal import resample_poly
 
 from vbcli.errors import AudioFormatError
 from vbcli.fsio import atomic_path
@@ -59,6 +58,9 @@ def resample(signal: np.ndarray, rate: int, target: int) -> np.ndarray:
     if int(rate) == int(target):
         return x
     g = math.gcd(int(rate), int(target))
+    # imported here: scipy.signal takes 0.6 s to import, and most commands never resample
+    from scipy.signal import resample_poly
+
     return resample_poly(x, int(target) // g, int(rate) // g, axis=-1)
 
 
