@@ -4,7 +4,7 @@ For users who recorded without ROS (the paper's own audio came from the
 Kinect SDK).  The audio is copied sample-exact in its own sample format;
 ``time_base_ns`` is ``start_ns`` (default 0: times are then relative to the
 recording's start).  Frames from ``--video`` are decoded with OpenCV and
-stored as lossless PNG, stamped ``start_ns + i / fps``; frames from a folder
+stored losslessly (binary PPM), stamped ``start_ns + i / fps``; frames from a folder
 are copied byte for byte, stamped from ``--fps`` or from their file names
 when those are integer ROS times in nanoseconds.
 """
