@@ -134,12 +134,12 @@ def run_hash(bag: Path) -> dict[str, float]:
     return {"wall_s": time.perf_counter() - start, "cpu_s": cpu_s() - cpu0, "sys_s": sys_s() - sys0, "peak_mb": peak_rss_mb()}
 
 
-def children() -> tuple[float, float, float]:
-    """CPU (user + kernel), kernel time and peak RSS (MB, see run_extract) of this process's finished children."""
+def children() -> tuple[float, float]:
+    """CPU (user + kernel) and kernel time of this process's finished children (the frame workers)."""
     import resource
 
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime, r.ru_stime, r.ru_maxrss / 1024.0
+    return r.ru_utime + r.ru_stime, r.ru_stime
 
 
 def run_extract(bag: Path, out: Path, full: bool) -> dict[str, float]:
@@ -162,7 +162,7 @@ def run_extract(bag: Path, out: Path, full: bool) -> dict[str, float]:
     start, cpu0, sys0 = time.perf_counter(), cpu_s(), sys_s()
     res = extract_bag([bag], out, opts, overwrite=True)
     wall = time.perf_counter() - start
-    kid_cpu, kid_sys, _ = children()
+    kid_cpu, kid_sys = children()
     s = res.manifest.streams
     return {"wall_s": wall, "cpu_s": cpu_s() - cpu0 + kid_cpu, "sys_s": sys_s() - sys0 + kid_sys,
             "main_cpu_s": cpu_s() - cpu0, "frames": s.frames.count if s.frames else 0,

@@ -59,7 +59,7 @@ from vbcli.bag.mp3 import (
 )
 from vbcli.bag.raw import Decoder, decoder
 from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
-from vbcli.bag.source import BagSource, Raw, Stop, conn_key, open_bag
+from vbcli.bag.source import BagSource, Stop, conn_key, open_bag
 from vbcli.bag.types import (
     AUDIO_DATA,
     AUDIO_DATA_STAMPED,
@@ -69,6 +69,7 @@ from vbcli.bag.types import (
     IMAGE,
     JOINT_STATE,
     TF_MESSAGE,
+    Raw,
 )
 from vbcli.errors import AudioFormatError, BagError, GeometryError, UsageError
 from vbcli.fsio import fingerprint_file, sha256_file, write_text

@@ -169,8 +169,8 @@ class Mapped:
         if hi > lo:
             mm.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
 
-    def locate(self, arr: np.ndarray) -> tuple[int, int] | None:
-        """``(file index into paths, byte offset)`` of ``arr``'s bytes in the bag, or None.
+    def locate(self, arr: np.ndarray) -> tuple[str, int] | None:
+        """``(bag file, byte offset)`` of ``arr``'s bytes in the bag, or None.
 
         ``arr`` must view a message yielded from an uncompressed chunk
         (``np.frombuffer`` of it); None for anything else.
@@ -185,7 +185,7 @@ class Mapped:
         for rdr, (mm, _, address) in self._maps.items():
             if base.obj is mm:
                 at = arr.ctypes.data - address
-                return (rdr, at) if at >= 0 and at + arr.size <= len(mm) else None
+                return (self.paths[rdr], at) if at >= 0 and at + arr.size <= len(mm) else None
         return None
 
 
@@ -196,18 +196,21 @@ class Ros1Messages(Mapped):
                  stop: int | None = None) -> None:
         table, readers, conns = _order(connections, start, stop)
         super().__init__(readers)
-        self._table, self._readers, self._conns = table, readers, conns
+        self._table, self._conns = table, conns
+
+    def _done(self, rdr: int, chunk_pos: int) -> None:
+        chunk = self._files[rdr].chunks[chunk_pos]
+        self._release(rdr, chunk.datapos, chunk.datapos + chunk.datasize)
 
     def __iter__(self) -> Iterator[tuple[Connection, int, memoryview]]:
         current: tuple[int, int] = (-1, -1)
         view = memoryview(b"")
-        conns, readers = self._conns, self._readers
+        conns, readers = self._conns, self._files
         for first in range(0, len(self._table), _BLOCK):
             for time, rdr, chunk_pos, offset, rank in self._table[first:first + _BLOCK].tolist():
                 if (rdr, chunk_pos) != current:
                     if current[0] >= 0:
-                        done = readers[current[0]].chunks[current[1]]
-                        self._release(current[0], done.datapos, done.datapos + done.datasize)
+                        self._done(*current)
                     chunk = readers[rdr].chunks[chunk_pos]
                     _mm, whole, _ = self._map(rdr)
                     end = chunk.datapos + chunk.datasize
@@ -226,8 +229,7 @@ class Ros1Messages(Mapped):
                                         f"of connection {conn.id}, found op {op} connection {cid}")
                 yield conn, time, view[lo:hi]
         if current[0] >= 0:
-            done = readers[current[0]].chunks[current[1]]
-            self._release(current[0], done.datapos, done.datapos + done.datasize)
+            self._done(*current)
 
 
 class McapMessages(Mapped):

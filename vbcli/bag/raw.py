@@ -40,11 +40,11 @@ from vbcli.bag.types import (
     COMPRESSED_IMAGE,
     IMAGE,
     JOINT_STATE,
+    Raw,
     typestore_for,
 )
 
 Decoded = tuple[Any, ...]
-Raw = bytes | memoryview
 Decoder = Callable[[Raw], Decoded]
 
 _U32 = struct.Struct("<I")

@@ -40,14 +40,13 @@ from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestor
 from rosbags.typesys.store import Typestore
 
 from vbcli.bag.mapped import Mapped, mapped_messages
-from vbcli.bag.types import typestore_for
+from vbcli.bag.types import Raw, typestore_for
 from vbcli.errors import BagError
 
 LOG = logging.getLogger("vbcli.bag")
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
-Raw = bytes | memoryview  # a message's serialised bytes (a view into its chunk for indexed ROS 1 bags)
 
 
 def conn_key(conn: Connection) -> tuple[int, int]:
@@ -124,10 +123,7 @@ class BagSource:
 
     def locate(self, arr: Any) -> tuple[str, int] | None:
         """``(bag file, byte offset)`` where a view of the message just read lies in the file, or None."""
-        if self.indexed is None:
-            return None
-        where = self.indexed.locate(arr)
-        return None if where is None else (self.indexed.paths[where[0]], where[1])
+        return None if self.indexed is None else self.indexed.locate(arr)
 
     @property
     def name(self) -> str:
@@ -145,7 +141,7 @@ class BagSource:
     def duration_s(self) -> float:
         return max(0, self.end_ns - self.start_ns) / 1e9
 
-    def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
+    def deserialize(self, raw: Raw, msgtype: str) -> Any:
         if type(raw) is memoryview:
             raw = bytes(raw)
         try:

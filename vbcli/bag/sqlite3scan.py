@@ -46,7 +46,8 @@ from rosbags.interfaces import (
     MessageDefinitionFormat,
 )
 
-from vbcli.bag.source import SQLITE_MAGIC, BagSource, Raw, Stop
+from vbcli.bag.source import SQLITE_MAGIC, BagSource, Stop
+from vbcli.bag.types import Raw
 from vbcli.errors import BagError
 
 LOG = logging.getLogger("vbcli.bag")

@@ -30,6 +30,8 @@ IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+# a message's serialised bytes: a view into the bag's memory map for indexed ROS 1 bags and MCAP
+Raw = bytes | memoryview
 
 
 @functools.cache
