@@ -1,17 +1,28 @@
 # vbeam: install, test, demo, benchmarks.
-PYTHON ?= python3
+# `make install` makes a project virtual environment in .venv (PEP 668: a stock Debian/Ubuntu
+# refuses pip outside one) and every other target uses it; PYTHON/VENV override both.
+VENV ?= .venv
+SYSTEM_PYTHON ?= python3
+PYTHON ?= $(VENV)/bin/python
 PIP ?= $(PYTHON) -m pip
-APT_PACKAGES = flite sctk
+APT_PACKAGES = flite sctk python3-venv
 
-.PHONY: install test lint typecheck unit bench
+.PHONY: install venv test lint typecheck unit bench
 
-install:
+install: venv
+	$(PIP) install -q -e '.[dev]'
+
+venv:
 	@if command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PACKAGES); \
 	elif ! command -v flite >/dev/null 2>&1; then \
 	  echo "note: install $(APT_PACKAGES) with your package manager (flite is needed by vbeam simulate)"; \
 	fi
-	$(PIP) install -q -e '.[dev]'
+	@if [ ! -x $(PYTHON) ]; then \
+	  $(SYSTEM_PYTHON) -m venv $(VENV) || { \
+	    echo "error: '$(SYSTEM_PYTHON) -m venv $(VENV)' failed: install python3-venv (sudo apt-get install python3-venv) and rerun make install" >&2; exit 1; }; \
+	fi
+	@$(PIP) install -q --upgrade pip
 
 test: unit lint typecheck
 
@@ -33,7 +44,7 @@ bench:
 # so a rerun redoes only what changed and `make -jN` runs steps in parallel
 # (the take's manifest updates are locked).
 
-VBEAM ?= vbeam
+VBEAM ?= $(VENV)/bin/vbeam
 Q ?= -q
 
 # Every method in vbeam's registry (vbcli.dsp.methods.BEAMFORMERS).
