@@ -1,6 +1,6 @@
 """ROS message types for vbeam's bags: the standard stores plus audio_common_msgs.
 
-Facts: ../shared/specs/testbed.md (audio_common_msgs definitions, PR2 topics).
+Facts: docs/testbed.md (audio_common_msgs definitions, PR2 topics).
 """
 
 from __future__ import annotations
