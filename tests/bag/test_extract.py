@@ -674,10 +674,10 @@ def test_compressed_depth_png_behind_its_header(tmp_path: Path, fmt: str) -> Non
         np.testing.assert_array_equal(cv2.imread(str(tmp_path / "t" / rel), cv2.IMREAD_UNCHANGED), want)
 
 
-def test_compressed_frames_that_are_not_jpeg_or_png_are_refused(tmp_path: Path) -> None:
+def test_compressed_frames_that_are_no_image_format_are_refused(tmp_path: Path) -> None:
     bag = tmp_path / "odd.bag"
     with BagWriter(bag) as w:
         w.write("/camera/image/compressed", T.COMPRESSED_IMAGE, T0, w.msgs.compressed_image(T0, "c", b"\x00\x01junk", "jpeg"))
-    with pytest.raises(BagError, match=r"format 'jpeg' is not JPEG or PNG \(data starts 00016a756e6b\)"):
+    with pytest.raises(BagError, match=r"format 'jpeg' is not an image format OpenCV reads \(data starts 00016a756e6b\)"):
         extract_bag([bag], tmp_path / "t")
     assert not (tmp_path / "t").exists()

@@ -89,21 +89,58 @@ def lossless_format(arr: np.ndarray) -> str:
 
 COMPRESSED_DEPTH_HEADER = 12  # image_transport's compressedDepth: int32 format + float32[2] depth quantisation
 
+# (leading bytes, offset, file extension) of the formats OpenCV's imread reads, told apart by content.
+_SIGNATURES: tuple[tuple[bytes, int, str], ...] = (
+    (b"\xff\xd8\xff", 0, "jpg"), (b"\x89PNG\r\n\x1a\n", 0, "png"), (b"WEBP", 8, "webp"),
+    (b"II*\x00", 0, "tiff"), (b"MM\x00*", 0, "tiff"), (b"II+\x00", 0, "tiff"), (b"MM\x00+", 0, "tiff"),
+    (b"BM", 0, "bmp"), (b"P1", 0, "pbm"), (b"P4", 0, "pbm"), (b"P2", 0, "pgm"), (b"P5", 0, "pgm"),
+    (b"P3", 0, "ppm"), (b"P6", 0, "ppm"), (b"P7", 0, "pam"), (b"PF", 0, "pfm"), (b"Pf", 0, "pfm"),
+    (b"\x00\x00\x00\x0cjP  \r\n\x87\n", 0, "jp2"), (b"\xff\x4f\xff\x51", 0, "j2k"),
+    (b"\x59\xa6\x6a\x95", 0, "ras"), (b"#?RADIANCE", 0, "hdr"), (b"#?RGBE", 0, "hdr"),
+    (b"\x76\x2f\x31\x01", 0, "exr"), (b"GIF87a", 0, "gif"), (b"GIF89a", 0, "gif"),
+    (b"ftypavif", 4, "avif"), (b"ftypavis", 4, "avif"),
+)
+SIGNATURE_BYTES = 16  # enough of a file's start for image_format
+
+
+def image_format(head: bytes) -> str | None:
+    """The file extension of the image format whose signature ``head`` starts with (None: unknown).
+
+    The formats are those OpenCV's ``imread`` reads (whether this build has the codec is
+    ``cv2.haveImageReader``'s answer); only the content counts, never a file name.
+    """
+    for magic, offset, ext in _SIGNATURES:
+        if head[offset:offset + len(magic)] != magic:
+            continue
+        if ext == "webp" and not head.startswith(b"RIFF"):
+            continue
+        if magic[:1] == b"P" and len(magic) == 2 and head[2:3] not in (b" ", b"\t", b"\n", b"\r"):
+            continue  # netpbm: the magic number is followed by white space
+        return ext
+    return None
+
+
+def encoding_name(ext: str) -> str:
+    """``frames.encoding`` of a frame file extension (``jpg`` -> ``jpeg``, ``tif`` -> ``tiff``)."""
+    return {"jpg": "jpeg", "jpe": "jpeg", "tif": "tiff"}.get(ext, ext)
+
 
 def _compressed_ext(data: np.ndarray, fmt: str, where: str) -> tuple[str, int]:
     """The frame's file format from its magic bytes, and how many leading bytes are not the image."""
-    head = bytes(data[:COMPRESSED_DEPTH_HEADER + 8])
-    if head.startswith(b"\xff\xd8"):
-        return "jpg", 0
-    if head.startswith(b"\x89PNG"):
-        return "png", 0
+    head = bytes(data[:COMPRESSED_DEPTH_HEADER + SIGNATURE_BYTES])
     if "compresseddepth" in fmt.lower().replace(" ", ""):
         if head[COMPRESSED_DEPTH_HEADER:].startswith(b"\x89PNG"):
             return "png", COMPRESSED_DEPTH_HEADER  # a 16-bit PNG of the depth in mm behind the header
-        raise BagError(f"{where}: compressedDepth image ({fmt!r}) that is not PNG (RVL?)",
-                       hint="vbeam reads compressedDepth PNG; republish the depth as raw Image or PNG")
-    raise BagError(f"{where}: compressed image format {fmt!r} is not JPEG or PNG (data starts {head[:8].hex()})",
-                   hint="vbeam writes CompressedImage bytes as they are and reads JPEG/PNG frames")
+        if image_format(head) is None:
+            raise BagError(f"{where}: compressedDepth image ({fmt!r}) that is not PNG (RVL?)",
+                           hint="vbeam reads compressedDepth PNG; republish the depth as raw Image or PNG")
+    ext = image_format(head)
+    if ext is None:
+        raise BagError(f"{where}: compressed image format {fmt!r} is not an image format OpenCV reads "
+                       f"(data starts {head[:8].hex()})",
+                       hint="vbeam writes CompressedImage bytes as they are and reads JPEG, PNG, WebP, TIFF... "
+                       "frames")
+    return ext, 0
 
 
 class FrameWriter:
@@ -128,7 +165,8 @@ class FrameWriter:
         self.dropped = 0
         self.width = 0
         self.height = 0
-        self.encoding = ""
+        self.encoding = ""  # the frames' formats, "+"-joined in order of appearance when they differ
+        self._encodings: list[str] = []
         self.ros_encoding = ""
         self.first_ns: int | None = None
         self.last_ns: int | None = None
@@ -217,7 +255,9 @@ class FrameWriter:
                 shape = img.shape[:2]
             self.height, self.width = int(shape[0]), int(shape[1])
             self.ros_encoding = label
-            self.encoding = {"jpg": "jpeg", "jpeg": "jpeg", "tif": "tiff"}.get(ext, ext)
+        if encoding_name(ext) not in self._encodings:
+            self._encodings.append(encoding_name(ext))
+            self.encoding = "+".join(self._encodings)
         rel = f"{FRAMES_DIR}/{self.count:06d}.{ext}"
         if where is not None:
             self._sink.add((self.count, stamp_ns, rel, where[0], where[1], len(payload), prefix, transform))
