@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import inspect
 import logging
 import math
@@ -61,40 +62,94 @@ def check_options(name: str, options: dict[str, Any]) -> None:
 @dataclass(frozen=True)
 class Frames:
     stamps_ns: np.ndarray  # (N,) int64
-    paths: tuple[Path, ...]
-    width: int
-    height: int
+    paths: tuple[Path, ...]  # each frame's size is its file's (take.json records the first frame's)
 
 
 def take_frames(take: Take) -> Frames:
-    """The frame index of a take, checked: present, non-empty, stamped."""
+    """The frame index of a take, checked: present, non-empty, stamped (the stamps not all equal)."""
     stream = take.require("frames", "extract the take from a bag with an image topic (vbeam extract --image-topic ...)")
     index = take.file(stream.index.path)
     table = read_table(index, TABLES["frames"])
     stamps = table["stamp_ns"].astype(np.int64)
     if stamps.size == 0:
         raise TakeError(f"{index}: the take has no frames", hint="extract a bag whose image topic has messages")
-    if take.manifest.source.stamps == "none" or (stamps.size > 1 and np.all(stamps == stamps[0])):
+    if stamps.size > 1 and np.all(stamps == stamps[0]):
         raise TakeError(
             f"{index}: the frames have no time stamps (all {int(stamps[0])} ns)",
-            hint="an AOI timeline needs frame times; re-extract with --stamps header or receive",
+            hint="an AOI timeline needs frame times; re-extract with --stamps header or receive (a bag), "
+            "or --fps N (a plain recording)",
         )
     paths = tuple(take.path / str(f) for f in table["file"])
-    return Frames(stamps, paths, stream.width, stream.height)
+    return Frames(stamps, paths)
 
 
-def camera_of(take: Take, frames: Frames) -> CameraIntrinsics:
-    """The take's intrinsics, or the Kinect defaults scaled to the frame size."""
-    intr = take.intrinsics()
-    if intr is not None:
-        return intr
-    scale = frames.width / KINECT_RGB.width if frames.width else 1.0
-    LOG.info("no camera.json in the take: using the Kinect RGB defaults (fx = %.1f px)", 525.0 * scale)
-    return CameraIntrinsics(
-        width=frames.width or KINECT_RGB.width, height=frames.height or KINECT_RGB.height,
-        fx=KINECT_RGB.fx * scale, fy=KINECT_RGB.fy * scale,
-        cx=(frames.width or KINECT_RGB.width) / 2 - 0.5, cy=(frames.height or KINECT_RGB.height) / 2 - 0.5,
-    )
+def kinect_defaults(width: int, height: int) -> CameraIntrinsics:
+    """The Kinect RGB intrinsics scaled to a ``width`` px wide image, centred (no camera.json)."""
+    scale = width / KINECT_RGB.width
+    return CameraIntrinsics(width=width, height=height, fx=KINECT_RGB.fx * scale, fy=KINECT_RGB.fy * scale,
+                            cx=width / 2 - 0.5, cy=height / 2 - 0.5)
+
+
+def check_intrinsics(intr: CameraIntrinsics, where: str) -> CameraIntrinsics | None:
+    """``intr``, or None when K is all zero (ROS's "uncalibrated"); a ``TakeError`` for values no
+    camera has (fx <= 0 ...), which would make every AOI wrong or NaN."""
+    if intr.fx == intr.fy == intr.cx == intr.cy == 0:
+        LOG.warning("%s: the camera is uncalibrated (fx = fy = cx = cy = 0): using the Kinect RGB defaults "
+                    "scaled to each frame", where)
+        return None
+    bad = [f"{name} = {value!r} px" for name, value in (("fx", intr.fx), ("fy", intr.fy))
+           if not (math.isfinite(value) and value > 0)]
+    bad += [f"{name} = {value!r} px" for name, value in (("cx", intr.cx), ("cy", intr.cy)) if not math.isfinite(value)]
+    bad += [f"{name} = {value!r} px" for name, value in (("width", intr.width), ("height", intr.height)) if value <= 0]
+    bad += [f"distortion {value!r}" for value in intr.distortion if not math.isfinite(value)]
+    if bad:
+        raise TakeError(f"{where}: not a camera model: {', '.join(bad)} (expected focal lengths > 0, a finite "
+                        "principal point and the image size the calibration is for)",
+                        hint="fix camera.json with the camera's calibration, or re-extract with "
+                        "--camera-info-topic none to use the Kinect defaults")
+    return intr
+
+
+class CameraModels:
+    """The intrinsics for each frame size: the take's (camera.json) scaled to the frame when the
+    frame is the same picture at another resolution, or the Kinect defaults without camera.json.
+
+    A frame whose aspect ratio differs from camera.json's is refused: no angle is computed with the
+    camera model of another image.
+    """
+
+    def __init__(self, take: Take) -> None:
+        intr = take.intrinsics()
+        self.where = str(take.file(take.manifest.streams.camera.file.path)) if take.manifest.streams.camera else ""
+        self.base = check_intrinsics(intr, self.where) if intr is not None else None
+        if intr is None:
+            LOG.info("no camera.json in the take: using the Kinect RGB defaults (fx = 525 px at 640 px wide)")
+        self._sizes: dict[tuple[int, int], CameraIntrinsics] = {}
+
+    def for_frame(self, width: int, height: int, path: Path) -> CameraIntrinsics:
+        size = (width, height)
+        if size not in self._sizes:
+            self._sizes[size] = self._model(width, height, path)
+        return self._sizes[size]
+
+    def _model(self, width: int, height: int, path: Path) -> CameraIntrinsics:
+        base = self.base
+        if base is None:
+            return kinect_defaults(width, height)
+        if (width, height) == (base.width, base.height):
+            return base
+        sx, sy = width / base.width, height / base.height
+        if abs(base.width * sy - width) > 1 or abs(base.height * sx - height) > 1:
+            raise TakeError(
+                f"{path}: the frame is {width}x{height} px, {self.where} is for {base.width}x{base.height} px, "
+                "and the aspect ratios differ: its camera model does not apply to this frame",
+                hint="extract frames of one size (crop or resize the images alike), or give a camera.json for "
+                "these frames",
+            )
+        LOG.warning("%s is %dx%d px, %s is for %dx%d px: its intrinsics scaled by %.4g x %.4g for frames of "
+                    "this size", path, width, height, self.where, base.width, base.height, sx, sy)
+        return dataclasses.replace(base, width=width, height=height, fx=base.fx * sx, fy=base.fy * sy,
+                                   cx=(base.cx + 0.5) * sx - 0.5, cy=(base.cy + 0.5) * sy - 0.5)
 
 
 def read_frame(path: Path) -> np.ndarray:
@@ -113,9 +168,23 @@ def _init_worker(name: str, options: dict[str, Any]) -> None:
     _WORKER["detector"] = build_detector(name, options)
 
 
-def _detect_chunk(paths: Sequence[Path]) -> list[list[Detection]]:
+@dataclass(frozen=True)
+class Seen:
+    """One frame's detections and its size (px) as decoded."""
+
+    width: int
+    height: int
+    detections: list[Detection]
+
+
+def _detect_one(detector: Detector, path: Path) -> Seen:
+    image = read_frame(path)
+    return Seen(int(image.shape[1]), int(image.shape[0]), detector(image))
+
+
+def _detect_chunk(paths: Sequence[Path]) -> list[Seen]:
     detector = _WORKER["detector"]
-    return [detector(read_frame(p)) for p in paths]
+    return [_detect_one(detector, p) for p in paths]
 
 
 def _chunks(items: Sequence[Path], size: int) -> Iterator[Sequence[Path]]:
@@ -126,9 +195,9 @@ def _chunks(items: Sequence[Path], size: int) -> Iterator[Sequence[Path]]:
 def detect_frames(
     paths: Sequence[Path], name: str, options: dict[str, Any], jobs: int = 1,
     progress: Progress | None = None, chunk: int = 16,
-) -> list[list[Detection]]:
+) -> list[Seen]:
     """Decode and detect every frame, ``jobs`` processes in parallel; results in frame order."""
-    results: list[list[Detection]] = []
+    results: list[Seen] = []
     total = len(paths)
     if jobs <= 1 or total <= chunk:
         _init_worker(name, options)
@@ -164,16 +233,19 @@ class Timeline:
 
 
 def timeline_from_detections(
-    stamps_ns: np.ndarray, detections: Sequence[Sequence[Detection]], intr: CameraIntrinsics,
-    mount: CameraMount | None = None, config: TrackerConfig | None = None, smooth: bool = False,
+    stamps_ns: np.ndarray, detections: Sequence[Sequence[Detection]],
+    intr: CameraIntrinsics | Sequence[CameraIntrinsics], mount: CameraMount | None = None,
+    config: TrackerConfig | None = None, smooth: bool = False,
 ) -> Timeline:
-    """Bearings of every detection, then the tracker (``smooth``: and RTS smoother); one row per frame."""
+    """Bearings of every detection (``intr``: one camera model, or each frame's), then the tracker
+    (``smooth``: and RTS smoother); one row per frame."""
+    cameras = [intr] * len(detections) if isinstance(intr, CameraIntrinsics) else list(intr)
     candidates = []
-    for dets in detections:
+    for dets, camera in zip(detections, cameras, strict=True):
         if dets:
             u = np.array([d.center[0] for d in dets])
             v = np.array([d.center[1] for d in dets])
-            candidates.append((pixels_to_aoi(u, v, intr, mount), np.array([d.score for d in dets])))
+            candidates.append((pixels_to_aoi(u, v, camera, mount), np.array([d.score for d in dets])))
         else:
             candidates.append((np.zeros(0), np.zeros(0)))
     samples = track_bearings(stamps_ns, candidates, config, smooth=smooth)
@@ -224,9 +296,11 @@ def track_take(
 ) -> Timeline:
     """The whole step: the take's frames -> AOI timeline (nothing is written)."""
     frames = take_frames(take)
-    intr = camera_of(take, frames)
-    dets = detect_frames(frames.paths, detector, options or {}, jobs, progress)
-    timeline = timeline_from_detections(frames.stamps_ns, dets, intr, take.geometry.camera, config, smooth)
+    models = CameraModels(take)
+    seen = detect_frames(frames.paths, detector, options or {}, jobs, progress)
+    cameras = [models.for_frame(s.width, s.height, p) for s, p in zip(seen, frames.paths, strict=True)]
+    timeline = timeline_from_detections(frames.stamps_ns, [s.detections for s in seen], cameras,
+                                        take.geometry.camera, config, smooth)
     return add_azimuth(timeline, take)
 
 
