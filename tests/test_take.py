@@ -100,6 +100,18 @@ def test_table_rejects_backwards_stamps(tmp_path: Path) -> None:
         read_table(path, TABLES["joints"])
 
 
+def test_aoi_confidence_outside_0_to_1_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "aoi.csv"
+    head = "stamp_ns,aoi_deg,confidence,state,box_x_px,box_y_px,box_w_px,box_h_px\n"
+    path.write_text(head + "1,5.0,0.9,tracked,1,2,3,4\n2,nan,nan,lost,nan,nan,nan,nan\n"
+                    "3,5.0,87,tracked,1,2,3,4\n4,5.0,1.5,tracked,1,2,3,4\n")
+    with pytest.raises(TakeError, match=r"aoi\.csv: line 4, column confidence: 87 is outside 0\.\.1 "
+                                        r"\(and 1 more rows\)"):
+        read_table(path, TABLES["aoi"])
+    path.write_text(head + "1,5.0,1.0,tracked,1,2,3,4\n2,nan,nan,lost,nan,nan,nan,nan\n3,5.0,0,coasting,1,2,3,4\n")
+    assert list(read_table(path, TABLES["aoi"])["confidence"][[0, 2]]) == [1.0, 0.0]
+
+
 def test_table_rejects_unitless_extra_column(tmp_path: Path) -> None:
     with pytest.raises(TakeError, match="not allowed"):
         write_table(tmp_path / "j.csv", TABLES["joints"], {"stamp_ns": [1], "pan": [0.0]})

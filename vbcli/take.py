@@ -404,6 +404,7 @@ class Column:
     name: str
     kind: type  # int, float or str
     doc: str = ""
+    bounds: tuple[float, float] | None = None  # the values a reader accepts (NaN aside)
 
 
 @dataclass(frozen=True)
@@ -449,7 +450,7 @@ TABLES: dict[str, TableSchema] = {
         (
             Column("stamp_ns", int, "ROS time of the frame (ns)"),
             Column("aoi_deg", float, "AOI (deg, + = left of the MRA); NaN when lost"),
-            Column("confidence", float, "0..1"),
+            Column("confidence", float, "0..1", bounds=(0.0, 1.0)),
             Column("state", str, "tracked | coasting | lost"),
             Column("box_x_px", float, "detection box left (px); NaN without detection"),
             Column("box_y_px", float, "detection box top (px)"),
@@ -615,6 +616,15 @@ def read_table(
     for col in header:
         dtype = {int: np.int64, float: np.float64}.get(kinds.get(col, schema.extra_kind), object)
         out[col] = np.concatenate(parts[col]) if parts[col] else np.array([], dtype=dtype)
+    for c in schema.columns:
+        if c.bounds is not None and c.name in out:
+            low, high = c.bounds
+            outside = np.flatnonzero((out[c.name] < low) | (out[c.name] > high))
+            if outside.size:
+                i = int(outside[0])
+                more = f" (and {outside.size - 1} more rows)" if outside.size > 1 else ""
+                raise TakeError(f"{name}: line {i + 2}, column {c.name}: {float(out[c.name][i]):g} is outside "
+                                f"{low:g}..{high:g}{more}", hint=f"the {c.name} column holds {c.doc}")
     if check_monotonic and schema.monotonic and schema.monotonic in out:
         stamps = out[schema.monotonic]
         back = np.flatnonzero(np.diff(stamps) < 0)
