@@ -60,6 +60,10 @@ def test_hypothesis_files_kaldi_and_trn(tmp_path):
     trn = tmp_path / "hyp.trn"
     trn.write_text("hello world (a-1)\n (a-2)\n")
     assert read_hypotheses(trn) == {"a-1": "hello world", "a-2": ""}
+    empty = tmp_path / "empty.txt"
+    empty.write_text("\n  \n")
+    with pytest.raises(ScoreError, match="empty.txt: the hypothesis file is empty"):
+        read_hypotheses(empty)
     refs = [Utterance("1", "a", "x"), Utterance("a-2", "a", "y"), Utterance("a-3", "a", "z")]
     hyps, missing = match_hypotheses(refs, {"a-1": "x", "a-2": "y"})  # trn id spk-utt for utt "1"
     assert hyps == ["x", "y", ""] and missing == ["a-3"]

@@ -91,6 +91,34 @@ def test_score_wav_with_refs_to_stdout_and_stdin(tmp_path):
     assert json.loads(res.output)["totals"] == doc["totals"]
 
 
+def test_hyp_file_with_plain_refs_with_or_without_audio(tmp_path):
+    wav = tmp_path / "meeting.wav"
+    sf.write(str(wav), np.zeros((3 * 16000, 4)), 16000, subtype="PCM_16")  # 4 channels: none is decoded
+    write_refs(tmp_path / "refs", ROWS)
+    hyp = write_hyp(tmp_path / "kaldi.txt", [("alice-001", "hello world"), ("alice-002", "good morning"),
+                                              ("bob-003", "the cat sat")])
+    res = run("score", wav, "--decoder", "hyp", "--hyp", hyp, "--refs", tmp_path / "refs", "-o", "-")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert doc["system"] == "kaldi" and (doc["totals"]["words"], doc["totals"]["errors"]) == (9, 2)
+    assert doc["audio"]["path"] == str(wav) and doc["audio"]["channels"] == 4 and "channel" not in doc["audio"]
+    assert len(doc["audio"]["sha256"]) == 64 and doc["audio"]["samples"] == 3 * 16000
+    res = run("score", "--decoder", "hyp", "--hyp", hyp, "--refs", tmp_path / "refs", "-o", "-")
+    assert res.exit_code == 0, res.output
+    alone = json.loads(res.output)
+    assert alone["totals"] == doc["totals"] and alone["audio"] == {}
+    res = run("score", tmp_path / "missing.wav", "--decoder", "hyp", "--hyp", hyp, "--refs", tmp_path / "refs")
+    assert res.exit_code == 1 and "missing.wav: audio file not found" in res.output
+
+
+def test_an_empty_hypothesis_file_is_an_error(take, tmp_path):
+    empty = tmp_path / "empty.txt"
+    empty.write_text("")
+    res = run("score", take, "--decoder", "hyp", "--hyp", empty)
+    assert res.exit_code == 1 and "the hypothesis file is empty" in res.output
+    assert not (take / "scores").exists()
+
+
 def test_details_and_trn_with_hyp_file(take, tmp_path):
     hyp = write_hyp(tmp_path / "hyp.txt", [("alice-001", "hello word"), ("bob-003", "the cat sat down")])
     res = run("score", take, "--decoder", "hyp", "--hyp", hyp, "--system", "kaldi", "--details",

@@ -146,6 +146,10 @@ def read_hypotheses(path: str | os.PathLike[str]) -> dict[str, str]:
     except FileNotFoundError as exc:
         raise ScoreError(f"{where}: hypothesis file not found") from exc
     body = [(i, line) for i, line in enumerate(lines, 1) if line.strip()]
+    if not body:
+        raise ScoreError(f"{where}: the hypothesis file is empty",
+                         hint="it holds a line per utterance: Kaldi 'utt words...' or trn 'words... (utt)' "
+                         "(an utterance decoded as nothing: its id alone)")
     trn = bool(body) and all(_TRN_LINE.match(line) for _, line in body)
     out: dict[str, str] = {}
     for lineno, line in body:

@@ -18,6 +18,7 @@ import click
 
 from vbcli.asr.evaluate import ScoreFile, read_score
 from vbcli.asr.refs import Utterance, build_references, read_stm
+from vbcli.asr.segment import AudioSource
 from vbcli.errors import TakeError, UsageError
 from vbcli.fsio import write_text
 from vbcli.take import SCORES_DIR, ScoreStream, Take, is_take, provenance
@@ -68,6 +69,13 @@ def resolve_audio(target: str, beam: str | None, channel: int | None) -> AudioCh
         raise UsageError("--beam NAME needs a take directory, not an audio file")
     stem = "stdin" if target == "-" else Path(target).stem
     return AudioChoice(target, None if channel is None else channel - 1, stem if channel is None else f"{stem}-ch{channel}")
+
+
+def audio_identity(target: str) -> dict[str, Any]:
+    """What a score records of audio it does not decode (the hyp decoder's): name, hash and size."""
+    source = AudioSource(target, channel=0)  # opens and hashes it; no channel is scored
+    return {"path": source.name, "sha256": source.sha256, "sample_rate_hz": source.rate,
+            "samples": source.samples, "channels": source.channels}
 
 
 def load_references(

@@ -15,7 +15,13 @@ from vbcli.asr.scoring import format_pra, trn_lines
 from vbcli.asr.segment import AudioSource
 from vbcli.commands import compare as compare_cmd
 from vbcli.commands import report as report_cmd
-from vbcli.commands._scoring import bootstrap_options, load_references, resolve_audio, store_score
+from vbcli.commands._scoring import (
+    audio_identity,
+    bootstrap_options,
+    load_references,
+    resolve_audio,
+    store_score,
+)
 from vbcli.commands.options import (
     choice_of,
     common_options,
@@ -81,6 +87,7 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
     vbeam score TAKE --channel 1            a raw channel of audio.wav
     vbeam score AUDIO.wav --refs DIR -o result.json
     vbeam score TAKE --decoder hyp --hyp hyp.txt --system kaldi
+    vbeam score [AUDIO.wav] --decoder hyp --hyp hyp.txt --refs DIR   (audio optional, not decoded)
     vbeam score --compare A.json B.json     (as vbeam compare)
     vbeam score --report TAKE1 TAKE2 -o out (as vbeam report)
 
@@ -114,8 +121,10 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
             source = AudioSource(choice.path, choice.channel)
             audio_meta = {"path": source.name, "channel": source.channel + 1, "sha256": source.sha256,
                           "sample_rate_hz": source.rate, "samples": source.samples}
-        else:
+        elif target != "-" and Path(target).is_dir():
             take = Take.open(target)
+        else:  # the audio the hypotheses are of, identified in the score but not decoded
+            audio_meta = audio_identity(target)
     name = system or default_system
     cond = condition if condition is not None else (take.path.name if take is not None else "")
     if take is not None:
