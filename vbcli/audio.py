@@ -42,14 +42,26 @@ def read_audio(
 def iter_blocks(
     path: str | os.PathLike[str], block: int, overlap: int = 0, dtype: str = "float64"
 ) -> Iterator[np.ndarray]:
-    """Consecutive ``(channels, block)`` blocks (the last may be shorter)."""
+    """Consecutive ``(channels, block)`` blocks (the last may be shorter), each ``overlap`` samples into the last.
+
+    Read until the decoder returns no more: the file's stated length
+    (``SoundFile.frames``) is only an estimate for some formats (MP3
+    without a Xing header), and ``SoundFile.blocks`` trusts it, padding a
+    long estimate with stale buffer contents.  (libsndfile itself stops
+    at a short estimate: ``vbcli.bag.mp3.lead_frame`` makes it long.)
+    """
     try:
         handle = sf.SoundFile(str(path))
     except (RuntimeError, sf.LibsndfileError) as exc:
         raise AudioFormatError(f"{path}: not a readable audio file: {exc}") from exc
     with handle:
-        for chunk in handle.blocks(blocksize=block, overlap=overlap, dtype=dtype, always_2d=True):
-            yield np.ascontiguousarray(chunk.T)
+        buf = np.empty((block, handle.channels), dtype=dtype)
+        kept = 0  # samples of the previous block at the start of buf
+        while got := len(handle.read(out=buf[kept:])):
+            end = kept + got
+            yield buf[:end].T.copy()  # a new array: buf is read into again
+            kept = min(overlap, end)
+            buf[:kept] = buf[end - kept:end]
 
 
 def resample(signal: np.ndarray, rate: int, target: int) -> np.ndarray:

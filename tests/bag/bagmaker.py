@@ -183,3 +183,32 @@ def lame_info_frame(first: bytes, frames: int, delay: int, padding: int, crc_ok:
     crc = crc16(bytes(frame[:lame + 34])) ^ (0 if crc_ok else 1)
     frame[lame + 34:lame + 36] = struct.pack(">H", crc)
     return bytes(frame)
+
+
+def mp3_frames(pcm: np.ndarray, rate: int, vbr_quality: int | None = 2, kbps: int = 128) -> list[bytes]:
+    """``pcm`` (samples, channels) int16 through LAME, flushed, cut into its MPEG frames (one per packet).
+
+    ``vbr_quality``: LAME's VBR mode at this quality (0 best .. 9), else CBR at ``kbps``.  LAME's
+    buffer API writes no Xing/Info frame, as a live audio_capture stream has none.
+    """
+    import lameenc
+
+    from vbcli.bag.mp3 import frame_at
+
+    enc = lameenc.Encoder()
+    enc.set_in_sample_rate(rate)
+    enc.set_channels(pcm.shape[1])
+    enc.set_quality(2)
+    if vbr_quality is None:
+        enc.set_bit_rate(kbps)
+    else:
+        enc.set_vbr(4)  # vbr_default (mtrh)
+        enc.set_vbr_quality(vbr_quality)
+    data = bytes(enc.encode(np.ascontiguousarray(pcm).tobytes())) + bytes(enc.flush())
+    frames, pos = [], 0
+    while pos < len(data):
+        head = frame_at(data, pos)
+        assert head is not None, f"no frame header at byte {pos}"
+        frames.append(data[pos:pos + head[0]])
+        pos += head[0]
+    return frames

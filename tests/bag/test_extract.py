@@ -14,6 +14,7 @@ import soundfile as sf
 from tests.bag.bagmaker import T0, Spec, chunk_ns, jpeg, raw_image, write_bag
 from vbcli.bag import types as T
 from vbcli.bag.extract import ExtractOptions, extract_bag, list_bag
+from vbcli.bag.mp3 import Mp3FrameCounter
 from vbcli.bag.writer import BagWriter
 from vbcli.errors import AudioFormatError, BagError, OutputExistsError, UsageError
 from vbcli.fsio import fingerprint_file, sha256_file
@@ -567,13 +568,16 @@ def test_mp3_without_audio_info_is_recognised(tmp_path: Path) -> None:
     enc.set_in_sample_rate(16000)
     enc.set_channels(1)
     pcm = (3000 * np.sin(np.arange(32000) * 0.3)).astype(np.int16)
+    counter = Mp3FrameCounter()
     with BagWriter(tmp_path / "m.bag") as bag:
         for i in range(0, 32000, 3200):
             data = bytes(enc.encode(pcm[i:i + 3200].tobytes()))
+            counter.feed(data)
             if data:
                 bag.write("/audio", T.AUDIO_DATA, T0 + i * 62500, bag.msgs.audio_data(data))
     a = extract_bag([tmp_path / "m.bag"], tmp_path / "t").manifest.streams.audio
-    assert a is not None and (a.channels, a.sample_rate_hz) == (1, 16000) and a.samples > 30000
+    assert a is not None and (a.channels, a.sample_rate_hz) == (1, 16000)
+    assert a.samples == counter.frames * 576 - 1105  # the frames the stream holds, less the codec delay
     # PCM without AudioInfo is not mistaken for MP3
     write_bag(tmp_path / "p.bag", Spec(info=False, chunks=3))
     with pytest.raises(UsageError, match="no AudioInfo"):

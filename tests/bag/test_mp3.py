@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from tests.bag.bagmaker import T0, lame_info_frame, mp3_packets
+from tests.bag.bagmaker import T0, lame_info_frame, mp3_frames, mp3_packets
 from vbcli.bag import types as T
 from vbcli.bag.extract import ExtractOptions, extract_bag
 from vbcli.bag.mp3 import (
@@ -198,3 +198,40 @@ def test_counter_skips_a_partial_first_frame_and_a_false_sync() -> None:
                   for i in range(0, len(data), 100))
     assert counter.start == len(junk) and whole.start == 0
     assert (counter.frames, counted) == (whole.frames, whole.frames * 576)
+
+
+def frame_bag(path: Path, frames: list[bytes], rate: int, channels: int, info: bool = True) -> None:
+    """audio_capture's normal output: one MPEG frame per AudioData message, stamped at its first sample."""
+    spf = 1152 if rate >= 32000 else 576
+    with BagWriter(path) as bag:
+        if info:
+            bag.write("/audio/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(channels, rate, coding_format="mp3"))
+        for k, frame in enumerate(frames):
+            bag.write("/audio/audio", T.AUDIO_DATA, T0 + k * spf * 10**9 // rate, bag.msgs.audio_data(frame))
+
+
+@pytest.mark.parametrize("first", [0.0, 0.6])  # loud first frames (length estimate short) or quiet (long)
+def test_vbr_stream_without_xing_header_decodes_to_its_frames(tmp_path: Path, caplog: pytest.LogCaptureFixture,
+                                                                first: float) -> None:
+    """libsndfile's length of such a stream is a guess from the first frame's bitrate: every frame comes out."""
+    rate, onsets = 44100, (first, 1.2, 1.9, 2.6)
+    pcm = bursts(rate, 2, 3.0, onsets, seed=3)
+    frames = mp3_frames(pcm, rate)
+    assert info_tag(frames[0]) is None  # no Xing/Info frame
+    assert len({f[2] >> 4 for f in frames}) > 3  # VBR: many bitrates
+    frame_bag(tmp_path / "v.bag", frames, rate, 2)
+    m = extract_bag([tmp_path / "v.bag"], tmp_path / "t").manifest
+    a = m.streams.audio
+    assert a is not None and (a.channels, a.sample_rate_hz) == (2, rate)
+    out, _ = sf.read(str(tmp_path / "t/audio.wav"), dtype="float64", always_2d=True)
+    assert len(out) == a.samples == len(frames) * 1152 - STANDARD_DELAY
+    for c in range(2):
+        ref = pcm[:, c].astype(float)
+        for on in onsets:  # every burst at its sample
+            sel = np.zeros_like(ref)
+            span = slice(max(0, round((on - 0.15) * rate)), round((on + 0.15) * rate))
+            sel[span] = ref[span]
+            assert abs(lag_of(sel, out[:, c])) <= 2, on
+    # after the last burst only the encoder's padding: silence, not audio repeated from earlier
+    assert np.sqrt(np.mean(out[round(2.9 * rate):] ** 2)) < 1e-3 * np.sqrt(np.mean(out**2))
+    assert not [r for r in caplog.records if r.levelname == "WARNING" and "MP3" in r.getMessage()]

@@ -24,7 +24,7 @@ import math
 import os
 import re
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -50,7 +50,6 @@ from vbcli.bag.audio import (
 from vbcli.bag.frames import FrameWriter
 from vbcli.bag.mp3 import (
     Edit,
-    InfoTag,
     Mp3FrameCounter,
     codec_trim,
     is_mp3_start,
@@ -948,7 +947,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 gaps = trim.gaps(audio_state.finish())
                 channels, rate, samples = _decode_mp3(take / ".audio.mp3.partial", take / AUDIO_FILE, fmt,
                                                       trim.edits(audio_state.edits, audio_state.encoded),
-                                                      audio_state.encoded, counter.start or 0, counter.tag)
+                                                      audio_state.encoded, counter)
                 (take / ".audio.mp3.partial").unlink()
                 notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; " + trim.note
                              + (f"; the stream starts mid-frame: its first {counter.start} bytes skipped"
@@ -1020,10 +1019,13 @@ def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str
     return wanted
 
 
-def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int, start: int = 0,
-                tag: InfoTag | None = None) -> tuple[int, int, int]:
+def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int,
+                counter: Mp3FrameCounter) -> tuple[int, int, int]:
     """Decode the concatenated MP3 packets into ``out`` (PCM_16) in blocks, splicing in the gaps."""
-    prepare_stream(spool, start, tag)  # every frame decoded, none trimmed: the edits are at frame samples
+    if counter.first is None:
+        raise AudioFormatError(f"the MP3 audio ({fmt.origin}) has no complete MPEG audio frame")
+    # every frame decoded, none trimmed: the edits are at frame samples (after the lead frame)
+    lead = prepare_stream(spool, counter.first, counter.header, counter.tag)
     try:
         info = sf.info(str(spool))
     except (RuntimeError, sf.LibsndfileError) as exc:
@@ -1031,13 +1033,26 @@ def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], enc
     if fmt.origin.startswith("AudioInfo") and (info.samplerate != fmt.rate or info.channels != fmt.channels):
         LOG.warning("MP3 stream is %d ch at %d Hz, %s says %d ch at %d Hz: using the stream's", info.channels,
                     info.samplerate, fmt.origin, fmt.channels, fmt.rate)
-    if abs(info.frames - encoded) > 2 * 1152:
-        LOG.warning("MP3: decoded %d samples, the frame headers count %d: gap positions may be off by the "
-                    "difference", info.frames, encoded)
+    decoded = 0
+
+    def frames() -> Iterator[np.ndarray]:
+        """The decoder's samples after the lead frame, counted."""
+        nonlocal decoded
+        skip = lead
+        for block in iter_blocks(spool, 1 << 16, dtype="int16"):
+            cut = min(skip, block.shape[1])
+            block = block.T[cut:]
+            skip -= cut
+            decoded += len(block)
+            if len(block):
+                yield block
+
     samples = 0
     with audio_writer(out, info.samplerate, info.channels, "PCM_16") as handle:
-        blocks = (b.T for b in iter_blocks(spool, 1 << 16, dtype="int16"))
-        for block in splice(blocks, edits):
+        for block in splice(frames(), edits):
             handle.write(block)
             samples += len(block)
+    if abs(decoded - encoded) > counter.spf:
+        LOG.warning("MP3: the decoder returned %d samples, the frame headers count %d: gap positions after "
+                    "the difference may be off by up to %d samples", decoded, encoded, abs(decoded - encoded))
     return info.channels, info.samplerate, samples

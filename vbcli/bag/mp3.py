@@ -10,6 +10,15 @@ sample positions: the decoder outputs every frame's samples (a Xing/Info
 tag frame is blanked first, ``prepare_stream``, so that mpg123 does not apply
 its own gapless trimming), so decoded sample ``i`` is frame sample ``i``.
 
+The decoded length: without a Xing/Info frame count (a live stream, or a
+tag blanked as above) libsndfile takes the stream's length from its byte
+size and the *first* frame's bitrate, and stops there; for a VBR stream
+that estimate is short or long by any amount.  ``prepare_stream`` therefore
+opens the stream with one blank frame at the lowest bitrate (``lead_frame``:
+silence, dropped after decoding), which makes the estimate an upper bound,
+and the samples are read until the decoder has no more (``vbcli.audio.
+iter_blocks``), so that the decoder's real output is what is counted.
+
 The codec delay: decoded sample ``d`` is encoder input sample ``d - D``,
 where ``D`` is the encoder's delay (LAME: 576 samples, its ``ENCDELAY``)
 plus the decoder's (529 samples: the Layer III hybrid filterbank, mpg123's
@@ -117,25 +126,29 @@ def info_tag(frame: bytes, offset: int = 0) -> InfoTag | None:
                    (d[0] << 4) | (d[1] >> 4), ((d[1] & 0xF) << 8) | d[2])
 
 
-def prepare_stream(path: str | os.PathLike[str], start: int, tag: InfoTag | None) -> None:
-    """Make the spooled stream ``path`` decodable frame by frame, in place.
+def prepare_stream(path: str | os.PathLike[str], first: int, header: bytes, tag: InfoTag | None) -> int:
+    """Make the spooled stream ``path`` decodable frame by frame, in place; returns the lead samples.
 
-    The bytes before ``start`` (the tail of a frame whose head is not in
-    the bag: recording began mid-stream) are cut, so the decoder finds the
-    stream's format; a tag frame's marker is overwritten, so that the frame
-    decodes as ``tag.samples`` of silence and the decoder applies no
-    gapless trimming of its own.
+    The bytes before the first frame at ``first`` (the tail of a frame
+    whose head is not in the bag: recording began mid-stream; an ID3 tag)
+    are cut, so the decoder finds the stream's format; a tag frame's marker
+    is overwritten, so that the frame decodes as ``tag.samples`` of silence
+    and the decoder applies no gapless trimming of its own; and the stream
+    is opened with ``lead_frame(header)``, whose samples (returned) the
+    caller drops from the decoded audio.
     """
-    if start:
-        tmp = f"{os.fspath(path)}.cut"
-        with open(path, "rb") as src, open(tmp, "wb") as dst:
-            src.seek(start)
-            shutil.copyfileobj(src, dst, 1 << 20)
-        os.replace(tmp, path)
+    lead, samples = lead_frame(header)
+    tmp = f"{os.fspath(path)}.cut"
+    with open(path, "rb") as src, open(tmp, "wb") as dst:
+        dst.write(lead)
+        src.seek(first)
+        shutil.copyfileobj(src, dst, 1 << 20)
+    os.replace(tmp, path)
     if tag is not None:
         with open(path, "r+b") as handle:
-            handle.seek(tag.offset - start)
+            handle.seek(tag.offset - first + len(lead))
             handle.write(bytes(4))
+    return samples
 
 
 def is_mp3_start(data: bytes) -> bool:
@@ -144,6 +157,24 @@ def is_mp3_start(data: bytes) -> bool:
         return True
     first = frame_at(data, 0)
     return first is not None and frame_at(data, first[0]) is not None
+
+
+def lead_frame(header: bytes) -> tuple[bytes, int]:
+    """A silent Layer III frame at the lowest bitrate, of the stream whose frame header is ``header[:4]``,
+    and its samples.
+
+    Side information and main data all zero (no bit reservoir, no
+    granules with energy): it decodes as one frame of silence.  At the
+    lowest bitrate it is the smallest frame the stream can have, so a
+    length estimated from the first frame's size is never short.
+    """
+    head = bytearray(header[:4])
+    head[1] |= 1  # no CRC
+    head[2] = (head[2] & 0x0C) | 0x10  # bitrate index 1, no padding, private bit clear
+    got = frame_at(bytes(head), 0)
+    if got is None:
+        raise ValueError(f"not a Layer III frame header: {bytes(header[:4]).hex()}")
+    return bytes(head) + bytes(got[0] - 4), got[1]
 
 
 class Mp3FrameCounter:
@@ -157,6 +188,8 @@ class Mp3FrameCounter:
         self.spf = 1  # samples per frame (1152 MPEG-1, 576 MPEG-2/2.5)
         self.tag: InfoTag | None = None  # a Xing/Info frame opening the stream
         self.start: int | None = None  # stream byte offset of the first frame (or ID3 tag): bytes before are cut
+        self.first: int | None = None  # stream byte offset of the first frame
+        self.header = b""  # the first frame's header (4 bytes)
         self._offset = 0  # stream byte offset of the buffer's start
 
     def feed(self, data: bytes) -> int:
@@ -188,6 +221,8 @@ class Mp3FrameCounter:
                     pos += 1
                     continue
                 self.start = self._offset + pos if self.start is None else self.start
+                self.first = self._offset + pos
+                self.header = buf[pos:pos + 4]
                 self.tag = info_tag(buf[pos:pos + size], self._offset + pos)
             self.rate, self.channels = rate, channels
             samples += spf

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 import soundfile as sf
 
-from vbcli.audio import audio_info, audio_writer
+from vbcli.audio import audio_info, audio_writer, iter_blocks
 from vbcli.bag.extract import Result, _provenance, resolve_geometry, source_files
 from vbcli.bag.frames import FrameWriter
 from vbcli.bag.sidecar import Window, has_truth, import_references, import_truth
@@ -113,12 +113,11 @@ def extract_recording(
         samples = 0
         with audio_writer(take / AUDIO_FILE, info.samplerate, info.channels, subtype) as handle:
             try:
-                with sf.SoundFile(str(src)) as reader:
-                    for block in reader.blocks(blocksize=1 << 16, dtype=dtype, always_2d=True):
-                        handle.write(block)
-                        samples += len(block)
-                        if progress:
-                            progress(samples / info.samplerate, info.frames / info.samplerate)
+                for block in iter_blocks(src, 1 << 16, dtype=dtype):
+                    handle.write(block.T)
+                    samples += block.shape[1]
+                    if progress:
+                        progress(samples / info.samplerate, info.frames / info.samplerate)
             except (RuntimeError, sf.LibsndfileError) as exc:
                 raise AudioFormatError(f"{src}: cannot read the audio: {exc}") from exc
         streams: dict[str, Any] = {
