@@ -20,6 +20,7 @@ from vbcli.bag.mp3 import (
     codec_trim,
     crc16,
     info_tag,
+    is_mp3_start,
 )
 from vbcli.bag.writer import BagWriter
 
@@ -235,3 +236,16 @@ def test_vbr_stream_without_xing_header_decodes_to_its_frames(tmp_path: Path, ca
     # after the last burst only the encoder's padding: silence, not audio repeated from earlier
     assert np.sqrt(np.mean(out[round(2.9 * rate):] ** 2)) < 1e-3 * np.sqrt(np.mean(out**2))
     assert not [r for r in caplog.records if r.levelname == "WARNING" and "MP3" in r.getMessage()]
+
+
+def test_one_frame_per_message_is_recognised_as_mp3(tmp_path: Path) -> None:
+    """No AudioInfo, each message one frame (audio_capture's output): the frame header says MP3."""
+    rate = 44100
+    pcm = bursts(rate, 2, 1.0, (0.3, 0.7))
+    frames = mp3_frames(pcm, rate)
+    assert is_mp3_start(frames[0]) and not is_mp3_start(frames[0][:-1])  # a whole frame, not a part of one
+    frame_bag(tmp_path / "v.bag", frames, rate, 2, info=False)
+    m = extract_bag([tmp_path / "v.bag"], tmp_path / "t").manifest
+    a = m.streams.audio
+    assert a is not None and (a.channels, a.sample_rate_hz, a.samples) == (2, rate, len(frames) * 1152 - 1105)
+    assert "MP3 frame headers" in m.source.notes

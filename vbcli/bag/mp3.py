@@ -152,11 +152,15 @@ def prepare_stream(path: str | os.PathLike[str], first: int, header: bytes, tag:
 
 
 def is_mp3_start(data: bytes) -> bool:
-    """``data`` starts with an ID3 tag or with two chained Layer III frames."""
+    """``data`` (one packet) starts with an ID3 tag, two chained Layer III frames, or is one whole frame.
+
+    audio_capture publishes one frame per message: a header whose frame
+    ends exactly at the packet's end is as sure a sign as a second header.
+    """
     if data.startswith(b"ID3"):
         return True
     first = frame_at(data, 0)
-    return first is not None and frame_at(data, first[0]) is not None
+    return first is not None and (first[0] == len(data) or frame_at(data, first[0]) is not None)
 
 
 def lead_frame(header: bytes) -> tuple[bytes, int]:
