@@ -27,6 +27,7 @@ class Spec:
     repeat: tuple[int, ...] = ()  # chunk indices written twice (overlap)
     stamped: bool = True  # AudioDataStamped (header) or AudioData (receive time)
     info: bool = True  # write AudioInfo
+    info_rate: int | None = None  # the rate the AudioInfo states (default: the real one, ``rate``)
     per_channel: bool = False  # one topic per channel: /audio/channel0..N-1
     frames: int = 0  # camera frames at 10 Hz
     raw_images: str | None = None  # None: CompressedImage jpeg; else an Image encoding
@@ -83,7 +84,8 @@ def write_bag(path: Path, spec: Spec) -> np.ndarray:
         m = bag.msgs
         if spec.info:
             ch = 1 if spec.per_channel else spec.channels
-            bag.write("/audio_info", T.AUDIO_INFO, T0 - 1000, m.audio_info(ch, spec.rate, spec.sample_format))
+            bag.write("/audio_info", T.AUDIO_INFO, T0 - 1000,
+                      m.audio_info(ch, spec.info_rate or spec.rate, spec.sample_format))
         events = []
         for i in range(spec.chunks):
             if i in spec.drop:

@@ -11,8 +11,10 @@ from vbcli.bag.audio import (
     Assembler,
     AudioFormat,
     SampleClock,
+    StampRate,
     channel_number,
     describe_gaps,
+    likely_rate,
     merge_lanes,
 )
 from vbcli.errors import AudioFormatError, BagError
@@ -151,3 +153,44 @@ def test_clock_rounds_mp3_gaps_to_whole_frames() -> None:
     late = 576 + 1000  # 1000 samples missing by the stamp: whole 576-sample frames are lost, so 2 frames
     assert clock.place(round(late * 1e9 / RATE), 576, quantum=576) == (1152, 0)
     assert clock.gaps == [Gap("gap", 576, 1152, round(late * 1e9 / RATE), "ch1")]
+
+
+def chunk_stamps(n: int, chunks: int, rate: int) -> list[int]:
+    return [round(i * n * 1e9 / rate) for i in range(chunks)]
+
+
+def test_stamp_rate_is_the_samples_per_second_of_stamp_time() -> None:
+    steady = StampRate()
+    for t in chunk_stamps(1024, 80, 16000):
+        steady.add(t, 1024)
+    assert steady.overall() == pytest.approx(16000) and steady.local() == pytest.approx(16000)
+    assert steady.disagrees(16000) is None and steady.disagrees(17000) is None  # within 10 %
+    assert steady.disagrees(48000) == pytest.approx(16000) and steady.disagrees(14000) == pytest.approx(16000)
+    lossy = StampRate()  # a quarter of the chunks lost in one run: the overall rate is low, the local one right
+    for i, t in enumerate(chunk_stamps(1024, 80, 16000)):
+        if not 20 <= i < 40:
+            lossy.add(t, 1024)
+    overall, local = lossy.overall(), lossy.local()
+    assert overall is not None and overall < 13000 and local == pytest.approx(16000)
+    assert lossy.disagrees(16000) is None
+    bursts = StampRate()  # stamped in bursts of 4 chunks when received: the local rates scatter, the overall holds
+    stamps = chunk_stamps(1024, 160, 16000)
+    for i in range(160):
+        bursts.add(stamps[i // 4 * 4 + 3] + i % 4, 1024)
+    assert bursts.overall() == pytest.approx(16000, rel=0.03) and bursts.disagrees(16000) is None
+    short = StampRate()  # under a second of stamps: no verdict
+    for t in chunk_stamps(1024, 10, 16000):
+        short.add(t, 1024)
+    assert short.disagrees(48000) is None
+    frozen = StampRate()  # stamps that hardly advance (0.6 ms per chunk) imply no audio rate: left to the overlap check
+    for i in range(2000):
+        frozen.add(i * 600_000, 1024)
+    assert (frozen.local() or 0) > 1_000_000 and frozen.disagrees(16000) is None
+    assert likely_rate(15990.0) == 16000 and likely_rate(44050.2) == 44100 and likely_rate(30000.4) == 30000
+
+
+def test_clock_samples_ignores_the_stamps_after_the_first() -> None:
+    clock = SampleClock(RATE, 0, None, "first", "/a", clock="samples")
+    assert [clock.place(t, 1000) for t in (0, 0, 10**9, 5 * 10**8)] == [(0, 0)] * 4  # early, late, backwards
+    assert clock.written == 4000 and clock.gaps == []
+    assert clock.stamp_rate.total == 4000

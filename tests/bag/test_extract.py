@@ -685,3 +685,60 @@ def test_compressed_frames_that_are_not_jpeg_or_png_are_refused(tmp_path: Path) 
     with pytest.raises(BagError, match=r"format 'jpeg' is not JPEG or PNG \(data starts 00016a756e6b\)"):
         extract_bag([bag], tmp_path / "t")
     assert not (tmp_path / "t").exists()
+
+
+def test_a_rate_the_stamps_disagree_with_is_refused(tmp_path: Path) -> None:
+    """An AudioInfo of 48 kHz on 16 kHz audio zero-filled two thirds of the take; --rate 24000 a third."""
+    sig = write_bag(tmp_path / "w.bag", Spec(info_rate=48000))
+    with pytest.raises(BagError, match=r"the stamps imply 16000 Hz \(39936 samples in 2\.496 s of stamps\), but the "
+                       r"audio is read at 48000 Hz \(AudioInfo on /audio_info\)") as err:
+        extract_bag([tmp_path / "w.bag"], tmp_path / "t")
+    assert "--rate 16000" in str(err.value) and "--clock samples" in str(err.value)
+    assert not (tmp_path / "t").exists()
+    m = extract_bag([tmp_path / "w.bag"], tmp_path / "t", ExtractOptions(rate=16000)).manifest  # the fix it names
+    assert m.streams.audio is not None and m.streams.audio.gaps == ()
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    write_bag(tmp_path / "r.bag", Spec())
+    with pytest.raises(BagError, match=r"imply 16000 Hz .* read at 24000 Hz \(AudioInfo on /audio_info overridden"):
+        extract_bag([tmp_path / "r.bag"], tmp_path / "u", ExtractOptions(rate=24000))
+    with pytest.raises(BagError, match=r"imply 16000 Hz .* read at 14000 Hz"):  # too low: trimmed, not filled
+        extract_bag([tmp_path / "r.bag"], tmp_path / "u", ExtractOptions(rate=14000))
+
+
+def test_lost_audio_is_not_taken_for_a_wrong_rate(tmp_path: Path) -> None:
+    """A quarter of the chunks lost in one run: the stamps over the bag imply 12 kHz, over each second 16 kHz."""
+    spec = Spec(chunks=80, drop=tuple(range(20, 40)), channels=1)
+    sig = write_bag(tmp_path / "l.bag", spec)
+    a = extract_bag([tmp_path / "l.bag"], tmp_path / "t").manifest.streams.audio
+    assert a is not None and a.gaps == (Gap("gap", 20 * 1024, 20 * 1024, chunk_ns(spec, 40)),)
+    expected = sig.copy()
+    expected[20 * 1024:40 * 1024] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
+
+
+def burst_bag(path: Path, sig: np.ndarray, chunk: int, burst: int, rate: int = 16000) -> None:
+    """A recorder that stamps its chunks when it receives them, ``burst`` at a time (header = receive time)."""
+    with BagWriter(path) as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(sig.shape[1], rate))
+        for i in range(len(sig) // chunk):
+            received = T0 + round((i // burst + 1) * burst * chunk * 1e9 / rate) + (i % burst) * 100_000
+            bag.write("/a", T.AUDIO_DATA_STAMPED, received,
+                      bag.msgs.audio_data_stamped(received, sig[i * chunk:(i + 1) * chunk].tobytes()))
+
+
+def test_stamps_in_bursts_name_the_sample_clock(tmp_path: Path) -> None:
+    """Bursts of 4 chunks stamped at receive time: refused with a hint at --clock samples, which reads them."""
+    sig = np.random.default_rng(6).integers(-9999, 9999, (1024 * 48, 2)).astype(np.int16)
+    burst_bag(tmp_path / "b.bag", sig, 1024, 4)
+    with pytest.raises(BagError, match="the stamps do not advance with the samples") as err:
+        extract_bag([tmp_path / "b.bag"], tmp_path / "t")
+    assert "--clock samples" in str(err.value) and "--gap-tolerance" in str(err.value)
+    assert "check --rate" not in str(err.value)
+    m = extract_bag([tmp_path / "b.bag"], tmp_path / "t", ExtractOptions(clock="samples")).manifest
+    a = m.streams.audio
+    assert a is not None and a.gaps == () and a.samples == len(sig)
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert m.time_base_ns == T0 + round(4 * 1024 * 1e9 / 16000)  # the first stamp is sample 0
+    assert "--clock samples" in m.source.notes
+    assert m.provenance[-1].parameters["clock"] == "samples"
+

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 import soundfile as sf
 from click.testing import CliRunner
 
@@ -175,3 +176,19 @@ def test_mp3_delay_option_values(tmp_path: Path) -> None:
 
 def read_wav_frames(take: Path) -> int:
     return sf.info(str(take / "audio.wav")).frames
+
+
+def test_a_wrong_rate_exits_1_and_a_huge_one_is_a_usage_error(tmp_path: Path,
+                                                               caplog: pytest.LogCaptureFixture) -> None:
+    write_bag(tmp_path / "r.bag", Spec(chunks=40))
+    res = run(tmp_path / "r.bag", "-o", tmp_path / "t", "--rate", "24000")
+    assert res.exit_code == 1, res.output
+    assert "the stamps imply 16000 Hz" in res.output and "--rate 16000" in res.output
+    for huge in ("99999999999", "1" + "0" * 30):
+        res = run(tmp_path / "r.bag", "-o", tmp_path / "t", "--rate", huge)
+        assert res.exit_code == 2 and "--rate" in res.output and "Traceback" not in res.output, res.output
+    assert not (tmp_path / "t").exists()
+    res = run(tmp_path / "r.bag", "-o", tmp_path / "t", "--clock", "samples", "--rate", "24000")
+    assert res.exit_code == 0, res.output  # told to trust the samples: warned, not refused
+    assert "stamps span 2.496 s (they imply 16000 Hz): frames and joints drift against it" in caplog.text
+

@@ -9,6 +9,14 @@ lone late or early stamp is jitter), so the audio is never resampled or
 spliced by jitter.  A stamp
 earlier than the previous chunk's stamp is an error (``BagError``): it means
 a clock jump or mixed-up recordings, which no trimming can repair.
+
+The stamps are also checked against the rate (``StampRate``): the samples
+per second of stamp time must agree with the stated rate within
+``RATE_TOLERANCE``, else the rate is wrong (an AudioInfo or ``--rate`` of
+48 kHz on 16 kHz data would zero-fill two thirds of the take).  A recorder
+whose stamps do not follow its samples at all is read with ``trust =
+"samples"`` (``--clock samples``): the samples in order, the first stamp
+placing sample 0, no gaps or overlaps.
 """
 
 from __future__ import annotations
@@ -39,6 +47,12 @@ WAVE_CODINGS = ("wave", "wav", "pcm", "raw", "")
 CODINGS = ("wave", "mp3")
 
 StampAt = Literal["first", "end"]
+Clock = Literal["stamps", "samples"]  # what places a chunk: its stamp (gaps, overlaps) or the sample count alone
+MAX_RATE = 1_000_000  # Hz: no audio recording samples faster (beyond it a rate is a typo, not a recording)
+MIN_RATE = 1000  # Hz: a rate the stamps imply below this is not a rate but stamps that do not follow the audio
+RATE_TOLERANCE = 0.10  # the stamps may imply a rate this far (relative) from the stated one
+RATE_WINDOW_NS = 1_000_000_000  # stamp time over which StampRate measures one local rate
+COMMON_RATES = (8000, 11025, 12000, 16000, 22050, 24000, 32000, 44100, 48000, 88200, 96000, 176400, 192000)
 
 
 @dataclass(frozen=True)
@@ -57,10 +71,10 @@ class AudioFormat:
                 f"unknown audio sample format {self.sample_format!r} ({self.origin or 'format'})",
                 hint=f"supported: {', '.join(SAMPLE_FORMATS)}; or give --audio-format",
             )
-        if self.channels < 1 or self.rate < 1:
+        if self.channels < 1 or not 1 <= self.rate <= MAX_RATE:
             raise AudioFormatError(
                 f"audio format from {self.origin or 'options'}: {self.channels} channels at {self.rate} Hz "
-                "is not usable", hint="give --channels N --rate HZ",
+                f"is not usable (rates: 1 to {MAX_RATE} Hz)", hint="give --channels N --rate HZ",
             )
 
     @property
@@ -128,6 +142,74 @@ def format_from_frame(msg: Any, topic: str) -> AudioFormat:
                        origin=f"the {type(msg).__name__} messages on {topic}")
 
 
+@dataclass
+class StampRate:
+    """The sample rate a stream's stamps imply: samples per second of stamp time.
+
+    Two estimates: over the whole stream (first to last stamp; not misled
+    by jitter or by chunks stamped in bursts, but lowered by lost chunks),
+    and the median of local rates over windows of ``RATE_WINDOW_NS`` of
+    stamp time (not misled by a few lost chunks).  A stated rate is wrong
+    when it disagrees with both.
+    """
+
+    first_ns: int | None = None
+    last_ns: int = 0
+    samples: int = 0  # before the last stamp
+    total: int = 0  # all samples, the last chunk's too
+    window_ns: int = 0
+    window_samples: int = 0
+    windows: list[float] = dataclasses.field(default_factory=list)
+
+    def add(self, stamp_ns: int, n: int) -> None:
+        if self.first_ns is None:
+            self.first_ns = self.window_ns = stamp_ns
+        elif stamp_ns - self.window_ns >= RATE_WINDOW_NS:
+            self.windows.append(self.window_samples * 1e9 / (stamp_ns - self.window_ns))
+            self.window_ns, self.window_samples = stamp_ns, 0
+        self.last_ns = stamp_ns
+        self.samples = self.total
+        self.total += n
+        self.window_samples += n
+
+    @property
+    def span_s(self) -> float:
+        return 0.0 if self.first_ns is None else (self.last_ns - self.first_ns) / 1e9
+
+    def overall(self) -> float | None:
+        """Samples per second from the first stamp to the last, None when they span under a window."""
+        if self.first_ns is None or self.last_ns - self.first_ns < RATE_WINDOW_NS:
+            return None
+        return self.samples / self.span_s
+
+    def local(self) -> float | None:
+        """The median rate over the windows, None before the first window closes."""
+        return float(np.median(self.windows)) if self.windows else None
+
+    def disagrees(self, rate: int) -> float | None:
+        """The implied rate (the local median) when ``rate`` is wrong by both estimates, else None.
+
+        An implied rate outside ``MIN_RATE``..``MAX_RATE`` is not a rate at
+        all (stamps that do not follow the audio): None, left to the
+        overlap check.
+        """
+        overall, local = self.overall(), self.local()
+        if overall is None or local is None or not MIN_RATE <= local <= MAX_RATE:
+            return None
+        if all(abs(rate - r) > RATE_TOLERANCE * r for r in (overall, local)):
+            return local
+        return None
+
+    def describe(self) -> str:
+        return f"{self.samples} samples in {self.span_s:.3f} s of stamps"
+
+
+def likely_rate(implied: float) -> int:
+    """The common rate within 1 % of ``implied``, else ``implied`` rounded to the Hz."""
+    near = min(COMMON_RATES, key=lambda r: abs(r - implied))
+    return near if abs(near - implied) <= 0.01 * near else round(implied)
+
+
 class SampleClock:
     """Places chunks of one audio stream on its sample clock, finding gaps and overlaps.
 
@@ -137,12 +219,16 @@ class SampleClock:
     so far, ``p - written > tolerance`` is a gap (zeros), ``written - p >
     tolerance`` an overlap (the chunk's first samples are dropped).  The
     tolerance is half a chunk unless given, and at least ``min_tolerance``
-    (receive times jitter more than header stamps).
+    (receive times jitter more than header stamps).  With ``clock=
+    "samples"`` the stamps after the first are not used to place chunks
+    (no gaps, overlaps or backwards errors), only measured (``stamp_rate``).
     """
 
     def __init__(self, rate: int, base_ns: int, tolerance: int | None, stamp_at: StampAt, where: str,
-                 min_tolerance: int = 0, channel: str | None = None) -> None:
+                 min_tolerance: int = 0, channel: str | None = None, clock: Clock = "stamps") -> None:
         self.rate = rate
+        self.clock = clock
+        self.stamp_rate = StampRate()
         self.channel = channel  # recorded in its gaps: the lane of a per-channel topic, None for all channels
         self.min_tolerance = min_tolerance
         self.base_ns = base_ns
@@ -178,12 +264,18 @@ class SampleClock:
         samples (MPEG frames): a gap or overlap is rounded to a multiple.
         """
         self.messages += 1
+        self.stamp_rate.add(stamp_ns, n)
+        if self.clock == "samples":
+            self.received += n
+            self.written += n
+            return 0, 0
         if self._prev_stamp is not None and stamp_ns < self._prev_stamp:
             raise BagError(
                 f"{self.where}: audio stamps go backwards at message {self.messages} "
                 f"({self._prev_stamp} ns -> {stamp_ns} ns, {(stamp_ns - self._prev_stamp) / 1e6:.3f} ms)",
                 hint="the recording's clock jumped or two recordings are mixed; cut the bag with "
-                "--start/--end, or use the bag receive times with --stamps receive",
+                "--start/--end, use the bag receive times with --stamps receive, or read the audio by its "
+                "sample count alone with --clock samples",
             )
         self._prev_stamp = stamp_ns
         tol = self.tolerance if self.tolerance is not None else max(1, n // 2, self.min_tolerance)

@@ -39,12 +39,14 @@ from vbcli.bag.audio import (
     SAMPLE_FORMATS,
     Assembler,
     AudioFormat,
+    Clock,
     SampleClock,
     StampAt,
     channel_number,
     describe_gaps,
     format_from_frame,
     format_from_info,
+    likely_rate,
     merge_lanes,
 )
 from vbcli.bag.frames import FrameWriter
@@ -145,6 +147,7 @@ class ExtractOptions:
     mp3_delay: int | None = None  # MP3 codec delay to remove (samples); None: the LAME tag's or LAME's standard
     audio_stamp: StampAt = "first"  # which sample a chunk's stamp marks
     stamps: Literal["auto", "header", "receive"] = "auto"
+    clock: Clock = "stamps"  # what places the audio chunks: their stamps, or (samples) the sample count alone
     gap_tolerance_ms: float | None = None  # default: half a chunk
     every: int = 1
     max_fps: float | None = None
@@ -585,7 +588,7 @@ class _AudioState:
         tol = None if opts.gap_tolerance_ms is None else round(opts.gap_tolerance_ms * fmt.rate / 1000)
         floor = 0 if header else round(RECEIVE_TOLERANCE_S * fmt.rate)
         self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t, floor,
-                                   channel=t if len(topics) > 1 else None) for t in topics]
+                                   channel=t if len(topics) > 1 else None, clock=opts.clock) for t in topics]
         dtype = np.dtype(SAMPLE_FORMATS[fmt.sample_format][0]).newbyteorder("=")
         self.assembler = Assembler(len(topics), dtype, sink)
         self.spool = spool
@@ -616,7 +619,8 @@ class _AudioState:
                     # the encoder holds back up to a few frames: jitter below 4 frames is not a gap
                     floor = max(0 if self.header else round(RECEIVE_TOLERANCE_S * rate),
                                 MP3_TOLERANCE_FRAMES * (1152 if rate >= 32000 else 576))
-                    self.mp3_clock = SampleClock(rate, self.base_ns, tol, "first", self.topics[0], floor)
+                    self.mp3_clock = SampleClock(rate, self.base_ns, tol, "first", self.topics[0], floor,
+                                                 clock=self.opts.clock)
                     self.clocks = [self.mp3_clock]
                 # the encoder's look-ahead makes the stamps run ahead of the counted samples by a
                 # steady amount: measure it (median of recent offsets) and take it off
@@ -657,14 +661,39 @@ class _AudioState:
                     gaps.add(Gap("gap", start, pad, self.last_stamp[lane], self.clocks[lane].channel))
         if self.fmt.coding != "mp3" or self.mp3_clock is not None:
             for clock in self.clocks:
+                self._check_rate(clock)
                 gaps.update(clock.gaps)
                 if clock.trimmed > 0.1 * clock.received:
                     raise BagError(
                         f"{clock.where}: {clock.trimmed} of {clock.received} samples overlap earlier audio by "
                         "their stamps: the stamps do not advance with the samples",
-                        hint="check --rate and --audio-stamp, or use the bag receive times (--stamps receive)",
+                        hint="a recorder that stamps chunks in bursts (when it receives them): read the audio by "
+                        "its sample count alone with --clock samples (the first stamp places sample 0), or let "
+                        "the stamps scatter by the bursts' spread with --gap-tolerance MS; see also "
+                        "--audio-stamp and --stamps receive",
                     )
         return merge_lanes(list(gaps), self.topics)
+
+    def _check_rate(self, clock: SampleClock) -> None:
+        """Refuse a rate the stamps disagree with (PCM); with --clock samples, warn of the drift instead."""
+        stamps = clock.stamp_rate
+        if clock.clock == "samples":
+            overall = stamps.overall()
+            if overall is not None and abs(overall - clock.rate) > 0.1 * overall:
+                LOG.warning("%s: --clock samples: the audio lasts %.3f s at %d Hz, its stamps span %.3f s (they "
+                            "imply %.0f Hz): frames and joints drift against it", clock.where,
+                            stamps.total / clock.rate, clock.rate, stamps.span_s, overall)
+            return
+        if self.fmt.coding == "mp3":
+            return  # the frame headers state the rate
+        implied = stamps.disagrees(clock.rate)
+        if implied is not None:
+            raise BagError(
+                f"{clock.where}: the stamps imply {implied:.0f} Hz ({stamps.describe()}), but the audio is read "
+                f"at {clock.rate} Hz ({self.fmt.origin})",
+                hint=f"give the recording's rate with --rate {likely_rate(implied)}; if the rate is right and "
+                "the stamps are not, read the audio by its sample count alone with --clock samples",
+            )
 
 
 def extract_bag(
@@ -719,6 +748,8 @@ def extract_bag(
         fmt = _audio_format(src, opts, info_topic, audio) if audio else None
         if opts.mp3_delay is not None and fmt is not None and fmt.coding != "mp3":
             LOG.warning("--mp3-delay is for MP3 audio; %s carries %s: ignored", audio[0], fmt.describe())
+        if opts.clock == "samples" and opts.gap_tolerance_ms is not None:
+            LOG.warning("--gap-tolerance has no effect with --clock samples (no gaps are looked for): ignored")
         if fmt is None or fmt.coding != "mp3":  # check --geometry/--channel-order before the long pass
             resolve_geometry(opts.geometry, opts.channel_order,
                              0 if fmt is None else (len(audio) if len(audio) > 1 else fmt.channels))
@@ -965,8 +996,10 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                     file=file_ref(take, AUDIO_FILE), sample_rate_hz=rate, channels=channels, samples=samples,
                     sample_format=subtype, start_ns=base_ns or 0, gaps=tuple(gaps), made_by="extract",
                 )
-                notes.append(f"audio: {audio_state.fmt.describe()} from {audio_state.fmt.origin}; chunk stamps "
-                             f"mark the {opts.audio_stamp} sample")
+                notes.append(f"audio: {audio_state.fmt.describe()} from {audio_state.fmt.origin}; " + (
+                    f"chunk stamps mark the {opts.audio_stamp} sample" if opts.clock == "stamps" else
+                    "chunks placed by the sample count alone (--clock samples): the first stamp is sample 0, "
+                    "later stamps not used"))
         else:
             stack.pop_all().close()
     if frames is not None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from vbcli.bag.audio import SAMPLE_FORMATS
+from vbcli.bag.audio import MAX_RATE, SAMPLE_FORMATS
 from vbcli.bag.extract import ExtractOptions, extract_bag, format_listing, list_bag
 from vbcli.bag.recording import RecordingOptions, extract_recording
 from vbcli.commands.options import (
@@ -59,7 +59,8 @@ class AutoOrSamples(click.ParamType):
 @click.option("--audio-format", type=click.Choice(sorted(SAMPLE_FORMATS) + ["mp3"], case_sensitive=False),
               help="Sample format when the bag has no AudioInfo (or to override it).")
 @click.option("--channels", type=click.IntRange(min=1), help="Audio channels (no AudioInfo).")
-@click.option("--rate", type=click.IntRange(min=1), help="Audio sample rate in Hz (no AudioInfo).")
+@click.option("--rate", type=click.IntRange(min=1, max=MAX_RATE), help="Audio sample rate in Hz (no AudioInfo, "
+              "or to override it); refused when the stamps imply a rate more than 10 % off.")
 @click.option("--mp3-delay", type=AutoOrSamples(), default="auto", show_default=True,
               help="MP3 codec delay (encoder + decoder) removed from the audio's start, samples; auto: the "
               "stream's LAME tag, else LAME's standard 576 + 529 = 1105 (0 keeps the decoder's output).")
@@ -69,6 +70,10 @@ class AutoOrSamples(click.ParamType):
               help="Header stamps (auto: where the message has a header) or bag receive times.")
 @click.option("--gap-tolerance", "gap_tolerance_ms", type=click.FloatRange(min=0),
               help="Stamp jitter ignored before a gap/overlap is declared, ms [default: half a chunk].")
+@click.option("--clock", type=click.Choice(["stamps", "samples"]), default="stamps", show_default=True,
+              help="What places the audio chunks: their stamps (gaps zero-filled, overlaps trimmed), or the "
+              "sample count alone (samples: the first stamp is sample 0, no gaps; for recorders that stamp "
+              "chunks in bursts).")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Keep every Nth frame.")
 @click.option("--max-fps", type=click.FloatRange(min=0, min_open=True), help="Keep at most this many frames/s.")
 @click.option("--geometry", help="Array geometry: a preset (kinect) or a JSON file [default: kinect for "
@@ -92,7 +97,8 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
             audio_topic: str | None, audio_info_topic: str | None, image_topic: str | None,
             camera_info_topic: str | None, joint_topic: str | None, tf_topic: str | None, joints: str | None,
             start_s: float | None, end_s: float | None, audio_format: str | None, channels: int | None,
-            rate: int | None, mp3_delay: int | None, audio_stamp: str, stamps: str, gap_tolerance_ms: float | None, every: int,
+            rate: int | None, mp3_delay: int | None, audio_stamp: str, stamps: str, gap_tolerance_ms: float | None,
+            clock: str, every: int,
             max_fps: float | None, geometry: str | None, channel_order: str | None, refs: Path | None,
             truth: Path | None, allow_truncated: bool, frames_dir: Path | None, video: Path | None,
             fps: float | None, start_ns: int, source_hash: str, jobs: int, overwrite: bool) -> None:
@@ -106,7 +112,9 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     the samples so far by more than the tolerance (half a chunk; at least
     50 ms with receive times), and whose successor confirms it, is
     preceded by zeros (a gap); one stamped earlier is trimmed (an overlap);
-    both are listed in take.json.  MP3 audio loses its codec delay (the
+    both are listed in take.json.  --clock samples trusts the sample count
+    instead (the first stamp is sample 0; no gaps, no overlaps): for
+    recorders that stamp chunks in bursts.  MP3 audio loses its codec delay (the
     LAME tag's, else LAME's 1105 samples; --mp3-delay), so that sample 0
     is the first encoded sample.  Audio
     stamps that go backwards are an error.  Frames, joints and the base
@@ -119,6 +127,9 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     killed recorder) is read from its .db3 and .db3-wal, past damaged pages.
     --jobs: processes that hash and write the frames (the take does not
     depend on it).
+
+    Refused (exit 1): a rate (AudioInfo, --rate) more than 10 % off the one
+    the stamps imply (the message names it).
     """
     plain = inputs[0].suffix.lower() in AUDIO_SUFFIXES
     if list_only:
@@ -153,6 +164,7 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
                 mp3_delay=mp3_delay,
                 audio_stamp=audio_stamp,  # type: ignore[arg-type]
                 stamps=stamps,  # type: ignore[arg-type]
+                clock=clock,  # type: ignore[arg-type]
                 gap_tolerance_ms=gap_tolerance_ms, every=every, max_fps=max_fps, geometry=geometry,
                 channel_order=channel_order, refs=refs, truth=truth, allow_truncated=allow_truncated,
                 source_hash=source_hash,  # type: ignore[arg-type]
