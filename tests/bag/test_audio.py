@@ -13,6 +13,7 @@ from vbcli.bag.audio import (
     SampleClock,
     StampRate,
     channel_number,
+    check_finite,
     describe_gaps,
     likely_rate,
     merge_lanes,
@@ -194,3 +195,14 @@ def test_clock_samples_ignores_the_stamps_after_the_first() -> None:
     assert [clock.place(t, 1000) for t in (0, 0, 10**9, 5 * 10**8)] == [(0, 0)] * 4  # early, late, backwards
     assert clock.written == 4000 and clock.gaps == []
     assert clock.stamp_rate.total == 4000
+
+
+def test_non_finite_float_samples_are_refused() -> None:
+    fmt = AudioFormat(2, RATE, "F32LE", origin="--audio-format")
+    x = np.zeros((4, 2), np.float32)
+    check_finite(x, "/a message 1", fmt)
+    check_finite(np.full((2, 2), 7, np.int16), "/a message 1", fmt)  # integers are always finite
+    x[2, 1] = np.inf
+    with pytest.raises(AudioFormatError, match=r"/a message 1: sample 2 of channel 2 is inf \(1 of 8 samples") as err:
+        check_finite(x, "/a message 1", fmt)
+    assert "--audio-format" in str(err.value)

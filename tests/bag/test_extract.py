@@ -742,3 +742,14 @@ def test_stamps_in_bursts_name_the_sample_clock(tmp_path: Path) -> None:
     assert "--clock samples" in m.source.notes
     assert m.provenance[-1].parameters["clock"] == "samples"
 
+
+def test_non_finite_samples_are_refused(tmp_path: Path) -> None:
+    """--audio-format F32LE on S16 data made NaN and infinities out of the integer pairs."""
+    write_bag(tmp_path / "s.bag", Spec(info=False, chunks=8))
+    with pytest.raises(AudioFormatError, match=r"/kinect/audio message 1 \(stamp \d+ ns\): sample \d+ of channel \d "
+                       r"is (nan|-?inf) .*not finite\): the data is not F32LE, 4 ch, 16000 Hz audio") as err:
+        extract_bag([tmp_path / "s.bag"], tmp_path / "t",
+                    ExtractOptions(audio_format="F32LE", channels=4, rate=16000))
+    assert "--audio-format (S16LE" in str(err.value)
+    assert not (tmp_path / "t").exists()
+

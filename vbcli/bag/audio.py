@@ -142,6 +142,22 @@ def format_from_frame(msg: Any, topic: str) -> AudioFormat:
                        origin=f"the {type(msg).__name__} messages on {topic}")
 
 
+def check_finite(samples: np.ndarray, where: str, fmt: AudioFormat) -> None:
+    """Float samples that are NaN or infinite are not audio: an error naming the message and the sample."""
+    if samples.dtype.kind != "f":
+        return
+    bad = ~np.isfinite(samples)
+    if bad.any():
+        frame, channel = (int(i) for i in np.argwhere(bad)[0])
+        raise AudioFormatError(
+            f"{where}: sample {frame} of channel {channel + 1} is {samples[frame, channel]} "
+            f"({int(bad.sum())} of {samples.size} samples not finite): the data is not {fmt.describe()} "
+            f"audio ({fmt.origin})",
+            hint="if the bytes are integer PCM, give their format with --audio-format (S16LE, S32LE, ...); "
+            "if the recording is damaged there, leave that span out with --start/--end",
+        )
+
+
 @dataclass
 class StampRate:
     """The sample rate a stream's stamps imply: samples per second of stamp time.

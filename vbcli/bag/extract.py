@@ -43,6 +43,7 @@ from vbcli.bag.audio import (
     SampleClock,
     StampAt,
     channel_number,
+    check_finite,
     describe_gaps,
     format_from_frame,
     format_from_info,
@@ -595,6 +596,7 @@ class _AudioState:
         self.messages = 0
         self.msgtype = msgtype
         self.last_stamp = [0] * len(topics)
+        self.received = [0] * len(topics)  # messages per lane
         self.pending: list[tuple[int, np.ndarray] | None] = [None] * len(topics)  # one chunk held per lane
         # MP3: samples counted from the frame headers, gaps applied when decoding
         self.base_ns = base_ns
@@ -633,8 +635,10 @@ class _AudioState:
                     self.lags.append(offset)
                 self.encoded += n
             return
-        where = f"{self.topics[lane]} message {self.clocks[lane].messages + 2}"
+        self.received[lane] += 1
+        where = f"{self.topics[lane]} message {self.received[lane]} (stamp {stamp_ns} ns)"
         samples = payload if payload.ndim == 2 else self.lane_fmt.decode(payload, where)
+        check_finite(samples, where, self.lane_fmt)
         pending = self.pending[lane]
         if pending is not None:  # placed now that the next chunk can confirm a gap or overlap
             self._place(lane, *pending, next_chunk=(stamp_ns, len(samples)))
