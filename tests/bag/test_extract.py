@@ -753,3 +753,41 @@ def test_non_finite_samples_are_refused(tmp_path: Path) -> None:
     assert "--audio-format (S16LE" in str(err.value)
     assert not (tmp_path / "t").exists()
 
+
+def info_change_bag(path: Path, bitrate_only: bool = False) -> np.ndarray:
+    """1.5 s of mono 16 kHz, then an AudioInfo of stereo (or only a new bitrate) and 1.5 s of stereo."""
+    rng = np.random.default_rng(8)
+    sig = rng.integers(-9999, 9999, (1024 * 48, 2)).astype(np.int16)
+    with BagWriter(path) as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0 - 1000, bag.msgs.audio_info(1, 16000, bitrate=256000))
+        for i in range(48):
+            t = T0 + i * 64_000_000
+            if i == 24:
+                bag.write("/audio_info", T.AUDIO_INFO, t - 1000,
+                          bag.msgs.audio_info(1 if bitrate_only else 2, 16000, bitrate=512000))
+            block = sig[i * 1024:(i + 1) * 1024, :1 if i < 24 or bitrate_only else 2]
+            bag.write("/a", T.AUDIO_DATA_STAMPED, t + 10, bag.msgs.audio_data_stamped(t, block.tobytes()))
+    return sig
+
+
+def test_audio_info_changing_mid_bag_is_refused(tmp_path: Path) -> None:
+    sig = info_change_bag(tmp_path / "c.bag")
+    change = T0 + 24 * 64_000_000 - 1000
+    with pytest.raises(AudioFormatError, match=rf"/audio_info: the AudioInfo changes at {change} ns \(1\.536 s into "
+                       r"the bag\) from wave, S16LE, 1 ch, 16000 Hz to wave, S16LE, 2 ch, 16000 Hz") as err:
+        extract_bag([tmp_path / "c.bag"], tmp_path / "t")
+    assert "--end 1.536 and --start 1.536" in str(err.value)
+    assert not (tmp_path / "t").exists()
+    before = extract_bag([tmp_path / "c.bag"], tmp_path / "a", ExtractOptions(end_s=1.536)).manifest.streams.audio
+    assert before is not None and before.channels == 1
+    np.testing.assert_array_equal(read_wav(tmp_path / "a"), sig[:24 * 1024, :1])
+    after = extract_bag([tmp_path / "c.bag"], tmp_path / "b", ExtractOptions(start_s=1.536)).manifest.streams.audio
+    assert after is not None and after.channels == 2  # the AudioInfo in effect at --start
+    np.testing.assert_array_equal(read_wav(tmp_path / "b"), sig[24 * 1024:])
+
+
+def test_audio_info_bitrate_change_is_noted(tmp_path: Path) -> None:
+    sig = info_change_bag(tmp_path / "c.bag", bitrate_only=True)
+    m = extract_bag([tmp_path / "c.bag"], tmp_path / "t").manifest
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig[:, :1])
+    assert f"/audio_info: AudioInfo bitrate 256000 -> 512000 bit/s at {T0 + 24 * 64_000_000 - 1000} ns" in m.source.notes

@@ -114,19 +114,24 @@ class AudioFormat:
         return samples.reshape(-1, self.channels)
 
 
+def info_fields(msg: Any) -> dict[str, Any]:
+    """An ``audio_common_msgs/AudioInfo`` message's fields, normalised (coding ``wave``/``mp3``/other)."""
+    coding = str(msg.coding_format).strip().lower()
+    coding = "wave" if coding in WAVE_CODINGS else coding
+    return {"coding": coding, "channels": int(msg.channels), "rate": int(msg.sample_rate),
+            "format": "S16LE" if coding == "mp3" else (str(msg.sample_format).strip().upper() or "S16LE"),
+            "bitrate": int(getattr(msg, "bitrate", 0))}
+
+
 def format_from_info(msg: Any, topic: str) -> AudioFormat:
     """An ``audio_common_msgs/AudioInfo`` message -> ``AudioFormat``."""
-    coding = str(msg.coding_format).strip().lower()
-    if coding in WAVE_CODINGS:
-        coding = "wave"
-    if coding not in CODINGS:
+    info = info_fields(msg)
+    if info["coding"] not in CODINGS:
         raise AudioFormatError(
             f"{topic}: AudioInfo coding_format {msg.coding_format!r} is not supported",
             hint="supported: wave (interleaved PCM) and mp3",
         )
-    fmt = str(msg.sample_format).strip().upper() or "S16LE"
-    return AudioFormat(int(msg.channels), int(msg.sample_rate), fmt, coding,  # type: ignore[arg-type]
-                       origin=f"AudioInfo on {topic}")
+    return AudioFormat(info["channels"], info["rate"], info["format"], info["coding"], origin=f"AudioInfo on {topic}")
 
 
 # ODAS / audio_utils style format names -> ROS sample formats

@@ -47,6 +47,7 @@ from vbcli.bag.audio import (
     describe_gaps,
     format_from_frame,
     format_from_info,
+    info_fields,
     likely_rate,
     merge_lanes,
 )
@@ -485,7 +486,52 @@ def _intrinsics(msg: Any) -> dict[str, Any]:
 # --------------------------------------------------------------------------- the audio format
 
 
-def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, audio: list[str]) -> AudioFormat:
+def _info_in_effect(src: BagSource, topic: str, start: int | None) -> Any:
+    """The AudioInfo that describes the audio from ``start`` on: the last one before it, else the first."""
+    conns = _conns_by_topic(src)[topic]
+    last = None
+    if start is not None:
+        for _c, _t, raw in src.messages(conns, stop=start + 1):
+            last = raw
+    if last is None:
+        got = _first(src, conns[0], None, None)
+        last = got[1] if got is not None else None
+    return src.deserialize(last, AUDIO_INFO) if last is not None else None
+
+
+class _InfoWatch:
+    """The AudioInfo messages of the pass: a changed format is refused (one take, one format), others noted."""
+
+    def __init__(self, topic: str, msg: Any, bag_start_ns: int) -> None:
+        self.topic = topic
+        self.current = info_fields(msg)
+        self.bag_start_ns = bag_start_ns
+        self.notes: list[str] = []
+
+    @staticmethod
+    def describe(key: dict[str, Any]) -> str:
+        return (f"{key['coding']}{', ' + key['format'] if key['coding'] != 'mp3' else ''}, {key['channels']} ch, "
+                f"{key['rate']} Hz")
+
+    def see(self, t: int, msg: Any) -> None:
+        new = info_fields(msg)
+        if new == self.current:
+            return
+        at = (t - self.bag_start_ns) / 1e9
+        if any(new[k] != self.current[k] for k in ("coding", "channels", "rate", "format")):
+            raise AudioFormatError(
+                f"{self.topic}: the AudioInfo changes at {t} ns ({at:.3f} s into the bag) from "
+                f"{self.describe(self.current)} to {self.describe(new)}: one take's audio has one format",
+                hint=f"extract the parts before and after the change into separate takes (--end {at:.3f} and "
+                f"--start {at:.3f})",
+            )
+        self.notes.append(f"{self.topic}: AudioInfo bitrate {self.current['bitrate']} -> {new['bitrate']} bit/s "
+                          f"at {t} ns")
+        self.current = new
+
+
+def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, audio: list[str],
+                  info_msg: Any) -> AudioFormat:
     conns = _conns_by_topic(src)
     base: AudioFormat | None = None
     audio_type = conns[audio[0]][0].msgtype
@@ -501,10 +547,8 @@ def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, 
         first = _first(src, conns[audio[0]][0], None, None)
         if first is not None:
             base = format_from_frame(src.deserialize(first[1], audio_type), audio[0])
-    elif info_topic is not None:
-        first = _first(src, conns[info_topic][0], None, None)
-        if first is not None:
-            base = format_from_info(src.deserialize(first[1], AUDIO_INFO), info_topic)
+    elif info_topic is not None and info_msg is not None:
+        base = format_from_info(info_msg, info_topic)
     given = {"audio_format": opts.audio_format, "channels": opts.channels, "rate": opts.rate}
     if base is None and opts.audio_format is None and _looks_like_mp3(src, conns[audio[0]][0], audio_type):
         LOG.info("%s: no AudioInfo, the payload is an MP3 stream", audio[0])
@@ -749,7 +793,9 @@ def extract_bag(
             raise UsageError(f"{audio[0]}: {audio_type} has no header stamp", hint="use --stamps receive or auto")
         frame_header = opts.stamps != "receive"
 
-        fmt = _audio_format(src, opts, info_topic, audio) if audio else None
+        info_msg = (_info_in_effect(src, info_topic, start)
+                    if info_topic is not None and audio_type in AUDIO_TYPES else None)
+        fmt = _audio_format(src, opts, info_topic, audio, info_msg) if audio else None
         if opts.mp3_delay is not None and fmt is not None and fmt.coding != "mp3":
             LOG.warning("--mp3-delay is for MP3 audio; %s carries %s: ignored", audio[0], fmt.describe())
         if opts.clock == "samples" and opts.gap_tolerance_ms is not None:
@@ -792,7 +838,7 @@ def extract_bag(
         files_future = hasher.submit(source_files, paths, opts.source_hash == "full")
         params = opts.parameters() | (argv_params or {})
         take = stack.enter_context(create_take(out, overwrite))
-        result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, image, caminfo, joint, tf,
+        result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, info_msg, image, caminfo, joint, tf,
                            start, stop, base_ns, use_header, frame_header, progress,
                            jobs or min(MAX_FRAME_WORKERS, os.cpu_count() or 1))
         geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
@@ -886,13 +932,15 @@ def _decoders(src: BagSource, roles: dict[tuple[int, int], str], audio_type: str
 
 
 def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat | None, audio: list[str],
-              audio_type: str, info_topic: str | None, image: str | None, caminfo: str | None,
+              audio_type: str, info_topic: str | None, info_msg: Any, image: str | None, caminfo: str | None,
               joint: str | None, tf: str | None, start: int | None, stop: int | None, base_ns: int | None,
               use_header: bool, frame_header: bool, progress: Progress | None, jobs: int) -> dict[str, Any]:
     conns = _conns_by_topic(src)
     lanes = {conn_key(c): i for i, t in enumerate(audio) for c in conns[t]}
     roles: dict[tuple[int, int], str] = {conn_key(c): "audio" for t in audio for c in conns[t]}
-    for role, topic in (("image", image), ("caminfo", caminfo), ("joint", joint), ("tf", tf)):
+    watch = _InfoWatch(info_topic, info_msg, src.start_ns) if info_topic and info_msg is not None else None
+    for role, topic in (("image", image), ("caminfo", caminfo), ("joint", joint), ("tf", tf),
+                        ("audioinfo", info_topic if watch else None)):
         if topic:
             roles.update({conn_key(c): role for c in conns[topic]})
     wanted = [c for c in src.connections if conn_key(c) in roles]
@@ -940,6 +988,8 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                         height, width, encoding, bigendian, step, data = content
                         frames.add_raw(stamp, height, width, encoding, bigendian, step, data, src.locate(data))
                     first_ns = stamp if first_ns is None else first_ns
+            elif role == "audioinfo" and watch is not None:
+                watch.see(t, src.deserialize(raw, AUDIO_INFO))
             elif role == "caminfo":
                 if camera is None:
                     camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
@@ -1029,6 +1079,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
         streams["base_pose"] = pose_table.stream(take)
     elif tf:
         LOG.info("%s: no odom -> base_link transform; no base pose", tf)
+    notes.extend(watch.notes if watch is not None else ())
     return {"streams": streams, "channels": channels, "notes": notes, "first_ns": first_ns or 0}
 
 

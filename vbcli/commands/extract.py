@@ -129,7 +129,9 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     depend on it).
 
     Refused (exit 1): a rate (AudioInfo, --rate) more than 10 % off the one
-    the stamps imply (the message names it); float samples that are NaN or
+    the stamps imply (the message names it); an AudioInfo whose format,
+    channels or rate change within the span (extract the parts before and
+    after separately with --end/--start); float samples that are NaN or
     infinite (the data is not in that --audio-format).
     """
     plain = inputs[0].suffix.lower() in AUDIO_SUFFIXES
