@@ -192,3 +192,17 @@ def test_a_wrong_rate_exits_1_and_a_huge_one_is_a_usage_error(tmp_path: Path,
     assert res.exit_code == 0, res.output  # told to trust the samples: warned, not refused
     assert "stamps span 2.496 s (they imply 16000 Hz): frames and joints drift against it" in caplog.text
 
+
+def test_a_plain_recording_needs_no_frames(tmp_path: Path) -> None:
+    """--help said plain recordings need --frames or --video; one WAV with its references is enough."""
+    sf.write(str(tmp_path / "rec.wav"), np.zeros((16000, 4), np.int16), 16000, subtype="PCM_16")
+    refs = tmp_path / "refs"
+    refs.mkdir()
+    (refs / "text").write_text("a-1 hello\n")
+    (refs / "segments").write_text("a-1 rec 0.1 0.5\n")
+    res = run(tmp_path / "rec.wav", "-o", tmp_path / "t", "--refs", refs)
+    assert res.exit_code == 0, res.output
+    assert Take.open(tmp_path / "t").manifest.streams.frames is None
+    text = " ".join(CliRunner().invoke(cli, ["extract", "--help"]).output.split())
+    assert "with --frames DIR or --video FILE" not in text
+    assert "one audio file (.wav/.flac/...), on its own or with its frames (--frames DIR or --video FILE)" in text
