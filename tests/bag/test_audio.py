@@ -206,3 +206,12 @@ def test_non_finite_float_samples_are_refused() -> None:
     with pytest.raises(AudioFormatError, match=r"/a message 1: sample 2 of channel 2 is inf \(1 of 8 samples") as err:
         check_finite(x, "/a message 1", fmt)
     assert "--audio-format" in str(err.value)
+
+
+def test_stamp_rate_says_both_estimates_when_they_differ() -> None:
+    lossy = StampRate()
+    for i, t in enumerate(chunk_stamps(1024, 80, 16000)):
+        if not 20 <= i < 40:
+            lossy.add(t, 1024)
+    assert lossy.describe() == "60416 samples in 5.056 s of stamps, 16000 Hz in the median second"
+    assert lossy.disagrees(48000) == pytest.approx(16000)

@@ -222,7 +222,12 @@ class StampRate:
         return None
 
     def describe(self) -> str:
-        return f"{self.samples} samples in {self.span_s:.3f} s of stamps"
+        """``39936 samples in 2.496 s of stamps``, and the median window's rate when it differs by over 1 %."""
+        text = f"{self.samples} samples in {self.span_s:.3f} s of stamps"
+        overall, local = self.overall(), self.local()
+        if overall is not None and local is not None and abs(local - overall) > 0.01 * local:
+            text += f", {local:.0f} Hz in the median second"
+        return text
 
 
 def likely_rate(implied: float) -> int:

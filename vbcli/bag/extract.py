@@ -36,6 +36,7 @@ import soundfile as sf
 
 from vbcli.audio import audio_writer, iter_blocks
 from vbcli.bag.audio import (
+    RATE_TOLERANCE,
     SAMPLE_FORMATS,
     Assembler,
     AudioFormat,
@@ -727,7 +728,7 @@ class _AudioState:
         stamps = clock.stamp_rate
         if clock.clock == "samples":
             overall = stamps.overall()
-            if overall is not None and abs(overall - clock.rate) > 0.1 * overall:
+            if overall is not None and abs(overall - clock.rate) > RATE_TOLERANCE * overall:
                 LOG.warning("%s: --clock samples: the audio lasts %.3f s at %d Hz, its stamps span %.3f s (they "
                             "imply %.0f Hz): frames and joints drift against it", clock.where,
                             stamps.total / clock.rate, clock.rate, stamps.span_s, overall)
