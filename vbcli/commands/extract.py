@@ -85,8 +85,8 @@ class AutoOrSamples(click.ParamType):
 @click.option("--source-hash", type=click.Choice(["fingerprint", "full"]), default="fingerprint", show_default=True,
               help="How take.json identifies the input files: a fingerprint (size + 4 MiB of sampled blocks, "
               "SHA-256) or also the SHA-256 of every byte (reads the whole bag a second time).")
-@click.option("--frames", "frames_dir", type=PATH, help="Plain recording: its frames, a folder of images (optional).")
-@click.option("--video", type=PATH, help="Plain recording: its frames, a video file (optional).")
+@click.option("--frames", "frames_dir", type=PATH, help="Plain recording: a folder of images.")
+@click.option("--video", type=PATH, help="Plain recording: a video file.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), help="Plain recording: frame rate.")
 @click.option("--start-ns", type=int, default=0, show_default=True,
               help="Plain recording: ROS time (ns) of the first audio sample.")
