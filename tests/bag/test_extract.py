@@ -14,6 +14,7 @@ import soundfile as sf
 from tests.bag.bagmaker import T0, Spec, chunk_ns, jpeg, raw_image, write_bag
 from vbcli.bag import types as T
 from vbcli.bag.extract import ExtractOptions, extract_bag, list_bag
+from vbcli.bag.mp3 import Mp3FrameCounter
 from vbcli.bag.writer import BagWriter
 from vbcli.errors import AudioFormatError, BagError, OutputExistsError, UsageError
 from vbcli.fsio import fingerprint_file, sha256_file
@@ -567,13 +568,16 @@ def test_mp3_without_audio_info_is_recognised(tmp_path: Path) -> None:
     enc.set_in_sample_rate(16000)
     enc.set_channels(1)
     pcm = (3000 * np.sin(np.arange(32000) * 0.3)).astype(np.int16)
+    counter = Mp3FrameCounter()
     with BagWriter(tmp_path / "m.bag") as bag:
         for i in range(0, 32000, 3200):
             data = bytes(enc.encode(pcm[i:i + 3200].tobytes()))
+            counter.feed(data)
             if data:
                 bag.write("/audio", T.AUDIO_DATA, T0 + i * 62500, bag.msgs.audio_data(data))
     a = extract_bag([tmp_path / "m.bag"], tmp_path / "t").manifest.streams.audio
-    assert a is not None and (a.channels, a.sample_rate_hz) == (1, 16000) and a.samples > 30000
+    assert a is not None and (a.channels, a.sample_rate_hz) == (1, 16000)
+    assert a.samples == counter.frames * 576 - 1105  # the frames the stream holds, less the codec delay
     # PCM without AudioInfo is not mistaken for MP3
     write_bag(tmp_path / "p.bag", Spec(info=False, chunks=3))
     with pytest.raises(UsageError, match="no AudioInfo"):
@@ -681,3 +685,109 @@ def test_compressed_frames_that_are_no_image_format_are_refused(tmp_path: Path) 
     with pytest.raises(BagError, match=r"format 'jpeg' is not an image format OpenCV reads \(data starts 00016a756e6b\)"):
         extract_bag([bag], tmp_path / "t")
     assert not (tmp_path / "t").exists()
+
+
+def test_a_rate_the_stamps_disagree_with_is_refused(tmp_path: Path) -> None:
+    """An AudioInfo of 48 kHz on 16 kHz audio zero-filled two thirds of the take; --rate 24000 a third."""
+    sig = write_bag(tmp_path / "w.bag", Spec(info_rate=48000))
+    with pytest.raises(BagError, match=r"the stamps imply 16000 Hz \(39936 samples in 2\.496 s of stamps\), but the "
+                       r"audio is read at 48000 Hz \(AudioInfo on /audio_info\)") as err:
+        extract_bag([tmp_path / "w.bag"], tmp_path / "t")
+    assert "--rate 16000" in str(err.value) and "--clock samples" in str(err.value)
+    assert not (tmp_path / "t").exists()
+    m = extract_bag([tmp_path / "w.bag"], tmp_path / "t", ExtractOptions(rate=16000)).manifest  # the fix it names
+    assert m.streams.audio is not None and m.streams.audio.gaps == ()
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    write_bag(tmp_path / "r.bag", Spec())
+    with pytest.raises(BagError, match=r"imply 16000 Hz .* read at 24000 Hz \(AudioInfo on /audio_info overridden"):
+        extract_bag([tmp_path / "r.bag"], tmp_path / "u", ExtractOptions(rate=24000))
+    with pytest.raises(BagError, match=r"imply 16000 Hz .* read at 14000 Hz"):  # too low: trimmed, not filled
+        extract_bag([tmp_path / "r.bag"], tmp_path / "u", ExtractOptions(rate=14000))
+
+
+def test_lost_audio_is_not_taken_for_a_wrong_rate(tmp_path: Path) -> None:
+    """A quarter of the chunks lost in one run: the stamps over the bag imply 12 kHz, over each second 16 kHz."""
+    spec = Spec(chunks=80, drop=tuple(range(20, 40)), channels=1)
+    sig = write_bag(tmp_path / "l.bag", spec)
+    a = extract_bag([tmp_path / "l.bag"], tmp_path / "t").manifest.streams.audio
+    assert a is not None and a.gaps == (Gap("gap", 20 * 1024, 20 * 1024, chunk_ns(spec, 40)),)
+    expected = sig.copy()
+    expected[20 * 1024:40 * 1024] = 0
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)
+
+
+def burst_bag(path: Path, sig: np.ndarray, chunk: int, burst: int, rate: int = 16000) -> None:
+    """A recorder that stamps its chunks when it receives them, ``burst`` at a time (header = receive time)."""
+    with BagWriter(path) as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0, bag.msgs.audio_info(sig.shape[1], rate))
+        for i in range(len(sig) // chunk):
+            received = T0 + round((i // burst + 1) * burst * chunk * 1e9 / rate) + (i % burst) * 100_000
+            bag.write("/a", T.AUDIO_DATA_STAMPED, received,
+                      bag.msgs.audio_data_stamped(received, sig[i * chunk:(i + 1) * chunk].tobytes()))
+
+
+def test_stamps_in_bursts_name_the_sample_clock(tmp_path: Path) -> None:
+    """Bursts of 4 chunks stamped at receive time: refused with a hint at --clock samples, which reads them."""
+    sig = np.random.default_rng(6).integers(-9999, 9999, (1024 * 48, 2)).astype(np.int16)
+    burst_bag(tmp_path / "b.bag", sig, 1024, 4)
+    with pytest.raises(BagError, match="the stamps do not advance with the samples") as err:
+        extract_bag([tmp_path / "b.bag"], tmp_path / "t")
+    assert "--clock samples" in str(err.value) and "--gap-tolerance" in str(err.value)
+    assert "check --rate" not in str(err.value)
+    m = extract_bag([tmp_path / "b.bag"], tmp_path / "t", ExtractOptions(clock="samples")).manifest
+    a = m.streams.audio
+    assert a is not None and a.gaps == () and a.samples == len(sig)
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig)
+    assert m.time_base_ns == T0 + round(4 * 1024 * 1e9 / 16000)  # the first stamp is sample 0
+    assert "--clock samples" in m.source.notes
+    assert m.provenance[-1].parameters["clock"] == "samples"
+
+
+def test_non_finite_samples_are_refused(tmp_path: Path) -> None:
+    """--audio-format F32LE on S16 data made NaN and infinities out of the integer pairs."""
+    write_bag(tmp_path / "s.bag", Spec(info=False, chunks=8))
+    with pytest.raises(AudioFormatError, match=r"/kinect/audio message 1 \(stamp \d+ ns\): sample \d+ of channel \d "
+                       r"is (nan|-?inf) .*not finite\): the data is not F32LE, 4 ch, 16000 Hz audio") as err:
+        extract_bag([tmp_path / "s.bag"], tmp_path / "t",
+                    ExtractOptions(audio_format="F32LE", channels=4, rate=16000))
+    assert "--audio-format (S16LE" in str(err.value)
+    assert not (tmp_path / "t").exists()
+
+
+def info_change_bag(path: Path, bitrate_only: bool = False) -> np.ndarray:
+    """1.5 s of mono 16 kHz, then an AudioInfo of stereo (or only a new bitrate) and 1.5 s of stereo."""
+    rng = np.random.default_rng(8)
+    sig = rng.integers(-9999, 9999, (1024 * 48, 2)).astype(np.int16)
+    with BagWriter(path) as bag:
+        bag.write("/audio_info", T.AUDIO_INFO, T0 - 1000, bag.msgs.audio_info(1, 16000, bitrate=256000))
+        for i in range(48):
+            t = T0 + i * 64_000_000
+            if i == 24:
+                bag.write("/audio_info", T.AUDIO_INFO, t - 1000,
+                          bag.msgs.audio_info(1 if bitrate_only else 2, 16000, bitrate=512000))
+            block = sig[i * 1024:(i + 1) * 1024, :1 if i < 24 or bitrate_only else 2]
+            bag.write("/a", T.AUDIO_DATA_STAMPED, t + 10, bag.msgs.audio_data_stamped(t, block.tobytes()))
+    return sig
+
+
+def test_audio_info_changing_mid_bag_is_refused(tmp_path: Path) -> None:
+    sig = info_change_bag(tmp_path / "c.bag")
+    change = T0 + 24 * 64_000_000 - 1000
+    with pytest.raises(AudioFormatError, match=rf"/audio_info: the AudioInfo changes at {change} ns \(1\.536 s into "
+                       r"the bag\) from wave, S16LE, 1 ch, 16000 Hz to wave, S16LE, 2 ch, 16000 Hz") as err:
+        extract_bag([tmp_path / "c.bag"], tmp_path / "t")
+    assert "--end 1.536 and --start 1.536" in str(err.value)
+    assert not (tmp_path / "t").exists()
+    before = extract_bag([tmp_path / "c.bag"], tmp_path / "a", ExtractOptions(end_s=1.536)).manifest.streams.audio
+    assert before is not None and before.channels == 1
+    np.testing.assert_array_equal(read_wav(tmp_path / "a"), sig[:24 * 1024, :1])
+    after = extract_bag([tmp_path / "c.bag"], tmp_path / "b", ExtractOptions(start_s=1.536)).manifest.streams.audio
+    assert after is not None and after.channels == 2  # the AudioInfo in effect at --start
+    np.testing.assert_array_equal(read_wav(tmp_path / "b"), sig[24 * 1024:])
+
+
+def test_audio_info_bitrate_change_is_noted(tmp_path: Path) -> None:
+    sig = info_change_bag(tmp_path / "c.bag", bitrate_only=True)
+    m = extract_bag([tmp_path / "c.bag"], tmp_path / "t").manifest
+    np.testing.assert_array_equal(read_wav(tmp_path / "t"), sig[:, :1])
+    assert f"/audio_info: AudioInfo bitrate 256000 -> 512000 bit/s at {T0 + 24 * 64_000_000 - 1000} ns" in m.source.notes

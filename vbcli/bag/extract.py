@@ -24,7 +24,7 @@ import math
 import os
 import re
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -36,21 +36,25 @@ import soundfile as sf
 
 from vbcli.audio import audio_writer, iter_blocks
 from vbcli.bag.audio import (
+    RATE_TOLERANCE,
     SAMPLE_FORMATS,
     Assembler,
     AudioFormat,
+    Clock,
     SampleClock,
     StampAt,
     channel_number,
+    check_finite,
     describe_gaps,
     format_from_frame,
     format_from_info,
+    info_fields,
+    likely_rate,
     merge_lanes,
 )
 from vbcli.bag.frames import FrameWriter
 from vbcli.bag.mp3 import (
     Edit,
-    InfoTag,
     Mp3FrameCounter,
     codec_trim,
     is_mp3_start,
@@ -146,6 +150,7 @@ class ExtractOptions:
     mp3_delay: int | None = None  # MP3 codec delay to remove (samples); None: the LAME tag's or LAME's standard
     audio_stamp: StampAt = "first"  # which sample a chunk's stamp marks
     stamps: Literal["auto", "header", "receive"] = "auto"
+    clock: Clock = "stamps"  # what places the audio chunks: their stamps, or (samples) the sample count alone
     gap_tolerance_ms: float | None = None  # default: half a chunk
     every: int = 1
     max_fps: float | None = None
@@ -482,7 +487,52 @@ def _intrinsics(msg: Any) -> dict[str, Any]:
 # --------------------------------------------------------------------------- the audio format
 
 
-def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, audio: list[str]) -> AudioFormat:
+def _info_in_effect(src: BagSource, topic: str, start: int | None) -> Any:
+    """The AudioInfo that describes the audio from ``start`` on: the last one before it, else the first."""
+    conns = _conns_by_topic(src)[topic]
+    last = None
+    if start is not None:
+        for _c, _t, raw in src.messages(conns, stop=start + 1):
+            last = raw
+    if last is None:
+        got = _first(src, conns[0], None, None)
+        last = got[1] if got is not None else None
+    return src.deserialize(last, AUDIO_INFO) if last is not None else None
+
+
+class _InfoWatch:
+    """The AudioInfo messages of the pass: a changed format is refused (one take, one format), others noted."""
+
+    def __init__(self, topic: str, msg: Any, bag_start_ns: int) -> None:
+        self.topic = topic
+        self.current = info_fields(msg)
+        self.bag_start_ns = bag_start_ns
+        self.notes: list[str] = []
+
+    @staticmethod
+    def describe(key: dict[str, Any]) -> str:
+        return (f"{key['coding']}{', ' + key['format'] if key['coding'] != 'mp3' else ''}, {key['channels']} ch, "
+                f"{key['rate']} Hz")
+
+    def see(self, t: int, msg: Any) -> None:
+        new = info_fields(msg)
+        if new == self.current:
+            return
+        at = (t - self.bag_start_ns) / 1e9
+        if any(new[k] != self.current[k] for k in ("coding", "channels", "rate", "format")):
+            raise AudioFormatError(
+                f"{self.topic}: the AudioInfo changes at {t} ns ({at:.3f} s into the bag) from "
+                f"{self.describe(self.current)} to {self.describe(new)}: one take's audio has one format",
+                hint=f"extract the parts before and after the change into separate takes (--end {at:.3f} and "
+                f"--start {at:.3f})",
+            )
+        self.notes.append(f"{self.topic}: AudioInfo bitrate {self.current['bitrate']} -> {new['bitrate']} bit/s "
+                          f"at {t} ns")
+        self.current = new
+
+
+def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, audio: list[str],
+                  info_msg: Any) -> AudioFormat:
     conns = _conns_by_topic(src)
     base: AudioFormat | None = None
     audio_type = conns[audio[0]][0].msgtype
@@ -498,10 +548,8 @@ def _audio_format(src: BagSource, opts: ExtractOptions, info_topic: str | None, 
         first = _first(src, conns[audio[0]][0], None, None)
         if first is not None:
             base = format_from_frame(src.deserialize(first[1], audio_type), audio[0])
-    elif info_topic is not None:
-        first = _first(src, conns[info_topic][0], None, None)
-        if first is not None:
-            base = format_from_info(src.deserialize(first[1], AUDIO_INFO), info_topic)
+    elif info_topic is not None and info_msg is not None:
+        base = format_from_info(info_msg, info_topic)
     given = {"audio_format": opts.audio_format, "channels": opts.channels, "rate": opts.rate}
     if base is None and opts.audio_format is None and _looks_like_mp3(src, conns[audio[0]][0], audio_type):
         LOG.info("%s: no AudioInfo, the payload is an MP3 stream", audio[0])
@@ -586,13 +634,14 @@ class _AudioState:
         tol = None if opts.gap_tolerance_ms is None else round(opts.gap_tolerance_ms * fmt.rate / 1000)
         floor = 0 if header else round(RECEIVE_TOLERANCE_S * fmt.rate)
         self.clocks = [SampleClock(fmt.rate, base_ns, tol, opts.audio_stamp, t, floor,
-                                   channel=t if len(topics) > 1 else None) for t in topics]
+                                   channel=t if len(topics) > 1 else None, clock=opts.clock) for t in topics]
         dtype = np.dtype(SAMPLE_FORMATS[fmt.sample_format][0]).newbyteorder("=")
         self.assembler = Assembler(len(topics), dtype, sink)
         self.spool = spool
         self.messages = 0
         self.msgtype = msgtype
         self.last_stamp = [0] * len(topics)
+        self.received = [0] * len(topics)  # messages per lane
         self.pending: list[tuple[int, np.ndarray] | None] = [None] * len(topics)  # one chunk held per lane
         # MP3: samples counted from the frame headers, gaps applied when decoding
         self.base_ns = base_ns
@@ -617,7 +666,8 @@ class _AudioState:
                     # the encoder holds back up to a few frames: jitter below 4 frames is not a gap
                     floor = max(0 if self.header else round(RECEIVE_TOLERANCE_S * rate),
                                 MP3_TOLERANCE_FRAMES * (1152 if rate >= 32000 else 576))
-                    self.mp3_clock = SampleClock(rate, self.base_ns, tol, "first", self.topics[0], floor)
+                    self.mp3_clock = SampleClock(rate, self.base_ns, tol, "first", self.topics[0], floor,
+                                                 clock=self.opts.clock)
                     self.clocks = [self.mp3_clock]
                 # the encoder's look-ahead makes the stamps run ahead of the counted samples by a
                 # steady amount: measure it (median of recent offsets) and take it off
@@ -630,8 +680,10 @@ class _AudioState:
                     self.lags.append(offset)
                 self.encoded += n
             return
-        where = f"{self.topics[lane]} message {self.clocks[lane].messages + 2}"
+        self.received[lane] += 1
+        where = f"{self.topics[lane]} message {self.received[lane]} (stamp {stamp_ns} ns)"
         samples = payload if payload.ndim == 2 else self.lane_fmt.decode(payload, where)
+        check_finite(samples, where, self.lane_fmt)
         pending = self.pending[lane]
         if pending is not None:  # placed now that the next chunk can confirm a gap or overlap
             self._place(lane, *pending, next_chunk=(stamp_ns, len(samples)))
@@ -658,14 +710,39 @@ class _AudioState:
                     gaps.add(Gap("gap", start, pad, self.last_stamp[lane], self.clocks[lane].channel))
         if self.fmt.coding != "mp3" or self.mp3_clock is not None:
             for clock in self.clocks:
+                self._check_rate(clock)
                 gaps.update(clock.gaps)
                 if clock.trimmed > 0.1 * clock.received:
                     raise BagError(
                         f"{clock.where}: {clock.trimmed} of {clock.received} samples overlap earlier audio by "
                         "their stamps: the stamps do not advance with the samples",
-                        hint="check --rate and --audio-stamp, or use the bag receive times (--stamps receive)",
+                        hint="a recorder that stamps chunks in bursts (when it receives them): read the audio by "
+                        "its sample count alone with --clock samples (the first stamp places sample 0), or let "
+                        "the stamps scatter by the bursts' spread with --gap-tolerance MS; see also "
+                        "--audio-stamp and --stamps receive",
                     )
         return merge_lanes(list(gaps), self.topics)
+
+    def _check_rate(self, clock: SampleClock) -> None:
+        """Refuse a rate the stamps disagree with (PCM); with --clock samples, warn of the drift instead."""
+        stamps = clock.stamp_rate
+        if clock.clock == "samples":
+            overall = stamps.overall()
+            if overall is not None and abs(overall - clock.rate) > RATE_TOLERANCE * overall:
+                LOG.warning("%s: --clock samples: the audio lasts %.3f s at %d Hz, its stamps span %.3f s (they "
+                            "imply %.0f Hz): frames and joints drift against it", clock.where,
+                            stamps.total / clock.rate, clock.rate, stamps.span_s, overall)
+            return
+        if self.fmt.coding == "mp3":
+            return  # the frame headers state the rate
+        implied = stamps.disagrees(clock.rate)
+        if implied is not None:
+            raise BagError(
+                f"{clock.where}: the stamps imply {implied:.0f} Hz ({stamps.describe()}), but the audio is read "
+                f"at {clock.rate} Hz ({self.fmt.origin})",
+                hint=f"give the recording's rate with --rate {likely_rate(implied)}; if the rate is right and "
+                "the stamps are not, read the audio by its sample count alone with --clock samples",
+            )
 
 
 def extract_bag(
@@ -717,9 +794,13 @@ def extract_bag(
             raise UsageError(f"{audio[0]}: {audio_type} has no header stamp", hint="use --stamps receive or auto")
         frame_header = opts.stamps != "receive"
 
-        fmt = _audio_format(src, opts, info_topic, audio) if audio else None
+        info_msg = (_info_in_effect(src, info_topic, start)
+                    if info_topic is not None and audio_type in AUDIO_TYPES else None)
+        fmt = _audio_format(src, opts, info_topic, audio, info_msg) if audio else None
         if opts.mp3_delay is not None and fmt is not None and fmt.coding != "mp3":
             LOG.warning("--mp3-delay is for MP3 audio; %s carries %s: ignored", audio[0], fmt.describe())
+        if opts.clock == "samples" and opts.gap_tolerance_ms is not None:
+            LOG.warning("--gap-tolerance has no effect with --clock samples (no gaps are looked for): ignored")
         if fmt is None or fmt.coding != "mp3":  # check --geometry/--channel-order before the long pass
             resolve_geometry(opts.geometry, opts.channel_order,
                              0 if fmt is None else (len(audio) if len(audio) > 1 else fmt.channels))
@@ -758,7 +839,7 @@ def extract_bag(
         files_future = hasher.submit(source_files, paths, opts.source_hash == "full")
         params = opts.parameters() | (argv_params or {})
         take = stack.enter_context(create_take(out, overwrite))
-        result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, image, caminfo, joint, tf,
+        result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, info_msg, image, caminfo, joint, tf,
                            start, stop, base_ns, use_header, frame_header, progress,
                            jobs or min(MAX_FRAME_WORKERS, os.cpu_count() or 1))
         geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
@@ -852,13 +933,15 @@ def _decoders(src: BagSource, roles: dict[tuple[int, int], str], audio_type: str
 
 
 def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat | None, audio: list[str],
-              audio_type: str, info_topic: str | None, image: str | None, caminfo: str | None,
+              audio_type: str, info_topic: str | None, info_msg: Any, image: str | None, caminfo: str | None,
               joint: str | None, tf: str | None, start: int | None, stop: int | None, base_ns: int | None,
               use_header: bool, frame_header: bool, progress: Progress | None, jobs: int) -> dict[str, Any]:
     conns = _conns_by_topic(src)
     lanes = {conn_key(c): i for i, t in enumerate(audio) for c in conns[t]}
     roles: dict[tuple[int, int], str] = {conn_key(c): "audio" for t in audio for c in conns[t]}
-    for role, topic in (("image", image), ("caminfo", caminfo), ("joint", joint), ("tf", tf)):
+    watch = _InfoWatch(info_topic, info_msg, src.start_ns) if info_topic and info_msg is not None else None
+    for role, topic in (("image", image), ("caminfo", caminfo), ("joint", joint), ("tf", tf),
+                        ("audioinfo", info_topic if watch else None)):
         if topic:
             roles.update({conn_key(c): role for c in conns[topic]})
     wanted = [c for c in src.connections if conn_key(c) in roles]
@@ -906,6 +989,8 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                         height, width, encoding, bigendian, step, data = content
                         frames.add_raw(stamp, height, width, encoding, bigendian, step, data, src.locate(data))
                     first_ns = stamp if first_ns is None else first_ns
+            elif role == "audioinfo" and watch is not None:
+                watch.see(t, src.deserialize(raw, AUDIO_INFO))
             elif role == "caminfo":
                 if camera is None:
                     camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
@@ -948,7 +1033,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 gaps = trim.gaps(audio_state.finish())
                 channels, rate, samples = _decode_mp3(take / ".audio.mp3.partial", take / AUDIO_FILE, fmt,
                                                       trim.edits(audio_state.edits, audio_state.encoded),
-                                                      audio_state.encoded, counter.start or 0, counter.tag)
+                                                      audio_state.encoded, counter)
                 (take / ".audio.mp3.partial").unlink()
                 notes.append("audio decoded from MP3: gaps found from the MPEG frame headers; " + trim.note
                              + (f"; the stream starts mid-frame: its first {counter.start} bytes skipped"
@@ -966,8 +1051,10 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                     file=file_ref(take, AUDIO_FILE), sample_rate_hz=rate, channels=channels, samples=samples,
                     sample_format=subtype, start_ns=base_ns or 0, gaps=tuple(gaps), made_by="extract",
                 )
-                notes.append(f"audio: {audio_state.fmt.describe()} from {audio_state.fmt.origin}; chunk stamps "
-                             f"mark the {opts.audio_stamp} sample")
+                notes.append(f"audio: {audio_state.fmt.describe()} from {audio_state.fmt.origin}; " + (
+                    f"chunk stamps mark the {opts.audio_stamp} sample" if opts.clock == "stamps" else
+                    "chunks placed by the sample count alone (--clock samples): the first stamp is sample 0, "
+                    "later stamps not used"))
         else:
             stack.pop_all().close()
     if frames is not None:
@@ -993,6 +1080,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
         streams["base_pose"] = pose_table.stream(take)
     elif tf:
         LOG.info("%s: no odom -> base_link transform; no base pose", tf)
+    notes.extend(watch.notes if watch is not None else ())
     return {"streams": streams, "channels": channels, "notes": notes, "first_ns": first_ns or 0}
 
 
@@ -1020,10 +1108,13 @@ def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str
     return wanted
 
 
-def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int, start: int = 0,
-                tag: InfoTag | None = None) -> tuple[int, int, int]:
+def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], encoded: int,
+                counter: Mp3FrameCounter) -> tuple[int, int, int]:
     """Decode the concatenated MP3 packets into ``out`` (PCM_16) in blocks, splicing in the gaps."""
-    prepare_stream(spool, start, tag)  # every frame decoded, none trimmed: the edits are at frame samples
+    if counter.first is None:
+        raise AudioFormatError(f"the MP3 audio ({fmt.origin}) has no complete MPEG audio frame")
+    # every frame decoded, none trimmed: the edits are at frame samples (after the lead frame)
+    lead = prepare_stream(spool, counter.first, counter.header, counter.tag)
     try:
         info = sf.info(str(spool))
     except (RuntimeError, sf.LibsndfileError) as exc:
@@ -1031,13 +1122,26 @@ def _decode_mp3(spool: Path, out: Path, fmt: AudioFormat, edits: list[Edit], enc
     if fmt.origin.startswith("AudioInfo") and (info.samplerate != fmt.rate or info.channels != fmt.channels):
         LOG.warning("MP3 stream is %d ch at %d Hz, %s says %d ch at %d Hz: using the stream's", info.channels,
                     info.samplerate, fmt.origin, fmt.channels, fmt.rate)
-    if abs(info.frames - encoded) > 2 * 1152:
-        LOG.warning("MP3: decoded %d samples, the frame headers count %d: gap positions may be off by the "
-                    "difference", info.frames, encoded)
+    decoded = 0
+
+    def frames() -> Iterator[np.ndarray]:
+        """The decoder's samples after the lead frame, counted."""
+        nonlocal decoded
+        skip = lead
+        for block in iter_blocks(spool, 1 << 16, dtype="int16"):
+            cut = min(skip, block.shape[1])
+            block = block.T[cut:]
+            skip -= cut
+            decoded += len(block)
+            if len(block):
+                yield block
+
     samples = 0
     with audio_writer(out, info.samplerate, info.channels, "PCM_16") as handle:
-        blocks = (b.T for b in iter_blocks(spool, 1 << 16, dtype="int16"))
-        for block in splice(blocks, edits):
+        for block in splice(frames(), edits):
             handle.write(block)
             samples += len(block)
+    if abs(decoded - encoded) > counter.spf:
+        LOG.warning("MP3: the decoder returned %d samples, the frame headers count %d: gap positions after "
+                    "the difference may be off by up to %d samples", decoded, encoded, abs(decoded - encoded))
     return info.channels, info.samplerate, samples
