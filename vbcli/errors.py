@@ -84,3 +84,7 @@ class SimulationError(VbeamError):
 
 class MissingToolError(VbeamError):
     """An external program (flite, sclite...) is not installed."""
+
+
+class ToolError(VbeamError):
+    """An external program (sphinx_fe, SphinxTrain's bw...) failed; the message quotes its log."""

@@ -62,10 +62,16 @@ class DecoderSpec:
     hyp: str | None = None
 
     def describe(self) -> dict[str, Any]:
-        """Name and model paths (defaults resolved) for the score file."""
+        """Name and model paths (defaults resolved) for the score file; for a model made by
+        ``vbeam adapt``, ``hmm_manifest``: its manifest's hash and summary."""
         out: dict[str, Any] = {"name": self.name}
         if self.name == "pocketsphinx":
             out.update(pocketsphinx_paths(self))
+            from vbcli.asr.adapt import model_summary
+
+            adapted = model_summary(str(out["hmm"]))
+            if adapted is not None:
+                out["hmm_manifest"] = adapted
         for f in fields(self):
             value = getattr(self, f.name)
             key = "dict" if f.name == "dictionary" else f.name

@@ -47,11 +47,15 @@ def list_conditions() -> str:
               help="Target on the speech loudspeaker: the red STOP-like octagon or ArUco 4x4_50 id 0.")
 @click.option("--preset", type=choice_of(PRESETS), default=None, help="A preset run (sample: the small CI/demo bag).")
 @click.option("--list-conditions", is_flag=True, help="Print the conditions and presets with their parameters and exit.")
+@click.option("--train", is_flag=True, help="Training material for vbeam adapt instead of a bag: a take OUTPUT/ of "
+              "utterances in static scenes like the paper's EbT data (11 AOIs -150..150 deg x 1, 2, 3 m, 25 % "
+              "noise-free, the rest with restaurant + robot noise at 10-20 dB; docs/scoring.md) "
+              "[--utterances default: 600].")
 @overwrite_option
 @common_options
 def command(condition: str | None, utterances: int | None, seed: int, output: Path | None, fmt: str,
             snr: float | None, rt60: float | None, fps: float | None, pause: float | None, speech_dir: str | None,
-            target: str, preset: str | None, list_conditions: bool, overwrite: bool) -> None:
+            target: str, preset: str | None, list_conditions: bool, train: bool, overwrite: bool) -> None:
     """Simulate the paper's testbed (PR2 + head Kinect, moving base, noise loudspeakers) as a ROS bag.
 
     Writes OUTPUT and, beside it, OUTPUT-stem.truth/ (segments, text, utt2spk,
@@ -60,6 +64,16 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
     """
     if list_conditions:
         click.echo(_listing())
+        return
+    if train:
+        given = [name for name, value in (("--condition", condition), ("--preset", preset), ("--snr", snr),
+                                          ("--fps", fps), ("--pause", pause)) if value is not None]
+        if given:
+            raise UsageError(f"--train renders static scenes at 10-20 dB: {', '.join(given)} "
+                             f"{'does' if len(given) == 1 else 'do'} not apply")
+        if output is None:
+            raise UsageError("missing -o/--output", hint="e.g. -o train (a take directory)")
+        _train(utterances or 600, seed, output, rt60, speech_dir, overwrite)
         return
     scene = Scene()
     if preset:
@@ -86,6 +100,19 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
                f"(head fixed would give {result.head_fixed_mean_abs_aoi_deg:.2f} deg; AOI + = target left of the MRA)")
     click.echo(f"SNR {result.snr_db:.2f} dB at the reference microphone over speech; "
                f"simulated {result.duration_s / result.timings_s['total']:.2f}x real time")
+
+
+def _train(utterances: int, seed: int, output: Path, rt60: float | None, speech_dir: str | None,
+           overwrite: bool) -> None:
+    from vbcli.sim.train import TrainRequest, render_training
+
+    scene = Scene() if rt60 is None else replace(Scene(), rt60_s=rt60)
+    req = TrainRequest(utterances=utterances, seed=seed, output=output, overwrite=overwrite, scene=scene,
+                       speech_dir=speech_dir)
+    result = render_training(req, progress=progress("simulate --train", "utterances"))
+    click.echo(f"wrote the training take {result.take}/ ({result.utterances} utterances, {result.clean} noise-free; "
+               f"{result.speech_s / 60:.1f} min of speech in {result.duration_s / 60:.1f} min of audio)")
+    click.echo(f"rendered in {result.timings_s['total']:.1f} s; adapt with: vbeam adapt {result.take} -o MODEL_DIR")
 
 
 def _listing() -> str:
