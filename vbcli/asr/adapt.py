@@ -423,12 +423,9 @@ def _base_stage(work: WorkDir, base: BaseModel) -> Stamp:
 
 
 def _dictionary_words(path: Path) -> set[str]:
-    words = set()
-    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
-        parts = line.split()
-        if parts:
-            words.add(re.sub(r"\(\d+\)$", "", parts[0]))
-    return words
+    """The words with a main entry (``word(2)`` alternates alone do not do for bw)."""
+    return {parts[0] for parts in (line.split() for line in path.read_text(encoding="utf-8", errors="replace")
+                                   .splitlines()) if parts and not re.search(r"\(\d+\)$", parts[0])}
 
 
 @dataclass(frozen=True)

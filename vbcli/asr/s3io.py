@@ -241,20 +241,43 @@ class TextMdef:
     ciphones: tuple[str, ...]  # in codebook order (PTM: codebook i belongs to CI phone i)
     n_tied_states: int
     n_tied_ci_states: int
+    senone_phone: np.ndarray  # (n_tied_states,) index into ciphones of each senone's base phone
 
 
 def read_text_mdef(path: str | os.PathLike[str]) -> TextMdef:
+    """The line ``0.3``, lines ``N n_base`` ... then one line per phone: ``base left right position attribute tmat
+    state-ids... N`` (CI phones first, with ``-`` for the context)."""
     counts: dict[str, int] = {}
     phones: list[str] = []
-    for line in Path(path).read_text(encoding="ascii", errors="replace").splitlines():
+    index: dict[str, int] = {}
+    senone_phone: np.ndarray | None = None
+    lines = Path(path).read_text(encoding="ascii", errors="replace").splitlines()
+    if not lines or lines[0].strip() != "0.3":
+        raise _bad(path, "a text model definition starts with its version line 0.3")
+    for line in lines[1:]:
         parts = line.split()
         if not parts or parts[0].startswith("#"):
             continue
         if len(parts) == 2 and parts[1].startswith("n_"):
             counts[parts[1]] = int(parts[0])
-        elif len(parts) >= 6 and parts[1] == "-" and parts[2] == "-" and parts[3] == "-":
+            continue
+        if len(parts) < 8 or "n_tied_state" not in counts:
+            raise _bad(path, f"unexpected line {line.strip()!r}")
+        if senone_phone is None:
+            senone_phone = np.full(counts["n_tied_state"], -1, dtype=np.int32)
+        if parts[1:4] == ["-", "-", "-"]:
+            index[parts[0]] = len(phones)
             phones.append(parts[0])
-    if "n_base" not in counts or len(phones) != counts["n_base"] or "n_tied_state" not in counts:
+        if parts[0] not in index:
+            raise _bad(path, f"phone {parts[0]!r} has no context-independent line before it")
+        try:
+            states = [int(v) for v in parts[6:-1]]
+        except ValueError as exc:
+            raise _bad(path, f"state ids of {line.strip()!r}") from exc
+        if any(not 0 <= st < len(senone_phone) for st in states):
+            raise _bad(path, f"a state id beyond n_tied_state in {line.strip()!r}")
+        senone_phone[states] = index[parts[0]]
+    if "n_base" not in counts or len(phones) != counts["n_base"] or senone_phone is None:
         raise _bad(path, f"a text model definition with n_base CI phones (found {len(phones)} of "
                          f"{counts.get('n_base')})")
-    return TextMdef(tuple(phones), counts["n_tied_state"], counts.get("n_tied_ci_state", 0))
+    return TextMdef(tuple(phones), counts["n_tied_state"], counts.get("n_tied_ci_state", 0), senone_phone)

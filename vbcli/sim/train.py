@@ -20,7 +20,7 @@ This module renders its counterpart in the simulated testbed room:
   rounds, so they are used equally), convolved with its responses, the
   active speech at the reference microphone at ``Scene.speech_level_dbfs``.
 * **Noise**: ``clean_share`` of the utterances (chosen at random, exactly
-  ``round(clean_share n)``) have none; the others get restaurant noise from
+  ``clean_share n`` rounded half up) have none; the others get restaurant noise from
   noise loudspeaker 1, or 1 and 2 (even odds), at an SNR drawn uniformly in
   ``snr_db`` (the test scenes' definition: speech image over summed
   noise-loudspeaker images, power at the reference microphone over the
@@ -330,7 +330,7 @@ def render_training(req: TrainRequest, progress: Callable[[float, float], None] 
     pose_order: list[int] = []
     while len(pose_order) < n:
         pose_order += [int(i) for i in rng_scene.permutation(len(poses))]
-    n_clean = int(round(req.clean_share * n))
+    n_clean = int(math.floor(req.clean_share * n + 0.5))
     clean = np.zeros(n, bool)
     clean[rng_scene.permutation(n)[:n_clean]] = True
     snrs = rng_scene.uniform(req.snr_db[0], req.snr_db[1], n)
