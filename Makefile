@@ -5,7 +5,7 @@ VENV ?= .venv
 SYSTEM_PYTHON ?= python3
 PYTHON ?= $(VENV)/bin/python
 PIP ?= $(PYTHON) -m pip
-APT_PACKAGES = flite sctk python3-venv
+APT_PACKAGES = flite sctk python3-venv sphinxtrain sphinxbase-utils pocketsphinx
 
 .PHONY: install venv test lint typecheck unit bench
 

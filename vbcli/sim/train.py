@@ -293,6 +293,9 @@ def _items(req: TrainRequest, rng: np.random.Generator) -> tuple[str, Iterator[_
         return "corpus", from_corpus(), [np.asarray(u.audio, float) for u in first]
     flite_path()
     split, chosen = training_sentences(req.utterances, rng)
+    if split == "none":
+        LOG.warning("the sentence pool has no train split: the training sentences are those the test scenes "
+                    "read; do not score a model adapted on them on simulated test takes")
     _, babble_sentences = training_sentences(12, np.random.default_rng(rng.integers(2**32)))
     babble = [flite_say(s.text, req.voices[k % len(req.voices)]) for k, s in enumerate(babble_sentences)]
 
