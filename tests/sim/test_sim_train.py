@@ -16,8 +16,8 @@ from click.testing import CliRunner
 from vbcli.cli import cli
 from vbcli.errors import UsageError
 from vbcli.geometry import KINECT
-from vbcli.sim.scene import Scene
-from vbcli.sim.train import Pose, Renderer, TrainRequest, TrainResult, _mics, render_training
+from vbcli.sim.scene import Scene, array_to_room
+from vbcli.sim.train import Pose, Renderer, TrainRequest, TrainResult, render_training
 from vbcli.take import Take
 from vbcli.takecheck import validate_take
 
@@ -53,7 +53,7 @@ def test_a_source_at_plus_90_deg_reaches_ch4_before_ch1() -> None:
     lag = int(np.argmax(np.abs(rirs[0]))) - int(np.argmax(np.abs(rirs[3])))
     assert lag in (10, 11)
     centre, yaw = Pose(90.0, 2.0).array(scene)
-    mics = _mics(centre, yaw, KINECT.positions)
+    mics = array_to_room(centre, yaw, KINECT.positions)
     assert np.linalg.norm(mics[0] - mics[3]) == pytest.approx(0.226)
 
 

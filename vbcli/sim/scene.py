@@ -241,11 +241,16 @@ def array_pose(scene: Scene, base_dx: float | np.ndarray, pan: float | np.ndarra
 def mic_positions(scene: Scene, mics_array: np.ndarray, base_dx: float, pan: float) -> np.ndarray:
     """Microphone positions ``(n_mics, 3)`` in the room for one pose."""
     centre, yaw = array_pose(scene, base_dx, pan)
-    # array frame: x = image right, y = MRA. In the room: MRA = (cos yaw, sin yaw), right = (sin yaw, -cos yaw)
-    fwd = np.array([math.cos(float(yaw)), math.sin(float(yaw)), 0.0])
-    right = np.array([math.sin(float(yaw)), -math.cos(float(yaw)), 0.0])
+    return array_to_room(centre, float(yaw), mics_array)
+
+
+def array_to_room(centre: np.ndarray, yaw: float, points: np.ndarray) -> np.ndarray:
+    """Points ``(n, 3)`` of the array frame (x = image right, y = MRA, z up) in the room, for an
+    array at ``centre`` with MRA azimuth ``yaw``: MRA = (cos yaw, sin yaw), right = (sin yaw, -cos yaw)."""
+    fwd = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
     up = np.array([0.0, 0.0, 1.0])
-    return centre + mics_array[:, :1] * right + mics_array[:, 1:2] * fwd + mics_array[:, 2:3] * up
+    return np.asarray(centre + points[:, :1] * right + points[:, 1:2] * fwd + points[:, 2:3] * up)
 
 
 def aoi_of(scene: Scene, point: tuple[float, float, float] | np.ndarray, base_dx: np.ndarray | float,

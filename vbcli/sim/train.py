@@ -69,7 +69,7 @@ from vbcli.sim.acoustics import (
 )
 from vbcli.sim.noise import RestaurantNoise, RobotNoise
 from vbcli.sim.run import START_NS, _robot_gains
-from vbcli.sim.scene import Scene, mic_positions
+from vbcli.sim.scene import Scene, array_to_room, mic_positions
 from vbcli.sim.speech import (
     FLITE_VOICES,
     flite_path,
@@ -159,13 +159,6 @@ class Pose:
         return centre, math.radians(90.0 - self.aoi_deg)
 
 
-def _mics(centre: np.ndarray, yaw: float, mics_local: np.ndarray) -> np.ndarray:
-    fwd = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
-    up = np.array([0.0, 0.0, 1.0])
-    return centre + mics_local[:, :1] * right + mics_local[:, 1:2] * fwd + mics_local[:, 2:3] * up
-
-
 def _check_room(scene: Scene, poses: list[Pose]) -> None:
     room = np.asarray(scene.room_m)
     for p in poses:
@@ -181,10 +174,9 @@ def _check_room(scene: Scene, poses: list[Pose]) -> None:
 
 
 def _robot_xyz(scene: Scene, centre: np.ndarray, yaw: float) -> np.ndarray:
-    ox, oy, oz = scene.robot_noise_offset_m  # right, forward, up of the array (the robot faces +y in the tests)
-    fwd = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
-    return np.asarray(centre + ox * right + oy * fwd + np.array([0.0, 0.0, oz]))
+    """The robot body's noise source: ``robot_noise_offset_m`` from the array, in the array's frame
+    (the tests' robot faces +y, where the two frames agree)."""
+    return array_to_room(centre, yaw, np.array([scene.robot_noise_offset_m]))[0]
 
 
 @dataclass
@@ -226,7 +218,7 @@ class Renderer:
         if hit is not None:
             return hit
         centre, yaw = pose.array(self.scene)
-        mics = _mics(centre, yaw, self.mics_local)
+        mics = array_to_room(centre, yaw, self.mics_local)
         speech = self._rirs(self.scene.target_xyz, mics)
         noise = [self._rirs(xyz, mics) for xyz in self.noise_xyz]
         body = _robot_xyz(self.scene, centre, yaw)
