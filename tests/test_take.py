@@ -12,12 +12,14 @@ from vbcli.take import (
     MANIFEST,
     SCHEMA_VERSION,
     TABLES,
+    BeamStream,
     Gap,
     Manifest,
     Take,
     from_dict,
     manifest_from_json,
     manifest_to_json,
+    provenance,
     read_table,
     to_dict,
     write_table,
@@ -156,3 +158,51 @@ def test_schema_version_constant_parses() -> None:
     major, minor = (int(p) for p in SCHEMA_VERSION.split("."))
     assert major >= 1 and minor >= 0
     assert Manifest.__dataclass_params__.frozen  # type: ignore[attr-defined]
+
+
+def _future_take(full_take: Path) -> dict:
+    """The take as a newer minor version (1.9) would write it: fields this vbeam does not know."""
+    path = full_take / MANIFEST
+    data = json.loads(path.read_text())
+    data["version"] = "1.9"
+    data["future_field"] = {"x": 1}
+    data["streams"]["imu"] = {"file": "imu.csv", "rate_hz": 200}
+    data["streams"]["audio"]["clock_drift_ppm"] = 3.5
+    data["streams"]["audio"]["file"]["storage"] = "local"
+    data["streams"]["beams"]["ref"]["quality"] = 0.5
+    data["provenance"][0]["host"] = "robot-1"
+    data["unknown"] = "a field that happens to share the holder's name"
+    path.write_text(json.dumps(data))
+    return data
+
+
+def test_update_keeps_a_newer_minor_versions_unknown_fields(full_take: Path) -> None:
+    _future_take(full_take)
+    take = Take.open(full_take)
+    take.update(lambda m: m.with_streams(scores={**m.streams.scores, "a": m.streams.scores["ref"]}),
+                provenance("test", argv=["pytest"]))
+    data = json.loads((full_take / MANIFEST).read_text())
+    assert data["version"] == "1.9"
+    assert data["future_field"] == {"x": 1}
+    assert data["unknown"] == "a field that happens to share the holder's name"
+    assert data["streams"]["imu"] == {"file": "imu.csv", "rate_hz": 200}
+    assert data["streams"]["audio"]["clock_drift_ppm"] == 3.5
+    assert data["streams"]["audio"]["file"]["storage"] == "local"
+    assert data["streams"]["beams"]["ref"]["quality"] == 0.5
+    assert data["provenance"][0]["host"] == "robot-1" and "host" not in data["provenance"][1]
+    assert set(data["streams"]["scores"]) == {"ref", "a"}
+    # and they survive a second read-modify-write
+    Take.open(full_take).update(lambda m: m)
+    assert json.loads((full_take / MANIFEST).read_text()) == data
+
+
+def test_a_replaced_record_drops_the_unknown_fields_of_the_one_it_replaced(full_take: Path) -> None:
+    _future_take(full_take)
+    take = Take.open(full_take)
+    old = take.manifest.streams.beams["ref"]
+    fresh = BeamStream(old.method, old.audio, old.sidecar, old.sample_rate_hz, old.samples, old.sample_format)
+    assert fresh == old  # unknown fields take no part in comparisons
+    take.update(lambda m: m.with_streams(beams={"ref": fresh}))
+    data = json.loads((full_take / MANIFEST).read_text())
+    assert "quality" not in data["streams"]["beams"]["ref"]
+    assert data["streams"]["audio"]["clock_drift_ppm"] == 3.5

@@ -45,7 +45,17 @@ T = TypeVar("T")
 
 
 @dataclass(frozen=True)
-class FileRef:
+class Record:
+    """Base of every manifest record.  ``unknown`` holds the JSON fields of this record that this
+    vbeam does not know (a newer minor version wrote them); ``manifest_to_json`` writes them back,
+    so a read-modify-write (``Take.update``) keeps them.  A record a command builds afresh (a new
+    beam replacing an old one) starts without them: they described the record it replaced."""
+
+    unknown: dict[str, Any] = field(default_factory=dict, kw_only=True, compare=False, repr=False)
+
+
+@dataclass(frozen=True)
+class FileRef(Record):
     """A file of the take: path relative to the take directory, size and hash."""
 
     path: str
@@ -54,7 +64,7 @@ class FileRef:
 
 
 @dataclass(frozen=True)
-class SourceFile:
+class SourceFile(Record):
     """An input file: its SHA-256 when it was hashed in full (``None`` otherwise, since 1.2) and,
     since 1.2, its sampled fingerprint (``vbcli.fsio.fingerprint_file``)."""
 
@@ -70,7 +80,7 @@ class SourceFile:
 
 
 @dataclass(frozen=True)
-class Source:
+class Source(Record):
     """Where the take came from."""
 
     kind: str  # "rosbag", "wav", "simulation", ...
@@ -81,7 +91,7 @@ class Source:
 
 
 @dataclass(frozen=True)
-class Gap:
+class Gap(Record):
     """A stretch of audio that was missing (``gap``, zero-filled) or doubled (``overlap``, trimmed)."""
 
     kind: Literal["gap", "overlap"]
@@ -92,7 +102,7 @@ class Gap:
 
 
 @dataclass(frozen=True)
-class AudioStream:
+class AudioStream(Record):
     file: FileRef
     sample_rate_hz: int
     channels: int
@@ -109,7 +119,7 @@ class AudioStream:
 
 
 @dataclass(frozen=True)
-class FramesStream:
+class FramesStream(Record):
     index: FileRef  # frames.csv, schema FRAMES_TABLE
     directory: str
     count: int
@@ -120,13 +130,13 @@ class FramesStream:
 
 
 @dataclass(frozen=True)
-class CameraStream:
+class CameraStream(Record):
     file: FileRef  # camera.json: CameraIntrinsics.to_dict() plus "frame_id"
     made_by: str = ""
 
 
 @dataclass(frozen=True)
-class TableStream:
+class TableStream(Record):
     """A CSV timeline (joints, base pose, AOI, truth...) with its schema name."""
 
     file: FileRef
@@ -137,7 +147,7 @@ class TableStream:
 
 
 @dataclass(frozen=True)
-class BeamStream:
+class BeamStream(Record):
     """An enhanced (beamformed) signal with its JSON sidecar."""
 
     method: str
@@ -151,7 +161,7 @@ class BeamStream:
 
 
 @dataclass(frozen=True)
-class ReferencesStream:
+class ReferencesStream(Record):
     """Kaldi-style references: ``text`` plus optional ``segments`` and ``utt2spk``."""
 
     text: FileRef
@@ -162,7 +172,7 @@ class ReferencesStream:
 
 
 @dataclass(frozen=True)
-class TruthStream:
+class TruthStream(Record):
     """Ground truth (from the simulator): true AOI, source positions, clean speech image."""
 
     aoi: TableStream | None = None
@@ -174,7 +184,7 @@ class TruthStream:
 
 
 @dataclass(frozen=True)
-class ScoreStream:
+class ScoreStream(Record):
     file: FileRef  # scores/<system>.json
     system: str
     wer: float
@@ -183,7 +193,7 @@ class ScoreStream:
 
 
 @dataclass(frozen=True)
-class Streams:
+class Streams(Record):
     audio: AudioStream | None = None
     frames: FramesStream | None = None
     camera: CameraStream | None = None
@@ -197,7 +207,7 @@ class Streams:
 
 
 @dataclass(frozen=True)
-class ProvenanceEntry:
+class ProvenanceEntry(Record):
     command: str
     argv: tuple[str, ...]
     vbeam_version: str
@@ -207,7 +217,7 @@ class ProvenanceEntry:
 
 
 @dataclass(frozen=True)
-class Manifest:
+class Manifest(Record):
     schema: str
     version: str
     time_base_ns: int  # the take's start as ROS time: audio sample 0 when there is audio
@@ -278,10 +288,17 @@ def _jsonable(value: Any) -> Any:
 # --------------------------------------------------------------------------- (de)serialisation
 
 
+UNKNOWN = "unknown"  # the field of Record that holds a record's unknown JSON fields
+
+
 def to_dict(obj: Any) -> Any:
     """A manifest dataclass tree -> JSON-ready dicts and lists."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        if not isinstance(obj, Record):
+            return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        out = {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.name != UNKNOWN}
+        out.update((k, v) for k, v in obj.unknown.items() if k not in out)
+        return out
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -328,8 +345,14 @@ def _convert(tp: Any, data: Any, where: str) -> Any:
         if not isinstance(data, dict):
             raise TakeError(f"{where}: expected an object, found {type(data).__name__}")
         hints = typing.get_type_hints(tp)
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
+        known = {f.name for f in dataclasses.fields(tp)} - {UNKNOWN}
+        if issubclass(tp, Record):
+            # kept verbatim for the writer (a newer minor version's fields; "unknown" itself included)
+            kwargs[UNKNOWN] = {str(k): v for k, v in data.items() if k not in known}
         for f in dataclasses.fields(tp):
+            if f.name == UNKNOWN:
+                continue
             if f.name in data:
                 kwargs[f.name] = _convert(hints[f.name], data[f.name], f"{where}.{f.name}")
             elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
@@ -392,7 +415,7 @@ def manifest_from_json(text: str, where: str = MANIFEST) -> Manifest:
         )
     if major < ours[0]:
         raise SchemaVersionError(f"{where}: take schema {version} is older than {SCHEMA_VERSION}")
-    # Minor versions only add optional fields: unknown keys are ignored.
+    # Minor versions only add optional fields: unknown keys are kept (Record.unknown) and written back.
     return from_dict(Manifest, data, where)
 
 
