@@ -241,3 +241,55 @@ def test_jobs_report_every_failed_take_and_keep_the_others(tmp_path):
     assert "1 of 2 takes failed" in res.output and f"vbeam track {bad}" in res.output
     assert "ds-aoi" in Take.open(good).manifest.streams.beams
     assert Take.open(bad).manifest.streams.beams == {}
+
+
+def replace_audio(take, x, subtype):
+    """Rewrite the take's audio.wav (and its manifest entry) with ``x``."""
+    write_audio(take / "audio.wav", x, FS, subtype, overwrite=True)
+    t = Take.open(take)
+    t.update(lambda m: m.with_streams(audio=dataclasses.replace(
+        m.streams.audio, file=file_ref(take, "audio.wav"), samples=x.shape[1], sample_format=subtype)))
+
+
+@pytest.mark.parametrize("method", ["ref", "ds-aoi", "mvdr-aoi", "beamformit"])
+def test_non_finite_audio_is_refused_and_nothing_is_written(take, method):
+    # 16-bit samples read as 32-bit floats (extract --audio-format f32le on S16 data): NaN and inf
+    pcm, _ = read_audio(take / "audio.wav", dtype="int16")
+    pairs = np.ascontiguousarray(pcm.T).reshape(-1)[: (pcm.size // 8) * 8]
+    x = pairs.view(np.float32).reshape(-1, 4).T.astype(np.float32)
+    assert not np.all(np.isfinite(x))
+    x = np.where(np.isfinite(x), np.clip(x, -1, 1), x)
+    replace_audio(take, x, "FLOAT")
+    res = invoke("beamform", take, "-m", method)
+    assert res.exit_code == 1, res.output
+    assert "audio.wav: channel" in res.output and "non-finite samples" in res.output
+    assert "--audio-format" in res.output and "vbeam validate" in res.output
+    assert Take.open(take).manifest.streams.beams == {}
+    assert not (take / "beams").exists() or not any((take / "beams").iterdir())
+
+
+def test_one_infinity_late_in_float_audio_is_named(take):
+    x, _ = read_audio(take / "audio.wav")
+    x[2, 20000] = np.inf
+    replace_audio(take, x.astype(np.float32), "FLOAT")
+    res = invoke("beamform", take, "-m", "ds")
+    assert res.exit_code == 1
+    assert "channel 3, sample 20000 (1.250 s) is inf" in res.output
+
+
+def test_beamform_keeps_a_newer_minor_takes_unknown_fields(take):
+    path = take / "take.json"
+    data = json.loads(path.read_text())
+    data["version"] = "1.9"
+    data["future_field"] = [1, 2]
+    data["streams"]["imu"] = {"file": "imu.csv"}
+    data["streams"]["audio"]["clock_drift_ppm"] = 3.5
+    data["streams"]["aoi"]["tracker"] = "kalman-2"
+    path.write_text(json.dumps(data))
+    assert invoke("beamform", take, "-m", "ds-aoi").exit_code == 0
+    after = json.loads(path.read_text())
+    assert after["version"] == "1.9" and after["future_field"] == [1, 2]
+    assert after["streams"]["imu"] == {"file": "imu.csv"}
+    assert after["streams"]["audio"]["clock_drift_ppm"] == 3.5
+    assert after["streams"]["aoi"]["tracker"] == "kalman-2"
+    assert "ds-aoi" in after["streams"]["beams"]

@@ -61,3 +61,27 @@ def test_bad_timelines_are_refused(aoi, states, message):
     with pytest.raises(BeamformError) as err:
         AoiTrack.from_table(table([0.0, 1.0], aoi, states), BASE, FS)
     assert message in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "aoi,states,confidence,message",
+    [
+        ([10.0, np.inf], ["tracked", "lost"], [1.0, 0.0], "line 3: aoi_deg is inf, not an angle"),
+        ([-np.inf, 10.0], ["tracked", "tracked"], [1.0, 1.0], "line 2: aoi_deg is -inf"),
+        ([10.0, 11.0], ["tracked", "tracked"], [0.5, 1.5], "line 3: confidence 1.5 is outside 0..1"),
+        ([10.0, 11.0], ["tracked", "tracked"], [-0.1, 1.0], "line 2: confidence -0.1 is outside 0..1"),
+        ([10.0, 11.0], ["tracked", "tracked"], [np.inf, 1.0], "line 2: confidence inf is outside 0..1"),
+    ],
+)
+def test_non_finite_angles_and_confidences_outside_0_1_are_refused(aoi, states, confidence, message):
+    tab = table([0.0, 1.0], aoi, states)
+    tab["confidence"] = np.array(confidence)
+    with pytest.raises(BeamformError) as err:
+        AoiTrack.from_table(tab, BASE, FS)
+    assert message in str(err.value)
+
+
+def test_a_blank_confidence_is_not_checked():
+    tab = table([0.0, 1.0], [10.0, 11.0], ["tracked"] * 2)
+    tab["confidence"] = np.array([np.nan, 1.0])
+    assert AoiTrack.from_table(tab, BASE, FS).usable.all()

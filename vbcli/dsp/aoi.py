@@ -21,6 +21,7 @@ import numpy as np
 
 from vbcli.errors import BeamformError
 from vbcli.geometry import ArrayGeometry, planar_delays
+from vbcli.take import AOI_STATES
 
 Fallback = Literal["hold", "blend"]
 
@@ -55,18 +56,40 @@ class AoiTrack:
         policy: LostPolicy | None = None,
         source: str = "aoi.csv",
     ) -> AoiTrack:
-        """Build from an ``aoi`` table (``vbcli.take.TABLES['aoi']``); checks its values."""
+        """Build from an ``aoi`` table (``vbcli.take.TABLES['aoi']``); checks its values.
+
+        Only ``stamp_ns`` and ``aoi_deg`` are needed: without a ``state`` (column, or a blank field)
+        a row is ``lost`` where its AOI is NaN and ``tracked`` elsewhere; ``confidence``, when given,
+        must be 0..1 (blank: not given).  Line numbers in messages count the header as line 1.
+        """
         stamps = np.asarray(table["stamp_ns"], dtype=np.int64)
         aoi = np.asarray(table["aoi_deg"], dtype=float)
-        states = np.asarray(table["state"]).astype(str)
         if stamps.size == 0:
             raise BeamformError(f"{source}: the AOI timeline has no rows", hint="run `vbeam track TAKE` first")
-        bad_state = np.flatnonzero(~np.isin(states, ("tracked", "coasting", "lost")))
+        given = np.asarray(table["state"]).astype(str) if "state" in table else np.full(aoi.size, "")
+        states = np.where(given == "", np.where(np.isnan(aoi), "lost", "tracked"), given)
+        bad_state = np.flatnonzero(~np.isin(states, AOI_STATES))
         if bad_state.size:
             i = int(bad_state[0])
             raise BeamformError(
                 f"{source}: line {i + 2}: state {states[i]!r} is not tracked, coasting or lost"
             )
+        infinite = np.flatnonzero(np.isinf(aoi))
+        if infinite.size:
+            i = int(infinite[0])
+            raise BeamformError(
+                f"{source}: line {i + 2}: aoi_deg is {aoi[i]}, not an angle",
+                hint="an AOI is a finite angle in degrees, or nan in a lost row",
+            )
+        if "confidence" in table:
+            conf = np.asarray(table["confidence"], dtype=float)
+            wrong = np.flatnonzero(~np.isnan(conf) & ~((conf >= 0.0) & (conf <= 1.0)))
+            if wrong.size:
+                i = int(wrong[0])
+                raise BeamformError(
+                    f"{source}: line {i + 2}: confidence {conf[i]:g} is outside 0..1",
+                    hint="the tracker's confidence is a number from 0 to 1 (leave the field blank if unknown)",
+                )
         lost = states == "lost"
         nan_bad = np.flatnonzero(~np.isfinite(aoi) & ~lost)
         if nan_bad.size:

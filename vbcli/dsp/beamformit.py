@@ -49,6 +49,7 @@ import scipy.fft
 
 from vbcli.audio import audio_info, audio_writer, read_audio
 from vbcli.dsp.gcc import fft_size, gcc_phat_lags, nbest_peaks, spectra
+from vbcli.dsp.ola import check_finite
 from vbcli.errors import BeamformError, UsageError
 from vbcli.fsio import atomic_open, check_writable
 from vbcli.progress import Progress
@@ -262,6 +263,7 @@ class _FileSource:
         self.fs = int(info.samplerate)
         self.channels = int(info.channels)
         self.pcm16 = info.subtype == "PCM_16"
+        self.float = info.subtype in ("FLOAT", "DOUBLE")
 
     def read(self, start: int, stop: int) -> np.ndarray:
         lo, hi = max(start, 0), min(stop, self.n)
@@ -272,6 +274,8 @@ class _FileSource:
             block *= np.float32(1 / 32768)
         else:
             block = read_audio(self.path, lo, hi, dtype="float32")[0]
+            if self.float:
+                check_finite(block, self.path, lo, self.fs)
         if lo == start and hi == stop:
             return block
         return _pad(block, start, stop, lo, self.channels)

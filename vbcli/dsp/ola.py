@@ -50,11 +50,30 @@ class ArrayReader:
         return out
 
 
+def check_finite(block: np.ndarray, path: str | Path, start: int, sample_rate: int) -> None:
+    """Refuse a ``(channels, n)`` block of the file ``path`` (from sample ``start``) with a NaN or an
+    infinity in it: naming the first one's channel and sample, and what usually causes it."""
+    bad = ~np.isfinite(block)
+    if not bad.any():
+        return
+    ch, i = (int(v[0]) for v in np.nonzero(bad))
+    first = start + i
+    raise AudioFormatError(
+        f"{path}: channel {ch + 1}, sample {first} ({first / sample_rate:.3f} s) is {block[ch, i]}: "
+        f"the audio has non-finite samples ({int(bad.sum())} in samples {start}..{start + block.shape[1] - 1})",
+        hint="float audio with NaN or infinities is damaged or was decoded with the wrong sample format "
+             "(e.g. extract --audio-format f32le on 16-bit data); re-extract it and check the take with "
+             "`vbeam validate`",
+    )
+
+
 class FileReader:
     """A ``Reader`` over an audio file, read on demand (use as a context manager).
 
     Samples come as ``dtype`` (float32 by default: exact for 16-bit audio,
-    and what the frame engine computes in).
+    and what the frame engine computes in).  A float file's samples are
+    checked as they are read: a NaN or an infinity raises ``AudioFormatError``
+    (``check_finite``).
     """
 
     def __init__(self, path: str | Path, dtype: str = "float32") -> None:
@@ -68,6 +87,7 @@ class FileReader:
         self.channels = int(self._handle.channels)
         self.sample_rate = int(self._handle.samplerate)
         self._pcm16 = self._handle.subtype == "PCM_16"
+        self._float = self._handle.subtype in ("FLOAT", "DOUBLE")
 
     def read(self, start: int, stop: int) -> np.ndarray:
         out = np.zeros((self.channels, stop - start), dtype=self.dtype)
@@ -81,6 +101,8 @@ class FileReader:
                 view *= 1.0 / 32768
             else:
                 data = self._handle.read(b - a, dtype=self.dtype, always_2d=True)
+                if self._float:
+                    check_finite(data.T, self.path, a, self.sample_rate)
                 out[:, a - start : a - start + data.shape[0]] = data.T
         return out
 
