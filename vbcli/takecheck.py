@@ -69,6 +69,41 @@ def read_segments(path: Path) -> dict[str, tuple[str, float, float]]:
     return out
 
 
+def audio_mismatches(stream: AudioStream, info: Any) -> list[str]:
+    """How the audio file (its ``soundfile`` info) differs from its manifest entry ``stream``."""
+    return [
+        f"{what}: file has {found}, manifest says {expected}"
+        for what, found, expected in (
+            ("samples", info.frames, stream.samples),
+            ("channels", info.channels, stream.channels),
+            ("sample rate (Hz)", info.samplerate, stream.sample_rate_hz),
+        )
+        if found != expected
+    ]
+
+
+def check_audio_file(take: Take, stream: AudioStream) -> Path:
+    """The path of ``stream``'s file, after checking that its length, channels and rate are the
+    manifest's (``TakeError`` otherwise: a truncated or replaced file)."""
+    path = take.file(stream.file.path)
+    try:
+        info = sf.info(str(path))
+    except (RuntimeError, sf.LibsndfileError) as exc:
+        raise TakeError(f"{path}: not readable audio: {exc}",
+                        hint=f"check the take with `vbeam validate {take.path}`") from exc
+    problems = audio_mismatches(stream, info)
+    if problems:
+        if info.frames != stream.samples and info.samplerate and stream.sample_rate_hz:
+            problems.append(f"{info.frames / info.samplerate:.3f} s of audio for a take of "
+                            f"{stream.samples / stream.sample_rate_hz:.3f} s")
+        raise TakeError(
+            f"{path} does not match take.json: " + "; ".join(problems),
+            hint=f"the file was truncated or replaced: check the take with `vbeam validate {take.path}` "
+                 "and re-extract it",
+        )
+    return path
+
+
 class _Checker:
     def __init__(self, take: Take, hashes: bool) -> None:
         self.take = take
@@ -101,13 +136,8 @@ class _Checker:
         except (RuntimeError, sf.LibsndfileError) as exc:
             self.add(path, f"not readable audio: {exc}")
             return
-        for what, found, expected in (
-            ("samples", info.frames, stream.samples),
-            ("channels", info.channels, stream.channels),
-            ("sample rate (Hz)", info.samplerate, stream.sample_rate_hz),
-        ):
-            if found != expected:
-                self.add(path, f"{what}: file has {found}, manifest says {expected}")
+        for message in audio_mismatches(stream, info):
+            self.add(path, message)
         if stream.channel_names and len(stream.channel_names) != stream.channels:
             self.add(path, f"{len(stream.channel_names)} channel names for {stream.channels} channels")
         for gap in stream.gaps:

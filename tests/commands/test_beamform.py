@@ -1,6 +1,7 @@
 import dataclasses
 import io
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from click.testing import CliRunner
 from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
 from vbcli.audio import read_audio, write_audio
 from vbcli.cli import cli
+from vbcli.commands.beamform import BeamformRequest, beamform_take
 from vbcli.geometry import KINECT
 from vbcli.take import (
     TABLES,
@@ -293,3 +295,43 @@ def test_beamform_keeps_a_newer_minor_takes_unknown_fields(take):
     assert after["streams"]["audio"]["clock_drift_ppm"] == 3.5
     assert after["streams"]["aoi"]["tracker"] == "kalman-2"
     assert "ds-aoi" in after["streams"]["beams"]
+
+
+def test_a_truncated_audio_file_is_refused_with_a_validate_hint(take):
+    x, _ = read_audio(take / "audio.wav", dtype="int16")
+    write_audio(take / "audio.wav", x[:, : FS // 2], FS, "PCM_16", overwrite=True)  # 0.5 s of a 2 s take
+    res = invoke("beamform", take, "-m", "ds-aoi")
+    assert res.exit_code == 1
+    assert "audio.wav does not match take.json: samples: file has 8000, manifest says 32000" in res.output
+    assert "0.500 s of audio for a take of 2.000 s" in res.output and f"vbeam validate {take}" in res.output
+    assert Take.open(take).manifest.streams.beams == {}
+
+
+def test_an_aoi_timeline_outside_the_audio_is_refused(take, tmp_path):
+    late = aoi_table(2.0)
+    late["stamp_ns"] = late["stamp_ns"] + 5_000_000_000  # 5 .. 7 s in a 2 s take
+    write_table(tmp_path / "late.csv", TABLES["aoi"], late)
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "late.csv")
+    assert res.exit_code == 1
+    assert "the AOI timeline (5.000 .. 6.967 s from the take's start) does not overlap the audio (0 .. 2.000 s)" \
+        in res.output
+    assert "time_base_ns" in res.output
+    assert not (take / "beams/ds-aoi.wav").exists()
+
+
+@pytest.fixture
+def warnings(caplog, monkeypatch):
+    """vbcli's warnings (a CLI run earlier in the process stops vbcli's propagation to the root logger)."""
+    monkeypatch.setattr(logging.getLogger("vbcli"), "propagate", True)
+    caplog.set_level(logging.WARNING, logger="vbcli")
+    return caplog
+
+
+def test_an_aoi_timeline_covering_part_of_the_audio_warns_with_the_fraction(take, tmp_path, warnings):
+    part = {k: v[:30] for k, v in aoi_table(2.0).items()}  # rows at 0 .. 0.967 s
+    write_table(tmp_path / "part.csv", TABLES["aoi"], part)
+    beamform_take(str(take), BeamformRequest("ds-aoi", aoi=str(tmp_path / "part.csv")))
+    assert "part.csv: the AOI timeline covers 48.3 % of the audio (2.000 s)" in warnings.text
+    warnings.clear()
+    beamform_take(str(take), BeamformRequest("ds-aoi", name="full"))  # the take's own timeline: no warning
+    assert "covers" not in warnings.text

@@ -43,6 +43,7 @@ from vbcli.take import (
     provenance,
     read_table,
 )
+from vbcli.takecheck import check_audio_file
 
 LOG = logging.getLogger("vbcli.beamform")
 FORMATS = {"int16": "PCM_16", "float": "FLOAT"}
@@ -120,7 +121,7 @@ def beamform_take(take_path: str, req: BeamformRequest, show_progress: bool = Fa
     """Beamform one take; store the beam in it (default) or write ``req.output``."""
     take = Take.open(take_path)
     audio = take.require("audio", "make the take with: vbeam extract BAG -o TAKE")
-    audio_path = take.file(audio.file.path)
+    audio_path = check_audio_file(take, audio)
     geometry = load_geometry(req.geometry) if req.geometry else take.geometry
     c = geometry.speed_of_sound_m_s if req.c is None else req.c
     params = replace(req.params, c=c, bfit_config=_bfit_config(req))

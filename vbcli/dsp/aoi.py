@@ -46,6 +46,7 @@ class AoiTrack:
     sample_rate: int
     policy: LostPolicy = LostPolicy()
     source: str = "aoi.csv"
+    timeline: bool = True  # False: a constant angle (``constant``), not rows of a recorded timeline
 
     @classmethod
     def from_table(
@@ -115,8 +116,27 @@ class AoiTrack:
         return cls(positions, aoi, usable, int(sample_rate), policy or LostPolicy(), source)
 
     @classmethod
-    def constant(cls, aoi_deg: float, sample_rate: int) -> AoiTrack:
-        return cls(np.array([0.0]), np.array([float(aoi_deg)]), np.array([True]), int(sample_rate))
+    def constant(cls, aoi_deg: float, sample_rate: int, source: str = "--angle") -> AoiTrack:
+        """One angle for the whole signal."""
+        return cls(np.array([0.0]), np.array([float(aoi_deg)]), np.array([True]), int(sample_rate),
+                   source=source, timeline=False)
+
+    def coverage(self, n_samples: int) -> float:
+        """The fraction of the audio ``[0, n_samples)`` that lies between the timeline's first and
+        last rows (1 for a constant angle).  A timeline wholly outside the audio is refused: steering
+        would hold its first or last angle throughout."""
+        if not self.timeline:
+            return 1.0
+        first, last = float(self.positions.min()), float(self.positions.max())
+        if last < 0 or first >= n_samples:
+            fs = self.sample_rate
+            raise BeamformError(
+                f"{self.source}: the AOI timeline ({first / fs:.3f} .. {last / fs:.3f} s from the take's "
+                f"start) does not overlap the audio (0 .. {n_samples / fs:.3f} s)",
+                hint="the timeline belongs to another recording, or its stamp_ns are not ROS times of "
+                     "this take (take.json time_base_ns is audio sample 0); make it with `vbeam track TAKE`",
+            )
+        return (min(last, float(n_samples)) - max(first, 0.0)) / n_samples
 
     def at(self, samples: np.ndarray) -> np.ndarray:
         """AOI in degrees at sample positions ``samples`` (any shape)."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -30,7 +31,11 @@ from vbcli.fsio import atomic_open, atomic_path
 from vbcli.geometry import DEFAULT_SPEED_OF_SOUND, ArrayGeometry, planar_delays
 from vbcli.progress import Progress
 
+LOG = logging.getLogger("vbcli.dsp.methods")
+
 SIDECAR_SCHEMA = "vbeam.beam"
+#: An AOI timeline that spans less of the audio than this draws a warning.
+MIN_AOI_COVERAGE = 0.9
 SIDECAR_VERSION = "1.0"
 
 ProgressFn = Progress
@@ -405,8 +410,13 @@ def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
     if method.needs_aoi and job.aoi is None:
         raise BeamformError(
             f"method {method.name} needs an AOI timeline and there is none",
-            hint="run `vbeam track TAKE` first (or pass --aoi FILE)",
+            hint="run `vbeam track TAKE` first (or pass --aoi FILE, or --angle DEG for a fixed direction)",
         )
+    if method.needs_aoi and job.aoi is not None:
+        covered = job.aoi.coverage(n)
+        if covered < MIN_AOI_COVERAGE:
+            LOG.warning("%s: the AOI timeline covers %.1f %% of the audio (%.3f s); outside it the first "
+                        "or last angle is held", job.aoi.source, 100 * covered, n / rate)
     return n_ch, n, rate
 
 
