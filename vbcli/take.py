@@ -431,13 +431,19 @@ class Column:
 
 @dataclass(frozen=True)
 class TableSchema:
-    """Columns of a CSV timeline; ``extra`` admits further columns by unit suffix."""
+    """Columns of a CSV timeline; ``extra`` admits further columns by unit suffix.
+
+    With ``optional`` column names (a reading schema: ``read_table``), the header may list the
+    columns in any order and leave the optional ones out; a blank field of an optional column
+    reads as NaN (float) or ``""`` (text).  Without, the header starts with every column in order.
+    """
 
     name: str
     columns: tuple[Column, ...]
     extra_suffixes: tuple[str, ...] = ()
     extra_kind: type = float
     monotonic: str | None = "stamp_ns"
+    optional: tuple[str, ...] = ()
 
     def header_for(self, extra: Sequence[str] = ()) -> tuple[str, ...]:
         return tuple(c.name for c in self.columns) + tuple(extra)
@@ -605,16 +611,10 @@ def read_table(
     header = next(rows, None)
     if header is None:
         raise TakeError(f"{name}: empty file, expected the header {','.join(expected)}")
-    extra = header[len(expected) :]
-    if header[: len(expected)] != expected or any(
-        not h.endswith(schema.extra_suffixes) or not schema.extra_suffixes for h in extra
-    ):
-        allowed = f" (then columns ending in {', '.join(schema.extra_suffixes)})" if schema.extra_suffixes else ""
-        raise TakeError(
-            f"{name}: wrong header {','.join(header)!r}",
-            hint=f"a {schema.name} table starts with {','.join(expected)}{allowed}",
-        )
+    _check_header(name, header, schema)
     kinds = {c.name: c.kind for c in schema.columns}
+    blank: dict[str, Any] = {c.name: (np.nan if c.kind is float else "") for c in schema.columns
+                             if c.name in schema.optional and c.kind is not int}
     parts: dict[str, list[np.ndarray]] = {col: [] for col in header}
     first = 0  # index of the chunk's first body row (line first + 2)
     # Parsed in chunks of rows so that a long timeline does not hold every row as Python strings.
@@ -626,7 +626,7 @@ def read_table(
                 if len(row) != len(header):
                     raise TakeError(f"{name}: line {i + 2} has {len(row)} fields, expected {len(header)}")
                 try:
-                    values.append(kind(row[j]))
+                    values.append(blank[col] if col in blank and not row[j].strip() else kind(row[j]))
                 except ValueError as exc:
                     raise TakeError(
                         f"{name}: line {i + 2}, column {col}: {row[j]!r} is not {kind.__name__}"
@@ -648,6 +648,37 @@ def read_table(
                 f"({stamps[i - 1]} -> {stamps[i]})"
             )
     return out
+
+
+def _check_header(name: str, header: list[str], schema: TableSchema) -> None:
+    expected = [c.name for c in schema.columns]
+
+    def is_extra(h: str) -> bool:
+        return bool(schema.extra_suffixes) and h.endswith(schema.extra_suffixes) and h not in expected
+
+    allowed = f" (then columns ending in {', '.join(schema.extra_suffixes)})" if schema.extra_suffixes else ""
+    if not schema.optional:
+        if header[: len(expected)] != expected or not all(is_extra(h) for h in header[len(expected) :]):
+            raise TakeError(
+                f"{name}: wrong header {','.join(header)!r}",
+                hint=f"a {schema.name} table starts with {','.join(expected)}{allowed}",
+            )
+        return
+    required = [c for c in expected if c not in schema.optional]
+    missing = [c for c in required if c not in header]
+    stray = [h for h in header if h not in expected and not is_extra(h)]
+    twice = sorted({h for h in header if header.count(h) > 1})
+    if missing or stray or twice:
+        why = "; ".join(part for part in (
+            f"missing {', '.join(missing)}" if missing else "",
+            f"unknown column(s) {', '.join(stray)}" if stray else "",
+            f"repeated {', '.join(twice)}" if twice else "",
+        ) if part)
+        raise TakeError(
+            f"{name}: wrong header {','.join(header)!r}: {why}",
+            hint=f"a {schema.name} table has the columns {','.join(required)} and, optionally and in any "
+                 f"order, {','.join(c for c in expected if c in schema.optional)}{allowed}",
+        )
 
 
 # --------------------------------------------------------------------------- the take

@@ -119,7 +119,8 @@ def test_aoi_from_stdin_steers(tmp_path):
     take = make_take(tmp_path / "t", with_aoi=False)
     res = invoke("beamform", take, "-m", "ds-aoi")
     assert res.exit_code == 1
-    assert "needs an AOI timeline" in res.output and f"vbeam track {take}" in res.output
+    assert "needs an AOI timeline" in res.output and "no video frames to track" in res.output
+    assert "--angle DEG" in res.output and "vbeam track" not in res.output
     write_table(tmp_path / "a.csv", TABLES["aoi"], aoi_table(2.0, aoi=-10.0))
     res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", "-", input=(tmp_path / "a.csv").read_text())
     assert res.exit_code == 0, res.output
@@ -240,7 +241,7 @@ def test_jobs_report_every_failed_take_and_keep_the_others(tmp_path):
     bad = make_take(tmp_path / "bad", with_aoi=False)
     res = invoke("beamform", good, bad, "-m", "ds-aoi", "-j", "2")
     assert res.exit_code == 1
-    assert "1 of 2 takes failed" in res.output and f"vbeam track {bad}" in res.output
+    assert "1 of 2 takes failed" in res.output and f"{bad}: method ds-aoi needs an AOI timeline" in res.output
     assert "ds-aoi" in Take.open(good).manifest.streams.beams
     assert Take.open(bad).manifest.streams.beams == {}
 
@@ -335,3 +336,69 @@ def test_an_aoi_timeline_covering_part_of_the_audio_warns_with_the_fraction(take
     warnings.clear()
     beamform_take(str(take), BeamformRequest("ds-aoi", name="full"))  # the take's own timeline: no warning
     assert "covers" not in warnings.text
+
+
+def test_a_take_with_frames_but_no_timeline_is_told_to_track(full_take):
+    Take.open(full_take).update(lambda m: m.with_streams(aoi=None))
+    res = invoke("beamform", full_take, "-m", "ds-aoi")
+    assert res.exit_code == 1 and f"run `vbeam track {full_take}` first, or pass --aoi FILE or --angle DEG" in res.output
+
+
+@pytest.mark.parametrize("method", ["ds-aoi", "mvdr-aoi", "beamformit-aoi"])
+def test_every_aoi_method_takes_a_fixed_angle(tmp_path, method):
+    take = make_take(tmp_path / "t", with_aoi=False)
+    res = invoke("beamform", take, "-m", method, "--angle", "-25")
+    assert res.exit_code == 0, res.output
+    side = json.loads((take / f"beams/{method}.json").read_text())
+    assert np.allclose(side["windows"]["aoi_deg"], -25.0)
+    last = Take.open(take).manifest.provenance[-1]
+    assert last.parameters["aoi"] == "--angle -25" and list(last.inputs) == [str(take / "audio.wav")]
+    # the same beam as from a timeline holding that angle
+    write_table(tmp_path / "a.csv", TABLES["aoi"], aoi_table(2.0, aoi=-25.0))
+    assert invoke("beamform", take, "-m", method, "--aoi", tmp_path / "a.csv", "--name", "t").exit_code == 0
+    a, _ = read_audio(take / f"beams/{method}.wav")
+    b, _ = read_audio(take / "beams/t.wav")
+    assert np.array_equal(a, b)
+
+
+def test_angle_replaces_the_takes_timeline_and_conflicts_with_aoi(take, tmp_path):
+    assert invoke("beamform", take, "-m", "ds-aoi", "--angle", "5").exit_code == 0
+    assert np.allclose(json.loads((take / "beams/ds-aoi.json").read_text())["windows"]["aoi_deg"], 5.0)
+    write_table(tmp_path / "a.csv", TABLES["aoi"], aoi_table(2.0))
+    res = invoke("beamform", take, "-m", "ds-aoi", "--angle", "5", "--aoi", tmp_path / "a.csv", "--name", "x")
+    assert res.exit_code == 2 and "not both" in res.output
+    res = invoke("beamform", take, "-m", "beamformit", "--angle", "5")
+    assert res.exit_code == 2 and "beamformit-aoi --angle" in res.output
+
+
+def test_a_minimal_aoi_csv_steers(tmp_path):
+    take = make_take(tmp_path / "t", with_aoi=False)
+    rows = "".join(f"{BASE + k * 100_000_000},{-10.0 if k != 7 else float('nan')}\n" for k in range(21))
+    (tmp_path / "min.csv").write_text("stamp_ns,aoi_deg\n" + rows)
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "min.csv")
+    assert res.exit_code == 0, res.output
+    assert np.allclose(json.loads((take / "beams/ds-aoi.json").read_text())["windows"]["aoi_deg"], -10.0)
+    # some optional columns, in another order, with blank fields
+    (tmp_path / "some.csv").write_text(
+        "aoi_deg,stamp_ns,state,box_x_px\n" + f"20,{BASE},,\n" + f"nan,{BASE + 10**9},lost,\n"
+        + f"20,{BASE + 2 * 10**9},tracked,12.5\n")
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "some.csv", "--name", "some")
+    assert res.exit_code == 0, res.output
+    assert np.allclose(json.loads((take / "beams/some.json").read_text())["windows"]["aoi_deg"], 20.0)
+
+
+@pytest.mark.parametrize("header,message", [
+    ("stamp_ns,angle", "missing aoi_deg; unknown column(s) angle"),
+    ("stamp_ns,aoi_deg,aoi_deg", "repeated aoi_deg"),
+])
+def test_a_minimal_aoi_csv_names_what_its_header_lacks(take, tmp_path, header, message):
+    (tmp_path / "a.csv").write_text(header + "\n")
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "a.csv")
+    assert res.exit_code == 1 and message in res.output
+    assert "has the columns stamp_ns,aoi_deg and, optionally and in any order, confidence,state" in res.output
+
+
+def test_a_nan_aoi_in_a_row_that_says_tracked_is_still_refused(take, tmp_path):
+    (tmp_path / "a.csv").write_text(f"stamp_ns,aoi_deg,state\n{BASE},10,tracked\n{BASE + 10**9},nan,tracked\n")
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "a.csv")
+    assert res.exit_code == 1 and "line 3: aoi_deg is nan in a tracked row" in res.output

@@ -27,7 +27,7 @@ from vbcli.commands.options import (
     progress,
     resolve_jobs,
 )
-from vbcli.dsp.aoi import AoiTrack, LostPolicy
+from vbcli.dsp.aoi import AOI_INPUT, AoiTrack, LostPolicy
 from vbcli.dsp.methods import BEAMFORMERS, BeamJob, BeamOutput, BeamParams, beamform
 from vbcli.dsp.metrics import Scores, score
 from vbcli.errors import BeamformError, UsageError, VbeamError
@@ -36,7 +36,6 @@ from vbcli.geometry import load_geometry
 from vbcli.take import (
     AOI_FILE,
     BEAMS_DIR,
-    TABLES,
     BeamStream,
     Take,
     file_ref,
@@ -55,6 +54,7 @@ class BeamformRequest:
     params: BeamParams = field(default_factory=BeamParams)
     aoi: str | None = None  # file or "-" (stdin text already read into aoi_text)
     aoi_text: str | None = None
+    angle: float | None = None  # AOI methods: one known angle (deg) instead of a timeline
     output: str | None = None  # None: beams/<name>.wav in the take; "-": stdout
     name: str | None = None
     geometry: str | None = None
@@ -76,18 +76,24 @@ class BeamSummary:
 
 
 def _load_aoi(take: Take, req: BeamformRequest, rate: int, policy: LostPolicy) -> AoiTrack | None:
+    if req.angle is not None:
+        if req.aoi is not None:
+            raise UsageError("give --aoi FILE or --angle DEG, not both")
+        if take.manifest.streams.aoi is not None:
+            LOG.info("%s: --angle %g deg replaces the take's AOI timeline", take.path, req.angle)
+        return AoiTrack.constant(req.angle, rate, source=f"--angle {req.angle:g}")
     if req.aoi is not None:
         source = "<stdin>" if req.aoi == STDIO else req.aoi
         if req.aoi == STDIO:
             with tempfile.TemporaryDirectory() as tmp:
                 path = Path(tmp) / AOI_FILE
                 path.write_text(req.aoi_text or "", encoding="utf-8")
-                table = read_table(path, TABLES["aoi"])
+                table = read_table(path, AOI_INPUT)
         else:
-            table = read_table(req.aoi, TABLES["aoi"])
+            table = read_table(req.aoi, AOI_INPUT)
     elif take.manifest.streams.aoi is not None:
         source = str(take.file(take.manifest.streams.aoi.file.path))
-        table = take.read_table(take.manifest.streams.aoi)
+        table = read_table(source, AOI_INPUT)
     else:
         return None
     return AoiTrack.from_table(table, take.manifest.time_base_ns, rate, policy, source)
@@ -128,10 +134,12 @@ def beamform_take(take_path: str, req: BeamformRequest, show_progress: bool = Fa
     method = BEAMFORMERS[req.method]
     aoi = _load_aoi(take, req, audio.sample_rate_hz, params.lost) if method.needs_aoi else None
     if method.needs_aoi and aoi is None:
-        raise BeamformError(
-            f"{take.path}: method {req.method} needs an AOI timeline and the take has none",
-            hint=f"run `vbeam track {take.path}` first (or pass --aoi FILE)",
-        )
+        hint = (f"run `vbeam track {take.path}` first, or pass --aoi FILE or --angle DEG"
+                if take.manifest.streams.frames is not None else
+                "the take has no video frames to track: pass --angle DEG (a known, fixed direction) or "
+                "--aoi FILE (a CSV of stamp_ns,aoi_deg rows)")
+        raise BeamformError(f"{take.path}: method {req.method} needs an AOI timeline and the take has none",
+                            hint=hint)
     job = BeamJob(audio_path, geometry, aoi, params)
     name = beam_name(req)
     subtype = FORMATS[req.sample_format]
@@ -167,8 +175,10 @@ def _register(take: Take, name: str, out: BeamOutput, rel_wav: str, rel_json: st
         sample_rate_hz=out.sample_rate, samples=out.n_samples, sample_format=subtype,
         extra_files=extras, made_by="beamform",
     )
-    inputs = [job.audio] + ([Path(job.aoi.source)] if job.aoi is not None else [])
-    entry = provenance("beamform", {"name": name, "method": out.method, **out.parameters}, inputs)
+    timeline = job.aoi is not None and job.aoi.timeline
+    inputs = [job.audio] + ([Path(job.aoi.source)] if job.aoi is not None and timeline else [])
+    steering = {"aoi": job.aoi.source} if job.aoi is not None else {}
+    entry = provenance("beamform", {"name": name, "method": out.method, **steering, **out.parameters}, inputs)
     take.update(lambda m: m.with_streams(beams={**m.streams.beams, name: stream}), entry)
 
 
@@ -283,8 +293,9 @@ def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
               help="Output WAV (sidecar beside it as .json; '-' = stdout, no sidecar). "
                    "Default: beams/<name>.wav in the take, registered in take.json.")
 @click.option("--name", type=str, default=None, help="Beam name (default: the method, +pf with --postfilter).")
-@click.option("--angle", type=click.FloatRange(-90, 90), default=0.0, show_default=True,
-              help="ds: steering angle, deg from the MRA, + = left.")
+@click.option("--angle", type=click.FloatRange(-90, 90), default=None,
+              help="Known, fixed direction (deg from the MRA, + = left): ds's steering angle (default 0); "
+                   "for ds-aoi, mvdr-aoi and beamformit-aoi it replaces the AOI timeline.")
 @click.option("--channel", type=click.IntRange(min=1), default=None,
               help="ref: channel number (1-based; default: the geometry's reference).")
 @click.option("--window-ms", type=click.FloatRange(min=0, min_open=True), default=50.0, show_default=True,
@@ -311,7 +322,7 @@ def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
 @jobs_option(1)
 @common_options
 def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output: str | None, name: str | None,
-            angle: float, channel: int | None, window_ms: float, geometry: str | None, c: float | None,
+            angle: float | None, channel: int | None, window_ms: float, geometry: str | None, c: float | None,
             sample_format: str, postfilter: bool, lost_fallback: str, lost_timeout: float,
             bfit_config: str | None, kaldi: bool, fractional: bool, do_eval: bool, overwrite: bool,
             jobs: int) -> None:
@@ -333,13 +344,17 @@ def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output:
         raise UsageError("--eval scores beams stored in the take; drop -o")
     if fractional and method != "beamformit-aoi":
         raise UsageError("--fractional applies to --method beamformit-aoi")
+    needs_aoi = BEAMFORMERS[method].needs_aoi
+    if angle is not None and method == "beamformit":
+        raise UsageError("beamformit is blind and takes no --angle", hint="use --method beamformit-aoi --angle DEG")
     params = BeamParams(
-        angle_deg=angle, channel=None if channel is None else channel - 1, window_ms=window_ms,
+        angle_deg=0.0 if angle is None or needs_aoi else angle, channel=None if channel is None else channel - 1, window_ms=window_ms,
         postfilter=postfilter, lost=LostPolicy(fallback=lost_fallback, timeout_s=lost_timeout),  # type: ignore[arg-type]
         fractional=fractional,
     )
     aoi_text = sys.stdin.read() if aoi == STDIO else None
-    req = BeamformRequest(method=method, params=params, aoi=aoi, aoi_text=aoi_text, output=output, name=name,
+    req = BeamformRequest(method=method, params=params, aoi=aoi, aoi_text=aoi_text,
+                          angle=angle if needs_aoi else None, output=output, name=name,
                           geometry=geometry, c=c, sample_format=sample_format, overwrite=overwrite,
                           bfit_config_file=bfit_config, kaldi=kaldi)
     subtype_for(FORMATS[sample_format])

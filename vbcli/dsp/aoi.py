@@ -13,6 +13,7 @@ the last one the last angle.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -21,9 +22,14 @@ import numpy as np
 
 from vbcli.errors import BeamformError
 from vbcli.geometry import ArrayGeometry, planar_delays
-from vbcli.take import AOI_STATES
+from vbcli.take import AOI_STATES, TABLES
 
 Fallback = Literal["hold", "blend"]
+
+#: An AOI timeline as beamform reads it: the ``aoi`` table of which only ``stamp_ns`` and ``aoi_deg``
+#: are required (a hand-written ``stamp_ns,aoi_deg`` file will do; blank fields of the others are NaN).
+AOI_INPUT = dataclasses.replace(
+    TABLES["aoi"], optional=("confidence", "state", "box_x_px", "box_y_px", "box_w_px", "box_h_px"))
 
 
 @dataclass(frozen=True)

@@ -164,7 +164,8 @@ def _delays_fn(job: BeamJob, rate: int, fixed_deg: float | None) -> Callable[[np
         tau = planar_delays(job.geometry, fixed_deg, job.params.c) * rate
         return lambda s: np.broadcast_to(tau, (len(s), len(tau))).copy()
     if job.aoi is None:
-        raise BeamformError("this method needs an AOI timeline", hint="run `vbeam track TAKE` first")
+        raise BeamformError("this method needs an AOI timeline",
+                            hint="run `vbeam track TAKE` first, or pass --aoi FILE or --angle DEG")
     return job.aoi.delays_fn(job.geometry, job.params.c)
 
 
