@@ -139,3 +139,33 @@ def test_beamformit_blind_finds_the_plane_wave_and_writes_the_tool_files(tmp_pat
     side = json.loads((tmp_path / "bf.json").read_text())
     assert np.array_equal(np.array(side["windows"]["delays_samples"]), out.tool_result.delays)
     assert side["parameters"]["config"]["window_size"] == 500
+
+
+def si_sdr_db(y, ref):
+    y, ref = y[3000:-3000], ref[3000:-3000]
+    a = y @ ref / (ref @ ref)
+    e = y - a * ref
+    return 10 * np.log10((a * ref) @ (a * ref) / (e @ e))
+
+
+def test_ref_postfilter_filters_the_channel_with_the_gain_of_all_channels(tmp_path, wave):
+    path, s, _ = wave
+    x, _ = read_audio(path)
+    clean = plane_wave(s, 40.0)[1]
+    job = BeamJob(path, KINECT, None, BeamParams(angle_deg=40.0, channel=1, postfilter=True))
+    beamform("ref", job, tmp_path / "pf.wav", "FLOAT")
+    y, _ = read_audio(tmp_path / "pf.wav")
+    # not the gain floor (0.1) everywhere: the cross-spectra of the aligned channels set the gain
+    assert np.std(y[0]) / np.std(x[1]) > 0.3
+    assert si_sdr_db(y[0], clean) > si_sdr_db(x[1], clean) + 1.0
+
+
+@pytest.mark.parametrize("name", ["ref", "ds"])
+def test_postfilter_on_one_channel_audio_is_refused(tmp_path, name):
+    one = ArrayGeometry("one", ((0.0, 0.0, 0.0),), ("a",))
+    path = tmp_path / "mono.wav"
+    write_audio(path, 0.1 * np.random.default_rng(3).standard_normal((1, FS)), FS, "FLOAT")
+    job = BeamJob(path, one, None, BeamParams(postfilter=True))
+    with pytest.raises(BeamformError, match="--postfilter needs at least 2 channels.*the audio has 1"):
+        beamform(name, job, tmp_path / "b.wav", "FLOAT")
+    assert not (tmp_path / "b.wav").exists()

@@ -213,17 +213,7 @@ class Reference:
             rate = reader.sample_rate
             n_ch = reader.channels
             if job.params.postfilter:
-                # Align the other channels on the chosen one (steered at --angle) for the post-filter.
-                tau = planar_delays(job.geometry, job.params.angle_deg, job.params.c) * rate
-                tau = tau - tau[ch]
-                onehot = np.eye(n_ch)[ch]
-
-                def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                    return np.tile(tau, (len(s), 1)), np.tile(onehot, (len(s), 1))
-
-                hop = _hop(job, rate)
-                blocks = delay_and_sum(reader, hop, steer, 2 * _max_delay(job.geometry, job.params.c, rate),
-                                       _crossfade(job, rate, hop), aligned=True, progress=progress)
+                blocks = _channel_with_aligned(reader, job, ch, progress)
             else:
                 blocks = _copy_channel(reader, ch, progress)
             n = _finish(blocks, job, reader, wav, subtype)
@@ -231,6 +221,26 @@ class Reference:
         weights = np.eye(n_ch)[ch][None]
         return BeamOutput(self.name, {**_common_parameters(job), "channel": ch + 1}, rate, n,
                           np.array([0]), delays, weights)
+
+
+def _channel_with_aligned(reader: Reader, job: BeamJob, ch: int, progress: ProgressFn | None) -> Iterator[np.ndarray]:
+    """``(1 + C, n)`` blocks for the post-filter of one channel: the channel ``ch`` itself, then every
+    channel aligned on it for a source at ``--angle`` (weighted ``1/C`` as delay-and-sum weighs them:
+    the post-filter's gain estimate, a ratio of their cross- and auto-spectra, does not depend on it)."""
+    rate, n_ch = reader.sample_rate, reader.channels
+    tau = planar_delays(job.geometry, job.params.angle_deg, job.params.c) * rate
+    tau = tau - tau[ch]
+    uniform = np.full(n_ch, 1.0 / n_ch)
+
+    def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.tile(tau, (len(s), 1)), np.tile(uniform, (len(s), 1))
+
+    hop = _hop(job, rate)
+    aligned = delay_and_sum(reader, hop, steer, 2 * _max_delay(job.geometry, job.params.c, rate),
+                            _crossfade(job, rate, hop), aligned=True, progress=progress)
+    for block in aligned:
+        block[0] = n_ch * block[1 + ch]  # the channel (zero delay), not the sum
+        yield block
 
 
 def _copy_channel(reader: Reader, ch: int, progress: ProgressFn | None, block: int = 1 << 16) -> Iterator[np.ndarray]:
@@ -399,6 +409,12 @@ def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
             f"{job.audio}: {n_ch} audio channels but geometry {job.geometry.name!r} has "
             f"{job.geometry.n_mics} microphones",
             hint="pass --geometry FILE with one microphone per channel",
+        )
+    if job.params.postfilter and n_ch < 2:
+        raise BeamformError(
+            f"{job.audio}: --postfilter needs at least 2 channels (it compares the aligned channels); "
+            f"the audio has {n_ch}",
+            hint="drop --postfilter for one-channel audio",
         )
     window = max(_hop(job, rate), 1)
     if isinstance(method, BeamformItMethod):
