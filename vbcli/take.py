@@ -347,7 +347,7 @@ def _convert(tp: Any, data: Any, where: str) -> Any:
         hints = typing.get_type_hints(tp)
         kwargs: dict[str, Any] = {}
         known = {f.name for f in dataclasses.fields(tp)} - {UNKNOWN}
-        if issubclass(tp, Record):
+        if isinstance(tp, type) and issubclass(tp, Record):
             # kept verbatim for the writer (a newer minor version's fields; "unknown" itself included)
             kwargs[UNKNOWN] = {str(k): v for k, v in data.items() if k not in known}
         for f in dataclasses.fields(tp):

@@ -402,3 +402,18 @@ def test_a_nan_aoi_in_a_row_that_says_tracked_is_still_refused(take, tmp_path):
     (tmp_path / "a.csv").write_text(f"stamp_ns,aoi_deg,state\n{BASE},10,tracked\n{BASE + 10**9},nan,tracked\n")
     res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "a.csv")
     assert res.exit_code == 1 and "line 3: aoi_deg is nan in a tracked row" in res.output
+
+
+def test_beamformit_output_format_decides_the_sample_format_unless_format_is_given(take, tmp_path):
+    assert invoke("beamform", take, "-m", "beamformit").exit_code == 0
+    assert Take.open(take).manifest.streams.beams["beamformit"].sample_format == "PCM_16"  # as the input
+    cfg = tmp_path / "bf.cfg"
+    cfg.write_text("output_format = 3\n")
+    res = invoke("beamform", take, "-m", "beamformit", "--config", cfg, "--name", "f")
+    assert res.exit_code == 0, res.output
+    assert Take.open(take).manifest.streams.beams["f"].sample_format == "FLOAT"
+    assert sf.info(str(take / "beams/f.wav")).subtype == "FLOAT"
+    res = invoke("beamform", take, "-m", "beamformit", "--config", cfg, "--format", "int16", "--name", "g")
+    assert res.exit_code == 2 and "contradicts the BeamformIt config's output_format = 3" in res.output
+    assert invoke("beamform", take, "-m", "ds").exit_code == 0
+    assert Take.open(take).manifest.streams.beams["ds"].sample_format == "PCM_16"

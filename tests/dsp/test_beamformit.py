@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import soundfile as sf
@@ -261,6 +263,58 @@ def test_del_del2_weat_formats_line_by_line():
     lines2 = bf.format_del(res, second=True).splitlines(keepends=True)
     assert lines2[0] == "0 -> 0 0.000000  7 0.125000 \n" and len(lines2) == 14
     assert bf.format_weat(res) == "0 0 0.5000 0.5000 \n0 1 0.6123 0.3877 \n"
+
+
+@pytest.mark.parametrize("padding,extra,lines", [(1, 10, 14), (1, 0, 4), (1, 3, 7), (0, 10, 2)])
+def test_del_padding_follows_do_delays_padding_and_extra_delays_padding(padding, extra, lines):
+    res = dataclasses.replace(small_result(),
+                              config=BeamformItConfig(do_delays_padding=padding, extra_delays_padding=extra))
+    for second in (False, True):
+        text = bf.format_del(res, second=second).splitlines()
+        assert len(text) == lines
+        assert text[-1].startswith(f"{250 * (lines - 1)} ->")
+    parsed = BeamformItConfig.from_text("do_delays_padding = 0\nextra_delays_padding = 0\noutput_format = 2\n")
+    assert (parsed.do_delays_padding, parsed.extra_delays_padding, parsed.output_format) == (0, 0, 2)
+
+
+def test_16_bit_output_rounds_32767_x_as_the_tool():
+    x = np.array([0.25, -0.25, 1.0, -1.0, 1.2, -1.3, 0.5 / 32767, 1.5 / 32767, 2.5 / 32767, -1.5 / 32767])
+    assert bf.tool_pcm16(x).tolist() == [8192, -8192, 32767, -32767, 32767, -32768, 0, 2, 2, -2]
+
+
+def test_a_16_bit_beam_is_the_float_beam_written_as_the_tool_writes_it(tmp_path):
+    rng = np.random.default_rng(16)
+    fs, n, pad = 8000, 8000 * 5, 32
+    s, _ = bursts(rng, n + 2 * pad, fs)
+    x = np.round((delayed(s, np.array([0, 1, -2, 4]), n, pad) + 0.01 * rng.standard_normal((4, n))) * 32768) / 32768
+    src = tmp_path / "in.wav"
+    sf.write(str(src), x.T, fs, subtype="PCM_16")
+    beamformit(src, tmp_path / "f.wav", FIXED, subtype="FLOAT")
+    beamformit(src, tmp_path / "i.wav", FIXED, subtype="PCM_16")
+    y_float, _ = sf.read(str(tmp_path / "f.wav"), dtype="float32")
+    y_int, _ = sf.read(str(tmp_path / "i.wav"), dtype="int16")
+    expect = np.clip(np.rint(np.float32(32767) * y_float), -32768, 32767).astype(np.int16)
+    assert np.array_equal(y_int, expect)
+    assert not np.array_equal(y_int, np.clip(np.floor(32768 * y_float.astype(np.float64)), -32768, 32767))
+
+
+@pytest.mark.parametrize("output_format,input_subtype,requested,expect", [
+    (None, "PCM_16", None, "PCM_16"), (None, "FLOAT", None, "FLOAT"), (0, "FLOAT", None, "FLOAT"),
+    (2, "FLOAT", None, "PCM_16"), (1, "FLOAT", None, "PCM_16"), (3, "PCM_16", None, "FLOAT"),
+    (None, "PCM_16", "FLOAT", "FLOAT"), (3, "PCM_16", "FLOAT", "FLOAT"),
+])
+def test_output_format_sets_the_sample_format(output_format, input_subtype, requested, expect):
+    cfg = BeamformItConfig(output_format=output_format)
+    assert bf.output_subtype(cfg, input_subtype, requested) == expect
+
+
+def test_output_format_against_a_different_requested_format_or_out_of_range():
+    with pytest.raises(UsageError, match="contradicts the BeamformIt config's output_format = 2"):
+        bf.output_subtype(BeamformItConfig(output_format=2), "PCM_16", "FLOAT")
+    with pytest.raises(UsageError, match="output_format = 4 must be"):
+        BeamformItConfig(output_format=4)
+    with pytest.raises(UsageError, match="do_delays_padding = 2 must be 0 or 1"):
+        BeamformItConfig(do_delays_padding=2)
 
 
 def test_write_tool_files(tmp_path):

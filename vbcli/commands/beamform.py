@@ -18,7 +18,7 @@ from typing import Any
 
 import click
 
-from vbcli.audio import read_audio, subtype_for
+from vbcli.audio import read_audio
 from vbcli.commands.options import (
     choice_of,
     common_options,
@@ -59,7 +59,7 @@ class BeamformRequest:
     name: str | None = None
     geometry: str | None = None
     c: float | None = None
-    sample_format: str = "int16"
+    sample_format: str | None = None  # None: the method's default (int16; BeamformIt's output_format)
     overwrite: bool = False
     bfit_config_file: str | None = None
     kaldi: bool = False
@@ -142,7 +142,7 @@ def beamform_take(take_path: str, req: BeamformRequest, show_progress: bool = Fa
                             hint=hint)
     job = BeamJob(audio_path, geometry, aoi, params)
     name = beam_name(req)
-    subtype = FORMATS[req.sample_format]
+    subtype = None if req.sample_format is None else FORMATS[req.sample_format]
     bar = progress(f"beamform {name} {take.path.name}", "s") if show_progress else None
     prog = (lambda d, t: bar(d / audio.sample_rate_hz, (t or 0) / audio.sample_rate_hz)) if bar else None
     try:
@@ -163,16 +163,16 @@ def beamform_take(take_path: str, req: BeamformRequest, show_progress: bool = Fa
     finally:
         if bar is not None:
             bar.close()
-    _register(take, name, out, rel_wav, rel_json, subtype, req, job)
+    _register(take, name, out, rel_wav, rel_json, req, job)
     return BeamSummary(str(take.path), name, req.method, str(take.file(rel_wav)), out.n_samples, out.sample_rate)
 
 
-def _register(take: Take, name: str, out: BeamOutput, rel_wav: str, rel_json: str, subtype: str,
-              req: BeamformRequest, job: BeamJob) -> None:
+def _register(take: Take, name: str, out: BeamOutput, rel_wav: str, rel_json: str, req: BeamformRequest,
+              job: BeamJob) -> None:
     extras = tuple(file_ref(take.path, str(p.relative_to(take.path))) for p in out.extra_files)
     stream = BeamStream(
         method=out.method, audio=file_ref(take.path, rel_wav), sidecar=file_ref(take.path, rel_json),
-        sample_rate_hz=out.sample_rate, samples=out.n_samples, sample_format=subtype,
+        sample_rate_hz=out.sample_rate, samples=out.n_samples, sample_format=out.subtype,
         extra_files=extras, made_by="beamform",
     )
     timeline = job.aoi is not None and job.aoi.timeline
@@ -303,8 +303,9 @@ def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
 @click.option("--geometry", type=str, default=None, help="Array geometry preset or JSON (default: the take's).")
 @click.option("--c", "c", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Speed of sound, m/s (default: the geometry's, 343).")
-@click.option("--format", "sample_format", type=click.Choice(sorted(FORMATS)), default="int16", show_default=True,
-              help="Output sample format.")
+@click.option("--format", "sample_format", type=click.Choice(sorted(FORMATS)), default=None,
+              help="Output sample format (default int16; beamformit methods: the config's output_format, "
+                   "by default the input's format, as the tool).")
 @click.option("--postfilter", is_flag=True, help="Apply the Zelinski multichannel Wiener post-filter.")
 @click.option("--lost", "lost_fallback", type=click.Choice(["hold", "blend"]), default="hold", show_default=True,
               help="AOI methods, target lost: hold the last angle, or blend to 0 deg after --lost-timeout.")
@@ -323,7 +324,7 @@ def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
 @common_options
 def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output: str | None, name: str | None,
             angle: float | None, channel: int | None, window_ms: float, geometry: str | None, c: float | None,
-            sample_format: str, postfilter: bool, lost_fallback: str, lost_timeout: float,
+            sample_format: str | None, postfilter: bool, lost_fallback: str, lost_timeout: float,
             bfit_config: str | None, kaldi: bool, fractional: bool, do_eval: bool, overwrite: bool,
             jobs: int) -> None:
     """Beamform TAKE(s) with --method; store beams/<name>.wav and .json in each take.
@@ -357,7 +358,6 @@ def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output:
                           angle=angle if needs_aoi else None, output=output, name=name,
                           geometry=geometry, c=c, sample_format=sample_format, overwrite=overwrite,
                           bfit_config_file=bfit_config, kaldi=kaldi)
-    subtype_for(FORMATS[sample_format])
     n_jobs = min(resolve_jobs(jobs), len(takes))
     if n_jobs > 1:
         with ProcessPoolExecutor(max_workers=n_jobs) as pool:

@@ -5,7 +5,7 @@ pairwise GCC-PHAT at the start, an output scale from segment maxima,
 GCC-PHAT N-best delays per analysis window, a percentile noise threshold,
 a two-pass (per channel N-best, then joint 2-best) restricted Viterbi,
 cross-correlation channel weights with smoothing and bad-frame removal, and
-a triangular overlap-add.  Facts: ``/work/shared/specs/beamformit.md``.
+a triangular overlap-add, as the tool's source and runs of its binary show.
 
 Conventions: audio ``(channels, samples)`` floats in [-1, 1); delays in
 whole samples, ``d_c`` of channel ``c`` against the reference ``r`` means
@@ -58,9 +58,11 @@ LOG = logging.getLogger("vbcli.dsp.beamformit")
 
 DelaysFn = Callable[[np.ndarray], np.ndarray]
 
-#: Pieces of the reference search and extra lines of the ``.del`` padding.
+#: Pieces of the reference search.
 REFERENCE_PIECES = 200
-DELAYS_PADDING = 10
+#: The sample format of the tool's ``output_format`` (0: the input's).  The tool writes format 1 as
+#: NIST SPHERE and 3 as headerless floats; vbeam writes WAV files of the same sample format.
+OUTPUT_FORMATS = {0: None, 1: "PCM_16", 2: "PCM_16", 3: "FLOAT"}
 #: Weight smoothing constant of the tool (g <- 0.95 g + 0.05 l).
 WEIGHT_ALPHA = 0.05
 #: Work per batch: FFT points per channel in the GCC pass (48 frames of 500 ms at 16 kHz)
@@ -92,6 +94,9 @@ class BeamformItConfig:
     do_adapt_weights: int = 1
     do_avoid_bad_frames: int = 0
     bad_frames_ratio: float = 10.0
+    do_delays_padding: int = 1
+    extra_delays_padding: int = 10
+    output_format: int | None = None  # None: not set (the tool's 0: the input's sample format)
 
     def __post_init__(self) -> None:
         problems = []
@@ -116,6 +121,11 @@ class BeamformItConfig:
             problems.append(f"noise_percent = {self.noise_percent} must be in [0, 100)")
         if self.bad_frames_ratio <= 0:
             problems.append(f"bad_frames_ratio = {self.bad_frames_ratio} must be > 0")
+        if self.do_delays_padding not in (0, 1):
+            problems.append(f"do_delays_padding = {self.do_delays_padding} must be 0 or 1")
+        if self.output_format not in (None, *OUTPUT_FORMATS):
+            problems.append(f"output_format = {self.output_format} must be 0 (the input's format), 1 (16-bit "
+                            "SPHERE), 2 (16-bit WAV) or 3 (float)")
         if self.reference_channel is not None and self.reference_channel < 0:
             problems.append(f"reference_channel = {self.reference_channel} must be >= 0 (0-based)")
         if problems:
@@ -189,8 +199,8 @@ class BeamformItConfig:
 IGNORED_TOOL_OPTIONS = frozenset(
     {
         "show_id", "result_dir", "channels_file", "source_dir", "config_file", "print_features",
-        "print_level", "do_use_uem_file", "do_write_sph_files", "output_format", "output_second_wav",
-        "do_delays_padding", "extra_delays_padding", "do_signal_quality", "do_indiv_channels",
+        "print_level", "do_use_uem_file", "do_write_sph_files", "output_second_wav",
+        "do_signal_quality", "do_indiv_channels",
         "delay_variance", "ovl_variance", "skew_margin", "ref_adapt_ratio", "do_output_overlap",
     }
 )
@@ -1031,6 +1041,29 @@ def beamformit_array(
     return np.concatenate(pieces).astype(np.float64), result
 
 
+def output_subtype(config: BeamformItConfig, input_subtype: str, requested: str | None = None) -> str:
+    """The sample format of the output: ``requested`` (``--format``) or the tool's ``output_format``
+    (default 0: the input's ``input_subtype``); both given and different is a ``UsageError``."""
+    tool = OUTPUT_FORMATS[config.output_format or 0] or input_subtype
+    if requested is None:
+        return tool
+    if config.output_format is not None and requested != tool:
+        raise UsageError(
+            f"the output format {requested} contradicts the BeamformIt config's output_format = "
+            f"{config.output_format} ({tool})",
+            hint="drop --format, or the output_format line of the config file",
+        )
+    return requested
+
+
+def tool_pcm16(x: np.ndarray) -> np.ndarray:
+    """16-bit samples of float ``x`` as the tool's writer makes them: ``32767 x`` in float32, rounded
+    to the nearest integer (ties to even).  The tool does not clip (a sample beyond full scale wraps
+    around); vbeam clips it to -32768..32767."""
+    scaled = np.float32(32767.0) * np.asarray(x, dtype=np.float32)
+    return np.clip(np.rint(scaled), -32768, 32767).astype(np.int16)
+
+
 def beamformit(
     src: str | os.PathLike[str],
     dst: str | os.PathLike[str],
@@ -1046,7 +1079,10 @@ def beamformit(
     source = _FileSource(src)
     check_writable(Path(dst), overwrite)
     with audio_writer(dst, source.fs, 1, subtype, overwrite) as handle:
-        result = _run(source, config, lambda piece: handle.write(piece), delays_fn, fractional, progress)
+        def write(piece: np.ndarray) -> None:
+            handle.write(tool_pcm16(piece) if subtype == "PCM_16" else piece)
+
+        result = _run(source, config, write, delays_fn, fractional, progress)
     return result
 
 
@@ -1057,7 +1093,9 @@ def _del_lines(result: BeamformItResult, delays: np.ndarray, values: np.ndarray)
     T = result.n_frames
     per_ms = result.sample_rate // 1000
     scroll = result.scroll_size_ms * per_ms
-    total = max(T, result.n_samples // scroll + DELAYS_PADDING)
+    cfg = result.config
+    # padded (do_delays_padding) by repeating the last frame up to the file's hops + extra_delays_padding
+    total = max(T, result.n_samples // scroll + cfg.extra_delays_padding) if cfg.do_delays_padding else T
     lines = []
     for k in range(total):
         row = min(k, T - 1)

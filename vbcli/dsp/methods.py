@@ -20,7 +20,7 @@ from typing import Any, Protocol, TextIO
 
 import numpy as np
 
-from vbcli.audio import audio_writer
+from vbcli.audio import audio_info, audio_writer
 from vbcli.dsp.aoi import AoiTrack, LostPolicy
 from vbcli.dsp.das import DasSteering, delay_and_sum, merge_steering
 from vbcli.dsp.mvdr import MvdrConfig, mvdr
@@ -80,6 +80,7 @@ class BeamOutput:
     centre_sample: np.ndarray | None = None  # (T,) where each window's steering was evaluated
     tool_result: Any = None  # BeamformIt's decisions (for its .del/.del2/.weat files)
     notes: dict[str, Any] = field(default_factory=dict)
+    subtype: str = "PCM_16"  # the sample format written (soundfile subtype)
 
     def window_arrays(self) -> dict[str, np.ndarray]:
         arrays = {
@@ -437,28 +438,41 @@ def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
     return n_ch, n, rate
 
 
+def output_subtype(method: Beamformer, job: BeamJob, requested: str | None = None) -> str:
+    """The beam's sample format: ``requested``, else 16-bit PCM; for the BeamformIt methods the tool's
+    ``output_format`` decides when ``requested`` is None (default: the input's format)."""
+    if isinstance(method, BeamformItMethod):
+        from vbcli.dsp.beamformit import BeamformItConfig
+        from vbcli.dsp.beamformit import output_subtype as tool_subtype
+
+        return tool_subtype(job.params.bfit_config or BeamformItConfig(), audio_info(job.audio).subtype, requested)
+    return requested or "PCM_16"
+
+
 def beamform(
     method_name: str,
     job: BeamJob,
     wav: str | Path,
-    subtype: str = "PCM_16",
+    subtype: str | None = "PCM_16",
     overwrite: bool = False,
     sidecar: str | Path | None = None,
     progress: ProgressFn | None = None,
 ) -> BeamOutput:
     """Run ``method_name`` on ``job``; write ``wav`` and its JSON ``sidecar`` atomically.
 
-    Both files appear only when both are complete; neither replaces an
-    existing file without ``overwrite``.
+    ``subtype`` is the sample format (``None``: the method's default, ``output_subtype``).  Both
+    files appear only when both are complete; neither replaces an existing file without ``overwrite``.
     """
     if method_name not in BEAMFORMERS:
         raise BeamformError(f"unknown method {method_name!r}", hint=f"use one of {', '.join(sorted(BEAMFORMERS))}")
     method = BEAMFORMERS[method_name]
     check_inputs(method, job)
+    subtype = output_subtype(method, job, subtype)
     with contextlib.ExitStack() as stack:
         tmp_json = stack.enter_context(atomic_path(sidecar, overwrite)) if sidecar is not None else None
         tmp_wav = stack.enter_context(atomic_path(wav, overwrite))
         out = method.run(job, tmp_wav, subtype, progress)
+        out.subtype = subtype
         if out.tool_result is not None:
             from vbcli.dsp.beamformit import write_tool_files
 

@@ -12,6 +12,7 @@ the recording; output comes out in order, sample-aligned with the input.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,7 +51,7 @@ class ArrayReader:
         return out
 
 
-def check_finite(block: np.ndarray, path: str | Path, start: int, sample_rate: int) -> None:
+def check_finite(block: np.ndarray, path: str | os.PathLike[str], start: int, sample_rate: int) -> None:
     """Refuse a ``(channels, n)`` block of the file ``path`` (from sample ``start``) with a NaN or an
     infinity in it: naming the first one's channel and sample, and what usually causes it."""
     bad = ~np.isfinite(block)
