@@ -107,3 +107,26 @@ def test_plot_aoi_from_the_timeline(full_take: Path, tmp_path: Path) -> None:
     assert png.read_bytes()[:4] == b"\x89PNG"
     result = CliRunner().invoke(cli, ["experiment", "plot-aoi", str(full_take), "-o", str(png)])
     assert result.exit_code == 1 and "exists" in result.output
+
+
+def test_experiment_eval_keeps_each_reference_apart(full_take: Path, tmp_path: Path) -> None:
+    import dataclasses
+
+    from vbcli.audio import read_audio, write_audio
+    from vbcli.take import AudioStream, file_ref
+
+    clean, fs = read_audio(full_take / "truth/clean.wav")
+    write_audio(full_take / "truth/clean_direct.wav", clean[0], fs, "PCM_16")
+    stream = AudioStream(file_ref(full_take, "truth/clean_direct.wav"), fs, 1, clean.shape[1], "PCM_16", 0)
+    Take.open(full_take).update(lambda m: m.with_streams(
+        truth=dataclasses.replace(m.streams.truth, clean_direct=stream)))
+    out = tmp_path / "eval.csv"
+    res = CliRunner().invoke(cli, ["experiment", "eval", str(full_take), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader(out.open()))
+    assert {(r["beam"], r["reference"]) for r in rows} == {
+        (b, ref) for b in ("(input ch1)", "ref") for ref in ("direct", "early")}
+    direct = {r["beam"]: float(r["si_sdr_db"]) for r in rows if r["reference"] == "direct"}
+    assert direct["ref"] > 40  # beams/ref.wav is clean.wav's samples: against itself
+    table = ex.eval_means(rows)
+    assert "| direct | `ref` | 1 |" in table and "| early | `ref` | 1 |" in table

@@ -368,20 +368,21 @@ def _fmt(value: float, spec: str) -> str:
 
 
 def eval_means(eval_rows: Sequence[Mapping[str, str]]) -> str:
-    """Markdown: SI-SDR, PESQ and STOI per beam, averaged over the takes of each SNR."""
-    groups: dict[tuple[float, str], list[Mapping[str, str]]] = {}
+    """Markdown: SI-SDR, PESQ and STOI per reference and beam, averaged over the takes of each SNR."""
+    groups: dict[tuple[float, str, str], list[Mapping[str, str]]] = {}
     for r in eval_rows:
-        groups.setdefault((_num(r.get("snr_db")), r["beam"]), []).append(r)
+        groups.setdefault((_num(r.get("snr_db")), r.get("reference") or "-", r["beam"]), []).append(r)
     lines = [
-        "Against the early speech image at ch1 (direct path + first 50 ms; the reverberant image for takes "
-        "without clean_early.wav), over the reference segments; mean over conditions.",
+        "Against the speech images at ch1 (`direct`: the direct path alone, truth/clean_direct.wav; `early`: "
+        "direct path + first 50 ms, truth/clean_early.wav; `reverberant`: clean.wav, for takes without "
+        "either), over the reference segments; mean over conditions.",
         "",
-        "| SNR (dB) | beam | takes | SI-SDR (dB) | PESQ (MOS-LQO) | STOI (0..1) |",
-        "|---|---|---|---|---|---|",
+        "| SNR (dB) | reference | beam | takes | SI-SDR (dB) | PESQ (MOS-LQO) | STOI (0..1) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for (snr, beam), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1])):
+    for (snr, ref, beam), rows in sorted(groups.items(), key=lambda kv: kv[0]):
         means = [float(np.nanmean([_num(r[k]) for r in rows])) for k in ("si_sdr_db", "pesq_mos", "stoi")]
-        lines.append(f"| {_fmt(snr, '.0f')} | `{beam}` | {len(rows)} | {means[0]:.2f} | {means[1]:.2f} | "
+        lines.append(f"| {_fmt(snr, '.0f')} | {ref} | `{beam}` | {len(rows)} | {means[0]:.2f} | {means[1]:.2f} | "
                      f"{means[2]:.3f} |")
     return "\n".join(lines) + "\n"
 

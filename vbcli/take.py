@@ -179,6 +179,7 @@ class TruthStream(Record):
     positions: TableStream | None = None
     clean: AudioStream | None = None  # reverberant speech image at the reference microphone
     clean_early: AudioStream | None = None  # since 1.1: its direct path + first 50 ms (eval reference)
+    clean_direct: AudioStream | None = None  # since 1.3: its direct path alone (eval reference)
     scene: FileRef | None = None
     made_by: str = ""
 
@@ -535,6 +536,7 @@ TRUTH_FILES = {
     "positions": "positions.csv",
     "clean": "clean.wav",
     "clean_early": "clean_early.wav",
+    "clean_direct": "clean_direct.wav",
     "scene": "scene.json",
 }
 

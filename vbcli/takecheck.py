@@ -192,7 +192,7 @@ class _Checker:
             for tab in (s.truth.aoi, s.truth.positions):
                 if tab:
                     self.table(tab)
-            for clean in (s.truth.clean, s.truth.clean_early):
+            for clean in (s.truth.clean, s.truth.clean_early, s.truth.clean_direct):
                 if clean:
                     self.audio(clean)
             if s.truth.scene:
@@ -344,7 +344,8 @@ def describe_take(take: Take) -> dict[str, Any]:
     if s.truth:
         t = s.truth
         st["truth"] = {k: v is not None for k, v in (("aoi", t.aoi), ("positions", t.positions), ("clean", t.clean),
-                                                     ("clean_early", t.clean_early))}
+                                                     ("clean_early", t.clean_early),
+                                                     ("clean_direct", t.clean_direct))}
     if s.beams:
         st["beams"] = {k: {"file": b.audio.path, "samples": b.samples} for k, b in s.beams.items()}
     if s.scores:

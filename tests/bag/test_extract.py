@@ -251,6 +251,7 @@ def test_start_end_cut_audio_and_sidecar(tmp_path: Path) -> None:
     clean = np.arange(len(sig), dtype=np.int16)[:, None]
     sf.write(str(truth / "clean.wav"), clean, 16000, subtype="PCM_16")
     sf.write(str(truth / "clean_early.wav"), -clean, 16000, subtype="PCM_16")
+    sf.write(str(truth / "clean_direct.wav"), clean // 2, 16000, subtype="PCM_16")
     (truth / "scene.json").write_text('{"room": [6, 5, 3]}')
     # the whole bag: the sidecar comes as it is
     m = extract_bag([tmp_path / "sim.bag"], tmp_path / "all").manifest
@@ -274,6 +275,9 @@ def test_start_end_cut_audio_and_sidecar(tmp_path: Path) -> None:
     np.testing.assert_array_equal(c, clean[shift:shift + len(out), 0])
     c, _ = sf.read(str(tmp_path / "cut/truth/clean_early.wav"), dtype="int16")
     np.testing.assert_array_equal(c, -clean[shift:shift + len(out), 0])  # cut sample-aligned like clean.wav
+    assert m.streams.truth is not None and m.streams.truth.clean_direct is not None
+    c, _ = sf.read(str(tmp_path / "cut/truth/clean_direct.wav"), dtype="int16")
+    np.testing.assert_array_equal(c, clean[shift:shift + len(out), 0] // 2)
     tab = read_table(tmp_path / "cut/truth/truth_aoi.csv", TABLES["truth_aoi"])
     assert tab["stamp_ns"][0] >= m.time_base_ns and tab["stamp_ns"][-1] <= m.time_base_ns + a.duration_s * 1e9
     frames = read_table(tmp_path / "cut/frames.csv", TABLES["frames"])

@@ -417,3 +417,47 @@ def test_beamformit_output_format_decides_the_sample_format_unless_format_is_giv
     assert res.exit_code == 2 and "contradicts the BeamformIt config's output_format = 3" in res.output
     assert invoke("beamform", take, "-m", "ds").exit_code == 0
     assert Take.open(take).manifest.streams.beams["ds"].sample_format == "PCM_16"
+
+
+def add_truth_image(take, key, signal):
+    write_audio(take / f"truth/{key}.wav", signal, FS, "FLOAT")
+    stream = AudioStream(file_ref(take, f"truth/{key}.wav"), FS, 1, signal.size, "FLOAT", BASE)
+    Take.open(take).update(lambda m: m.with_streams(truth=dataclasses.replace(m.streams.truth, **{key: stream})))
+
+
+def eval_tables(output):
+    """{reference first words: {beam: SI-SDR}} from --eval's output."""
+    out = {}
+    for block in output.strip().split("\n\n"):
+        lines = block.splitlines()
+        out[" ".join(lines[0].split()[1:4])] = {line.split()[1]: float(line.split()[-4]) for line in lines[3:]}
+    return out
+
+
+def test_eval_reports_the_direct_and_the_early_reference(take):
+    s, _ = read_audio(take / "truth/clean.wav")
+    echo = s[0] + 0.8 * np.roll(s[0], 400)  # the early image: the direct sound and a strong reflection
+    add_truth_image(take, "clean_early", echo)
+    add_truth_image(take, "clean_direct", s[0])
+    assert invoke("beamform", take, "-m", "ds-aoi").exit_code == 0
+    res = invoke("beamform", take, "--eval")
+    assert res.exit_code == 0, res.output
+    tables = eval_tables(res.output)
+    assert list(tables) == ["the direct-path speech", "the early speech"]
+    assert "truth/clean_direct.wav" in res.output and "truth/clean_early.wav" in res.output
+    direct, early = tables["the direct-path speech"], tables["the early speech"]
+    assert direct["ds-aoi"] > early["ds-aoi"] + 3  # the beam is the direct sound, not the echoed image
+    res = invoke("beamform", take, "--eval", "--eval-ref", "reverberant", "--eval-ref", "direct")
+    assert list(eval_tables(res.output)) == ["the direct-path speech", "the REVERBERANT speech"]
+    assert eval_tables(res.output)["the direct-path speech"] == direct
+
+
+def test_eval_ref_names_a_reference_the_take_lacks(take):
+    res = invoke("beamform", take, "--eval", "--eval-ref", "direct")
+    assert res.exit_code == 1 and "has no truth/clean_direct.wav (--eval-ref direct)" in res.output
+    assert "it has: reverberant" in res.output
+    res = invoke("beamform", take, "--eval-ref", "direct")
+    assert res.exit_code == 2 and "add --eval" in res.output
+    res = invoke("beamform", take, "-m", "ds-aoi", "--eval", "--eval-ref", "early")
+    assert res.exit_code == 1 and "clean_early.wav" in res.output
+    assert Take.open(take).manifest.streams.beams == {}  # checked before beamforming

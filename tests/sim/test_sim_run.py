@@ -176,7 +176,7 @@ def test_early_image_is_the_speech_through_direct_path_and_first_early_s(tmp_pat
 
     from scipy.signal import fftconvolve
 
-    from vbcli.sim.acoustics import build_rirs, image_sources
+    from vbcli.sim.acoustics import ImageSet, build_rirs, image_sources
     from vbcli.sim.speech import iter_flite_utterances
 
     early_s = 0.03
@@ -187,7 +187,8 @@ def test_early_image_is_the_speech_through_direct_path_and_first_early_s(tmp_pat
     _, audio = read_bag(res.bag)
     clean, fs = sf.read(res.truth_dir / TRUTH_FILES["clean"])
     early, fs_e = sf.read(res.truth_dir / TRUTH_FILES["clean_early"])
-    assert fs == fs_e == 16000 and len(early) == len(clean) == audio.shape[1]
+    direct_img, fs_d = sf.read(res.truth_dir / TRUTH_FILES["clean_direct"])
+    assert fs == fs_e == fs_d == 16000 and len(early) == len(clean) == len(direct_img) == audio.shape[1]
     # the dry speech as the simulator drew it (first spawned seed), placed after the lead-in
     rng = np.random.default_rng(np.random.SeedSequence(8).spawn(6)[0])
     dry = np.zeros(len(clean))
@@ -202,6 +203,14 @@ def test_early_image_is_the_speech_through_direct_path_and_first_early_s(tmp_pat
     cut = full * (np.arange(len(full)) < round((direct + early_s) * fs))
     want_early = fftconvolve(dry, cut)[: len(clean)]
     want_full = fftconvolve(dry, full)[: len(clean)]
+    # the direct path alone: the speech delayed by the mic's distance and scaled by 1 / distance
+    dist = float(np.linalg.norm(mic[0] - np.asarray(scene.target_xyz)))
+    path = build_rirs(ImageSet(np.asarray(scene.target_xyz, float)[:, None], np.ones(1)), mic, fs, int(0.1 * fs))[0]
+    assert abs(np.argmax(np.abs(path)) - dist / 343.0 * fs) <= 1
+    assert np.sum(path**2) == pytest.approx(1 / dist**2, rel=0.05)
+    want_direct = fftconvolve(dry, path)[: len(clean)]
+    assert _si_sdr(direct_img, want_direct) > 25.0
+    assert _si_sdr(direct_img, want_early) < _si_sdr(early, want_early) - 10  # no reflections in it
     assert _si_sdr(early, want_early) > 25.0  # the 2.5 ms split ramp is the only difference
     assert _si_sdr(clean, want_full) > 25.0
     assert _si_sdr(clean, want_early) < 15.0  # clean.wav really is reverberant

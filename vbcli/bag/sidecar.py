@@ -1,12 +1,12 @@
 """References (Kaldi ``segments``/``text``/``utt2spk`` or NIST STM) and ground truth into a take.
 
-Reference times and the simulator's ``clean.wav`` (and ``clean_early.wav``) are relative to an
-*origin* (the stamp of the bag's first audio message, docs/format.md).  The
+Reference times and the simulator's ``clean.wav`` (``clean_early.wav``, ``clean_direct.wav``) are
+relative to an *origin* (the stamp of the bag's first audio message, docs/format.md).  The
 take's audio starts at ``time_base_ns``; with ``--start`` the two differ by
 ``shift_s``, and everything is moved by it and trimmed to the take's
 duration: segments that do not lie wholly inside the audio are dropped with
-their text, truth rows outside the audio's time span are dropped, and
-``clean.wav`` and ``clean_early.wav`` are cut sample-aligned with ``audio.wav``.
+their text, truth rows outside the audio's time span are dropped, and the
+clean images are cut sample-aligned with ``audio.wav``.
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ def import_truth(src: Path, take: Path, window: Window, made_by: str = "simulate
             rows = write_table(take / rel, TABLES[table], {k: v[keep] for k, v in data.items()})
         tables[key] = TableStream(file_ref(take, rel), table, rows, tuple(data), made_by)
     cleans: dict[str, AudioStream | None] = {}
-    for key in ("clean", "clean_early"):
+    for key in ("clean", "clean_early", "clean_direct"):
         cpath = src / TRUTH_FILES[key]
         cleans[key] = _import_clean(cpath, take, window, made_by, key) if cpath.is_file() else None
     scene = None
@@ -199,7 +199,8 @@ def import_truth(src: Path, take: Path, window: Window, made_by: str = "simulate
         shutil.copyfile(spath, out / TRUTH_FILES["scene"])
         scene = file_ref(take, f"{TRUTH_DIR}/{TRUTH_FILES['scene']}")
     return TruthStream(aoi=tables["aoi"], positions=tables["positions"], clean=cleans["clean"],
-                       clean_early=cleans["clean_early"], scene=scene, made_by=made_by)
+                       clean_early=cleans["clean_early"], clean_direct=cleans["clean_direct"], scene=scene,
+                       made_by=made_by)
 
 
 def _import_clean(path: Path, take: Path, window: Window, made_by: str, key: str = "clean") -> AudioStream:

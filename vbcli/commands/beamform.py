@@ -190,15 +190,51 @@ class EvalRow:
     take: str
     beam: str
     scores: Scores
-    reference: str = "clean_early"  # the truth stream scored against: "clean_early" or "clean"
+    reference: str = "early"  # the truth image scored against: a key of REFERENCES
+
+
+@dataclass(frozen=True)
+class Reference:
+    stream: str  # the field of streams.truth
+    description: str
 
 
 REFERENCES = {
-    "clean_early": "the early speech image at the reference mic (truth/clean_early.wav: direct path + "
-                   "first 50 ms of the room response)",
-    "clean": "the REVERBERANT speech image at the reference mic (truth/clean.wav: full room response; "
-             "the take has no clean_early.wav, beams that change the reverberation score low)",
+    "direct": Reference("clean_direct", "the direct-path speech image at the reference mic "
+                        "(truth/clean_direct.wav: the direct sound alone, no reflection)"),
+    "early": Reference("clean_early", "the early speech image at the reference mic (truth/clean_early.wav: "
+                       "direct path + first 50 ms of the room response, the reference mic's own early "
+                       "reflections included, which favours that raw channel over a beam)"),
+    "reverberant": Reference("clean", "the REVERBERANT speech image at the reference mic (truth/clean.wav: "
+                             "full room response; beams that change the reverberation score low)"),
 }
+#: Scored against when --eval-ref is not given (those the take has; else its reverberant image).
+DEFAULT_REFERENCES = ("direct", "early")
+
+
+def eval_references(take: Take, wanted: tuple[str, ...] = ()) -> list[str]:
+    """The references to score ``take`` against: ``wanted`` (each must be in the take), else the
+    default ones it has, else the reverberant image."""
+    truth = take.manifest.streams.truth
+    have = [k for k, r in REFERENCES.items() if truth is not None and getattr(truth, r.stream) is not None]
+    if wanted:
+        missing = [k for k in wanted if k not in have]
+        if missing:
+            raise BeamformError(
+                f"{take.path}: the take has no {', '.join(f'truth/{REFERENCES[k].stream}.wav' for k in missing)} "
+                f"(--eval-ref {' '.join(missing)})",
+                hint=f"it has: {', '.join(have) or 'no clean reference'}; takes simulated by this vbeam have "
+                     "all three (vbeam simulate, then vbeam extract)",
+            )
+        return list(dict.fromkeys(wanted))
+    chosen = [k for k in DEFAULT_REFERENCES if k in have] or [k for k in have if k == "reverberant"]
+    if not chosen:
+        raise BeamformError(
+            f"{take.path}: the take has no clean reference (streams.truth.clean_direct, .clean_early or "
+            ".clean) to score against",
+            hint="--eval needs a simulated take (vbeam simulate, then vbeam extract)",
+        )
+    return chosen
 
 
 def _segments(take: Take, rate: int) -> list[tuple[int, int]] | None:
@@ -218,51 +254,55 @@ def _segments(take: Take, rate: int) -> list[tuple[int, int]] | None:
     return out or None
 
 
-def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bool = True) -> list[EvalRow]:
-    """Score the take's beams (all, or ``beams``) against its clean reference: the early speech image
-    ``truth.clean_early`` when the take has it, else the reverberant ``truth.clean``."""
+def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bool = True,
+                  references: tuple[str, ...] = ()) -> list[EvalRow]:
+    """Score the take's beams (all, or ``beams``) and its reference microphone against each of
+    ``references`` (keys of REFERENCES; default: ``eval_references``)."""
     take = Take.open(take_path)
     truth = take.manifest.streams.truth
-    stream = None if truth is None else truth.clean_early or truth.clean
-    if truth is None or stream is None:
-        raise BeamformError(
-            f"{take.path}: the take has no clean reference (streams.truth.clean_early or .clean) to score against",
-            hint="--eval needs a simulated take (vbeam simulate, then vbeam extract)",
-        )
-    which = "clean_early" if truth.clean_early is not None else "clean"
-    clean, rate = read_audio(take.file(stream.file.path))
-    ref = clean[0]
-    segments = _segments(take, rate)
+    which = eval_references(take, references)
     names = sorted(take.manifest.streams.beams) if beams is None else beams
-    rows = []
+    signals: list[tuple[str, Path]] = []
     if with_input and take.manifest.streams.audio is not None:
-        audio, _ = read_audio(take.file(take.manifest.streams.audio.file.path))
-        mic = take.geometry.reference
-        rows.append(EvalRow(str(take.path), f"(input ch{mic + 1})", score(audio[mic], ref, rate, segments), which))
+        signals.append((f"(input ch{take.geometry.reference + 1})", take.file(take.manifest.streams.audio.file.path)))
     for name in names:
         beam = take.manifest.streams.beams.get(name)
         if beam is None:
             raise BeamformError(f"{take.path}: no beam named {name!r}")
-        sig, brate = read_audio(take.file(beam.audio.path))
-        if brate != rate:
-            raise BeamformError(f"{take.file(beam.audio.path)}: {brate} Hz, the clean reference is {rate} Hz")
-        rows.append(EvalRow(str(take.path), name, score(sig[0], ref, rate, segments), which))
+        signals.append((name, take.file(beam.audio.path)))
+    cleans = {}
+    for key in which:
+        stream = getattr(truth, REFERENCES[key].stream)
+        clean, rate = read_audio(take.file(stream.file.path))
+        cleans[key] = clean[0]
+    segments = _segments(take, rate)
+    rows = []
+    for label, path in signals:
+        sig, srate = read_audio(path)
+        if srate != rate:
+            raise BeamformError(f"{path}: {srate} Hz, the clean reference is {rate} Hz")
+        channel = sig[take.geometry.reference] if label.startswith("(input") else sig[0]
+        for key in which:
+            rows.append(EvalRow(str(take.path), label, score(channel, cleans[key], rate, segments), key))
     return rows
 
 
 def format_eval(rows: list[EvalRow]) -> str:
+    """One table per reference, each headed by what it is (and the takes it applies to, when not all)."""
     head = f"{'take':<24} {'beam':<18} {'SI-SDR (dB)':>12} {'PESQ (MOS-LQO)':>15} {'STOI (0..1)':>12} {'lag (samples)':>14}"
-    lines = []
-    for which in sorted({r.reference for r in rows}, reverse=True):
-        takes = sorted({Path(r.take).name for r in rows if r.reference == which})
-        scope = "" if len({r.reference for r in rows}) == 1 else f" ({', '.join(takes)})"
-        lines.append(f"reference{scope}: {REFERENCES[which]}")
-    lines += [head, "-" * len(head)]
-    for r in rows:
-        s = r.scores
-        lines.append(f"{Path(r.take).name:<24} {r.beam:<18} {s.si_sdr_db:12.2f} {s.pesq_mos:15.2f} "
-                     f"{s.stoi:12.3f} {s.lag_samples:14.2f}")
-    return "\n".join(lines)
+    all_takes = sorted({Path(r.take).name for r in rows})
+    blocks = []
+    for which in (k for k in REFERENCES if any(r.reference == k for r in rows)):
+        mine = [r for r in rows if r.reference == which]
+        takes = sorted({Path(r.take).name for r in mine})
+        scope = "" if takes == all_takes else f" ({', '.join(takes)})"
+        lines = [f"reference{scope}: {REFERENCES[which].description}", head, "-" * len(head)]
+        for r in mine:
+            s = r.scores
+            lines.append(f"{Path(r.take).name:<24} {r.beam:<18} {s.si_sdr_db:12.2f} {s.pesq_mos:15.2f} "
+                         f"{s.stoi:12.3f} {s.lag_samples:14.2f}")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
 
 
 # --------------------------------------------------------------------------- CLI
@@ -316,25 +356,31 @@ def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
 @click.option("--kaldi", is_flag=True, help="beamformit: the AMI/Kaldi settings.")
 @click.option("--fractional", is_flag=True, help="beamformit-aoi: keep fractional AOI delays.")
 @click.option("--eval", "do_eval", is_flag=True,
-              help="Score beams (SI-SDR, PESQ, STOI) against the take's early speech image "
-                   "(truth/clean_early.wav; clean.wav if absent); "
-                   "without --method, scores the take's existing beams.")
+              help="Score beams (SI-SDR, PESQ, STOI) against the take's clean speech images: by default "
+                   "the direct-path image (truth/clean_direct.wav) and the early image (truth/clean_early.wav), "
+                   "those the take has (else the reverberant clean.wav); without --method, scores the "
+                   "take's existing beams.")
+@click.option("--eval-ref", "eval_refs", type=click.Choice(list(REFERENCES)), multiple=True,
+              help="--eval: the reference(s) to score against (repeatable): direct, early or reverberant.")
 @overwrite_option
 @jobs_option(1)
 @common_options
 def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output: str | None, name: str | None,
             angle: float | None, channel: int | None, window_ms: float, geometry: str | None, c: float | None,
             sample_format: str | None, postfilter: bool, lost_fallback: str, lost_timeout: float,
-            bfit_config: str | None, kaldi: bool, fractional: bool, do_eval: bool, overwrite: bool,
+            bfit_config: str | None, kaldi: bool, fractional: bool, do_eval: bool, eval_refs: tuple[str, ...],
+            overwrite: bool,
             jobs: int) -> None:
     """Beamform TAKE(s) with --method; store beams/<name>.wav and .json in each take.
 
     Angles: degrees from the array's main response axis, + = left (vbcli/geometry.py).
     """
+    if eval_refs and not do_eval:
+        raise UsageError("--eval-ref chooses what --eval scores against; add --eval")
     if method is None:
         if not do_eval:
             raise UsageError("give --method NAME (or --eval to score the takes' existing beams)")
-        rows = [row for take in takes for row in evaluate_take(take)]
+        rows = [row for take in takes for row in evaluate_take(take, references=eval_refs)]
         click.echo(format_eval(rows))
         return
     if len(takes) > 1 and (output is not None or aoi == STDIO):
@@ -343,6 +389,9 @@ def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output:
         raise UsageError("--aoi FILE takes a single TAKE (each take uses its own aoi.csv otherwise)")
     if do_eval and output is not None:
         raise UsageError("--eval scores beams stored in the take; drop -o")
+    if do_eval:
+        for take in takes:
+            eval_references(Take.open(take), eval_refs)
     if fractional and method != "beamformit-aoi":
         raise UsageError("--fractional applies to --method beamformit-aoi")
     needs_aoi = BEAMFORMERS[method].needs_aoi
@@ -377,7 +426,7 @@ def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output:
     for s in summaries:
         LOG.info("%s: %s -> %s (%d samples, %.2f s)", s.take, s.method, s.wav, s.samples, s.samples / s.sample_rate)
     if do_eval:
-        rows = [row for s in summaries for row in evaluate_take(s.take, [s.name])]
+        rows = [row for s in summaries for row in evaluate_take(s.take, [s.name], references=eval_refs)]
         click.echo(format_eval(rows))
     elif output != STDIO:
         for s in summaries:

@@ -16,7 +16,7 @@ from vbcli.errors import UsageError
 from vbcli.fsio import atomic_path, check_writable, write_text
 from vbcli.take import Take
 
-EVAL_COLUMNS = ("condition", "snr_db", "beam", "si_sdr_db", "pesq_mos", "stoi", "lag_samples")
+EVAL_COLUMNS = ("condition", "snr_db", "beam", "reference", "si_sdr_db", "pesq_mos", "stoi", "lag_samples")
 
 
 def _emit(text: str, output: str | None, overwrite: bool) -> None:
@@ -64,14 +64,15 @@ def aoi(takes: tuple[str, ...], output: str | None, overwrite: bool) -> None:
 @overwrite_option
 @common_options
 def evaluate(takes: tuple[str, ...], output: str | None, overwrite: bool) -> None:
-    """SI-SDR (dB), PESQ (MOS-LQO) and STOI of every beam of each TAKE, as CSV (vbeam beamform --eval)."""
+    """SI-SDR (dB), PESQ (MOS-LQO) and STOI of every beam of each TAKE against each default reference
+    (direct-path and early speech images), as CSV (vbeam beamform --eval)."""
     from vbcli.commands.beamform import evaluate_take
 
     rows = []
     for t in takes:
         snr = ex.take_snr_db(Take.open(t))
         for r in evaluate_take(t):
-            rows.append({"condition": Path(r.take).name, "snr_db": snr, "beam": r.beam,
+            rows.append({"condition": Path(r.take).name, "snr_db": snr, "beam": r.beam, "reference": r.reference,
                          "si_sdr_db": r.scores.si_sdr_db, "pesq_mos": r.scores.pesq_mos,
                          "stoi": r.scores.stoi, "lag_samples": r.scores.lag_samples})
     _emit(ex.rows_to_csv(rows, EVAL_COLUMNS), output, overwrite)

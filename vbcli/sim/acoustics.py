@@ -178,8 +178,9 @@ class SourceAcoustics:
     def __init__(self, room: tuple[float, float, float], rt60_s: float, source: tuple[float, float, float],
                  anchors: list[np.ndarray], fs: int, block: int, early_s: float = 0.05,
                  late_s: float | None = None, c: float = 343.0, cache_size: int = 1024,
-                 absorption: float | None = None) -> None:
+                 absorption: float | None = None, direct_mic: int | None = None) -> None:
         self.fs = fs
+        self.direct_mic = direct_mic
         self.c = c
         self.block = block
         self.source = np.asarray(source, float)
@@ -204,7 +205,14 @@ class SourceAcoustics:
         self.misses = 0
 
     def early_rirs(self, mics: np.ndarray) -> np.ndarray:
-        return build_rirs(self.early_images, mics, self.fs, self.early_len, self.c) * self.w_early
+        """Early responses ``(n_mics, early_len)``; with ``direct_mic`` one row more, last: the direct
+        path alone (no reflection) to microphone ``direct_mic``."""
+        early = build_rirs(self.early_images, mics, self.fs, self.early_len, self.c) * self.w_early
+        if self.direct_mic is None:
+            return early
+        direct = ImageSet(self.source[:, None], np.ones(1))
+        path = build_rirs(direct, mics[self.direct_mic][None], self.fs, self.early_len, self.c) * self.w_early
+        return np.vstack([early, path])
 
     def early_spectrum(self, key: tuple[int, ...], mics_fn: Callable[[], np.ndarray]) -> np.ndarray:
         """``rfft`` of the early responses for a grid pose, ``(n_mics, nfft//2+1)``, cached (LRU)."""

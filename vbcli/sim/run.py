@@ -9,7 +9,8 @@ Two passes, both streaming (memory does not grow with the recording):
    image and robot noise, spilled to a temporary float32 file beside the
    output together with the JPEG bytes.
 2. The noise gain that gives the requested SNR is now known exactly; mix,
-   quantise to S16LE and write every topic in time order, plus ``clean.wav``.
+   quantise to S16LE and write every topic in time order, plus ``clean.wav``
+   (and the early and direct-path speech images, ``clean_early.wav`` and ``clean_direct.wav``).
 
 SNR (dB) = 10 log10 of (speech image power at the reference microphone) over
 (summed noise-loudspeaker image power at the reference microphone), both over
@@ -262,10 +263,12 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
         if req.acoustics.calibrate_rt60 else sabine(scene.rt60_s, scene.room_m)[0]
     late_s = req.acoustics.late_s if req.acoustics.late_s is not None else scene.rt60_s + 0.05
     # the speech source's early part ends early_s after its direct sound reaches ch1 at P2: its ch1 output
-    # is the early speech image (clean_early.wav); the other sources split at early_s after emission
+    # is the early speech image (clean_early.wav); the other sources split at early_s after emission.
+    # The speech's early responses carry one row more: its direct path alone to ch1 (clean_direct.wav).
     direct_s = float(np.linalg.norm(p2_mics[ref] - np.asarray(scene.target_xyz))) / 343.0
     acoustics = [SourceAcoustics(scene.room_m, scene.rt60_s, xyz, anchor_mics, FS, BLOCK,
-                                 req.acoustics.early_s + (direct_s if k == 0 else 0.0), late_s, absorption=absorption)
+                                 req.acoustics.early_s + (direct_s if k == 0 else 0.0), late_s, absorption=absorption,
+                                 direct_mic=ref if k == 0 else None)
                  for k, xyz in enumerate(sources_xyz)]
     late = [[StreamingFIR(a.late[k], SUPER) for k in range(len(anchor_dx))] for a in acoustics]
     centre_p2, _ = array_pose(scene, 0.0, 0.0)
@@ -315,7 +318,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     p_n = 0.0
     t_cam = 0.0
     t_audio = 0.0
-    carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]  # incl. the robot
+    carry = [np.zeros((len(mics_local) + (k == 0), BLOCK)) for k in range(len(acoustics))]  # incl. the robot
     pan, rate = 0.0, 0.0
     next_frame = 0
     steps_done = 0
@@ -353,11 +356,12 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
             ta = time.perf_counter()
             out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tvs, late, carry, anchor_dx,
                                 track, noises, robot_feed, robot_offset, req.acoustics, ref)
-            speech_img, noise_img, robot_img, early_img = out
+            speech_img, noise_img, robot_img, early_img, direct_img = out
             mask = _active_mask(s, SUPER, intervals)
             p_s += float(np.sum(speech_img[ref, mask] ** 2))
             p_n += float(np.sum(noise_img[ref, mask] ** 2))
-            block = np.concatenate([speech_img, noise_img, robot_img, early_img[None]]).astype(np.float32)
+            block = np.concatenate([speech_img, noise_img, robot_img, early_img[None], direct_img[None]])
+            block = block.astype(np.float32)
             spill.write(np.ascontiguousarray(block.T).tobytes())
             t_audio += time.perf_counter() - ta
             if progress:
@@ -389,8 +393,10 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
         n_ch = len(mics_local)
         with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
                 audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean, \
-                audio_writer(tdir / TRUTH_FILES["clean_early"], FS, 1, "PCM_24") as clean_early:
-            clipped = _write_bag(bag, spill, jpegs, (clean, clean_early), frame_offsets, n_total, scene.fps, states,
+                audio_writer(tdir / TRUTH_FILES["clean_early"], FS, 1, "PCM_24") as clean_early, \
+                audio_writer(tdir / TRUTH_FILES["clean_direct"], FS, 1, "PCM_24") as clean_direct:
+            clipped = _write_bag(bag, spill, jpegs, (clean, clean_early, clean_direct), frame_offsets, n_total,
+                                 scene.fps, states,
                                  (speech_gain2, noise_gain), n_ch, ref)
         _write_refs(tdir, segments)
         write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
@@ -468,13 +474,13 @@ def _truth_tables(scene: Scene, renderer: CameraRenderer, traj: np.ndarray, n_to
     return (st_dx, st_v, st_pan, st_rate), truth_aoi_cols, positions_cols
 
 
-def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, cleans: tuple[Any, Any], frame_offsets: list[tuple[int, int]],
+def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, cleans: tuple[Any, Any, Any], frame_offsets: list[tuple[int, int]],
                n_total: int, fps: float, states: tuple[np.ndarray, ...], gains: tuple[float, float],
                n_ch: int, ref: int) -> int:
-    """Pass 2: every topic in time order from the spills (``cleans``: the clean.wav and clean_early.wav
-    writers); returns the number of clipped samples."""
+    """Pass 2: every topic in time order from the spills (``cleans``: the clean.wav, clean_early.wav and
+    clean_direct.wav writers); returns the number of clipped samples."""
     m = bag.msgs
-    width = 3 * n_ch + 1  # spill columns: speech, noise, robot images (n_ch each), early speech image at ref
+    width = 3 * n_ch + 2  # spill columns: speech, noise, robot images (n_ch each), early and direct images at ref
     speech_gain2, noise_gain = gains
     st_dx, _, st_pan, st_rate = states
     clipped = 0
@@ -489,6 +495,7 @@ def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, cleans: tuple[Any, Any], 
             bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
             cleans[0].write(speech_gain2 * raw[:, ref])
             cleans[1].write(speech_gain2 * raw[:, 3 * n_ch])
+            cleans[2].write(speech_gain2 * raw[:, 3 * n_ch + 1])
         elif kind == 1:
             bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
         elif kind == 2:
@@ -543,9 +550,10 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
                   tvs: list[TimeVaryingEarly], late: list[list[StreamingFIR]], carry: list[np.ndarray],
                   anchor_dx: np.ndarray, track: SpeechTrack, noises: list[RestaurantNoise], robot: RobotFeed,
                   robot_offset: np.ndarray, params: AcousticParams, ref: int
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Speech image, noise-loudspeaker image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``,
-    and the early speech image at microphone ``ref`` ``(SUPER,)`` (the speech's early part alone).
+    and the early and direct-path speech images at microphone ``ref`` ``(SUPER,)`` each (the speech's
+    early part alone; its direct path alone).
 
     ``acoustics``: speech, the noise loudspeakers, then the robot body (last, moving with the base);
     ``tvs`` their block convolvers.
@@ -560,6 +568,7 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
     n_src = len(acoustics)
     images = []
     early_img = np.zeros(SUPER)
+    direct_img = np.zeros(SUPER)
     for j, (ac, tv) in enumerate(zip(acoustics, tvs, strict=True)):
         le = ac.early_len
         if j == 0:
@@ -568,7 +577,7 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
             x = noises[j - 1].render(s - le + 1, SUPER + BLOCK + le - 1)
         else:
             x = robot.window(s, traj)
-        acc = np.zeros((n_m, SUPER + BLOCK))
+        acc = np.zeros((carry[j].shape[0], SUPER + BLOCK))
         acc[:, :BLOCK] = carry[j]
         for c, key in zip(centres, keys, strict=True):
             def mics_fn(key: tuple[int, int] = key, moving: bool = j == n_src - 1) -> np.ndarray:
@@ -580,16 +589,17 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
             seg = x[lo:lo + le + 2 * BLOCK - 1]
             acc[:, lo:lo + 2 * BLOCK] += tv.block_output(seg, spec)
         carry[j] = acc[:, SUPER:].copy()
-        img = acc[:, :SUPER]
+        img = acc[:n_m, :SUPER]
         if j == 0:
             early_img = img[ref].copy()
+            direct_img = acc[n_m, :SUPER].copy()
         xs = x[le - 1:le - 1 + SUPER]
         for a, fir in enumerate(late[j]):
             img += (w_late[a][None, :] if len(late[j]) > 1 else 1.0) * fir.process(xs)
         images.append(img)
     speech_img = images[0]
     noise_img = np.sum(images[1:-1], axis=0) if n_src > 2 else np.zeros_like(speech_img)
-    return speech_img, noise_img, images[-1], early_img
+    return speech_img, noise_img, images[-1], early_img, direct_img
 
 
 def _events(n_total: int, n_frames: int, fps: float, n_state: int) -> Iterator[tuple[int, int, int]]:
