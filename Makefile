@@ -81,7 +81,8 @@ demo: $(DEMO)/report/report.md $(DEMO)/eval.csv
 	@echo
 	@cat $(DEMO)/report/report.md
 	@echo
-	@echo "Signal quality against the early speech image, truth/clean_early.wav (vbeam beamform --eval):"
+	@echo "Signal quality against the direct-path and early speech images, truth/clean_direct.wav and"
+	@echo "truth/clean_early.wav (vbeam beamform --eval):"
 	@echo
 	@$(VBEAM) experiment table $(DEMO)/eval.csv
 	@echo

@@ -328,7 +328,8 @@ def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
 @click.argument("takes", nargs=-1, required=True, type=click.Path(file_okay=False, path_type=str))
 @click.option("-m", "--method", type=choice_of(BEAMFORMERS), help="Beamforming method (docs/methods.md).")
 @click.option("--aoi", "aoi", type=str, default=None,
-              help="AOI timeline CSV (default: the take's aoi.csv; '-' reads stdin).")
+              help="AOI timeline CSV (default: the take's aoi.csv; '-' reads stdin; the columns "
+                   "stamp_ns,aoi_deg suffice).")
 @click.option("-o", "--output", type=str, default=None,
               help="Output WAV (sidecar beside it as .json; '-' = stdout, no sidecar). "
                    "Default: beams/<name>.wav in the take, registered in take.json.")

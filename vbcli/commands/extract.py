@@ -75,7 +75,7 @@ class AutoOrSamples(click.ParamType):
               "4-channel audio].")
 @click.option("--channel-order", help="Which geometry channel each recorded channel is, 1-based (4,3,2,1).")
 @click.option("--refs", type=PATH, help="References: a Kaldi dir (text, segments, utt2spk) or an STM file.")
-@click.option("--truth", type=PATH, help="Ground-truth dir (truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json).")
+@click.option("--truth", type=PATH, help="Ground-truth dir (truth_aoi.csv, positions.csv, clean*.wav, scene.json).")
 @click.option("--allow-truncated", is_flag=True, help="Accept the readable part of a truncated bag (exit 0).")
 @click.option("--source-hash", type=click.Choice(["fingerprint", "full"]), default="fingerprint", show_default=True,
               help="How take.json identifies the input files: a fingerprint (size + 4 MiB of sampled blocks, "

@@ -55,7 +55,7 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
     """Simulate the paper's testbed (PR2 + head Kinect, moving base, noise loudspeakers) as a ROS bag.
 
     Writes OUTPUT and, beside it, OUTPUT-stem.truth/ (segments, text, utt2spk,
-    truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json).  Prints the mean |AOI|
+    truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, clean_direct.wav, scene.json).  Prints the mean |AOI|
     (degrees, + = target left of the array axis).
     """
     if list_conditions:
