@@ -5,7 +5,7 @@ pairwise GCC-PHAT at the start, an output scale from segment maxima,
 GCC-PHAT N-best delays per analysis window, a percentile noise threshold,
 a two-pass (per channel N-best, then joint 2-best) restricted Viterbi,
 cross-correlation channel weights with smoothing and bad-frame removal, and
-a triangular overlap-add, as the tool's source and runs of its binary show.
+a triangular overlap-add.  Facts: ``/work/shared/specs/beamformit.md``.
 
 Conventions: audio ``(channels, samples)`` floats in [-1, 1); delays in
 whole samples, ``d_c`` of channel ``c`` against the reference ``r`` means
