@@ -34,9 +34,9 @@ from vbcli.progress import Progress
 LOG = logging.getLogger("vbcli.dsp.methods")
 
 SIDECAR_SCHEMA = "vbeam.beam"
+SIDECAR_VERSION = "1.0"
 #: An AOI timeline that spans less of the audio than this draws a warning.
 MIN_AOI_COVERAGE = 0.9
-SIDECAR_VERSION = "1.0"
 
 ProgressFn = Progress
 
