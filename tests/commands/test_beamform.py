@@ -1,6 +1,7 @@
 import dataclasses
 import io
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from click.testing import CliRunner
 from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
 from vbcli.audio import read_audio, write_audio
 from vbcli.cli import cli
+from vbcli.commands.beamform import BeamformRequest, beamform_take
 from vbcli.geometry import KINECT
 from vbcli.take import (
     TABLES,
@@ -117,7 +119,8 @@ def test_aoi_from_stdin_steers(tmp_path):
     take = make_take(tmp_path / "t", with_aoi=False)
     res = invoke("beamform", take, "-m", "ds-aoi")
     assert res.exit_code == 1
-    assert "needs an AOI timeline" in res.output and f"vbeam track {take}" in res.output
+    assert "needs an AOI timeline" in res.output and "no video frames to track" in res.output
+    assert "--angle DEG" in res.output and "vbeam track" not in res.output
     write_table(tmp_path / "a.csv", TABLES["aoi"], aoi_table(2.0, aoi=-10.0))
     res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", "-", input=(tmp_path / "a.csv").read_text())
     assert res.exit_code == 0, res.output
@@ -238,6 +241,223 @@ def test_jobs_report_every_failed_take_and_keep_the_others(tmp_path):
     bad = make_take(tmp_path / "bad", with_aoi=False)
     res = invoke("beamform", good, bad, "-m", "ds-aoi", "-j", "2")
     assert res.exit_code == 1
-    assert "1 of 2 takes failed" in res.output and f"vbeam track {bad}" in res.output
+    assert "1 of 2 takes failed" in res.output and f"{bad}: method ds-aoi needs an AOI timeline" in res.output
     assert "ds-aoi" in Take.open(good).manifest.streams.beams
     assert Take.open(bad).manifest.streams.beams == {}
+
+
+def replace_audio(take, x, subtype):
+    """Rewrite the take's audio.wav (and its manifest entry) with ``x``."""
+    write_audio(take / "audio.wav", x, FS, subtype, overwrite=True)
+    t = Take.open(take)
+    t.update(lambda m: m.with_streams(audio=dataclasses.replace(
+        m.streams.audio, file=file_ref(take, "audio.wav"), samples=x.shape[1], sample_format=subtype)))
+
+
+@pytest.mark.parametrize("method", ["ref", "ds-aoi", "mvdr-aoi", "beamformit"])
+def test_non_finite_audio_is_refused_and_nothing_is_written(take, method):
+    # 16-bit samples read as 32-bit floats (extract --audio-format f32le on S16 data): NaN and inf
+    pcm, _ = read_audio(take / "audio.wav", dtype="int16")
+    pairs = np.ascontiguousarray(pcm.T).reshape(-1)[: (pcm.size // 8) * 8]
+    x = pairs.view(np.float32).reshape(-1, 4).T.astype(np.float32)
+    assert not np.all(np.isfinite(x))
+    x = np.where(np.isfinite(x), np.clip(x, -1, 1), x)
+    replace_audio(take, x, "FLOAT")
+    res = invoke("beamform", take, "-m", method)
+    assert res.exit_code == 1, res.output
+    assert "audio.wav: channel" in res.output and "non-finite samples" in res.output
+    assert "--audio-format" in res.output and "vbeam validate" in res.output
+    assert Take.open(take).manifest.streams.beams == {}
+    assert not (take / "beams").exists() or not any((take / "beams").iterdir())
+
+
+def test_one_infinity_late_in_float_audio_is_named(take):
+    x, _ = read_audio(take / "audio.wav")
+    x[2, 20000] = np.inf
+    replace_audio(take, x.astype(np.float32), "FLOAT")
+    res = invoke("beamform", take, "-m", "ds")
+    assert res.exit_code == 1
+    assert "channel 3, sample 20000 (1.250 s) is inf" in res.output
+
+
+def test_beamform_keeps_a_newer_minor_takes_unknown_fields(take):
+    path = take / "take.json"
+    data = json.loads(path.read_text())
+    data["version"] = "1.9"
+    data["future_field"] = [1, 2]
+    data["streams"]["imu"] = {"file": "imu.csv"}
+    data["streams"]["audio"]["clock_drift_ppm"] = 3.5
+    data["streams"]["aoi"]["tracker"] = "kalman-2"
+    path.write_text(json.dumps(data))
+    assert invoke("beamform", take, "-m", "ds-aoi").exit_code == 0
+    after = json.loads(path.read_text())
+    assert after["version"] == "1.9" and after["future_field"] == [1, 2]
+    assert after["streams"]["imu"] == {"file": "imu.csv"}
+    assert after["streams"]["audio"]["clock_drift_ppm"] == 3.5
+    assert after["streams"]["aoi"]["tracker"] == "kalman-2"
+    assert "ds-aoi" in after["streams"]["beams"]
+
+
+def test_a_truncated_audio_file_is_refused_with_a_validate_hint(take):
+    x, _ = read_audio(take / "audio.wav", dtype="int16")
+    write_audio(take / "audio.wav", x[:, : FS // 2], FS, "PCM_16", overwrite=True)  # 0.5 s of a 2 s take
+    res = invoke("beamform", take, "-m", "ds-aoi")
+    assert res.exit_code == 1
+    assert "audio.wav does not match take.json: samples: file has 8000, manifest says 32000" in res.output
+    assert "0.500 s of audio for a take of 2.000 s" in res.output and f"vbeam validate {take}" in res.output
+    assert Take.open(take).manifest.streams.beams == {}
+
+
+def test_an_aoi_timeline_outside_the_audio_is_refused(take, tmp_path):
+    late = aoi_table(2.0)
+    late["stamp_ns"] = late["stamp_ns"] + 5_000_000_000  # 5 .. 7 s in a 2 s take
+    write_table(tmp_path / "late.csv", TABLES["aoi"], late)
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "late.csv")
+    assert res.exit_code == 1
+    assert "the AOI timeline (5.000 .. 6.967 s from the take's start) does not overlap the audio (0 .. 2.000 s)" \
+        in res.output
+    assert "time_base_ns" in res.output
+    assert not (take / "beams/ds-aoi.wav").exists()
+
+
+@pytest.fixture
+def warnings(caplog, monkeypatch):
+    """vbcli's warnings (a CLI run earlier in the process stops vbcli's propagation to the root logger)."""
+    monkeypatch.setattr(logging.getLogger("vbcli"), "propagate", True)
+    caplog.set_level(logging.WARNING, logger="vbcli")
+    return caplog
+
+
+def test_an_aoi_timeline_covering_part_of_the_audio_warns_with_the_fraction(take, tmp_path, warnings):
+    part = {k: v[:30] for k, v in aoi_table(2.0).items()}  # rows at 0 .. 0.967 s
+    write_table(tmp_path / "part.csv", TABLES["aoi"], part)
+    beamform_take(str(take), BeamformRequest("ds-aoi", aoi=str(tmp_path / "part.csv")))
+    assert "part.csv: the AOI timeline covers 48.3 % of the audio (2.000 s)" in warnings.text
+    warnings.clear()
+    beamform_take(str(take), BeamformRequest("ds-aoi", name="full"))  # the take's own timeline: no warning
+    assert "covers" not in warnings.text
+
+
+def test_a_take_with_frames_but_no_timeline_is_told_to_track(full_take):
+    Take.open(full_take).update(lambda m: m.with_streams(aoi=None))
+    res = invoke("beamform", full_take, "-m", "ds-aoi")
+    assert res.exit_code == 1 and f"run `vbeam track {full_take}` first, or pass --aoi FILE or --angle DEG" in res.output
+
+
+@pytest.mark.parametrize("method", ["ds-aoi", "mvdr-aoi", "beamformit-aoi"])
+def test_every_aoi_method_takes_a_fixed_angle(tmp_path, method):
+    take = make_take(tmp_path / "t", with_aoi=False)
+    res = invoke("beamform", take, "-m", method, "--angle", "-25")
+    assert res.exit_code == 0, res.output
+    side = json.loads((take / f"beams/{method}.json").read_text())
+    assert np.allclose(side["windows"]["aoi_deg"], -25.0)
+    last = Take.open(take).manifest.provenance[-1]
+    assert last.parameters["aoi"] == "--angle -25" and list(last.inputs) == [str(take / "audio.wav")]
+    # the same beam as from a timeline holding that angle
+    write_table(tmp_path / "a.csv", TABLES["aoi"], aoi_table(2.0, aoi=-25.0))
+    assert invoke("beamform", take, "-m", method, "--aoi", tmp_path / "a.csv", "--name", "t").exit_code == 0
+    a, _ = read_audio(take / f"beams/{method}.wav")
+    b, _ = read_audio(take / "beams/t.wav")
+    assert np.array_equal(a, b)
+
+
+def test_angle_replaces_the_takes_timeline_and_conflicts_with_aoi(take, tmp_path):
+    assert invoke("beamform", take, "-m", "ds-aoi", "--angle", "5").exit_code == 0
+    assert np.allclose(json.loads((take / "beams/ds-aoi.json").read_text())["windows"]["aoi_deg"], 5.0)
+    write_table(tmp_path / "a.csv", TABLES["aoi"], aoi_table(2.0))
+    res = invoke("beamform", take, "-m", "ds-aoi", "--angle", "5", "--aoi", tmp_path / "a.csv", "--name", "x")
+    assert res.exit_code == 2 and "not both" in res.output
+    res = invoke("beamform", take, "-m", "beamformit", "--angle", "5")
+    assert res.exit_code == 2 and "beamformit-aoi --angle" in res.output
+
+
+def test_a_minimal_aoi_csv_steers(tmp_path):
+    take = make_take(tmp_path / "t", with_aoi=False)
+    rows = "".join(f"{BASE + k * 100_000_000},{-10.0 if k != 7 else float('nan')}\n" for k in range(21))
+    (tmp_path / "min.csv").write_text("stamp_ns,aoi_deg\n" + rows)
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "min.csv")
+    assert res.exit_code == 0, res.output
+    assert np.allclose(json.loads((take / "beams/ds-aoi.json").read_text())["windows"]["aoi_deg"], -10.0)
+    # some optional columns, in another order, with blank fields
+    (tmp_path / "some.csv").write_text(
+        "aoi_deg,stamp_ns,state,box_x_px\n" + f"20,{BASE},,\n" + f"nan,{BASE + 10**9},lost,\n"
+        + f"20,{BASE + 2 * 10**9},tracked,12.5\n")
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "some.csv", "--name", "some")
+    assert res.exit_code == 0, res.output
+    assert np.allclose(json.loads((take / "beams/some.json").read_text())["windows"]["aoi_deg"], 20.0)
+
+
+@pytest.mark.parametrize("header,message", [
+    ("stamp_ns,angle", "missing aoi_deg; unknown column(s) angle"),
+    ("stamp_ns,aoi_deg,aoi_deg", "repeated aoi_deg"),
+])
+def test_a_minimal_aoi_csv_names_what_its_header_lacks(take, tmp_path, header, message):
+    (tmp_path / "a.csv").write_text(header + "\n")
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "a.csv")
+    assert res.exit_code == 1 and message in res.output
+    assert "has the columns stamp_ns,aoi_deg and, optionally and in any order, confidence,state" in res.output
+
+
+def test_a_nan_aoi_in_a_row_that_says_tracked_is_still_refused(take, tmp_path):
+    (tmp_path / "a.csv").write_text(f"stamp_ns,aoi_deg,state\n{BASE},10,tracked\n{BASE + 10**9},nan,tracked\n")
+    res = invoke("beamform", take, "-m", "ds-aoi", "--aoi", tmp_path / "a.csv")
+    assert res.exit_code == 1 and "line 3: aoi_deg is nan in a tracked row" in res.output
+
+
+def test_beamformit_output_format_decides_the_sample_format_unless_format_is_given(take, tmp_path):
+    assert invoke("beamform", take, "-m", "beamformit").exit_code == 0
+    assert Take.open(take).manifest.streams.beams["beamformit"].sample_format == "PCM_16"  # as the input
+    cfg = tmp_path / "bf.cfg"
+    cfg.write_text("output_format = 3\n")
+    res = invoke("beamform", take, "-m", "beamformit", "--config", cfg, "--name", "f")
+    assert res.exit_code == 0, res.output
+    assert Take.open(take).manifest.streams.beams["f"].sample_format == "FLOAT"
+    assert sf.info(str(take / "beams/f.wav")).subtype == "FLOAT"
+    res = invoke("beamform", take, "-m", "beamformit", "--config", cfg, "--format", "int16", "--name", "g")
+    assert res.exit_code == 2 and "contradicts the BeamformIt config's output_format = 3" in res.output
+    assert invoke("beamform", take, "-m", "ds").exit_code == 0
+    assert Take.open(take).manifest.streams.beams["ds"].sample_format == "PCM_16"
+
+
+def add_truth_image(take, key, signal):
+    write_audio(take / f"truth/{key}.wav", signal, FS, "FLOAT")
+    stream = AudioStream(file_ref(take, f"truth/{key}.wav"), FS, 1, signal.size, "FLOAT", BASE)
+    Take.open(take).update(lambda m: m.with_streams(truth=dataclasses.replace(m.streams.truth, **{key: stream})))
+
+
+def eval_tables(output):
+    """{reference first words: {beam: SI-SDR}} from --eval's output."""
+    out = {}
+    for block in output.strip().split("\n\n"):
+        lines = block.splitlines()
+        out[" ".join(lines[0].split()[1:4])] = {line.split()[1]: float(line.split()[-4]) for line in lines[3:]}
+    return out
+
+
+def test_eval_reports_the_direct_and_the_early_reference(take):
+    s, _ = read_audio(take / "truth/clean.wav")
+    echo = s[0] + 0.8 * np.roll(s[0], 400)  # the early image: the direct sound and a strong reflection
+    add_truth_image(take, "clean_early", echo)
+    add_truth_image(take, "clean_direct", s[0])
+    assert invoke("beamform", take, "-m", "ds-aoi").exit_code == 0
+    res = invoke("beamform", take, "--eval")
+    assert res.exit_code == 0, res.output
+    tables = eval_tables(res.output)
+    assert list(tables) == ["the direct-path speech", "the early speech"]
+    assert "truth/clean_direct.wav" in res.output and "truth/clean_early.wav" in res.output
+    direct, early = tables["the direct-path speech"], tables["the early speech"]
+    assert direct["ds-aoi"] > early["ds-aoi"] + 3  # the beam is the direct sound, not the echoed image
+    res = invoke("beamform", take, "--eval", "--eval-ref", "reverberant", "--eval-ref", "direct")
+    assert list(eval_tables(res.output)) == ["the direct-path speech", "the REVERBERANT speech"]
+    assert eval_tables(res.output)["the direct-path speech"] == direct
+
+
+def test_eval_ref_names_a_reference_the_take_lacks(take):
+    res = invoke("beamform", take, "--eval", "--eval-ref", "direct")
+    assert res.exit_code == 1 and "has no truth/clean_direct.wav (--eval-ref direct)" in res.output
+    assert "it has: reverberant" in res.output
+    res = invoke("beamform", take, "--eval-ref", "direct")
+    assert res.exit_code == 2 and "add --eval" in res.output
+    res = invoke("beamform", take, "-m", "ds-aoi", "--eval", "--eval-ref", "early")
+    assert res.exit_code == 1 and "clean_early.wav" in res.output
+    assert Take.open(take).manifest.streams.beams == {}  # checked before beamforming

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ from typing import Any, Protocol, TextIO
 
 import numpy as np
 
-from vbcli.audio import audio_writer
+from vbcli.audio import audio_info, audio_writer
 from vbcli.dsp.aoi import AoiTrack, LostPolicy
 from vbcli.dsp.das import DasSteering, delay_and_sum, merge_steering
 from vbcli.dsp.mvdr import MvdrConfig, mvdr
@@ -30,8 +31,12 @@ from vbcli.fsio import atomic_open, atomic_path
 from vbcli.geometry import DEFAULT_SPEED_OF_SOUND, ArrayGeometry, planar_delays
 from vbcli.progress import Progress
 
+LOG = logging.getLogger("vbcli.dsp.methods")
+
 SIDECAR_SCHEMA = "vbeam.beam"
 SIDECAR_VERSION = "1.0"
+#: An AOI timeline that spans less of the audio than this draws a warning.
+MIN_AOI_COVERAGE = 0.9
 
 ProgressFn = Progress
 
@@ -75,6 +80,7 @@ class BeamOutput:
     centre_sample: np.ndarray | None = None  # (T,) where each window's steering was evaluated
     tool_result: Any = None  # BeamformIt's decisions (for its .del/.del2/.weat files)
     notes: dict[str, Any] = field(default_factory=dict)
+    subtype: str = "PCM_16"  # the sample format written (soundfile subtype)
 
     def window_arrays(self) -> dict[str, np.ndarray]:
         arrays = {
@@ -159,7 +165,8 @@ def _delays_fn(job: BeamJob, rate: int, fixed_deg: float | None) -> Callable[[np
         tau = planar_delays(job.geometry, fixed_deg, job.params.c) * rate
         return lambda s: np.broadcast_to(tau, (len(s), len(tau))).copy()
     if job.aoi is None:
-        raise BeamformError("this method needs an AOI timeline", hint="run `vbeam track TAKE` first")
+        raise BeamformError("this method needs an AOI timeline",
+                            hint="run `vbeam track TAKE` first, or pass --aoi FILE or --angle DEG")
     return job.aoi.delays_fn(job.geometry, job.params.c)
 
 
@@ -207,17 +214,7 @@ class Reference:
             rate = reader.sample_rate
             n_ch = reader.channels
             if job.params.postfilter:
-                # Align the other channels on the chosen one (steered at --angle) for the post-filter.
-                tau = planar_delays(job.geometry, job.params.angle_deg, job.params.c) * rate
-                tau = tau - tau[ch]
-                onehot = np.eye(n_ch)[ch]
-
-                def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                    return np.tile(tau, (len(s), 1)), np.tile(onehot, (len(s), 1))
-
-                hop = _hop(job, rate)
-                blocks = delay_and_sum(reader, hop, steer, 2 * _max_delay(job.geometry, job.params.c, rate),
-                                       _crossfade(job, rate, hop), aligned=True, progress=progress)
+                blocks = _channel_with_aligned(reader, job, ch, progress)
             else:
                 blocks = _copy_channel(reader, ch, progress)
             n = _finish(blocks, job, reader, wav, subtype)
@@ -225,6 +222,26 @@ class Reference:
         weights = np.eye(n_ch)[ch][None]
         return BeamOutput(self.name, {**_common_parameters(job), "channel": ch + 1}, rate, n,
                           np.array([0]), delays, weights)
+
+
+def _channel_with_aligned(reader: Reader, job: BeamJob, ch: int, progress: ProgressFn | None) -> Iterator[np.ndarray]:
+    """``(1 + C, n)`` blocks for the post-filter of one channel: the channel ``ch`` itself, then every
+    channel aligned on it for a source at ``--angle`` (weighted ``1/C`` as delay-and-sum weighs them:
+    the post-filter's gain estimate, a ratio of their cross- and auto-spectra, does not depend on it)."""
+    rate, n_ch = reader.sample_rate, reader.channels
+    tau = planar_delays(job.geometry, job.params.angle_deg, job.params.c) * rate
+    tau = tau - tau[ch]
+    uniform = np.full(n_ch, 1.0 / n_ch)
+
+    def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.tile(tau, (len(s), 1)), np.tile(uniform, (len(s), 1))
+
+    hop = _hop(job, rate)
+    aligned = delay_and_sum(reader, hop, steer, 2 * _max_delay(job.geometry, job.params.c, rate),
+                            _crossfade(job, rate, hop), aligned=True, progress=progress)
+    for block in aligned:
+        block[0] = n_ch * block[1 + ch]  # the channel (zero delay), not the sum
+        yield block
 
 
 def _copy_channel(reader: Reader, ch: int, progress: ProgressFn | None, block: int = 1 << 16) -> Iterator[np.ndarray]:
@@ -394,6 +411,12 @@ def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
             f"{job.geometry.n_mics} microphones",
             hint="pass --geometry FILE with one microphone per channel",
         )
+    if job.params.postfilter and n_ch < 2:
+        raise BeamformError(
+            f"{job.audio}: --postfilter needs at least 2 channels (it compares the aligned channels); "
+            f"the audio has {n_ch}",
+            hint="drop --postfilter for one-channel audio",
+        )
     window = max(_hop(job, rate), 1)
     if isinstance(method, BeamformItMethod):
         window = int(getattr(job.params.bfit_config, "window_size", 500) * rate // 1000)
@@ -405,33 +428,51 @@ def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
     if method.needs_aoi and job.aoi is None:
         raise BeamformError(
             f"method {method.name} needs an AOI timeline and there is none",
-            hint="run `vbeam track TAKE` first (or pass --aoi FILE)",
+            hint="run `vbeam track TAKE` first (or pass --aoi FILE, or --angle DEG for a fixed direction)",
         )
+    if method.needs_aoi and job.aoi is not None:
+        covered = job.aoi.coverage(n)
+        if covered < MIN_AOI_COVERAGE:
+            LOG.warning("%s: the AOI timeline covers %.1f %% of the audio (%.3f s); outside it the first "
+                        "or last angle is held", job.aoi.source, 100 * covered, n / rate)
     return n_ch, n, rate
+
+
+def output_subtype(method: Beamformer, job: BeamJob, requested: str | None = None) -> str:
+    """The beam's sample format: ``requested``, else 16-bit PCM; for the BeamformIt methods the tool's
+    ``output_format`` decides when ``requested`` is None (default: the input's format)."""
+    if isinstance(method, BeamformItMethod):
+        from vbcli.dsp.beamformit import BeamformItConfig
+        from vbcli.dsp.beamformit import output_subtype as tool_subtype
+
+        return tool_subtype(job.params.bfit_config or BeamformItConfig(), audio_info(job.audio).subtype, requested)
+    return requested or "PCM_16"
 
 
 def beamform(
     method_name: str,
     job: BeamJob,
     wav: str | Path,
-    subtype: str = "PCM_16",
+    subtype: str | None = "PCM_16",
     overwrite: bool = False,
     sidecar: str | Path | None = None,
     progress: ProgressFn | None = None,
 ) -> BeamOutput:
     """Run ``method_name`` on ``job``; write ``wav`` and its JSON ``sidecar`` atomically.
 
-    Both files appear only when both are complete; neither replaces an
-    existing file without ``overwrite``.
+    ``subtype`` is the sample format (``None``: the method's default, ``output_subtype``).  Both
+    files appear only when both are complete; neither replaces an existing file without ``overwrite``.
     """
     if method_name not in BEAMFORMERS:
         raise BeamformError(f"unknown method {method_name!r}", hint=f"use one of {', '.join(sorted(BEAMFORMERS))}")
     method = BEAMFORMERS[method_name]
     check_inputs(method, job)
+    subtype = output_subtype(method, job, subtype)
     with contextlib.ExitStack() as stack:
         tmp_json = stack.enter_context(atomic_path(sidecar, overwrite)) if sidecar is not None else None
         tmp_wav = stack.enter_context(atomic_path(wav, overwrite))
         out = method.run(job, tmp_wav, subtype, progress)
+        out.subtype = subtype
         if out.tool_result is not None:
             from vbcli.dsp.beamformit import write_tool_files
 
