@@ -10,22 +10,36 @@ import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import soundfile as sf
 
-from vbcli.errors import AudioFormatError
-from vbcli.fsio import atomic_path
+from vbcli.errors import AudioFormatError, OutputWriteError
+from vbcli.fsio import atomic_path, shown_path
 
 SUBTYPES = {"int16": "PCM_16", "pcm16": "PCM_16", "PCM_16": "PCM_16", "float": "FLOAT", "FLOAT": "FLOAT",
             "PCM_24": "PCM_24", "PCM_32": "PCM_32", "DOUBLE": "DOUBLE"}
+
+
+def soundfile_reason(exc: BaseException) -> str:
+    """What libsndfile says went wrong, without the file object or path soundfile puts before it."""
+    if isinstance(exc, sf.LibsndfileError):
+        return exc.error_string
+    text = str(exc)
+    return text.split(": ", 1)[1] if text.startswith("Error opening ") and ": " in text else text
+
+
+def unreadable(where: object, exc: BaseException) -> AudioFormatError:
+    """The error for audio at ``where`` (a path, or the user's name for it) that soundfile cannot read."""
+    return AudioFormatError(f"{shown_path(str(where))}: not a readable audio file: {soundfile_reason(exc)}")
 
 
 def audio_info(path: str | os.PathLike[str]) -> sf._SoundFileInfo:
     try:
         return sf.info(str(path))
     except (RuntimeError, sf.LibsndfileError) as exc:
-        raise AudioFormatError(f"{path}: not a readable audio file: {exc}") from exc
+        raise unreadable(path, exc) from exc
 
 
 def read_audio(
@@ -35,7 +49,7 @@ def read_audio(
     try:
         data, rate = sf.read(str(path), start=start, stop=stop, dtype=dtype, always_2d=True)
     except (RuntimeError, sf.LibsndfileError) as exc:
-        raise AudioFormatError(f"{path}: not a readable audio file: {exc}") from exc
+        raise unreadable(path, exc) from exc
     return np.ascontiguousarray(data.T), int(rate)
 
 
@@ -46,9 +60,16 @@ def iter_blocks(
     try:
         handle = sf.SoundFile(str(path))
     except (RuntimeError, sf.LibsndfileError) as exc:
-        raise AudioFormatError(f"{path}: not a readable audio file: {exc}") from exc
+        raise unreadable(path, exc) from exc
     with handle:
-        for chunk in handle.blocks(blocksize=block, overlap=overlap, dtype=dtype, always_2d=True):
+        blocks = handle.blocks(blocksize=block, overlap=overlap, dtype=dtype, always_2d=True)
+        while True:
+            try:
+                chunk = next(blocks)
+            except StopIteration:
+                return
+            except (RuntimeError, sf.LibsndfileError) as exc:
+                raise unreadable(path, exc) from exc
             yield np.ascontiguousarray(chunk.T)
 
 
@@ -73,20 +94,49 @@ def subtype_for(name: str) -> str:
         ) from None
 
 
+class _OutputSoundFile(sf.SoundFile):
+    """A SoundFile being written whose libsndfile errors name the output (not its temporary path)."""
+
+    output = ""
+
+    def _failed(self, exc: BaseException) -> OutputWriteError:
+        return OutputWriteError(f"{shown_path(self.output)}: cannot write the audio: {soundfile_reason(exc)}",
+                                hint="is the disk full, or a quota or file size limit reached? (df -h)")
+
+    def write(self, data: Any) -> None:
+        try:
+            super().write(data)
+        except (RuntimeError, sf.LibsndfileError) as exc:
+            raise self._failed(exc) from exc
+
+    def close(self) -> None:
+        try:
+            super().close()
+        except (RuntimeError, sf.LibsndfileError) as exc:
+            raise self._failed(exc) from exc
+
+
 @contextlib.contextmanager
 def audio_writer(
     path: str | os.PathLike[str], rate: int, channels: int, subtype: str = "PCM_16", overwrite: bool = False
 ) -> Iterator[sf.SoundFile]:
     """A SoundFile opened on a temporary path, renamed onto ``path`` when closed cleanly.
 
-    Write ``(channels, n)`` blocks with ``handle.write(block.T)``.
+    Write ``(channels, n)`` blocks with ``handle.write(block.T)``.  A write that
+    fails (a full disk) raises ``OutputWriteError`` naming ``path``.
     """
     final = Path(path)
     fmt = "FLAC" if final.suffix.lower() == ".flac" else "WAV"
-    with atomic_path(final, overwrite) as tmp, sf.SoundFile(
-        str(tmp), "w", samplerate=int(rate), channels=int(channels), subtype=subtype, format=fmt
-    ) as handle:
-        yield handle
+    with atomic_path(final, overwrite) as tmp:
+        try:
+            handle = _OutputSoundFile(str(tmp), "w", samplerate=int(rate), channels=int(channels), subtype=subtype,
+                                      format=fmt)
+        except (RuntimeError, sf.LibsndfileError) as exc:
+            raise OutputWriteError(f"{shown_path(str(final))}: cannot write the audio: {soundfile_reason(exc)}") \
+                from exc
+        handle.output = str(final)
+        with handle:
+            yield handle
 
 
 def write_audio(

@@ -13,7 +13,7 @@ import pkgutil
 import click
 
 from vbcli import __version__, commands
-from vbcli.commands.options import VbeamCommandGroup, verbosity_options
+from vbcli.commands.options import VbeamCommandGroup, handle_sigterm, verbosity_options
 
 _NOT_COMMANDS = {"options"}
 
@@ -43,8 +43,15 @@ def cli() -> None:
 
     Pipeline: simulate -> extract -> track -> beamform -> score.  Every step
     reads and writes a take directory (docs/format.md).
+
+    \b
+    Exit status: 0 success, 1 runtime failure, 2 usage error, 143 SIGTERM
+    (handled as Ctrl-C: partial outputs are removed, workers ended).
+    Outputs never replace the command's own inputs, even with --overwrite;
+    float options refuse NaN and infinities; --jobs is capped at the cores.
     """
 
 
 def main() -> None:
+    handle_sigterm()
     cli(prog_name="vbeam")

@@ -9,6 +9,15 @@ boundary (``vbcli.commands.options``) turns them into exit codes:
 from __future__ import annotations
 
 
+def quoted(value: object) -> str:
+    """``repr`` of a value for a message, a numpy scalar as the Python value it holds
+    (``'x'``, not ``np.str_('x')``)."""
+    item = getattr(value, "item", None)
+    if callable(item) and type(value).__module__ == "numpy":
+        value = item()
+    return repr(value)
+
+
 class VbeamError(Exception):
     """A runtime failure the user can act on (exit code 1)."""
 
@@ -48,6 +57,22 @@ class OutputExistsError(VbeamError):
             hint="pass --overwrite to replace it, or choose another output",
         )
         self.path = path
+
+
+class OutputIsInputError(UsageError):
+    """An output path that is, holds or would replace one of the command's own inputs."""
+
+
+class OutputWriteError(VbeamError):
+    """An output that could not be written (the disk is full, a quota or file size limit)."""
+
+
+class NotTextError(VbeamError):
+    """A user's file that should be text (UTF-8) and is not: binary, or another encoding."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived: unwind like Ctrl-C (partial outputs are removed), then exit 143."""
 
 
 class GeometryError(UsageError):

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from vbcli.errors import TakeError
+from vbcli.fsio import read_text
 from vbcli.take import Take
 from vbcli.takecheck import read_segments
 from vbcli.vision.pipeline import Timeline, evaluate, has_truth, truth_at
@@ -61,14 +62,21 @@ def _cell(value: object) -> str:
     return str(value)
 
 
+def _csv_dicts(path: str | os.PathLike[str]) -> csv.DictReader[str]:
+    try:
+        text = read_text(path, "a CSV table with a header line")
+    except FileNotFoundError as exc:
+        raise TakeError(f"{path}: file not found") from exc
+    except OSError as exc:
+        raise TakeError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    return csv.DictReader(io.StringIO(text, newline=""))
+
+
 def read_csv_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:
     """A CSV file with a header line as a list of dicts (strings)."""
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            return list(csv.DictReader(fh))
-    except FileNotFoundError as exc:
-        raise TakeError(f"{path}: file not found") from exc
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        return list(_csv_dicts(path))
+    except csv.Error as exc:
         raise TakeError(f"{path}: not a readable CSV file: {exc}") from exc
 
 
@@ -77,15 +85,17 @@ def concat_csv(paths: Sequence[str | os.PathLike[str]]) -> str:
     header: list[str] | None = None
     rows: list[dict[str, str]] = []
     for path in paths:
-        with open(path, newline="", encoding="utf-8") as fh:
-            reader = csv.DictReader(fh)
+        reader = _csv_dicts(path)
+        try:
             cols = list(reader.fieldnames or [])
             if header is None:
                 header = cols
             elif cols != header:
-                raise TakeError(f"{path}: columns {cols} differ from {header} of {paths[0]}",
+                raise TakeError(f"{path}: columns {', '.join(cols)} differ from {', '.join(header)} of {paths[0]}",
                                 hint="concatenate tables made by the same vbeam experiment subcommand")
             rows.extend(reader)
+        except csv.Error as exc:
+            raise TakeError(f"{path}: not a readable CSV file: {exc}") from exc
     return rows_to_csv(rows, header or [])
 
 
@@ -399,7 +409,7 @@ def summary_markdown(
         report_md = Path(path).with_suffix(".md")
         parts.append(f"## WER, {label}\n")
         if report_md.is_file():
-            parts.append(report_md.read_text(encoding="utf-8"))
+            parts.append(read_text(report_md, "a vbeam report.md"))
         if baseline == "beamformit":
             parts.append("\n" + paper_comparison(read_csv_rows(path), label))
     if curves is not None:

@@ -3,23 +3,203 @@
 Nothing the user had is lost: an existing output is only replaced when
 ``overwrite`` is true, and only once the new content is complete.  An
 interrupted write leaves the previous file (or nothing) in place.
+
+A command declares the files it reads (:func:`declare_inputs`); from then
+on no output may be one of them, contain one, or be a file inside an input
+directory, with or without ``overwrite`` (:class:`OutputIsInputError`,
+checked by :func:`check_writable`, so by every atomic writer).  The
+temporary ``.NAME.partial-*`` paths being written are known
+(:func:`shown_path` names the user's path instead; :func:`remove_partials`
+deletes them when a worker process is terminated).  :func:`read_text` is the
+one reader of a user's text file.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import os
 import shutil
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from vbcli.errors import OutputExistsError
+from vbcli.errors import NotTextError, OutputExistsError, OutputIsInputError, VbeamError
 
 STDIO = "-"
+
+
+# --------------------------------------------------------------------------- outputs never replace inputs
+
+
+@dataclass(frozen=True)
+class Input:
+    """A path a command reads.
+
+    ``label`` names it in messages ("the input s.bag", "audio.wav, a file of
+    the input take T"); ``tree``: a directory whose files are all inputs;
+    ``written``: the command itself updates it (a file of a take it adds to),
+    so only outputs the user named are checked against it.
+    """
+
+    path: Path  # resolved: symlinks and .. followed
+    label: str
+    tree: bool = False
+    written: bool = False
+    shown: str = ""  # the path as the user gave it
+
+
+_INPUTS: list[Input] = []
+
+
+def resolved(path: str | os.PathLike[str]) -> Path:
+    return Path(os.path.realpath(os.fspath(path)))
+
+
+def input_entry(path: str | os.PathLike[str], label: str | None = None, tree: bool | None = None,
+                written: bool = False) -> Input:
+    """An :class:`Input` for ``path``; a directory is a tree of inputs unless ``tree`` says otherwise."""
+    real = resolved(path)
+    kind = "directory " if real.is_dir() else ""
+    return Input(real, label or f"the input {kind}{os.fspath(path)}", real.is_dir() if tree is None else tree,
+                 written, os.fspath(path))
+
+
+def declare_inputs(entries: Iterable[Input]) -> None:
+    """Set the inputs of the running command (replacing any declared before)."""
+    _INPUTS[:] = list(entries)
+
+
+def declared_inputs() -> list[Input]:
+    return list(_INPUTS)
+
+
+def clear_inputs() -> None:
+    _INPUTS.clear()
+    _SHOWN.clear()
+
+
+def _conflict(out: Path, entry: Input, user_named: bool) -> str | None:
+    if entry.written and not user_named:
+        return None
+    inp = entry.path
+    same = out == inp
+    if not same and out.exists() and inp.exists():
+        with contextlib.suppress(OSError):
+            same = os.path.samefile(out, inp)
+    if same:
+        return "is"
+    if inp.is_relative_to(out):
+        return "contains"
+    if entry.tree and out.is_relative_to(inp) and (out.exists() or out.is_symlink()):
+        return "is a file of"
+    return None
+
+
+def check_not_input(path: str | os.PathLike[str], user_named: bool = False) -> None:
+    """Raise ``OutputIsInputError`` if writing ``path`` would replace a declared input.
+
+    Refused: ``path`` is an input (or the same file, through symlinks, ``..``
+    or a hard link), a directory holding one, or an existing file inside an
+    input directory.  ``user_named``: the user gave ``path`` (``-o``), so the
+    files of a take the command updates itself are refused too.
+    """
+    if not _INPUTS or os.fspath(path) == STDIO:
+        return
+    out = resolved(path)
+    for entry in _INPUTS:
+        kind = _conflict(out, entry, user_named)
+        if kind is not None:
+            raise OutputIsInputError(
+                f"output {os.fspath(path)} {kind} {entry.label}: a command never writes over its own "
+                "inputs, with or without --overwrite",
+                hint="choose another output path",
+            )
+
+
+def check_outputs(paths: Iterable[str | os.PathLike[str] | None]) -> None:
+    """:func:`check_not_input` for every output the user named (``None`` and ``-`` skipped)."""
+    for path in paths:
+        if path is not None:
+            check_not_input(path, user_named=True)
+
+
+# --------------------------------------------------------------------------- partial outputs
+
+_PARTIALS: dict[Path, tuple[Path, int]] = {}  # temporary path -> (final path, pid that writes it)
+_SHOWN: dict[str, str] = {}  # the temporary paths of this command (the latest SHOWN_KEPT) -> final paths
+SHOWN_KEPT = 1024
+
+
+def _begin_partial(tmp: Path, final: Path) -> None:
+    _PARTIALS[tmp] = (final, os.getpid())
+    _SHOWN[str(tmp)] = str(final)
+    while len(_SHOWN) > SHOWN_KEPT:
+        del _SHOWN[next(iter(_SHOWN))]
+
+
+def _end_partial(tmp: Path) -> None:
+    _PARTIALS.pop(tmp, None)
+
+
+def shown_path(text: str) -> str:
+    """``text`` with every temporary ``.NAME.partial-*`` path replaced by the output it becomes."""
+    for tmp in sorted(_SHOWN, key=len, reverse=True):
+        if tmp in text:
+            text = text.replace(tmp, _SHOWN[tmp])
+    return text
+
+
+def remove_partials() -> None:
+    """Delete the temporary outputs this process is writing (a terminated worker's last act)."""
+    me = os.getpid()
+    for tmp, (_, pid) in list(_PARTIALS.items()):
+        if pid != me:
+            continue
+        with contextlib.suppress(OSError):
+            if tmp.is_dir() and not tmp.is_symlink():
+                shutil.rmtree(tmp)
+            else:
+                tmp.unlink()
+        _PARTIALS.pop(tmp, None)
+
+
+PARTIAL_MARKERS = (".partial-", ".old-", ".sim-")
+
+
+def is_partial_name(name: str) -> bool:
+    """A name vbeam's writers give to temporary outputs (``.NAME.partial-*``, ``.NAME.old-*``...)."""
+    if name.endswith(".partial"):
+        return True
+    return name.startswith(".") and any(marker in name for marker in PARTIAL_MARKERS)
+
+
+# --------------------------------------------------------------------------- reading a user's text
+
+
+def read_text(path: str | os.PathLike[str], what: str = "text",
+              error: type[VbeamError] = NotTextError) -> str:
+    """A user's text file (``-``: standard input) as a string.
+
+    A file that is not UTF-8 (binary, or another encoding) raises ``error``
+    (``NotTextError``, or the caller's class) naming the file and ``what`` it
+    should be; a missing file raises ``FileNotFoundError``.
+    """
+    stdin = os.fspath(path) == STDIO
+    shown = "<stdin>" if stdin else os.fspath(path)
+    data = sys.stdin.buffer.read() if stdin else Path(path).read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise error(
+            f"{shown}: not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}); expected {what}",
+            hint="is it the right file? Text in another encoding converts with: iconv -t UTF-8",
+        ) from None
 
 
 def _umask() -> int:
@@ -37,10 +217,23 @@ def _publish_mode(path: Path, directory: bool = False) -> None:
     os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
 
 
-def check_writable(path: Path, overwrite: bool) -> None:
-    """Raise ``OutputExistsError`` if ``path`` exists and ``overwrite`` is false."""
+def check_writable(path: str | os.PathLike[str], overwrite: bool) -> None:
+    """Raise ``OutputIsInputError`` if ``path`` would replace an input (:func:`check_not_input`),
+    ``OutputExistsError`` if it exists and ``overwrite`` is false."""
+    check_not_input(path)
+    path = Path(path)
     if not overwrite and (path.exists() or path.is_symlink()):
         raise OutputExistsError(path)
+
+
+_OUTPUT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS}
+
+
+def _name_output(exc: OSError, tmp: Path, final: Path) -> OSError:
+    """An OSError of writing ``tmp`` renamed to name ``final`` (the disk is full: say which output)."""
+    if exc.filename == str(tmp) or (exc.filename is None and exc.errno in _OUTPUT_ERRNOS):
+        return OSError(exc.errno, exc.strerror or str(exc), str(final))
+    return exc
 
 
 @contextlib.contextmanager
@@ -59,14 +252,21 @@ def atomic_path(path: str | os.PathLike[str], overwrite: bool = False) -> Iterat
     )
     os.close(fd)
     tmp = Path(tmp_name)
+    _begin_partial(tmp, final)
     try:
         yield tmp
         check_writable(final, overwrite)
         _publish_mode(tmp)
         os.replace(tmp, final)
+    except OSError as exc:
+        named = _name_output(exc, tmp, final)
+        if named is exc:
+            raise
+        raise named from exc
     finally:
         if tmp.exists():
             tmp.unlink()
+        _end_partial(tmp)
 
 
 @contextlib.contextmanager
@@ -109,6 +309,7 @@ def atomic_dir(path: str | os.PathLike[str], overwrite: bool = False) -> Iterato
     check_writable(final, overwrite)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.partial-", dir=final.parent))
+    _begin_partial(tmp, final)
     try:
         yield tmp
         check_writable(final, overwrite)
@@ -127,6 +328,7 @@ def atomic_dir(path: str | os.PathLike[str], overwrite: bool = False) -> Iterato
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
+        _end_partial(tmp)
 
 
 FINGERPRINT_BLOCKS = 64

@@ -31,7 +31,7 @@ import numpy as np
 
 from vbcli import __version__
 from vbcli.errors import SchemaVersionError, TakeError
-from vbcli.fsio import atomic_dir, atomic_open, sha256_file, write_text
+from vbcli.fsio import atomic_dir, atomic_open, read_text, sha256_file, write_text
 from vbcli.geometry import ArrayGeometry, CameraIntrinsics
 
 SCHEMA_NAME = "vbeam.take"
@@ -560,23 +560,23 @@ def _formatter(kind: type) -> Callable[[Any], str]:
 
 
 def read_table(
-    path: str | os.PathLike[str], schema: TableSchema, check_monotonic: bool = True
+    path: str | os.PathLike[str], schema: TableSchema, check_monotonic: bool = True, text: str | None = None
 ) -> dict[str, np.ndarray]:
     """Read and check a CSV table (``-``: stdin); returns column arrays.
 
-    Raises ``TakeError`` naming the file when the header differs from the
-    schema, a value does not parse, or the stamps go backwards.
+    ``text``: the table's content, already read (``path`` then only names it).
+    Raises ``TakeError`` naming the file when it is not UTF-8 text, the header
+    differs from the schema, a value does not parse, or the stamps go backwards.
     """
     name = "<stdin>" if str(path) == "-" else str(path)
-    try:
-        if str(path) == "-":
-            lines = sys.stdin.read().splitlines()
-        else:
-            lines = Path(path).read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError as exc:
-        raise TakeError(f"{name}: file not found") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TakeError(f"{name}: cannot read: {exc}") from exc
+    if text is None:
+        try:
+            text = read_text(path, f"a {schema.name} table (CSV)", TakeError)
+        except FileNotFoundError as exc:
+            raise TakeError(f"{name}: file not found") from exc
+        except OSError as exc:
+            raise TakeError(f"{name}: cannot read: {exc.strerror or exc}") from exc
+    lines = text.splitlines()
     rows = csv.reader(lines)
     expected = [c.name for c in schema.columns]
     header = next(rows, None)

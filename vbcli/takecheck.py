@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -10,9 +11,11 @@ from typing import Any
 import numpy as np
 import soundfile as sf
 
+from vbcli.audio import soundfile_reason
 from vbcli.errors import TakeError, VbeamError
-from vbcli.fsio import sha256_file
+from vbcli.fsio import is_partial_name, read_text, sha256_file
 from vbcli.take import (
+    MANIFEST,
     TABLES,
     AudioStream,
     FileRef,
@@ -38,7 +41,7 @@ class Problem:
 def read_kaldi_map(path: Path) -> dict[str, str]:
     """``utt rest-of-line`` files (text, utt2spk, wav.scp) -> dict, checking duplicates."""
     out: dict[str, str] = {}
-    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    for lineno, line in enumerate(read_text(path, "Kaldi 'id text' lines", TakeError).splitlines(), 1):
         if not line.strip():
             continue
         key, _, rest = line.strip().partition(" ")
@@ -51,7 +54,8 @@ def read_kaldi_map(path: Path) -> dict[str, str]:
 def read_segments(path: Path) -> dict[str, tuple[str, float, float]]:
     """Kaldi ``segments``: ``utt rec start end`` (seconds) -> {utt: (rec, start, end)}."""
     out: dict[str, tuple[str, float, float]] = {}
-    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    for lineno, line in enumerate(read_text(path, "Kaldi segments ('utt rec start end' lines)", TakeError).splitlines(),
+                                  1):
         if not line.strip():
             continue
         parts = line.split()
@@ -99,7 +103,7 @@ class _Checker:
         try:
             info = sf.info(str(path))
         except (RuntimeError, sf.LibsndfileError) as exc:
-            self.add(path, f"not readable audio: {exc}")
+            self.add(path, f"not readable audio: {soundfile_reason(exc)}")
             return
         for what, found, expected in (
             ("samples", info.frames, stream.samples),
@@ -177,7 +181,7 @@ class _Checker:
                     if info.samplerate != beam.sample_rate_hz:
                         self.add(path, f"{info.samplerate} Hz, manifest says {beam.sample_rate_hz}")
                 except (RuntimeError, sf.LibsndfileError) as exc:
-                    self.add(path, f"not readable audio: {exc}")
+                    self.add(path, f"not readable audio: {soundfile_reason(exc)}")
             self.json_file(beam.sidecar)
             for extra in beam.extra_files:
                 self.ref(extra)
@@ -260,13 +264,51 @@ class _Checker:
             self.ref(refs.utt2spk)
 
 
+def own_files(take: Take) -> tuple[list[str], list[str]]:
+    """The take's own files and directories, relative to it: ``take.json`` and every file its
+    streams list; and the frames directory."""
+    files = [MANIFEST]
+
+    def walk(node: Any) -> None:
+        if isinstance(node, dict):
+            if set(node) == {"path", "sha256", "bytes"}:
+                files.append(str(node["path"]))
+            for value in node.values():
+                walk(value)
+        elif isinstance(node, list | tuple):
+            for value in node:
+                walk(value)
+
+    walk(to_dict(take.manifest.streams))
+    frames = take.manifest.streams.frames
+    return files, [frames.directory] if frames is not None else []
+
+
+STRAY = "a partial output left by an interrupted vbeam command (killed, or the machine stopped); delete it"
+
+
+def stray_partials(path: str | Path) -> list[Problem]:
+    """The temporary outputs (``.NAME.partial-*`` ...) left in the take at ``path`` and beside it."""
+    root = Path(path)
+    found = []
+    if root.parent.is_dir():
+        found += [p for p in root.parent.iterdir() if p.name.startswith(f".{root.name}.") and is_partial_name(p.name)]
+    if root.is_dir():
+        for dirpath, dirnames, filenames in os.walk(root):
+            for name in sorted(dirnames + filenames):
+                if is_partial_name(name):
+                    found.append(Path(dirpath) / name)
+            dirnames[:] = [d for d in dirnames if not is_partial_name(d)]
+    return [Problem(str(p) + ("/" if p.is_dir() else ""), STRAY) for p in sorted(found)]
+
+
 def validate_take(path: str | Path, hashes: bool = True) -> list[Problem]:
-    """Every problem found in the take at ``path`` (empty list: valid)."""
+    """Every problem found in the take at ``path`` (empty list: valid), stray partial outputs included."""
     try:
         take = Take.open(path)
     except TakeError as exc:
-        return [Problem(str(Path(path) / "take.json"), str(exc).split(": ", 1)[-1])]
-    return _Checker(take, hashes).run()
+        return [Problem(str(Path(path) / "take.json"), str(exc).split(": ", 1)[-1]), *stray_partials(path)]
+    return _Checker(take, hashes).run() + stray_partials(path)
 
 
 def describe_take(take: Take) -> dict[str, Any]:

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 from click.testing import CliRunner
@@ -212,3 +213,24 @@ def test_a_1_1_take_without_gap_channels_still_reads(full_take: Path) -> None:
     res = run("info", str(full_take))
     assert res.exit_code == 0 and "(vbeam.take 1.1)" in res.output
     assert "gap       all channels: at sample 1600 (0.100 s), 320 samples" in res.output
+
+
+def test_validate_reports_stray_partial_outputs(full_take: Path) -> None:
+    """What an interrupted command left, in the take and beside it (a killed extract's take-to-be)."""
+    (full_take / "beams" / ".ds.wav.partial-ab12cd.wav").write_bytes(b"RIFF")
+    (full_take / ".audio.mp3.partial").write_bytes(b"\xff\xfb")
+    aside = full_take.parent / ".take.partial-x1y2z3"
+    (aside / "frames").mkdir(parents=True)
+    (aside / "frames" / "000000.jpg").write_bytes(b"\xff\xd8")
+    (full_take.parent / ".takeover.partial-q").mkdir()  # another output's: not this take's
+    res = run("validate", str(full_take))
+    assert res.exit_code == 1
+    lines = [line for line in res.output.splitlines() if "partial output left by an interrupted" in line]
+    assert [line.split(": ")[0] for line in lines] == [
+        f"{aside}/", f"{full_take}/.audio.mp3.partial", f"{full_take}/beams/.ds.wav.partial-ab12cd.wav"]
+    assert "1 problem" not in res.output and "3 problem(s) found" in res.output
+    for stray in lines:
+        path = Path(stray.split(": ")[0])
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+    assert run("validate", str(full_take)).output == f"{full_take}: ok\n"
+    assert run("validate", "-q", str(full_take)).output == ""

@@ -13,7 +13,6 @@ import json
 import logging
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +25,7 @@ from vbcli.asr.scoring import Score, UttScore, score_utterances
 from vbcli.asr.segment import AudioSource, cut_by_energy, cut_by_segments
 from vbcli.asr.stats import Interval, bootstrap_ci
 from vbcli.errors import SchemaVersionError, ScoreError, UsageError
+from vbcli.fsio import read_text
 from vbcli.progress import Progress
 
 LOG = logging.getLogger("vbcli.asr.evaluate")
@@ -162,12 +162,20 @@ class ScoreFile:
 def read_score(path: str | os.PathLike[str]) -> ScoreFile:
     """Read and check a ``vbeam.score`` JSON file."""
     where = str(path)
+    made = "make one with: vbeam score TAKE --beam NAME (or --decoder hyp --hyp FILE for a hypothesis file)"
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        text = read_text(path, "a vbeam score file (JSON)", ScoreError)
     except FileNotFoundError as exc:
         raise ScoreError(f"{where}: score file not found") from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ScoreError(f"{where}: not a readable JSON score file: {exc}") from exc
+    except OSError as exc:
+        raise ScoreError(f"{where}: cannot read the score file: {exc.strerror or exc}") from exc
+    if not text.strip():
+        raise ScoreError(f"{where}: empty file, expected a vbeam score file (JSON)", hint=made)
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ScoreError(f"{where}: not a vbeam score file (not JSON: {exc.msg} at line {exc.lineno})",
+                         hint=made) from exc
     if not isinstance(data, dict) or data.get("schema") != SCHEMA_NAME:
         raise ScoreError(f"{where}: not a vbeam score file (schema {SCHEMA_NAME!r} expected)",
                          hint="make one with: vbeam score TAKE --beam NAME")
@@ -186,8 +194,10 @@ def read_score(path: str | os.PathLike[str]) -> ScoreFile:
             ids, errors, n, float(ci.get("low_percent", "nan")), float(ci.get("high_percent", "nan")),
             bool(data.get("reliable", True)), data,
         )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ScoreError(f"{where}: score file lacks or mangles a field: {exc!r}") from exc
+    except KeyError as exc:
+        raise ScoreError(f"{where}: score file lacks the field {exc}") from exc
+    except (TypeError, ValueError) as exc:
+        raise ScoreError(f"{where}: score file has a mangled field: {exc}") from exc
 
 
 def format_score(doc: dict[str, Any]) -> str:

@@ -12,9 +12,9 @@ import os
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 
 from vbcli.errors import ScoreError
+from vbcli.fsio import read_text
 
 MAX_LISTED = 10
 
@@ -97,7 +97,7 @@ def read_stm(path: str | os.PathLike[str]) -> list[Utterance]:
     """
     where = str(path)
     try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
+        lines = read_text(path, "an STM file ('file channel speaker begin end words' lines)", ScoreError).splitlines()
     except FileNotFoundError as exc:
         raise ScoreError(f"{where}: STM file not found") from exc
     out: list[Utterance] = []
@@ -142,7 +142,8 @@ def read_hypotheses(path: str | os.PathLike[str]) -> dict[str, str]:
     """A hypothesis file: Kaldi ``utt words...`` lines, or trn ``words... (id)`` lines."""
     where = str(path)
     try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
+        lines = read_text(path, "a hypothesis file (Kaldi 'utt words' or trn 'words (id)' lines)",
+                          ScoreError).splitlines()
     except FileNotFoundError as exc:
         raise ScoreError(f"{where}: hypothesis file not found") from exc
     body = [(i, line) for i, line in enumerate(lines, 1) if line.strip()]

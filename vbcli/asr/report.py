@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from vbcli.asr.compare import compare_pair
 from vbcli.asr.evaluate import ScoreFile
-from vbcli.errors import ScoreError
+from vbcli.errors import ScoreError, UsageError
 
 SIGNIFICANCE = 0.05
 
@@ -67,8 +67,11 @@ def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resam
             raise ScoreError(f"two scores for condition {key[0]!r} and method {key[1]!r}: {by_key[key].path} and {f.path}")
         by_key[key] = f
     conditions = tuple(dict.fromkeys(c for c, _ in by_key))  # in the order given
-    others = [m for m in dict.fromkeys(m for _, m in by_key) if m != baseline]
-    methods = tuple(([baseline] if any(m == baseline for _, m in by_key) else []) + others)
+    systems = list(dict.fromkeys(m for _, m in by_key))
+    if baseline not in systems:
+        raise UsageError(f"--baseline {baseline}: no score is of that system; the systems are {', '.join(systems)}",
+                         hint=f"pass --baseline {systems[0]} (or another of them)")
+    methods = (baseline, *(m for m in systems if m != baseline))
     cells = {}
     for (cond, method), f in by_key.items():
         base = by_key.get((cond, baseline))

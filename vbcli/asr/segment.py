@@ -25,7 +25,7 @@ import numpy as np
 import soundfile as sf
 
 from vbcli.asr.refs import Utterance
-from vbcli.audio import resample
+from vbcli.audio import resample, unreadable
 from vbcli.errors import AudioFormatError, ScoreError
 from vbcli.fsio import sha256_file
 
@@ -81,7 +81,7 @@ class AudioSource:
                 return sf.SoundFile(io.BytesIO(self._data))
             return sf.SoundFile(str(self._path))
         except (RuntimeError, sf.LibsndfileError) as exc:
-            raise AudioFormatError(f"{self.name}: not a readable audio file: {exc}") from exc
+            raise unreadable(self.name, exc) from exc
 
     @property
     def duration_s(self) -> float:

@@ -22,6 +22,8 @@ from vbcli.audio import read_audio, subtype_for
 from vbcli.commands.options import (
     choice_of,
     common_options,
+    finite,
+    guard_outputs,
     jobs_option,
     overwrite_option,
     progress,
@@ -31,10 +33,9 @@ from vbcli.dsp.aoi import AoiTrack, LostPolicy
 from vbcli.dsp.methods import BEAMFORMERS, BeamJob, BeamOutput, BeamParams, beamform
 from vbcli.dsp.metrics import Scores, score
 from vbcli.errors import BeamformError, UsageError, VbeamError
-from vbcli.fsio import STDIO
+from vbcli.fsio import STDIO, read_text
 from vbcli.geometry import load_geometry
 from vbcli.take import (
-    AOI_FILE,
     BEAMS_DIR,
     TABLES,
     BeamStream,
@@ -77,13 +78,7 @@ class BeamSummary:
 def _load_aoi(take: Take, req: BeamformRequest, rate: int, policy: LostPolicy) -> AoiTrack | None:
     if req.aoi is not None:
         source = "<stdin>" if req.aoi == STDIO else req.aoi
-        if req.aoi == STDIO:
-            with tempfile.TemporaryDirectory() as tmp:
-                path = Path(tmp) / AOI_FILE
-                path.write_text(req.aoi_text or "", encoding="utf-8")
-                table = read_table(path, TABLES["aoi"])
-        else:
-            table = read_table(req.aoi, TABLES["aoi"])
+        table = read_table(req.aoi, TABLES["aoi"], text=req.aoi_text if req.aoi == STDIO else None)
     elif take.manifest.streams.aoi is not None:
         source = str(take.file(take.manifest.streams.aoi.file.path))
         table = take.read_table(take.manifest.streams.aoi)
@@ -196,7 +191,7 @@ def _segments(take: Take, rate: int) -> list[tuple[int, int]] | None:
         return None
     path = take.file(refs.segments.path)
     out = []
-    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines()):
+    for i, line in enumerate(read_text(path, "Kaldi segments ('utt rec start end' lines)", BeamformError).splitlines()):
         parts = line.split()
         if not parts:
             continue
@@ -282,21 +277,21 @@ def _run(args: tuple[str, BeamformRequest, bool]) -> BeamSummary | TakeFailure:
               help="Output WAV (sidecar beside it as .json; '-' = stdout, no sidecar). "
                    "Default: beams/<name>.wav in the take, registered in take.json.")
 @click.option("--name", type=str, default=None, help="Beam name (default: the method, +pf with --postfilter).")
-@click.option("--angle", type=click.FloatRange(-90, 90), default=0.0, show_default=True,
+@click.option("--angle", type=finite(-90, 90), default=0.0, show_default=True,
               help="ds: steering angle, deg from the MRA, + = left.")
 @click.option("--channel", type=click.IntRange(min=1), default=None,
               help="ref: channel number (1-based; default: the geometry's reference).")
-@click.option("--window-ms", type=click.FloatRange(min=0, min_open=True), default=50.0, show_default=True,
+@click.option("--window-ms", type=finite(min=0, min_open=True), default=50.0, show_default=True,
               help="ds/ds-aoi: steering update interval (ms).")
 @click.option("--geometry", type=str, default=None, help="Array geometry preset or JSON (default: the take's).")
-@click.option("--c", "c", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--c", "c", type=finite(min=0, min_open=True), default=None,
               help="Speed of sound, m/s (default: the geometry's, 343).")
 @click.option("--format", "sample_format", type=click.Choice(sorted(FORMATS)), default="int16", show_default=True,
               help="Output sample format.")
 @click.option("--postfilter", is_flag=True, help="Apply the Zelinski multichannel Wiener post-filter.")
 @click.option("--lost", "lost_fallback", type=click.Choice(["hold", "blend"]), default="hold", show_default=True,
               help="AOI methods, target lost: hold the last angle, or blend to 0 deg after --lost-timeout.")
-@click.option("--lost-timeout", type=click.FloatRange(min=0), default=2.0, show_default=True,
+@click.option("--lost-timeout", type=finite(min=0), default=2.0, show_default=True,
               help="Seconds lost before --lost blend starts (blend lasts 0.5 s).")
 @click.option("--config", "bfit_config", type=click.Path(dir_okay=False, exists=True), default=None,
               help="beamformit: BeamformIt-style 'name = value' configuration file.")
@@ -318,6 +313,8 @@ def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output:
 
     Angles: degrees from the array's main response axis, + = left (vbcli/geometry.py).
     """
+    guard_outputs([*takes, aoi, bfit_config, geometry],
+                  [output] if output in (None, STDIO) else [output, Path(output).with_suffix(".json")])
     if method is None:
         if not do_eval:
             raise UsageError("give --method NAME (or --eval to score the takes' existing beams)")
@@ -337,7 +334,7 @@ def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output:
         postfilter=postfilter, lost=LostPolicy(fallback=lost_fallback, timeout_s=lost_timeout),  # type: ignore[arg-type]
         fractional=fractional,
     )
-    aoi_text = sys.stdin.read() if aoi == STDIO else None
+    aoi_text = read_text(STDIO, "an AOI timeline (CSV, as vbeam track writes)") if aoi == STDIO else None
     req = BeamformRequest(method=method, params=params, aoi=aoi, aoi_text=aoi_text, output=output, name=name,
                           geometry=geometry, c=c, sample_format=sample_format, overwrite=overwrite,
                           bfit_config_file=bfit_config, kaldi=kaldi)

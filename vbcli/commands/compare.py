@@ -8,12 +8,19 @@ import click
 
 from vbcli.asr.compare import compare_all, comparisons_json, format_comparisons
 from vbcli.commands._scoring import bootstrap_options, collect_scores
-from vbcli.commands.options import common_options, overwrite_option
+from vbcli.commands.options import common_options, guard_outputs, overwrite_option
+from vbcli.errors import UsageError
 from vbcli.fsio import write_text
 
 
 def run(inputs: tuple[str, ...], output: str | None, resamples: int, seed: int, overwrite: bool) -> None:
-    comps = compare_all(collect_scores(inputs), resamples, seed)
+    guard_outputs(inputs, [output])
+    scores = collect_scores(inputs)
+    if len(scores) < 2:
+        found = f"only {scores[0].path} (system {scores[0].system})" if scores else "none"
+        raise UsageError(f"compare needs a baseline and at least one system to compare with it; found {found}",
+                         hint="give two or more score files (or takes with scores/*.json): BASELINE.json SYSTEM.json...")
+    comps = compare_all(scores, resamples, seed)
     if output is not None:
         write_text(output, json.dumps(comparisons_json(comps), indent=2) + "\n", overwrite=overwrite)
     if output != "-":
@@ -29,7 +36,7 @@ def run(inputs: tuple[str, ...], output: str | None, resamples: int, seed: int, 
 def command(scores: tuple[str, ...], output: str | None, resamples: int, seed: int, overwrite: bool) -> None:
     """Compare systems scored on the same utterances against the first (the baseline).
 
-    Per system: relative WER change (%, negative = better), the paired-bootstrap
+    The first score is the baseline; at least one more is needed.  Per system: relative WER change (%, negative = better), the paired-bootstrap
     probability that it beats the baseline (Bisani & Ney 2004, as Kaldi's
     compute-wer-bootci) with the 95 % interval of the WER difference
     (percentage points), and two matched-pairs tests with two-sided p-values:

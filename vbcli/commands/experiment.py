@@ -11,7 +11,15 @@ from pathlib import Path
 import click
 
 from vbcli import experiment as ex
-from vbcli.commands.options import common_options, overwrite_option
+from vbcli.commands.options import (
+    VbeamCommandGroup,
+    common_options,
+    finite,
+    guard_outputs,
+    overwrite_option,
+    status,
+    verbosity_options,
+)
 from vbcli.errors import UsageError
 from vbcli.fsio import atomic_path, check_writable, write_text
 from vbcli.take import Take
@@ -29,7 +37,8 @@ def _emit(text: str, output: str | None, overwrite: bool) -> None:
 output_option = click.option("-o", "--output", metavar="FILE|-", help="Write here ('-' or none: stdout).")
 
 
-@click.group("experiment")
+@click.group("experiment", cls=VbeamCommandGroup)
+@verbosity_options
 def command() -> None:
     """Summaries of a reproduction run: tracking, signal quality, WER against SNR, the paper.
 
@@ -54,6 +63,7 @@ def methods() -> None:
 @common_options
 def aoi(takes: tuple[str, ...], output: str | None, overwrite: bool) -> None:
     """Mean |AOI| (truth and tracked) and the tracking error against truth, one CSV row per TAKE."""
+    guard_outputs(takes, [output])
     rows = [ex.tracking_summary(Take.open(t)) for t in takes]
     _emit(ex.tracking_csv(rows), output, overwrite)
 
@@ -67,6 +77,7 @@ def evaluate(takes: tuple[str, ...], output: str | None, overwrite: bool) -> Non
     """SI-SDR (dB), PESQ (MOS-LQO) and STOI of every beam of each TAKE, as CSV (vbeam beamform --eval)."""
     from vbcli.commands.beamform import evaluate_take
 
+    guard_outputs(takes, [output])
     rows = []
     for t in takes:
         snr = ex.take_snr_db(Take.open(t))
@@ -90,21 +101,23 @@ def curves(reports: tuple[str, ...], baseline: str, output: str, overwrite: bool
     for item in reports:
         snr, sep, path = item.partition("=")
         try:
-            pairs[float(snr)] = path
-        except ValueError:
+            pairs[finite().convert(snr, None, None)] = path
+        except click.BadParameter:
             sep = ""
         if not sep or not path:
-            raise UsageError(f"{item!r}: expected SNR=REPORT.csv, e.g. 5=results/snr5/report/report.csv")
-    points = ex.wer_curves(pairs)
+            raise UsageError(f"{item}: expected SNR=REPORT.csv with a finite SNR in dB, "
+                             "e.g. 5=results/snr5/report/report.csv")
     out = Path(output)
     csv_path, png_path = out / "wer_vs_snr.csv", out / "wer_vs_snr.png"
+    guard_outputs(pairs.values(), [csv_path, png_path])
+    points = ex.wer_curves(pairs)
     for p in (csv_path, png_path):
         check_writable(p, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(png_path, overwrite=overwrite) as tmp:
         ex.plot_wer_curves(points, tmp, f"WER against SNR (95 % bootstrap CI; baseline {baseline})")
     write_text(csv_path, ex.curves_csv(points), overwrite=overwrite)
-    click.echo(f"wrote {csv_path} and {png_path}", err=True)
+    status(f"wrote {csv_path} and {png_path}")
 
 
 @command.command("concat")
@@ -114,6 +127,7 @@ def curves(reports: tuple[str, ...], baseline: str, output: str, overwrite: bool
 @common_options
 def concat(tables: tuple[str, ...], output: str | None, overwrite: bool) -> None:
     """Concatenate CSV tables with the same header (one header kept)."""
+    guard_outputs(tables, [output])
     _emit(ex.concat_csv(tables), output, overwrite)
 
 
@@ -139,6 +153,7 @@ def summary(reports: tuple[str, ...], curves: str | None, eval_csv: str | None, 
             baseline: str, output: str | None, overwrite: bool) -> None:
     """One Markdown page: WER tables (labelled by their directory, e.g. snr5), the paper side by side,
     mean |AOI| and tracking error, signal quality."""
+    guard_outputs([*reports, *(Path(r).with_suffix(".md") for r in reports), curves, eval_csv, tracking], [output])
     labelled = {_label(r): r for r in reports}
     _emit(ex.summary_markdown(labelled, curves, eval_csv, tracking, baseline), output, overwrite)
 
@@ -160,6 +175,7 @@ def plot_aoi(take: str, output: str, overwrite: bool) -> None:
     from vbcli.vision.pipeline import has_truth, truth_at
     from vbcli.vision.plot import plot_timeline
 
+    guard_outputs([take], [output])
     opened = Take.open(take)
     cols = opened.read_table(opened.require("aoi", "the take has no AOI timeline; run vbeam track TAKE first"))
     truth = truth_at(opened, cols["stamp_ns"])[:2] if has_truth(opened) else None

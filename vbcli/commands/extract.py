@@ -12,6 +12,8 @@ from vbcli.bag.extract import ExtractOptions, extract_bag, format_listing, list_
 from vbcli.bag.recording import RecordingOptions, extract_recording
 from vbcli.commands.options import (
     common_options,
+    finite,
+    guard_outputs,
     jobs_option,
     overwrite_option,
     progress,
@@ -54,8 +56,8 @@ class AutoOrSamples(click.ParamType):
 @click.option("--tf-topic", help="TF topic for the base pose (odom -> base_link; default /tf).")
 @click.option("--joints", help="Joints to keep, comma-separated, or 'all' [default: head_pan_joint,"
               "head_tilt_joint when present, else all].")
-@click.option("--start", "start_s", type=float, help="Start, seconds from the bag's start.")
-@click.option("--end", "end_s", type=float, help="End, seconds from the bag's start.")
+@click.option("--start", "start_s", type=finite(), help="Start, seconds from the bag's start.")
+@click.option("--end", "end_s", type=finite(), help="End, seconds from the bag's start.")
 @click.option("--audio-format", type=click.Choice(sorted(SAMPLE_FORMATS) + ["mp3"], case_sensitive=False),
               help="Sample format when the bag has no AudioInfo (or to override it).")
 @click.option("--channels", type=click.IntRange(min=1), help="Audio channels (no AudioInfo).")
@@ -67,10 +69,10 @@ class AutoOrSamples(click.ParamType):
               help="Which sample an audio chunk's stamp marks: its first, or the end of the chunk.")
 @click.option("--stamps", type=click.Choice(["auto", "header", "receive"]), default="auto", show_default=True,
               help="Header stamps (auto: where the message has a header) or bag receive times.")
-@click.option("--gap-tolerance", "gap_tolerance_ms", type=click.FloatRange(min=0),
+@click.option("--gap-tolerance", "gap_tolerance_ms", type=finite(min=0),
               help="Stamp jitter ignored before a gap/overlap is declared, ms [default: half a chunk].")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Keep every Nth frame.")
-@click.option("--max-fps", type=click.FloatRange(min=0, min_open=True), help="Keep at most this many frames/s.")
+@click.option("--max-fps", type=finite(min=0, min_open=True), help="Keep at most this many frames/s.")
 @click.option("--geometry", help="Array geometry: a preset (kinect) or a JSON file [default: kinect for "
               "4-channel audio].")
 @click.option("--channel-order", help="Which geometry channel each recorded channel is, 1-based (4,3,2,1).")
@@ -82,7 +84,7 @@ class AutoOrSamples(click.ParamType):
               "SHA-256) or also the SHA-256 of every byte (reads the whole bag a second time).")
 @click.option("--frames", "frames_dir", type=PATH, help="Plain recording: a folder of images.")
 @click.option("--video", type=PATH, help="Plain recording: a video file.")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), help="Plain recording: frame rate.")
+@click.option("--fps", type=finite(min=0, min_open=True), help="Plain recording: frame rate.")
 @click.option("--start-ns", type=int, default=0, show_default=True,
               help="Plain recording: ROS time (ns) of the first audio sample.")
 @jobs_option(0)
@@ -129,6 +131,7 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
         return
     if output is None:
         raise UsageError("give the take to create with -o TAKE (or --list to look into the bag)")
+    guard_outputs([*inputs, refs, truth, frames_dir, video], [output])
     bar = progress("extract", "s")
     try:
         if plain:

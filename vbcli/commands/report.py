@@ -8,8 +8,8 @@ import click
 
 from vbcli.asr.report import build_report, plot_report, report_csv, report_markdown
 from vbcli.commands._scoring import bootstrap_options, collect_scores
-from vbcli.commands.options import common_options, overwrite_option
-from vbcli.fsio import atomic_path, check_writable, write_text
+from vbcli.commands.options import common_options, guard_outputs, overwrite_option, status
+from vbcli.fsio import STDIO, atomic_path, check_writable, write_text
 
 FILES = ("report.md", "report.csv", "wer.png")
 
@@ -18,9 +18,10 @@ def run(inputs: tuple[str, ...], baseline: str, output: str | None, resamples: i
         overwrite: bool) -> None:
     if not inputs:
         raise click.UsageError("give score JSON files or takes")
+    guard_outputs(inputs, [] if output in (None, STDIO) else [Path(output) / name for name in FILES])
     rep = build_report(collect_scores(inputs), baseline, resamples, seed)
     md = report_markdown(rep)
-    if output is None or output == "-":
+    if output is None or output == STDIO:
         click.echo(md, nl=False)
         return
     out = Path(output)
@@ -31,7 +32,7 @@ def run(inputs: tuple[str, ...], baseline: str, output: str | None, resamples: i
     with atomic_path(out / FILES[2], overwrite=overwrite) as tmp:
         plot_report(rep, tmp)
     click.echo(md, nl=False)
-    click.echo(f"\nwrote {', '.join(str(out / n) for n in FILES)}", err=True)
+    status(f"\nwrote {', '.join(str(out / n) for n in FILES)}")
 
 
 @click.command("report")

@@ -19,6 +19,8 @@ from vbcli.commands._scoring import bootstrap_options, load_references, resolve_
 from vbcli.commands.options import (
     choice_of,
     common_options,
+    finite,
+    guard_outputs,
     jobs_option,
     overwrite_option,
     progress,
@@ -40,7 +42,7 @@ LOG = logging.getLogger("vbcli.commands.score")
 @click.option("--segments", type=click.Path(dir_okay=False), help="Kaldi segments file (utt rec start end, seconds).")
 @click.option("--utt2spk", type=click.Path(dir_okay=False), help="Kaldi utt2spk file.")
 @click.option("--no-segments", is_flag=True, help="Ignore segments: energy segmentation, marked unreliable.")
-@click.option("--collar", type=click.FloatRange(min=0), default=0.1, show_default=True,
+@click.option("--collar", type=finite(min=0), default=0.1, show_default=True,
               help="Seconds added before and after each segment (clipped to the audio).")
 @click.option("--decoder", type=choice_of(DECODERS), default="pocketsphinx", show_default=True,
               help="Speech decoder.")
@@ -96,6 +98,8 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
     if do_report:
         report_cmd.run(inputs, baseline, output, resamples, seed, overwrite)
         return
+    guard_outputs([*inputs, refs, segments, utt2spk, hyp, hmm, lm, dictionary, jsgf, model],
+                  [output, *((Path(trn_dir) / n for n in ("ref.trn", "hyp.trn")) if trn_dir else ())])
     spec = DecoderSpec(decoder, hmm, lm, dictionary, jsgf, model, command_template, hyp)
     info = check_decoder(spec)
     if len(inputs) > 1:

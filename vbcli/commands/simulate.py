@@ -8,10 +8,18 @@ from pathlib import Path
 import click
 
 from vbcli.bag.types import BAG_FORMATS
-from vbcli.commands.options import choice_of, common_options, overwrite_option, progress
+from vbcli.commands.options import (
+    choice_of,
+    common_options,
+    finite,
+    guard_outputs,
+    overwrite_option,
+    progress,
+)
 from vbcli.errors import UsageError
 from vbcli.sim.run import SimRequest, simulate
 from vbcli.sim.scene import CONDITIONS, PRESETS, Scene
+from vbcli.take import truth_dir_for
 
 
 def list_conditions() -> str:
@@ -37,10 +45,10 @@ def list_conditions() -> str:
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed: same seed, same bag.")
 @click.option("-o", "--output", type=click.Path(dir_okay=True, path_type=Path), help="Output bag (ROS 1 file or ROS 2 folder).")
 @click.option("--format", "fmt", type=click.Choice(BAG_FORMATS), default="ros1", show_default=True, help="Bag format.")
-@click.option("--snr", type=float, default=None, help="Speech-to-noise ratio at the array in dB [default: 5].")
-@click.option("--rt60", type=click.FloatRange(min=0.15, max=1.2), default=None, help="Reverberation time (T30) in s [default: 0.5].")
-@click.option("--fps", type=click.FloatRange(min=1, max=60), default=None, help="Camera frame rate in Hz [default: 15].")
-@click.option("--pause", type=click.FloatRange(min=0), default=None, help="Pause between utterances in s [default: 5].")
+@click.option("--snr", type=finite(), default=None, help="Speech-to-noise ratio at the array in dB [default: 5].")
+@click.option("--rt60", type=finite(min=0.15, max=1.2), default=None, help="Reverberation time (T30) in s [default: 0.5].")
+@click.option("--fps", type=finite(min=1, max=60), default=None, help="Camera frame rate in Hz [default: 15].")
+@click.option("--pause", type=finite(min=0), default=None, help="Pause between utterances in s [default: 5].")
 @click.option("--speech", "speech_dir", type=click.Path(path_type=str), default=None,
               help="Your own corpus: a Kaldi data dir (wav.scp + text) or a LibriSpeech-style folder.")
 @click.option("--target", type=click.Choice(["sign", "aruco"]), default="sign", show_default=True,
@@ -71,6 +79,7 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
         raise UsageError("missing --condition", hint=f"use one of {', '.join(CONDITIONS)} or --preset sample")
     if output is None:
         raise UsageError("missing -o/--output", hint="e.g. -o run/NST-1.bag")
+    guard_outputs([speech_dir], [output, truth_dir_for(output)])
     changes: dict[str, object] = {"target_marker": target}
     for key, value in (("snr_db", snr), ("rt60_s", rt60), ("fps", fps), ("pause_s", pause)):
         if value is not None:

@@ -11,6 +11,8 @@ import click
 from vbcli.commands.options import (
     choice_of,
     common_options,
+    finite,
+    guard_outputs,
     jobs_option,
     overwrite_option,
     progress,
@@ -53,8 +55,8 @@ from vbcli.vision.tracker import TrackerConfig
               help="yolo: network input size in px (default: from the ONNX file, else 640).")
 @click.option("--layout", type=click.Choice(["auto", "yolov5", "yolov8", "yolox", "yolox-decoded"]), default=None,
               help="yolo: output layout (default: told apart by shape).")
-@click.option("--min-score", type=click.FloatRange(0, 1), default=None, help="Drop detections scoring less.")
-@click.option("--lost-after", type=click.FloatRange(min=0), default=1.0, show_default=True,
+@click.option("--min-score", type=finite(0, 1), default=None, help="Drop detections scoring less.")
+@click.option("--lost-after", type=finite(min=0), default=1.0, show_default=True,
               help="Seconds of coasting without a detection before the target is lost.")
 @click.option("--smooth", is_flag=True,
               help="Offline: smooth the track with past and future frames (RTS), removing the filter lag.")
@@ -78,6 +80,7 @@ def command(take: str, detector: str, marker_id: int | None, dictionary: str | N
     AOI in degrees from the array's main response axis, + = target left of
     the image centre.  Default output: aoi.csv in the take.
     """
+    guard_outputs([take, template, model, names], [output, plot_path])
     opened = Take.open(take)
     given = {"marker_id": marker_id, "dictionary": dictionary, "template": template, "features": features, "model": model,
              "class_name": class_name, "names": names, "input_size": input_size, "layout": layout,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from vbcli.commands.options import VbeamClickException, common_options
+from vbcli.commands.options import VbeamClickException, common_options, status
 from vbcli.takecheck import validate_take
 
 
@@ -16,6 +16,8 @@ def command(takes: tuple[str, ...], no_hash: bool) -> None:
     """Check that every file of each TAKE is present and agrees with take.json.
 
     Prints one problem per line, naming the file; exits 1 if any is found.
+    Partial outputs an interrupted command left in or beside a take
+    (.NAME.partial-*) are problems too.
     """
     total = 0
     for take in takes:
@@ -23,7 +25,7 @@ def command(takes: tuple[str, ...], no_hash: bool) -> None:
         for problem in problems:
             click.echo(str(problem))
         if not problems:
-            click.echo(f"{take}: ok", err=True)
+            status(f"{take}: ok")
         total += len(problems)
     if total:
         raise VbeamClickException(f"{total} problem(s) found")

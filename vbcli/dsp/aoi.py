@@ -19,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-from vbcli.errors import BeamformError
+from vbcli.errors import BeamformError, quoted
 from vbcli.geometry import ArrayGeometry, planar_delays
 
 Fallback = Literal["hold", "blend"]
@@ -65,7 +65,7 @@ class AoiTrack:
         if bad_state.size:
             i = int(bad_state[0])
             raise BeamformError(
-                f"{source}: line {i + 2}: state {states[i]!r} is not tracked, coasting or lost"
+                f"{source}: line {i + 2}: state {quoted(states[i])} is not tracked, coasting or lost"
             )
         lost = states == "lost"
         nan_bad = np.flatnonzero(~np.isfinite(aoi) & ~lost)

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.fft
 import soundfile as sf
 
-from vbcli.errors import AudioFormatError
+from vbcli.audio import unreadable
 
 
 class Reader(Protocol):
@@ -63,7 +63,7 @@ class FileReader:
         try:
             self._handle = sf.SoundFile(str(self.path))
         except (RuntimeError, sf.LibsndfileError) as exc:
-            raise AudioFormatError(f"{self.path}: not a readable audio file: {exc}") from exc
+            raise unreadable(self.path, exc) from exc
         self.n_samples = int(self._handle.frames)
         self.channels = int(self._handle.channels)
         self.sample_rate = int(self._handle.samplerate)
