@@ -22,9 +22,11 @@ import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from vbcli.charts import CONDITION_ORDER, method_colours, order_conditions, order_methods
 from vbcli.errors import TakeError
 from vbcli.fsio import read_text
 from vbcli.take import Take
@@ -39,7 +41,7 @@ PAPER_REDUCTIONS: dict[str, dict[str, float]] = {
 }
 PAPER_LABELS = {"beamformit-aoi": "B+AOI", "ds-aoi": "D&S+AOI"}
 PAPER_MEAN_ABS_AOI_DEG = {"NST": 15.7, "VbST": 4.5}
-PAPER_CONDITIONS = ("NST-1", "VbST-1", "NST-2", "VbST-2")
+PAPER_CONDITIONS = CONDITION_ORDER
 
 
 # --------------------------------------------------------------------------- CSV helpers
@@ -274,8 +276,9 @@ def plot_wer_curves(points: Sequence[CurvePoint], path: str | os.PathLike[str], 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    conditions = _ordered(sorted({p.condition for p in points}))
-    methods = sorted({p.method for p in points})
+    conditions = order_conditions({p.condition for p in points})
+    methods = order_methods({p.method for p in points})
+    colours = method_colours(methods)
     cols = min(4, max(1, len(conditions)))
     rows = math.ceil(len(conditions) / cols) if conditions else 1
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols + 1.2, 3.0 * rows + 0.4), dpi=110,
@@ -290,7 +293,7 @@ def plot_wer_curves(points: Sequence[CurvePoint], path: str | os.PathLike[str], 
             lo = np.array([p.wer_percent - p.ci_low_percent for p in sel])
             hi = np.array([p.ci_high_percent - p.wer_percent for p in sel])
             ax.errorbar(x, y, yerr=np.nan_to_num(np.vstack([lo, hi])), marker="o", ms=3, capsize=2,
-                        lw=1.2, label=m)
+                        lw=1.2, label=m, color=colours[m])
         ax.set_title(cond, fontsize=10)
         ax.set_xlabel("SNR (dB)")
         ax.grid(alpha=0.3)
@@ -298,17 +301,16 @@ def plot_wer_curves(points: Sequence[CurvePoint], path: str | os.PathLike[str], 
         ax.set_visible(False)
     for ax in axes[:, 0]:
         ax.set_ylabel("WER (%)")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="center right", fontsize=8, frameon=False)
+    drawn: dict[str, Any] = {}
+    for ax in axes.flat[: len(conditions)]:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            drawn.setdefault(label, handle)
+    fig.legend([drawn[m] for m in methods if m in drawn], [m for m in methods if m in drawn],
+               loc="center right", fontsize=8, frameon=False)
     fig.suptitle(title or "WER against SNR (95 % bootstrap CI)", fontsize=11)
     fig.tight_layout(rect=(0, 0, 0.84, 1))
     fig.savefig(path, format="png")
     plt.close(fig)
-
-
-def _ordered(conditions: Sequence[str]) -> list[str]:
-    known = [c for c in PAPER_CONDITIONS if c in conditions]
-    return known + [c for c in conditions if c not in known]
 
 
 # --------------------------------------------------------------------------- the paper side by side
@@ -328,7 +330,7 @@ def paper_comparison(report_rows: Sequence[Mapping[str, str]], snr_label: str = 
         f"| condition | B+AOI paper | B+AOI {head} | D&S+AOI paper | D&S+AOI {head} | BeamformIt WER {head} |",
         "|---|---|---|---|---|---|",
     ]
-    for cond in _ordered(sorted({c for c, _ in by_key} | set(PAPER_CONDITIONS))):
+    for cond in order_conditions({c for c, _ in by_key} | set(PAPER_CONDITIONS)):
         cells = [cond]
         for method in ("beamformit-aoi", "ds-aoi"):
             paper = PAPER_REDUCTIONS[method].get(cond)

@@ -4,7 +4,9 @@ Each score file is one cell: its ``condition`` (the take's name, e.g.
 ``NST-1``) and its ``system`` (the beamforming method, e.g. ``ds-aoi``).
 In every condition each method is compared with the baseline method of
 the same condition (``vbcli.asr.compare``).  The bar chart follows the
-paper's Fig. 5: conditions on the x axis, one bar per method, WER in %.
+paper's Fig. 5: conditions on the x axis, one bar per method, WER in %;
+methods and conditions keep the order and colours of every vbeam chart
+(``vbcli.charts``).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 
 from vbcli.asr.compare import compare_pair
 from vbcli.asr.evaluate import ScoreFile
+from vbcli.charts import method_colours, order_conditions, order_methods
 from vbcli.errors import ScoreError, UsageError
 
 SIGNIFICANCE = 0.05
@@ -146,7 +149,8 @@ def plot_report(rep: Report, path: str | os.PathLike[str], title: str = "") -> N
     import matplotlib.pyplot as plt
     import numpy as np
 
-    conds, methods = rep.conditions, rep.methods
+    conds, methods = order_conditions(rep.conditions), order_methods(rep.methods)
+    colours = method_colours(methods)
     width = 0.8 / max(1, len(methods))
     fig, ax = plt.subplots(figsize=(max(5.0, 1.6 * len(conds) + 2) + 1.6, 4.0), dpi=120)
     x = np.arange(len(conds))
@@ -157,7 +161,8 @@ def plot_report(rep: Report, path: str | os.PathLike[str], title: str = "") -> N
         low = np.array([cell.wer_percent - cell.ci_low if cell and not math.isnan(cell.ci_low) else 0 for cell in cells])
         high = np.array([cell.ci_high - cell.wer_percent if cell and not math.isnan(cell.ci_high) else 0 for cell in cells])
         pos = x - 0.4 + width * (j + 0.5)
-        bars = ax.bar(pos, wers, width, yerr=[low, high], capsize=3, label=m, edgecolor="black", linewidth=0.5)
+        bars = ax.bar(pos, wers, width, yerr=[low, high], capsize=3, label=m, color=colours[m], edgecolor="black",
+                      linewidth=0.5)
         for bar, w, up in zip(bars, wers, high, strict=True):
             if not np.isnan(w):
                 ax.annotate(f"{w:.1f}", (bar.get_x() + bar.get_width() / 2, w + up), ha="center", va="bottom",

@@ -15,7 +15,9 @@ def plot_timeline(
 ) -> None:
     """Write a PNG: AOI (deg, + = left of the MRA) against time (s from the first frame).
 
-    ``truth``: ``(aoi_deg, in_view)`` at the timeline's stamps.
+    ``truth``: ``(aoi_deg, in_view)`` at the timeline's stamps.  The legend
+    lists only what is drawn, and says what the MRA (the array's main response
+    axis) is.
     """
     import matplotlib
 
@@ -28,14 +30,20 @@ def plot_timeline(
     aoi = columns["aoi_deg"]
     if truth is not None:
         true_aoi, in_view = truth
-        ax.plot(t, np.where(in_view, true_aoi, np.nan), color="0.3", lw=1.5, label="truth (in view)")
-        ax.plot(t, np.where(in_view, np.nan, true_aoi), color="0.7", lw=1, ls=":", label="truth (out of view)")
+        seen = np.asarray(in_view, bool) & np.isfinite(true_aoi)
+        unseen = ~np.asarray(in_view, bool) & np.isfinite(true_aoi)
+        if seen.any():
+            ax.plot(t, np.where(seen, true_aoi, np.nan), color="0.3", lw=1.5, label="truth (in view)")
+        if unseen.any():
+            ax.plot(t, np.where(unseen, true_aoi, np.nan), color="0.7", lw=1, ls=":", label="truth (out of view)")
     for name, colour in (("tracked", "tab:blue"), ("coasting", "tab:orange")):
-        sel = state == name
-        ax.plot(t[sel], aoi[sel], ".", ms=3, color=colour, label=name)
-    ax.set_ylabel("AOI (deg, + = left)")
+        sel = (state == name) & np.isfinite(aoi)
+        if sel.any():
+            ax.plot(t[sel], aoi[sel], ".", ms=3, color=colour, label=name)
+    ax.set_ylabel("AOI (deg, + = left of the MRA)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8, title="MRA: the array's main response axis (AOI 0)", title_fontsize=7)
     ax.set_title(title)
     ax2.plot(t, columns["confidence"], color="tab:green", lw=1)
     ax2.set_ylim(0, 1.05)
