@@ -18,6 +18,14 @@ def quoted(value: object) -> str:
     return repr(value)
 
 
+def described(exc: BaseException) -> str:
+    """What went wrong reading a user's data, in words: a ``KeyError`` as the field that is
+    missing ("no field 'x'"), any other error by its message (never ``KeyError('x')``)."""
+    if isinstance(exc, KeyError) and exc.args:
+        return f"no field {quoted(exc.args[0])}"
+    return str(exc)
+
+
 class VbeamError(Exception):
     """A runtime failure the user can act on (exit code 1)."""
 

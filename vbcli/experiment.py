@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from vbcli.charts import CONDITION_ORDER, method_colours, order_conditions, order_methods
-from vbcli.errors import TakeError
+from vbcli.errors import TakeError, described
 from vbcli.fsio import read_text
 from vbcli.take import Take
 from vbcli.takecheck import read_segments
@@ -259,7 +259,7 @@ def wer_curves(reports: Mapping[float, str | os.PathLike[str]]) -> list[CurvePoi
                     _num(row.get("rel_change_percent")), int(row["utterances"]),
                 ))
             except (KeyError, ValueError) as exc:
-                raise TakeError(f"{path}: not a vbeam report.csv (missing or bad {exc})",
+                raise TakeError(f"{path}: not a vbeam report.csv ({described(exc)})",
                                 hint="make it with: vbeam report TAKE... -o DIR") from exc
     points.sort(key=lambda p: (p.condition, p.method, p.snr_db))
     return points

@@ -40,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from vbcli.errors import GeometryError
+from vbcli.errors import GeometryError, described
+from vbcli.fsio import read_text
 
 DEFAULT_SPEED_OF_SOUND = 343.0
 
@@ -171,7 +172,7 @@ class ArrayGeometry:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise GeometryError(
-                f"{origin}: not a valid array geometry ({exc.__class__.__name__}: {exc})",
+                f"{origin}: not a valid array geometry ({described(exc)})",
                 hint='expected {"mics_m": [[x, y, z], ...], "channel_names": [...], ...} in metres; '
                 "see docs/format.md",
             ) from exc
@@ -217,8 +218,8 @@ def load_geometry(spec: str | os.PathLike[str]) -> ArrayGeometry:
             hint=f"use one of {', '.join(sorted(PRESETS))} or the path of a JSON file",
         )
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = json.loads(read_text(path, "an array geometry (JSON)", GeometryError))
+    except (OSError, json.JSONDecodeError) as exc:
         raise GeometryError(f"{path}: cannot read geometry JSON: {exc}") from exc
     if not isinstance(data, dict):
         raise GeometryError(f"{path}: geometry JSON must be an object")

@@ -120,4 +120,16 @@ def test_an_empty_or_wrong_file_among_the_scores(tmp_path: Path) -> None:
     del doc["system"]
     a.write_text(json.dumps(doc))
     res = run("compare", a, b)
-    assert res.exit_code == 1 and "lacks the field 'system'" in res.output and "KeyError" not in res.output
+    assert res.exit_code == 1 and "lacks or mangles a field: no field 'system'" in res.output and "KeyError" not in res.output
+
+
+def test_a_missing_field_is_named_not_shown_as_a_python_error(full_take: Path, tmp_path: Path) -> None:
+    geometry = tmp_path / "array.json"
+    geometry.write_text(json.dumps({"name": "mine", "channel_names": ["a", "b"]}))
+    res = run("beamform", full_take, "-m", "ref", "--geometry", geometry, "-o", tmp_path / "b.wav")
+    assert res.exit_code == 2 and f"{geometry}: not a valid array geometry (no field 'mics_m')" in res.output
+    report = tmp_path / "report.csv"
+    report.write_text("condition,method,wer_percent\nNST-1,ds,50\n")
+    res = run("experiment", "curves", f"5={report}", "-o", tmp_path / "curves")
+    assert res.exit_code == 1 and f"{report}: not a vbeam report.csv (no field 'ci_low_percent')" in res.output
+    assert "KeyError" not in res.output

@@ -24,7 +24,7 @@ from vbcli.asr.refs import Utterance, match_hypotheses, read_hypotheses
 from vbcli.asr.scoring import Score, UttScore, score_utterances
 from vbcli.asr.segment import AudioSource, cut_by_energy, cut_by_segments
 from vbcli.asr.stats import Interval, bootstrap_ci
-from vbcli.errors import SchemaVersionError, ScoreError, UsageError
+from vbcli.errors import SchemaVersionError, ScoreError, UsageError, described
 from vbcli.fsio import read_text
 from vbcli.progress import Progress
 
@@ -194,10 +194,8 @@ def read_score(path: str | os.PathLike[str]) -> ScoreFile:
             ids, errors, n, float(ci.get("low_percent", "nan")), float(ci.get("high_percent", "nan")),
             bool(data.get("reliable", True)), data,
         )
-    except KeyError as exc:
-        raise ScoreError(f"{where}: score file lacks the field {exc}") from exc
-    except (TypeError, ValueError) as exc:
-        raise ScoreError(f"{where}: score file has a mangled field: {exc}") from exc
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ScoreError(f"{where}: score file lacks or mangles a field: {described(exc)}") from exc
 
 
 def format_score(doc: dict[str, Any]) -> str:
