@@ -65,7 +65,16 @@ def test_experiment_curves_refuse_a_non_finite_snr(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "finite SNR" in res.output
 
 
-def test_jobs_are_capped_at_the_cores(caplog: pytest.LogCaptureFixture) -> None:
+class Records(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def test_jobs_are_capped_at_the_cores() -> None:
     cores = CORES
 
     @click.command()
@@ -73,10 +82,18 @@ def test_jobs_are_capped_at_the_cores(caplog: pytest.LogCaptureFixture) -> None:
     def show(jobs: int) -> None:
         click.echo(f"jobs={jobs} workers={resolve_jobs(jobs)}")
 
-    with caplog.at_level(logging.WARNING, logger="vbcli"):
+    records = Records()
+    log = logging.getLogger("vbcli")
+    level = log.level
+    log.addHandler(records)
+    log.setLevel(logging.WARNING)
+    try:
         res = CliRunner().invoke(show, ["-j", "10000"])
+    finally:
+        log.removeHandler(records)
+        log.setLevel(level)
     assert res.exit_code == 0 and f"jobs={cores} workers={cores}" in res.output
-    assert f"--jobs 10000 capped at {cores}, the number of cores" in caplog.text
+    assert records.messages == [f"--jobs 10000 capped at {cores}, the number of cores"]
     assert f"jobs=0 workers={cores}" in CliRunner().invoke(show, []).output
     assert resolve_jobs(10_000) == cores
 
