@@ -22,10 +22,13 @@ import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from vbcli.errors import TakeError
+from vbcli.charts import CONDITION_ORDER, method_colours, order_conditions, order_methods
+from vbcli.errors import TakeError, described
+from vbcli.fsio import read_text
 from vbcli.take import Take
 from vbcli.takecheck import read_segments
 from vbcli.vision.pipeline import Timeline, evaluate, has_truth, truth_at
@@ -38,7 +41,7 @@ PAPER_REDUCTIONS: dict[str, dict[str, float]] = {
 }
 PAPER_LABELS = {"beamformit-aoi": "B+AOI", "ds-aoi": "D&S+AOI"}
 PAPER_MEAN_ABS_AOI_DEG = {"NST": 15.7, "VbST": 4.5}
-PAPER_CONDITIONS = ("NST-1", "VbST-1", "NST-2", "VbST-2")
+PAPER_CONDITIONS = CONDITION_ORDER
 
 
 # --------------------------------------------------------------------------- CSV helpers
@@ -61,14 +64,21 @@ def _cell(value: object) -> str:
     return str(value)
 
 
+def _csv_dicts(path: str | os.PathLike[str]) -> csv.DictReader[str]:
+    try:
+        text = read_text(path, "a CSV table with a header line")
+    except FileNotFoundError as exc:
+        raise TakeError(f"{path}: file not found") from exc
+    except OSError as exc:
+        raise TakeError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    return csv.DictReader(io.StringIO(text, newline=""))
+
+
 def read_csv_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:
     """A CSV file with a header line as a list of dicts (strings)."""
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            return list(csv.DictReader(fh))
-    except FileNotFoundError as exc:
-        raise TakeError(f"{path}: file not found") from exc
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        return list(_csv_dicts(path))
+    except csv.Error as exc:
         raise TakeError(f"{path}: not a readable CSV file: {exc}") from exc
 
 
@@ -77,15 +87,17 @@ def concat_csv(paths: Sequence[str | os.PathLike[str]]) -> str:
     header: list[str] | None = None
     rows: list[dict[str, str]] = []
     for path in paths:
-        with open(path, newline="", encoding="utf-8") as fh:
-            reader = csv.DictReader(fh)
+        reader = _csv_dicts(path)
+        try:
             cols = list(reader.fieldnames or [])
             if header is None:
                 header = cols
             elif cols != header:
-                raise TakeError(f"{path}: columns {cols} differ from {header} of {paths[0]}",
+                raise TakeError(f"{path}: columns {', '.join(cols)} differ from {', '.join(header)} of {paths[0]}",
                                 hint="concatenate tables made by the same vbeam experiment subcommand")
             rows.extend(reader)
+        except csv.Error as exc:
+            raise TakeError(f"{path}: not a readable CSV file: {exc}") from exc
     return rows_to_csv(rows, header or [])
 
 
@@ -247,7 +259,7 @@ def wer_curves(reports: Mapping[float, str | os.PathLike[str]]) -> list[CurvePoi
                     _num(row.get("rel_change_percent")), int(row["utterances"]),
                 ))
             except (KeyError, ValueError) as exc:
-                raise TakeError(f"{path}: not a vbeam report.csv (missing or bad {exc})",
+                raise TakeError(f"{path}: not a vbeam report.csv ({described(exc)})",
                                 hint="make it with: vbeam report TAKE... -o DIR") from exc
     points.sort(key=lambda p: (p.condition, p.method, p.snr_db))
     return points
@@ -264,8 +276,9 @@ def plot_wer_curves(points: Sequence[CurvePoint], path: str | os.PathLike[str], 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    conditions = _ordered(sorted({p.condition for p in points}))
-    methods = sorted({p.method for p in points})
+    conditions = order_conditions({p.condition for p in points})
+    methods = order_methods({p.method for p in points})
+    colours = method_colours(methods)
     cols = min(4, max(1, len(conditions)))
     rows = math.ceil(len(conditions) / cols) if conditions else 1
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols + 1.2, 3.0 * rows + 0.4), dpi=110,
@@ -280,7 +293,7 @@ def plot_wer_curves(points: Sequence[CurvePoint], path: str | os.PathLike[str], 
             lo = np.array([p.wer_percent - p.ci_low_percent for p in sel])
             hi = np.array([p.ci_high_percent - p.wer_percent for p in sel])
             ax.errorbar(x, y, yerr=np.nan_to_num(np.vstack([lo, hi])), marker="o", ms=3, capsize=2,
-                        lw=1.2, label=m)
+                        lw=1.2, label=m, color=colours[m])
         ax.set_title(cond, fontsize=10)
         ax.set_xlabel("SNR (dB)")
         ax.grid(alpha=0.3)
@@ -288,17 +301,16 @@ def plot_wer_curves(points: Sequence[CurvePoint], path: str | os.PathLike[str], 
         ax.set_visible(False)
     for ax in axes[:, 0]:
         ax.set_ylabel("WER (%)")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="center right", fontsize=8, frameon=False)
+    drawn: dict[str, Any] = {}
+    for ax in axes.flat[: len(conditions)]:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            drawn.setdefault(label, handle)
+    fig.legend([drawn[m] for m in methods if m in drawn], [m for m in methods if m in drawn],
+               loc="center right", fontsize=8, frameon=False)
     fig.suptitle(title or "WER against SNR (95 % bootstrap CI)", fontsize=11)
     fig.tight_layout(rect=(0, 0, 0.84, 1))
     fig.savefig(path, format="png")
     plt.close(fig)
-
-
-def _ordered(conditions: Sequence[str]) -> list[str]:
-    known = [c for c in PAPER_CONDITIONS if c in conditions]
-    return known + [c for c in conditions if c not in known]
 
 
 # --------------------------------------------------------------------------- the paper side by side
@@ -318,7 +330,7 @@ def paper_comparison(report_rows: Sequence[Mapping[str, str]], snr_label: str = 
         f"| condition | B+AOI paper | B+AOI {head} | D&S+AOI paper | D&S+AOI {head} | BeamformIt WER {head} |",
         "|---|---|---|---|---|---|",
     ]
-    for cond in _ordered(sorted({c for c, _ in by_key} | set(PAPER_CONDITIONS))):
+    for cond in order_conditions({c for c, _ in by_key} | set(PAPER_CONDITIONS)):
         cells = [cond]
         for method in ("beamformit-aoi", "ds-aoi"):
             paper = PAPER_REDUCTIONS[method].get(cond)
@@ -400,7 +412,7 @@ def summary_markdown(
         report_md = Path(path).with_suffix(".md")
         parts.append(f"## WER, {label}\n")
         if report_md.is_file():
-            parts.append(report_md.read_text(encoding="utf-8"))
+            parts.append(read_text(report_md, "a vbeam report.md"))
         if baseline == "beamformit":
             parts.append("\n" + paper_comparison(read_csv_rows(path), label))
     if curves is not None:
