@@ -81,3 +81,26 @@ def test_own_corpus_needs_no_flite(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     text = (tmp_path / "own.truth" / "text").read_text().split("\n")
     assert {line.split(maxsplit=1)[1] for line in text if line} == {"HELLO", "GO LEFT"}
+
+
+def test_split_train_reads_training_sentences(tmp_path: Path) -> None:
+    import json
+
+    from vbcli.sim.speech import sentences
+
+    out = tmp_path / "adapt.bag"
+    res = run("--condition", "NST-1", *FAST, "--split", "train", "-o", str(out))
+    assert res.exit_code == 0, res.output
+    material = json.loads((tmp_path / "adapt.truth" / "scene.json").read_text())["sentences"]
+    train = {s.id for s in sentences("train")}
+    assert material["split"] == "train" and {u["sentence"] for u in material["utterances"]} <= train
+
+
+def test_split_with_own_speech_or_unknown_split_is_a_usage_error(tmp_path: Path) -> None:
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    res = run("--condition", "NST-1", *FAST, "--split", "train", "--speech", str(corpus), "-o", str(tmp_path / "x.bag"))
+    assert res.exit_code == 2 and "own sentences" in res.output
+    res = run("--condition", "NST-1", *FAST, "--split", "dev", "-o", str(tmp_path / "y.bag"))
+    assert res.exit_code == 2 and "dev" in res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["corpus"]

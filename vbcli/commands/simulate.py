@@ -12,6 +12,7 @@ from vbcli.commands.options import choice_of, common_options, overwrite_option, 
 from vbcli.errors import UsageError
 from vbcli.sim.run import SimRequest, simulate
 from vbcli.sim.scene import CONDITIONS, PRESETS, Scene
+from vbcli.sim.speech import SPLITS
 
 
 def list_conditions() -> str:
@@ -43,6 +44,9 @@ def list_conditions() -> str:
 @click.option("--pause", type=click.FloatRange(min=0), default=None, help="Pause between utterances in s [default: 5].")
 @click.option("--speech", "speech_dir", type=click.Path(path_type=str), default=None,
               help="Your own corpus: a Kaldi data dir (wav.scp + text) or a LibriSpeech-style folder.")
+@click.option("--split", type=click.Choice(SPLITS), default=None,
+              help="Which of vbeam's sentences flite reads: test (every condition's, the default) or train "
+              "(adaptation data only; never the same sentences as test).")
 @click.option("--target", type=click.Choice(["sign", "aruco"]), default="sign", show_default=True,
               help="Target on the speech loudspeaker: the red STOP-like octagon or ArUco 4x4_50 id 0.")
 @click.option("--preset", type=choice_of(PRESETS), default=None, help="A preset run (sample: the small CI/demo bag).")
@@ -51,11 +55,12 @@ def list_conditions() -> str:
 @common_options
 def command(condition: str | None, utterances: int | None, seed: int, output: Path | None, fmt: str,
             snr: float | None, rt60: float | None, fps: float | None, pause: float | None, speech_dir: str | None,
-            target: str, preset: str | None, list_conditions: bool, overwrite: bool) -> None:
+            split: str | None, target: str, preset: str | None, list_conditions: bool, overwrite: bool) -> None:
     """Simulate the paper's testbed (PR2 + head Kinect, moving base, noise loudspeakers) as a ROS bag.
 
     Writes OUTPUT and, beside it, OUTPUT-stem.truth/ (segments, text, utt2spk,
-    truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json).  Prints the mean |AOI|
+    truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json: its "sentences" names the
+    split and the id of every sentence read).  Prints the mean |AOI|
     (degrees, + = target left of the array axis).
     """
     if list_conditions:
@@ -77,7 +82,7 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
             changes[key] = value
     scene = replace(scene, **changes)  # type: ignore[arg-type]
     req = SimRequest(condition=condition, utterances=utterances or 10, seed=seed, output=output, fmt=fmt,
-                     overwrite=overwrite, scene=scene, speech_dir=speech_dir)
+                     overwrite=overwrite, scene=scene, speech_dir=speech_dir, split=split)
     result = simulate(req, progress=progress("simulate", "samples"))
     click.echo(f"wrote {result.bag} ({result.duration_s:.1f} s audio, {result.utterances} utterances, "
                f"{result.frames} frames) and {result.truth_dir}/")

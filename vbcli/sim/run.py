@@ -48,7 +48,7 @@ from vbcli.bag.types import (
     TF_MESSAGE,
 )
 from vbcli.bag.writer import BagWriter
-from vbcli.errors import SimulationError
+from vbcli.errors import SimulationError, UsageError
 from vbcli.fsio import atomic_dir, check_writable, write_text
 from vbcli.geometry import KINECT, KINECT_RGB, ArrayGeometry
 from vbcli.sim.acoustics import (
@@ -66,11 +66,14 @@ from vbcli.sim.camera import CameraRenderer
 from vbcli.sim.noise import RestaurantNoise, RobotNoise
 from vbcli.sim.scene import CONDITIONS, Scene, aoi_of, array_pose, mic_positions
 from vbcli.sim.speech import (
+    SENTENCES_FILE,
     Utterance,
+    check_split,
     flite_say,
     iter_corpus_utterances,
     iter_flite_utterances,
-    sentence_pool,
+    sentences,
+    sentences_sha256,
 )
 from vbcli.take import TABLES, TRUTH_FILES, truth_dir_for, write_table
 from vbcli.vision.servo import Detector, HeadServo, ServoParams
@@ -113,6 +116,7 @@ class SimRequest:
     overwrite: bool = False
     scene: Scene = field(default_factory=Scene)
     speech_dir: str | None = None
+    split: str | None = None  # the pool's sentences to read (vbcli.sim.speech.SPLITS); None: test
     acoustics: AcousticParams = field(default_factory=AcousticParams)
     servo: ServoParams = field(default_factory=ServoParams)
     static_array: bool = False  # tests: the base stays at P2 (head fixed)
@@ -159,19 +163,34 @@ class SpeechTrack:
         return out
 
 
+def _split(req: SimRequest) -> str | None:
+    """The pool split ``req`` reads (None: its own corpus, ``--speech DIR``)."""
+    if req.speech_dir:
+        if req.split is not None:
+            raise UsageError(f"a sentence split ({req.split}) chooses among vbeam's own sentences, but the "
+                             f"speech comes from {req.speech_dir}", hint="give either the split or --speech DIR")
+        return None
+    return check_split(req.split or "test")
+
+
 def _utterances(req: SimRequest, rng: np.random.Generator) -> Iterator[Utterance]:
-    if req.speech_dir:
-        return iter_corpus_utterances(req.speech_dir, req.utterances, rng)
-    return iter_flite_utterances(req.utterances, rng)
+    split = _split(req)
+    if split is None:
+        return iter_corpus_utterances(str(req.speech_dir), req.utterances, rng)
+    return iter_flite_utterances(req.utterances, rng, split=split)
 
 
-def _babble_voices(req: SimRequest, rng: np.random.Generator, speech: list[Utterance]) -> list[np.ndarray]:
-    if req.speech_dir:
-        return [np.asarray(u.audio, float) for u in speech[:24]]
-    pool = sentence_pool()
+def _babble_voices(req: SimRequest, rng: np.random.Generator, speech: list[Utterance]
+                   ) -> tuple[list[np.ndarray], list[str]]:
+    """The babble's voices, and the pool sentences they read (of the speech's split; none with --speech)."""
+    split = _split(req)
+    if split is None:
+        return [np.asarray(u.audio, float) for u in speech[:24]], []
+    pool = sentences(split)
     picks = rng.choice(len(pool), 12, replace=False)
     voices = ("slt", "rms", "awb", "kal16")
-    return [flite_say(pool[int(i)], voices[int(rng.integers(len(voices)))]) for i in picks]
+    return ([flite_say(pool[int(i)].text, voices[int(rng.integers(len(voices)))]) for i in picks],
+            [pool[int(i)].id for i in picks])
 
 
 def _load_detector(name: str = "sign") -> Detector:
@@ -213,6 +232,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     if req.condition not in CONDITIONS:
         raise SimulationError(f"unknown condition {req.condition!r}", hint=f"use one of {sorted(CONDITIONS)}")
     scene = CONDITIONS[req.condition].apply(req.scene)
+    split = _split(req)
     if req.static_array:
         scene = replace(scene, head_servo=False)
     bag_path = Path(req.output)
@@ -226,15 +246,16 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     rng_speech, rng_noise, rng_robot, rng_cam, rng_babble, _ = (np.random.default_rng(s) for s in seeds)
     # the speech material goes to a file beside the output, read back by memory map
     lengths: list[int] = []
-    labels: list[tuple[str, str]] = []
+    labels: list[tuple[str, str, str | None]] = []
     with open(work / "speech.f32", "wb") as handle:
         for u in _utterances(req, rng_speech):
             handle.write(u.audio.astype(np.float32).tobytes())
-            labels.append((u.speaker, u.text))
+            labels.append((u.speaker, u.text, u.sentence))
             lengths.append(len(u.audio))
     store = np.memmap(work / "speech.f32", np.float32, "r")
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(int)
-    speech = [Utterance(spk, text, store[offsets[i]:offsets[i + 1]]) for i, (spk, text) in enumerate(labels)]
+    speech = [Utterance(spk, text, store[offsets[i]:offsets[i + 1]], sid)
+              for i, (spk, text, sid) in enumerate(labels)]
     timings["speech_synthesis"] = time.perf_counter() - t_start
 
     # ---- timeline
@@ -283,7 +304,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     speech_gain = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(speech_ref_energy)
     track = SpeechTrack(placed, speech_gain)
     duration_s = n_total / FS
-    voices = _babble_voices(req, rng_babble, speech)
+    voices, babble_ids = _babble_voices(req, rng_babble, speech)
     noises = [RestaurantNoise(np.random.default_rng(s), voices, duration_s + 2)
               for s in np.random.SeedSequence([req.seed, 7]).spawn(len(sources_xyz) - 1)]
     robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s)
@@ -407,8 +428,9 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
             detections=servo.state.detections if servo else 0, span_m=span, absorption=absorption,
             timings_s=timings,
         )
-        write_text(tdir / TRUTH_FILES["scene"], json.dumps(_scene_json(req, scene, result), indent=2) + "\n",
-                   overwrite=True)
+        material = _material_json(split, segments, speech, babble_ids)
+        write_text(tdir / TRUTH_FILES["scene"],
+                   json.dumps(_scene_json(req, scene, result, material), indent=2) + "\n", overwrite=True)
     if clipped:
         LOG.warning("%d audio samples clipped at full scale", clipped)
     return result
@@ -612,11 +634,23 @@ def _write_refs(tdir: Path, segments: list[tuple[str, str, str, float, float]]) 
     write_text(tdir / TRUTH_FILES["utt2spk"], "".join(f"{u} {s}\n" for u, s, _, _, _ in segments), overwrite=True)
 
 
-def _scene_json(req: SimRequest, scene: Scene, result: SimResult) -> dict[str, Any]:
+def _material_json(split: str | None, segments: list[tuple[str, str, str, float, float]],
+                   speech: list[Utterance], babble_ids: list[str]) -> dict[str, Any]:
+    """Which sentences were read, so that a model trained on a take can show what it heard."""
+    return {
+        "file": f"vbcli/{SENTENCES_FILE}" if split else None,
+        "sha256": sentences_sha256() if split else None,
+        "split": split,
+        "utterances": [{"utt": seg[0], "sentence": u.sentence} for seg, u in zip(segments, speech, strict=True)],
+        "babble": babble_ids,
+    }
+
+
+def _scene_json(req: SimRequest, scene: Scene, result: SimResult, material: dict[str, Any]) -> dict[str, Any]:
     return {
         "schema": "vbeam.scene", "version": "1.0", "vbeam_version": __version__,
         "condition": req.condition, "seed": req.seed, "utterances": req.utterances,
-        "speech": req.speech_dir or "flite",
+        "speech": req.speech_dir or "flite", "sentences": material,
         "start_ns": START_NS, "sample_rate_hz": FS, "audio_chunk_frames": CHUNK,
         "audio_stamp": "ROS time of the chunk's first sample",
         "scene": scene.to_dict(), "acoustics": {**asdict(req.acoustics), "energy_absorption": result.absorption}, "servo": asdict(req.servo),
