@@ -78,6 +78,10 @@ class ScoreError(VbeamError):
     """References and hypotheses that cannot be scored together."""
 
 
+class LanguageModelError(VbeamError):
+    """A language model that cannot be built, read or written."""
+
+
 class SimulationError(VbeamError):
     """The simulator cannot build the requested scene."""
 
