@@ -40,10 +40,23 @@ def _configure_logging(ctx: click.Context, param: click.Parameter, value: int) -
     return value
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to ``sys.stderr`` as it is when a record is logged (a redirection or click's CliRunner
+    replaces it), not to the stream of the first command run in the process."""
+
+    @property
+    def stream(self) -> Any:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: Any) -> None:
+        pass
+
+
 def _apply_logging() -> None:
     LOG.setLevel(_STATE["level"])
     if not any(getattr(h, "_vbeam", False) for h in LOG.handlers):
-        handler = logging.StreamHandler(sys.stderr)
+        handler = _StderrHandler()
         handler.setFormatter(logging.Formatter("vbeam: %(levelname)s: %(message)s"))
         handler._vbeam = True  # type: ignore[attr-defined]
         LOG.addHandler(handler)
