@@ -34,7 +34,7 @@ from vbcli.fsio import STDIO, check_writable
 @common_options
 def command(output: str, texts: tuple[Path, ...], vocabulary: str, order: int, dictionary: Path | None,
             overwrite: bool) -> None:
-    """Build a task language model (interpolated modified Kneser-Ney, trigram) for `vbeam score --lm`.
+    """Build a task language model (interpolated modified Kneser-Ney, a trigram by default) for `vbeam score --lm`.
 
     By default it is trained on the train split of vbeam's sentence pool
     (vbcli/data/sentences.tsv) only: no test sentence, and no n-gram of
