@@ -59,9 +59,11 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
     """Simulate the paper's testbed (PR2 + head Kinect, moving base, noise loudspeakers) as a ROS bag.
 
     Writes OUTPUT and, beside it, OUTPUT-stem.truth/ (segments, text, utt2spk,
-    truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json: its "sentences" names the
-    split and the id of every sentence read).  Prints the mean |AOI|
+    truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json).  Prints the mean |AOI|
     (degrees, + = target left of the array axis).
+
+    flite reads the test split of vbeam's sentences (--split train: the training sentences, for
+    adaptation data); scene.json's "sentences" names the split and the id of every sentence read.
     """
     if list_conditions:
         click.echo(_listing())
