@@ -19,6 +19,7 @@ from vbcli.commands.options import (
 from vbcli.errors import UsageError
 from vbcli.sim.run import SimRequest, simulate
 from vbcli.sim.scene import CONDITIONS, PRESETS, Scene
+from vbcli.sim.speech import SPLITS
 from vbcli.take import truth_dir_for
 
 
@@ -51,6 +52,9 @@ def list_conditions() -> str:
 @click.option("--pause", type=finite(min=0), default=None, help="Pause between utterances in s [default: 5].")
 @click.option("--speech", "speech_dir", type=click.Path(path_type=str), default=None,
               help="Your own corpus: a Kaldi data dir (wav.scp + text) or a LibriSpeech-style folder.")
+@click.option("--split", type=click.Choice(SPLITS), default=None,
+              help="Which of vbeam's sentences flite reads: test (every condition's, the default) or train "
+              "(adaptation data only; never the same sentences as test).")
 @click.option("--target", type=click.Choice(["sign", "aruco"]), default="sign", show_default=True,
               help="Target on the speech loudspeaker: the red STOP-like octagon or ArUco 4x4_50 id 0.")
 @click.option("--preset", type=choice_of(PRESETS), default=None, help="A preset run (sample: the small CI/demo bag).")
@@ -59,12 +63,15 @@ def list_conditions() -> str:
 @common_options
 def command(condition: str | None, utterances: int | None, seed: int, output: Path | None, fmt: str,
             snr: float | None, rt60: float | None, fps: float | None, pause: float | None, speech_dir: str | None,
-            target: str, preset: str | None, list_conditions: bool, overwrite: bool) -> None:
+            split: str | None, target: str, preset: str | None, list_conditions: bool, overwrite: bool) -> None:
     """Simulate the paper's testbed (PR2 + head Kinect, moving base, noise loudspeakers) as a ROS bag.
 
     Writes OUTPUT and, beside it, OUTPUT-stem.truth/ (segments, text, utt2spk,
     truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, clean_direct.wav, scene.json).  Prints the mean |AOI|
     (degrees, + = target left of the array axis).
+
+    flite reads the test split of vbeam's sentences (--split train: the training sentences, for
+    adaptation data); scene.json's "sentences" names the split and the id of every sentence read.
     """
     if list_conditions:
         click.echo(_listing())
@@ -86,7 +93,7 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
             changes[key] = value
     scene = replace(scene, **changes)  # type: ignore[arg-type]
     req = SimRequest(condition=condition, utterances=utterances or 10, seed=seed, output=output, fmt=fmt,
-                     overwrite=overwrite, scene=scene, speech_dir=speech_dir)
+                     overwrite=overwrite, scene=scene, speech_dir=speech_dir, split=split)
     result = simulate(req, progress=progress("simulate", "samples"))
     click.echo(f"wrote {result.bag} ({result.duration_s:.1f} s audio, {result.utterances} utterances, "
                f"{result.frames} frames) and {result.truth_dir}/")
