@@ -9,6 +9,23 @@ boundary (``vbcli.commands.options``) turns them into exit codes:
 from __future__ import annotations
 
 
+def quoted(value: object) -> str:
+    """``repr`` of a value for a message, a numpy scalar as the Python value it holds
+    (``'x'``, not ``np.str_('x')``)."""
+    item = getattr(value, "item", None)
+    if callable(item) and type(value).__module__ == "numpy":
+        value = item()
+    return repr(value)
+
+
+def described(exc: BaseException) -> str:
+    """What went wrong reading a user's data, in words: a ``KeyError`` as the field that is
+    missing ("no field 'x'"), any other error by its message (never ``KeyError('x')``)."""
+    if isinstance(exc, KeyError) and exc.args:
+        return f"no field {quoted(exc.args[0])}"
+    return str(exc)
+
+
 class VbeamError(Exception):
     """A runtime failure the user can act on (exit code 1)."""
 
@@ -50,6 +67,22 @@ class OutputExistsError(VbeamError):
         self.path = path
 
 
+class OutputIsInputError(UsageError):
+    """An output path that is, holds or would replace one of the command's own inputs."""
+
+
+class OutputWriteError(VbeamError):
+    """An output that could not be written (the disk is full, a quota or file size limit)."""
+
+
+class NotTextError(VbeamError):
+    """A user's file that should be text (UTF-8) and is not: binary, or another encoding."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived: unwind like Ctrl-C (partial outputs are removed), then exit 143."""
+
+
 class GeometryError(UsageError):
     """An array geometry preset or file that cannot be used."""
 
@@ -76,6 +109,10 @@ class DecoderError(VbeamError):
 
 class ScoreError(VbeamError):
     """References and hypotheses that cannot be scored together."""
+
+
+class LanguageModelError(VbeamError):
+    """A language model that cannot be built, read or written."""
 
 
 class SimulationError(VbeamError):

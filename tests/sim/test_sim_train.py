@@ -17,6 +17,7 @@ from vbcli.cli import cli
 from vbcli.errors import UsageError
 from vbcli.geometry import KINECT
 from vbcli.sim.scene import Scene, array_to_room
+from vbcli.sim.speech import reference_words, sentences
 from vbcli.sim.train import Pose, Renderer, TrainRequest, TrainResult, render_training
 from vbcli.take import Take
 from vbcli.takecheck import validate_take
@@ -90,7 +91,10 @@ def test_training_take(train_take: TrainResult) -> None:
     assert [r["speaker"] for r in rows[:4]] == ["slt", "rms", "awb", "kal16"]
     assert all(10 <= r["snr_db"] <= 20 for r in rows if r["noisy"])
     assert sorted({(r["aoi_deg"], r["distance_m"]) for r in rows}) == [(-60.0, 1.0), (90.0, 1.0)]
-    assert all(r["sentence"] for r in rows)
+    train_ids = {s.id for s in sentences("train")}
+    assert {r["sentence"] for r in rows} <= train_ids and doc["sentence_split"] == "train"
+    test_words = {reference_words(s.text) for s in sentences("test")}
+    assert not test_words & {line.split(" ", 1)[1] for line in take.file("refs/text").read_text().splitlines()}
     segs = [line.split() for line in take.file("refs/segments").read_text().splitlines()]
     text = dict(line.split(" ", 1) for line in take.file("refs/text").read_text().splitlines())
     assert [s[0] for s in segs] == [r["utt"] for r in rows] and set(text) == {r["utt"] for r in rows}

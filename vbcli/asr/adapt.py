@@ -774,7 +774,8 @@ def _training_summary(work: WorkDir, takes: list[TakeInput], req: AdaptRequest, 
         per_take.append({
             "path": str(t.path.resolve()), "audio_sha256": t.audio_sha256, "channel": req.channel,
             "utterances": len(mine), "audio_s": round(sum(u["seconds"] for u in mine), 3),
-            "scene": {k: scene.get(k) for k in ("schema", "seed", "sentence_split", "speech", "voices", "clean_share",
+            "scene": {k: scene.get(k) for k in ("schema", "seed", "sentence_split", "sentence_pool_sha256", "speech", "voices",
+                                                "clean_share",
                                                 "snr_range_db", "angles_deg", "distances_m", "rt60_s")}
             if scene else None,
         })

@@ -8,10 +8,19 @@ from pathlib import Path
 import click
 
 from vbcli.bag.types import BAG_FORMATS
-from vbcli.commands.options import choice_of, common_options, overwrite_option, progress
+from vbcli.commands.options import (
+    choice_of,
+    common_options,
+    finite,
+    guard_outputs,
+    overwrite_option,
+    progress,
+)
 from vbcli.errors import UsageError
 from vbcli.sim.run import SimRequest, simulate
 from vbcli.sim.scene import CONDITIONS, PRESETS, Scene
+from vbcli.sim.speech import SPLITS
+from vbcli.take import truth_dir_for
 
 
 def list_conditions() -> str:
@@ -37,12 +46,15 @@ def list_conditions() -> str:
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed: same seed, same bag.")
 @click.option("-o", "--output", type=click.Path(dir_okay=True, path_type=Path), help="Output bag (ROS 1 file or ROS 2 folder).")
 @click.option("--format", "fmt", type=click.Choice(BAG_FORMATS), default="ros1", show_default=True, help="Bag format.")
-@click.option("--snr", type=float, default=None, help="Speech-to-noise ratio at the array in dB [default: 5].")
-@click.option("--rt60", type=click.FloatRange(min=0.15, max=1.2), default=None, help="Reverberation time (T30) in s [default: 0.5].")
-@click.option("--fps", type=click.FloatRange(min=1, max=60), default=None, help="Camera frame rate in Hz [default: 15].")
-@click.option("--pause", type=click.FloatRange(min=0), default=None, help="Pause between utterances in s [default: 5].")
+@click.option("--snr", type=finite(), default=None, help="Speech-to-noise ratio at the array in dB [default: 5].")
+@click.option("--rt60", type=finite(min=0.15, max=1.2), default=None, help="Reverberation time (T30) in s [default: 0.5].")
+@click.option("--fps", type=finite(min=1, max=60), default=None, help="Camera frame rate in Hz [default: 15].")
+@click.option("--pause", type=finite(min=0), default=None, help="Pause between utterances in s [default: 5].")
 @click.option("--speech", "speech_dir", type=click.Path(path_type=str), default=None,
               help="Your own corpus: a Kaldi data dir (wav.scp + text) or a LibriSpeech-style folder.")
+@click.option("--split", type=click.Choice(SPLITS), default=None,
+              help="Which of vbeam's sentences flite reads: test (every condition's, the default) or train "
+              "(adaptation data only; never the same sentences as test).")
 @click.option("--target", type=click.Choice(["sign", "aruco"]), default="sign", show_default=True,
               help="Target on the speech loudspeaker: the red STOP-like octagon or ArUco 4x4_50 id 0.")
 @click.option("--preset", type=choice_of(PRESETS), default=None, help="A preset run (sample: the small CI/demo bag).")
@@ -55,24 +67,30 @@ def list_conditions() -> str:
 @common_options
 def command(condition: str | None, utterances: int | None, seed: int, output: Path | None, fmt: str,
             snr: float | None, rt60: float | None, fps: float | None, pause: float | None, speech_dir: str | None,
-            target: str, preset: str | None, list_conditions: bool, train: bool, overwrite: bool) -> None:
+            split: str | None, target: str, preset: str | None, list_conditions: bool, train: bool,
+            overwrite: bool) -> None:
     """Simulate the paper's testbed (PR2 + head Kinect, moving base, noise loudspeakers) as a ROS bag.
 
     Writes OUTPUT and, beside it, OUTPUT-stem.truth/ (segments, text, utt2spk,
-    truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, scene.json).  Prints the mean |AOI|
+    truth_aoi.csv, positions.csv, clean.wav, clean_early.wav, clean_direct.wav, scene.json).  Prints the mean |AOI|
     (degrees, + = target left of the array axis).
+
+    flite reads the test split of vbeam's sentences (--split train: the training sentences, for
+    adaptation data); scene.json's "sentences" names the split and the id of every sentence read.
     """
     if list_conditions:
         click.echo(_listing())
         return
     if train:
         given = [name for name, value in (("--condition", condition), ("--preset", preset), ("--snr", snr),
-                                          ("--fps", fps), ("--pause", pause)) if value is not None]
+                                          ("--fps", fps), ("--pause", pause), ("--split", split))
+                 if value is not None]
         if given:
-            raise UsageError(f"--train renders static scenes at 10-20 dB: {', '.join(given)} "
-                             f"{'does' if len(given) == 1 else 'do'} not apply")
+            raise UsageError(f"--train renders static scenes at 10-20 dB from the train sentences: "
+                             f"{', '.join(given)} {'does' if len(given) == 1 else 'do'} not apply")
         if output is None:
             raise UsageError("missing -o/--output", hint="e.g. -o train (a take directory)")
+        guard_outputs([speech_dir], [output])
         _train(utterances or 600, seed, output, rt60, speech_dir, overwrite)
         return
     scene = Scene()
@@ -85,13 +103,14 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
         raise UsageError("missing --condition", hint=f"use one of {', '.join(CONDITIONS)} or --preset sample")
     if output is None:
         raise UsageError("missing -o/--output", hint="e.g. -o run/NST-1.bag")
+    guard_outputs([speech_dir], [output, truth_dir_for(output)])
     changes: dict[str, object] = {"target_marker": target}
     for key, value in (("snr_db", snr), ("rt60_s", rt60), ("fps", fps), ("pause_s", pause)):
         if value is not None:
             changes[key] = value
     scene = replace(scene, **changes)  # type: ignore[arg-type]
     req = SimRequest(condition=condition, utterances=utterances or 10, seed=seed, output=output, fmt=fmt,
-                     overwrite=overwrite, scene=scene, speech_dir=speech_dir)
+                     overwrite=overwrite, scene=scene, speech_dir=speech_dir, split=split)
     result = simulate(req, progress=progress("simulate", "samples"))
     click.echo(f"wrote {result.bag} ({result.duration_s:.1f} s audio, {result.utterances} utterances, "
                f"{result.frames} frames) and {result.truth_dir}/")

@@ -13,16 +13,23 @@ the last one the last angle.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from vbcli.errors import BeamformError
+from vbcli.errors import BeamformError, quoted
 from vbcli.geometry import ArrayGeometry, planar_delays
+from vbcli.take import AOI_STATES, TABLES
 
 Fallback = Literal["hold", "blend"]
+
+#: An AOI timeline as beamform reads it: the ``aoi`` table of which only ``stamp_ns`` and ``aoi_deg``
+#: are required (a hand-written ``stamp_ns,aoi_deg`` file will do; blank fields of the others are NaN).
+AOI_INPUT = dataclasses.replace(
+    TABLES["aoi"], optional=("confidence", "state", "box_x_px", "box_y_px", "box_w_px", "box_h_px"))
 
 
 @dataclass(frozen=True)
@@ -45,6 +52,7 @@ class AoiTrack:
     sample_rate: int
     policy: LostPolicy = LostPolicy()
     source: str = "aoi.csv"
+    timeline: bool = True  # False: a constant angle (``constant``), not rows of a recorded timeline
 
     @classmethod
     def from_table(
@@ -55,18 +63,40 @@ class AoiTrack:
         policy: LostPolicy | None = None,
         source: str = "aoi.csv",
     ) -> AoiTrack:
-        """Build from an ``aoi`` table (``vbcli.take.TABLES['aoi']``); checks its values."""
+        """Build from an ``aoi`` table (``vbcli.take.TABLES['aoi']``); checks its values.
+
+        Only ``stamp_ns`` and ``aoi_deg`` are needed: without a ``state`` (column, or a blank field)
+        a row is ``lost`` where its AOI is NaN and ``tracked`` elsewhere; ``confidence``, when given,
+        must be 0..1 (blank: not given).  Line numbers in messages count the header as line 1.
+        """
         stamps = np.asarray(table["stamp_ns"], dtype=np.int64)
         aoi = np.asarray(table["aoi_deg"], dtype=float)
-        states = np.asarray(table["state"]).astype(str)
         if stamps.size == 0:
             raise BeamformError(f"{source}: the AOI timeline has no rows", hint="run `vbeam track TAKE` first")
-        bad_state = np.flatnonzero(~np.isin(states, ("tracked", "coasting", "lost")))
+        given = np.asarray(table["state"]).astype(str) if "state" in table else np.full(aoi.size, "")
+        states = np.where(given == "", np.where(np.isnan(aoi), "lost", "tracked"), given)
+        bad_state = np.flatnonzero(~np.isin(states, AOI_STATES))
         if bad_state.size:
             i = int(bad_state[0])
             raise BeamformError(
-                f"{source}: line {i + 2}: state {states[i]!r} is not tracked, coasting or lost"
+                f"{source}: line {i + 2}: state {quoted(states[i])} is not tracked, coasting or lost"
             )
+        infinite = np.flatnonzero(np.isinf(aoi))
+        if infinite.size:
+            i = int(infinite[0])
+            raise BeamformError(
+                f"{source}: line {i + 2}: aoi_deg is {aoi[i]}, not an angle",
+                hint="an AOI is a finite angle in degrees, or nan in a lost row",
+            )
+        if "confidence" in table:
+            conf = np.asarray(table["confidence"], dtype=float)
+            wrong = np.flatnonzero(~np.isnan(conf) & ~((conf >= 0.0) & (conf <= 1.0)))
+            if wrong.size:
+                i = int(wrong[0])
+                raise BeamformError(
+                    f"{source}: line {i + 2}: confidence {conf[i]:g} is outside 0..1",
+                    hint="the tracker's confidence is a number from 0 to 1 (leave the field blank if unknown)",
+                )
         lost = states == "lost"
         nan_bad = np.flatnonzero(~np.isfinite(aoi) & ~lost)
         if nan_bad.size:
@@ -92,8 +122,27 @@ class AoiTrack:
         return cls(positions, aoi, usable, int(sample_rate), policy or LostPolicy(), source)
 
     @classmethod
-    def constant(cls, aoi_deg: float, sample_rate: int) -> AoiTrack:
-        return cls(np.array([0.0]), np.array([float(aoi_deg)]), np.array([True]), int(sample_rate))
+    def constant(cls, aoi_deg: float, sample_rate: int, source: str = "--angle") -> AoiTrack:
+        """One angle for the whole signal."""
+        return cls(np.array([0.0]), np.array([float(aoi_deg)]), np.array([True]), int(sample_rate),
+                   source=source, timeline=False)
+
+    def coverage(self, n_samples: int) -> float:
+        """The fraction of the audio ``[0, n_samples)`` that lies between the timeline's first and
+        last rows (1 for a constant angle).  A timeline wholly outside the audio is refused: steering
+        would hold its first or last angle throughout."""
+        if not self.timeline:
+            return 1.0
+        first, last = float(self.positions.min()), float(self.positions.max())
+        if last < 0 or first >= n_samples:
+            fs = self.sample_rate
+            raise BeamformError(
+                f"{self.source}: the AOI timeline ({first / fs:.3f} .. {last / fs:.3f} s from the take's "
+                f"start) does not overlap the audio (0 .. {n_samples / fs:.3f} s)",
+                hint="the timeline belongs to another recording, or its stamp_ns are not ROS times of "
+                     "this take (take.json time_base_ns is audio sample 0); make it with `vbeam track TAKE`",
+            )
+        return (min(last, float(n_samples)) - max(first, 0.0)) / n_samples
 
     def at(self, samples: np.ndarray) -> np.ndarray:
         """AOI in degrees at sample positions ``samples`` (any shape)."""

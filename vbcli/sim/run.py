@@ -9,7 +9,8 @@ Two passes, both streaming (memory does not grow with the recording):
    image and robot noise, spilled to a temporary float32 file beside the
    output together with the JPEG bytes.
 2. The noise gain that gives the requested SNR is now known exactly; mix,
-   quantise to S16LE and write every topic in time order, plus ``clean.wav``.
+   quantise to S16LE and write every topic in time order, plus ``clean.wav``
+   (and the early and direct-path speech images, ``clean_early.wav`` and ``clean_direct.wav``).
 
 SNR (dB) = 10 log10 of (speech image power at the reference microphone) over
 (summed noise-loudspeaker image power at the reference microphone), both over
@@ -48,7 +49,7 @@ from vbcli.bag.types import (
     TF_MESSAGE,
 )
 from vbcli.bag.writer import BagWriter
-from vbcli.errors import SimulationError
+from vbcli.errors import SimulationError, UsageError
 from vbcli.fsio import atomic_dir, check_writable, write_text
 from vbcli.geometry import KINECT, KINECT_RGB, ArrayGeometry
 from vbcli.sim.acoustics import (
@@ -66,11 +67,14 @@ from vbcli.sim.camera import CameraRenderer
 from vbcli.sim.noise import RestaurantNoise, RobotNoise
 from vbcli.sim.scene import CONDITIONS, Scene, aoi_of, array_pose, mic_positions
 from vbcli.sim.speech import (
+    SENTENCES_FILE,
     Utterance,
+    check_split,
     flite_say,
     iter_corpus_utterances,
     iter_flite_utterances,
-    sentence_pool,
+    sentences,
+    sentences_sha256,
 )
 from vbcli.take import TABLES, TRUTH_FILES, truth_dir_for, write_table
 from vbcli.vision.servo import Detector, HeadServo, ServoParams
@@ -113,6 +117,7 @@ class SimRequest:
     overwrite: bool = False
     scene: Scene = field(default_factory=Scene)
     speech_dir: str | None = None
+    split: str | None = None  # the pool's sentences to read (vbcli.sim.speech.SPLITS); None: test
     acoustics: AcousticParams = field(default_factory=AcousticParams)
     servo: ServoParams = field(default_factory=ServoParams)
     static_array: bool = False  # tests: the base stays at P2 (head fixed)
@@ -159,19 +164,34 @@ class SpeechTrack:
         return out
 
 
+def _split(req: SimRequest) -> str | None:
+    """The pool split ``req`` reads (None: its own corpus, ``--speech DIR``)."""
+    if req.speech_dir:
+        if req.split is not None:
+            raise UsageError(f"a sentence split ({req.split}) chooses among vbeam's own sentences, but the "
+                             f"speech comes from {req.speech_dir}", hint="give either the split or --speech DIR")
+        return None
+    return check_split(req.split or "test")
+
+
 def _utterances(req: SimRequest, rng: np.random.Generator) -> Iterator[Utterance]:
-    if req.speech_dir:
-        return iter_corpus_utterances(req.speech_dir, req.utterances, rng)
-    return iter_flite_utterances(req.utterances, rng)
+    split = _split(req)
+    if split is None:
+        return iter_corpus_utterances(str(req.speech_dir), req.utterances, rng)
+    return iter_flite_utterances(req.utterances, rng, split=split)
 
 
-def _babble_voices(req: SimRequest, rng: np.random.Generator, speech: list[Utterance]) -> list[np.ndarray]:
-    if req.speech_dir:
-        return [np.asarray(u.audio, float) for u in speech[:24]]
-    pool = sentence_pool()
+def _babble_voices(req: SimRequest, rng: np.random.Generator, speech: list[Utterance]
+                   ) -> tuple[list[np.ndarray], list[str]]:
+    """The babble's voices, and the pool sentences they read (of the speech's split; none with --speech)."""
+    split = _split(req)
+    if split is None:
+        return [np.asarray(u.audio, float) for u in speech[:24]], []
+    pool = sentences(split)
     picks = rng.choice(len(pool), 12, replace=False)
     voices = ("slt", "rms", "awb", "kal16")
-    return [flite_say(pool[int(i)], voices[int(rng.integers(len(voices)))]) for i in picks]
+    return ([flite_say(pool[int(i)].text, voices[int(rng.integers(len(voices)))]) for i in picks],
+            [pool[int(i)].id for i in picks])
 
 
 def _load_detector(name: str = "sign") -> Detector:
@@ -213,6 +233,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     if req.condition not in CONDITIONS:
         raise SimulationError(f"unknown condition {req.condition!r}", hint=f"use one of {sorted(CONDITIONS)}")
     scene = CONDITIONS[req.condition].apply(req.scene)
+    split = _split(req)
     if req.static_array:
         scene = replace(scene, head_servo=False)
     bag_path = Path(req.output)
@@ -226,15 +247,16 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     rng_speech, rng_noise, rng_robot, rng_cam, rng_babble, _ = (np.random.default_rng(s) for s in seeds)
     # the speech material goes to a file beside the output, read back by memory map
     lengths: list[int] = []
-    labels: list[tuple[str, str]] = []
+    labels: list[tuple[str, str, str | None]] = []
     with open(work / "speech.f32", "wb") as handle:
         for u in _utterances(req, rng_speech):
             handle.write(u.audio.astype(np.float32).tobytes())
-            labels.append((u.speaker, u.text))
+            labels.append((u.speaker, u.text, u.sentence))
             lengths.append(len(u.audio))
     store = np.memmap(work / "speech.f32", np.float32, "r")
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(int)
-    speech = [Utterance(spk, text, store[offsets[i]:offsets[i + 1]]) for i, (spk, text) in enumerate(labels)]
+    speech = [Utterance(spk, text, store[offsets[i]:offsets[i + 1]], sid)
+              for i, (spk, text, sid) in enumerate(labels)]
     timings["speech_synthesis"] = time.perf_counter() - t_start
 
     # ---- timeline
@@ -262,10 +284,12 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
         if req.acoustics.calibrate_rt60 else sabine(scene.rt60_s, scene.room_m)[0]
     late_s = req.acoustics.late_s if req.acoustics.late_s is not None else scene.rt60_s + 0.05
     # the speech source's early part ends early_s after its direct sound reaches ch1 at P2: its ch1 output
-    # is the early speech image (clean_early.wav); the other sources split at early_s after emission
+    # is the early speech image (clean_early.wav); the other sources split at early_s after emission.
+    # The speech's early responses carry one row more: its direct path alone to ch1 (clean_direct.wav).
     direct_s = float(np.linalg.norm(p2_mics[ref] - np.asarray(scene.target_xyz))) / 343.0
     acoustics = [SourceAcoustics(scene.room_m, scene.rt60_s, xyz, anchor_mics, FS, BLOCK,
-                                 req.acoustics.early_s + (direct_s if k == 0 else 0.0), late_s, absorption=absorption)
+                                 req.acoustics.early_s + (direct_s if k == 0 else 0.0), late_s, absorption=absorption,
+                                 direct_mic=ref if k == 0 else None)
                  for k, xyz in enumerate(sources_xyz)]
     late = [[StreamingFIR(a.late[k], SUPER) for k in range(len(anchor_dx))] for a in acoustics]
     centre_p2, _ = array_pose(scene, 0.0, 0.0)
@@ -283,7 +307,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     speech_gain = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(speech_ref_energy)
     track = SpeechTrack(placed, speech_gain)
     duration_s = n_total / FS
-    voices = _babble_voices(req, rng_babble, speech)
+    voices, babble_ids = _babble_voices(req, rng_babble, speech)
     noises = [RestaurantNoise(np.random.default_rng(s), voices, duration_s + 2)
               for s in np.random.SeedSequence([req.seed, 7]).spawn(len(sources_xyz) - 1)]
     robot = RobotNoise(rng_robot, scene.motion.vmax_m_s, req.servo.vmax_rad_s)
@@ -315,7 +339,7 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     p_n = 0.0
     t_cam = 0.0
     t_audio = 0.0
-    carry = [np.zeros((len(mics_local), BLOCK)) for _ in acoustics]  # incl. the robot
+    carry = [np.zeros((len(mics_local) + (k == 0), BLOCK)) for k in range(len(acoustics))]  # incl. the robot
     pan, rate = 0.0, 0.0
     next_frame = 0
     steps_done = 0
@@ -353,11 +377,12 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
             ta = time.perf_counter()
             out = _render_audio(s, traj[:steps_done], scene, mics_local, acoustics, tvs, late, carry, anchor_dx,
                                 track, noises, robot_feed, robot_offset, req.acoustics, ref)
-            speech_img, noise_img, robot_img, early_img = out
+            speech_img, noise_img, robot_img, early_img, direct_img = out
             mask = _active_mask(s, SUPER, intervals)
             p_s += float(np.sum(speech_img[ref, mask] ** 2))
             p_n += float(np.sum(noise_img[ref, mask] ** 2))
-            block = np.concatenate([speech_img, noise_img, robot_img, early_img[None]]).astype(np.float32)
+            block = np.concatenate([speech_img, noise_img, robot_img, early_img[None], direct_img[None]])
+            block = block.astype(np.float32)
             spill.write(np.ascontiguousarray(block.T).tobytes())
             t_audio += time.perf_counter() - ta
             if progress:
@@ -389,8 +414,10 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
         n_ch = len(mics_local)
         with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
                 audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean, \
-                audio_writer(tdir / TRUTH_FILES["clean_early"], FS, 1, "PCM_24") as clean_early:
-            clipped = _write_bag(bag, spill, jpegs, (clean, clean_early), frame_offsets, n_total, scene.fps, states,
+                audio_writer(tdir / TRUTH_FILES["clean_early"], FS, 1, "PCM_24") as clean_early, \
+                audio_writer(tdir / TRUTH_FILES["clean_direct"], FS, 1, "PCM_24") as clean_direct:
+            clipped = _write_bag(bag, spill, jpegs, (clean, clean_early, clean_direct), frame_offsets, n_total,
+                                 scene.fps, states,
                                  (speech_gain2, noise_gain), n_ch, ref)
         _write_refs(tdir, segments)
         write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
@@ -407,8 +434,9 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
             detections=servo.state.detections if servo else 0, span_m=span, absorption=absorption,
             timings_s=timings,
         )
-        write_text(tdir / TRUTH_FILES["scene"], json.dumps(_scene_json(req, scene, result), indent=2) + "\n",
-                   overwrite=True)
+        material = _material_json(split, segments, speech, babble_ids)
+        write_text(tdir / TRUTH_FILES["scene"],
+                   json.dumps(_scene_json(req, scene, result, material), indent=2) + "\n", overwrite=True)
     if clipped:
         LOG.warning("%d audio samples clipped at full scale", clipped)
     return result
@@ -468,13 +496,13 @@ def _truth_tables(scene: Scene, renderer: CameraRenderer, traj: np.ndarray, n_to
     return (st_dx, st_v, st_pan, st_rate), truth_aoi_cols, positions_cols
 
 
-def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, cleans: tuple[Any, Any], frame_offsets: list[tuple[int, int]],
+def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, cleans: tuple[Any, Any, Any], frame_offsets: list[tuple[int, int]],
                n_total: int, fps: float, states: tuple[np.ndarray, ...], gains: tuple[float, float],
                n_ch: int, ref: int) -> int:
-    """Pass 2: every topic in time order from the spills (``cleans``: the clean.wav and clean_early.wav
-    writers); returns the number of clipped samples."""
+    """Pass 2: every topic in time order from the spills (``cleans``: the clean.wav, clean_early.wav and
+    clean_direct.wav writers); returns the number of clipped samples."""
     m = bag.msgs
-    width = 3 * n_ch + 1  # spill columns: speech, noise, robot images (n_ch each), early speech image at ref
+    width = 3 * n_ch + 2  # spill columns: speech, noise, robot images (n_ch each), early and direct images at ref
     speech_gain2, noise_gain = gains
     st_dx, _, st_pan, st_rate = states
     clipped = 0
@@ -489,6 +517,7 @@ def _write_bag(bag: BagWriter, spill: Any, jpegs: Any, cleans: tuple[Any, Any], 
             bag.write(TOPIC_AUDIO, AUDIO_DATA, stamp, m.audio_data(pcm.tobytes()))
             cleans[0].write(speech_gain2 * raw[:, ref])
             cleans[1].write(speech_gain2 * raw[:, 3 * n_ch])
+            cleans[2].write(speech_gain2 * raw[:, 3 * n_ch + 1])
         elif kind == 1:
             bag.write(TOPIC_AUDIO_INFO, AUDIO_INFO, stamp, m.audio_info(n_ch, FS, "S16LE", "wave", FS * 16 * n_ch))
         elif kind == 2:
@@ -543,9 +572,10 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
                   tvs: list[TimeVaryingEarly], late: list[list[StreamingFIR]], carry: list[np.ndarray],
                   anchor_dx: np.ndarray, track: SpeechTrack, noises: list[RestaurantNoise], robot: RobotFeed,
                   robot_offset: np.ndarray, params: AcousticParams, ref: int
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Speech image, noise-loudspeaker image and robot noise ``(n_mics, SUPER)`` on ``[s, s + SUPER)``,
-    and the early speech image at microphone ``ref`` ``(SUPER,)`` (the speech's early part alone).
+    and the early and direct-path speech images at microphone ``ref`` ``(SUPER,)`` each (the speech's
+    early part alone; its direct path alone).
 
     ``acoustics``: speech, the noise loudspeakers, then the robot body (last, moving with the base);
     ``tvs`` their block convolvers.
@@ -560,6 +590,7 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
     n_src = len(acoustics)
     images = []
     early_img = np.zeros(SUPER)
+    direct_img = np.zeros(SUPER)
     for j, (ac, tv) in enumerate(zip(acoustics, tvs, strict=True)):
         le = ac.early_len
         if j == 0:
@@ -568,7 +599,7 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
             x = noises[j - 1].render(s - le + 1, SUPER + BLOCK + le - 1)
         else:
             x = robot.window(s, traj)
-        acc = np.zeros((n_m, SUPER + BLOCK))
+        acc = np.zeros((carry[j].shape[0], SUPER + BLOCK))
         acc[:, :BLOCK] = carry[j]
         for c, key in zip(centres, keys, strict=True):
             def mics_fn(key: tuple[int, int] = key, moving: bool = j == n_src - 1) -> np.ndarray:
@@ -580,16 +611,17 @@ def _render_audio(s: int, traj: np.ndarray, scene: Scene, mics_local: np.ndarray
             seg = x[lo:lo + le + 2 * BLOCK - 1]
             acc[:, lo:lo + 2 * BLOCK] += tv.block_output(seg, spec)
         carry[j] = acc[:, SUPER:].copy()
-        img = acc[:, :SUPER]
+        img = acc[:n_m, :SUPER]
         if j == 0:
             early_img = img[ref].copy()
+            direct_img = acc[n_m, :SUPER].copy()
         xs = x[le - 1:le - 1 + SUPER]
         for a, fir in enumerate(late[j]):
             img += (w_late[a][None, :] if len(late[j]) > 1 else 1.0) * fir.process(xs)
         images.append(img)
     speech_img = images[0]
     noise_img = np.sum(images[1:-1], axis=0) if n_src > 2 else np.zeros_like(speech_img)
-    return speech_img, noise_img, images[-1], early_img
+    return speech_img, noise_img, images[-1], early_img, direct_img
 
 
 def _events(n_total: int, n_frames: int, fps: float, n_state: int) -> Iterator[tuple[int, int, int]]:
@@ -612,11 +644,23 @@ def _write_refs(tdir: Path, segments: list[tuple[str, str, str, float, float]]) 
     write_text(tdir / TRUTH_FILES["utt2spk"], "".join(f"{u} {s}\n" for u, s, _, _, _ in segments), overwrite=True)
 
 
-def _scene_json(req: SimRequest, scene: Scene, result: SimResult) -> dict[str, Any]:
+def _material_json(split: str | None, segments: list[tuple[str, str, str, float, float]],
+                   speech: list[Utterance], babble_ids: list[str]) -> dict[str, Any]:
+    """Which sentences were read, so that a model trained on a take can show what it heard."""
+    return {
+        "file": f"vbcli/{SENTENCES_FILE}" if split else None,
+        "sha256": sentences_sha256() if split else None,
+        "split": split,
+        "utterances": [{"utt": seg[0], "sentence": u.sentence} for seg, u in zip(segments, speech, strict=True)],
+        "babble": babble_ids,
+    }
+
+
+def _scene_json(req: SimRequest, scene: Scene, result: SimResult, material: dict[str, Any]) -> dict[str, Any]:
     return {
         "schema": "vbeam.scene", "version": "1.0", "vbeam_version": __version__,
         "condition": req.condition, "seed": req.seed, "utterances": req.utterances,
-        "speech": req.speech_dir or "flite",
+        "speech": req.speech_dir or "flite", "sentences": material,
         "start_ns": START_NS, "sample_rate_hz": FS, "audio_chunk_frames": CHUNK,
         "audio_stamp": "ROS time of the chunk's first sample",
         "scene": scene.to_dict(), "acoustics": {**asdict(req.acoustics), "energy_absorption": result.absorption}, "servo": asdict(req.servo),

@@ -15,8 +15,9 @@ This module renders its counterpart in the simulated testbed room:
   absorption, full length ``RT60 + 50 ms``) to the four Kinect microphones
   are computed once, for the speech loudspeaker, the testbed's two noise
   loudspeakers and the robot's body.
-* **Utterances**: sentences of the training split read by the flite voices
-  in turn (or a user corpus), each in one pose (the 33 poses in shuffled
+* **Utterances**: sentences of the pool's train split (never a sentence of
+  the test scenes; ``training_sentences``) read by the flite voices in turn
+  (or a user corpus), each in one pose (the 33 poses in shuffled
   rounds, so they are used equally), convolved with its responses, the
   active speech at the reference microphone at ``Scene.speech_level_dbfs``.
 * **Noise**: ``clean_share`` of the utterances (chosen at random, exactly
@@ -72,11 +73,13 @@ from vbcli.sim.run import START_NS, _robot_gains
 from vbcli.sim.scene import Scene, array_to_room, mic_positions
 from vbcli.sim.speech import (
     FLITE_VOICES,
+    Sentence,
+    draw_sentences,
     flite_path,
     flite_say,
     iter_corpus_utterances,
     reference_words,
-    sentence_pool,
+    sentences_sha256,
 )
 from vbcli.take import (
     AUDIO_FILE,
@@ -126,24 +129,10 @@ class TrainResult:
     timings_s: dict[str, float]
 
 
-@dataclass(frozen=True)
-class TrainSentence:
-    id: str  # the pool sentence's id
-    text: str  # as flite reads it
-
-
-def training_sentences(n: int, rng: np.random.Generator) -> tuple[str, list[TrainSentence]]:
-    """The sentences read for training and the name of the split they come from.
-
-    The one place that chooses them.  Until the sentence pool has a train split this is the
-    whole vbeam 0.1 pool, which the test scenes read too (the split is ``"none"``); ids are
-    ``v1-NNNN``, the 1-based line of the sentence in the pool.
-    """
-    pool = sentence_pool()
-    order: list[int] = []
-    while len(order) < n:
-        order += [int(i) for i in rng.permutation(len(pool))]
-    return "none", [TrainSentence(f"v1-{i + 1:04d}", pool[i]) for i in order[:n]]
+def training_sentences(n: int, rng: np.random.Generator) -> tuple[str, list[Sentence]]:
+    """The sentences read for training and the split they come from: ``n`` of the pool's train
+    split (``vbcli.sim.speech.draw_sentences``), never a sentence of the test scenes."""
+    return "train", draw_sentences(n, rng, split="train")
 
 
 @dataclass(frozen=True)
@@ -285,9 +274,6 @@ def _items(req: TrainRequest, rng: np.random.Generator) -> tuple[str, Iterator[_
         return "corpus", from_corpus(), [np.asarray(u.audio, float) for u in first]
     flite_path()
     split, chosen = training_sentences(req.utterances, rng)
-    if split == "none":
-        LOG.warning("the sentence pool has no train split: the training sentences are those the test scenes "
-                    "read; do not score a model adapted on them on simulated test takes")
     _, babble_sentences = training_sentences(12, np.random.default_rng(rng.integers(2**32)))
     babble = [flite_say(s.text, req.voices[k % len(req.voices)]) for k, s in enumerate(babble_sentences)]
 
@@ -397,6 +383,7 @@ def _scene_doc(req: TrainRequest, split: str, absorption: float, rows: list[dict
     return {
         "schema": TRAIN_SCENE_SCHEMA, "version": "1.0", "vbeam_version": __version__, "seed": req.seed,
         "speech": req.speech_dir or "flite", "sentence_split": split,
+        "sentence_pool_sha256": None if req.speech_dir else sentences_sha256(),
         "voices": list(req.voices) if not req.speech_dir else None,
         "room_m": list(scene.room_m), "rt60_s": scene.rt60_s, "energy_absorption": absorption,
         "speech_loudspeaker_xyz_m": list(scene.target_xyz),
