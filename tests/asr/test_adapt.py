@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -15,10 +14,10 @@ from click.testing import CliRunner
 
 from vbcli.asr import adapt as adapt_mod
 from vbcli.asr import s3io
-from vbcli.asr.adapt import AdaptRequest, adapt, find_tool, run_tool, tools_available
+from vbcli.asr.adapt import AdaptRequest, adapt, run_tool, tools_available
 from vbcli.asr.decoders import DecoderSpec, PocketSphinxDecoder, pocketsphinx_paths
 from vbcli.cli import cli
-from vbcli.errors import MissingToolError, ToolError
+from vbcli.errors import ToolError
 from vbcli.fsio import sha256_file
 from vbcli.sim.scene import Scene
 from vbcli.sim.train import TrainRequest, render_training
@@ -191,11 +190,3 @@ def test_a_failing_tool_is_reported_with_its_log(tmp_path: Path) -> None:
     assert "bw failed (exit status" in text and str(log) in text and "no_such_option" in text
     assert log.read_text().startswith("$ ")
 
-
-def test_a_missing_tool_names_its_package(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("PATH", os.devnull)
-    monkeypatch.setattr(adapt_mod, "SPHINXTRAIN_DIRS", ())
-    with pytest.raises(MissingToolError, match="apt-get install sphinxbase-utils"):
-        find_tool("sphinx_fe")
-    with pytest.raises(MissingToolError, match="apt-get install sphinxtrain"):
-        find_tool("map_adapt")

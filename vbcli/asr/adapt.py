@@ -429,23 +429,59 @@ def _dictionary_words(path: Path) -> set[str]:
 
 
 @dataclass(frozen=True)
+class SceneInfo:
+    """What a simulated take's ``truth/scene.json`` says about its speech."""
+
+    summary: dict[str, Any]  # schema, seed, sentence split... (recorded in the manifest)
+    rows: dict[str, dict[str, Any]]  # utterance id -> {"sentence": id, "noisy": bool or None}
+
+
+@dataclass(frozen=True)
 class TakeInput:
     path: Path
     audio: Path
     audio_sha256: str
     refs: dict[str, Path]
-    scene: dict[str, Any] | None
+    scene: SceneInfo | None
 
 
-def read_train_scene(path: Path) -> dict[str, Any] | None:
-    """A take's ``truth/scene.json`` when ``vbeam simulate --train`` wrote it, else None."""
+_TRAIN_KEYS = ("seed", "sentence_split", "sentence_pool_sha256", "speech", "voices", "clean_share", "snr_range_db",
+               "angles_deg", "distances_m", "rt60_s")
+
+
+def read_scene(path: Path) -> SceneInfo | None:
+    """The speech of a take's ``truth/scene.json``: a training scene (``vbeam simulate --train``) or
+    a test scene (``vbeam simulate``); None for anything else."""
     if not path.is_file():
         return None
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise TakeError(f"{path}: not readable JSON: {exc}") from exc
-    return doc if isinstance(doc, dict) and doc.get("schema") == TRAIN_SCENE_SCHEMA else None
+    if not isinstance(doc, dict):
+        return None
+    if doc.get("schema") == TRAIN_SCENE_SCHEMA:
+        rows = {r["utt"]: {"sentence": r.get("sentence"), "noisy": r.get("noisy")}
+                for r in doc.get("utterances", []) if isinstance(r, dict) and "utt" in r}
+        return SceneInfo({"schema": TRAIN_SCENE_SCHEMA, **{k: doc.get(k) for k in _TRAIN_KEYS}}, rows)
+    if doc.get("schema") == "vbeam.scene":
+        material = doc["sentences"] if isinstance(doc.get("sentences"), dict) else {}
+        rows = {r["utt"]: {"sentence": r.get("sentence"), "noisy": None}
+                for r in material.get("utterances", []) if isinstance(r, dict) and "utt" in r}
+        return SceneInfo({"schema": "vbeam.scene", "seed": doc.get("seed"), "condition": doc.get("condition"),
+                          "sentence_split": material.get("split"), "sentence_pool_sha256": material.get("sha256"),
+                          "speech": doc.get("speech")}, rows)
+    return None
+
+
+def warn_test_sentences(takes: Sequence[TakeInput]) -> list[str]:
+    """Warn about takes read from the test sentences (a model adapted on them has heard the test
+    sentences); returns their paths."""
+    bad = [str(t.path) for t in takes if t.scene is not None and t.scene.summary.get("sentence_split") == "test"]
+    if bad:
+        LOG.warning("%s: simulated from the test sentences; do not score the adapted model on takes of the test "
+                    "split (make training takes with vbeam simulate --train)", ", ".join(bad))
+    return bad
 
 
 def _take_input(path: Path) -> TakeInput:
@@ -459,7 +495,7 @@ def _take_input(path: Path) -> TakeInput:
     if refs.utt2spk is not None:
         files["utt2spk"] = take.file(refs.utt2spk.path)
     truth = take.manifest.streams.truth
-    scene = read_train_scene(take.file(truth.scene.path)) if truth is not None and truth.scene is not None else None
+    scene = read_scene(take.file(truth.scene.path)) if truth is not None and truth.scene is not None else None
     audio_path = take.file(audio.file.path)
     return TakeInput(path, audio_path, sha256_file(audio_path), files, scene)
 
@@ -496,7 +532,7 @@ def _data_stage(work: WorkDir, req: AdaptRequest, takes: list[TakeInput], base: 
         total = sum(len(p[3]) for p in plan)
         done = 0
         for ti, t, source, refs, cuts in plan:
-            rows = {r["utt"]: r for r in (t.scene or {}).get("utterances", []) if isinstance(r, dict)}
+            rows = t.scene.rows if t.scene is not None else {}
             for u, c in zip(refs, cuts, strict=True):
                 done += 1
                 if progress:
@@ -770,14 +806,10 @@ def _training_summary(work: WorkDir, takes: list[TakeInput], req: AdaptRequest, 
     per_take = []
     for ti, t in enumerate(takes):
         mine = [u for u in utts if u["fileid"].startswith(f"{ti:03d}/")]
-        scene = t.scene or {}
         per_take.append({
             "path": str(t.path.resolve()), "audio_sha256": t.audio_sha256, "channel": req.channel,
             "utterances": len(mine), "audio_s": round(sum(u["seconds"] for u in mine), 3),
-            "scene": {k: scene.get(k) for k in ("schema", "seed", "sentence_split", "sentence_pool_sha256", "speech", "voices",
-                                                "clean_share",
-                                                "snr_range_db", "angles_deg", "distances_m", "rt60_s")}
-            if scene else None,
+            "scene": t.scene.summary if t.scene is not None else None,
         })
     sentences = sorted({u["sentence"] for u in utts if u.get("sentence")})
     return {
@@ -785,7 +817,8 @@ def _training_summary(work: WorkDir, takes: list[TakeInput], req: AdaptRequest, 
         "speakers": dict(sorted(Counter(u["speaker"] for u in utts).items())),
         "excluded_speakers": sorted(req.exclude_speakers),
         "noise_free_utterances": sum(1 for u in utts if u.get("noisy") is False),
-        "sentence_ids": sentences, "seeds": sorted({t.scene["seed"] for t in takes if t.scene and "seed" in t.scene}),
+        "sentence_ids": sentences, "seeds": sorted({t.scene.summary["seed"] for t in takes
+                                                      if t.scene is not None and t.scene.summary.get("seed") is not None}),
         "dropped": doc["dropped"], "not_aligned_by_bw": int(stats.info.get("skipped", 0)),
     }
 
@@ -802,6 +835,7 @@ def adapt(req: AdaptRequest, progress: StageProgress | None = None) -> AdaptResu
     _check_output(out, req.overwrite)
     base = resolve_base(req.hmm, req.dictionary)
     takes = [_take_input(Path(p)) for p in req.takes]
+    warn_test_sentences(takes)
     programs = ["pocketsphinx_mdef_convert", "sphinx_fe", "bw",
                 *(["map_adapt", "mk_s2sendump"] if req.method == "map" else ["mllr_solve", "mllr_transform"])]
     for name in programs:
