@@ -171,6 +171,8 @@ def test_cli_refusals(map_model: tuple[Path, adapt_mod.AdaptResult], train: Path
     assert res.exit_code == 1 and "manifest missing" in res.output
     res = runner.invoke(cli, ["adapt", str(train), "-o", str(tmp_path / "z"), "--method", "mllr", "--tau", "5"])
     assert res.exit_code == 2 and "--tau" in res.output
+    res = runner.invoke(cli, ["adapt", str(train), "-o", str(train), "--overwrite"])
+    assert res.exit_code == 2 and (train / "take.json").is_file()
 
 
 def test_words_outside_the_dictionary_drop_the_utterance(train: Path, tmp_path: Path) -> None:

@@ -9,6 +9,8 @@ import click
 from vbcli.asr.adapt import METHODS, AdaptRequest, adapt
 from vbcli.commands.options import (
     common_options,
+    finite,
+    guard_outputs,
     jobs_option,
     overwrite_option,
     progress,
@@ -46,14 +48,14 @@ class _StageBars:
               "mllr: one global MLLR transform of the means.")
 @click.option("--channel", type=click.IntRange(min=1), default=1, show_default=True,
               help="Channel (1-based) of the takes' audio.wav to train on.")
-@click.option("--collar", type=click.FloatRange(min=0), default=0.2, show_default=True,
+@click.option("--collar", type=finite(min=0), default=0.2, show_default=True,
               help="Seconds of audio kept before and after each segment.")
 @click.option("--exclude-speaker", "exclude", multiple=True, metavar="SPK",
               help="Leave out this speaker's utterances (repeatable; e.g. a flite voice, for leave-one-voice-out).")
 @click.option("--hmm", type=click.Path(path_type=Path), help="Base model directory [default: the bundled en-us].")
 @click.option("--dict", "dictionary", type=click.Path(path_type=Path),
               help="Pronunciation dictionary [default: the bundled CMUdict].")
-@click.option("--tau", type=float, default=None,
+@click.option("--tau", type=finite(min=0, min_open=True), default=None,
               help="MAP: a fixed prior weight instead of map_adapt's Bayesian mean update.")
 @overwrite_option
 @jobs_option(1)
@@ -84,6 +86,7 @@ def command(takes: tuple[str, ...], output: Path | None, method: str, channel: i
         raise UsageError("give one or more training takes", hint="make one with: vbeam simulate --train -o train")
     if output is None:
         raise UsageError("missing -o/--output MODEL_DIR")
+    guard_outputs([*takes, hmm, dictionary], [output])
     req = AdaptRequest(takes=tuple(Path(t) for t in takes), output=output, method=method, channel=channel,
                        collar_s=collar, exclude_speakers=tuple(exclude), hmm=hmm, dictionary=dictionary, tau=tau,
                        jobs=resolve_jobs(jobs), overwrite=overwrite)
