@@ -29,8 +29,8 @@ import numpy as np
 from vbcli.charts import CONDITION_ORDER, method_colours, order_conditions, order_methods
 from vbcli.errors import TakeError, described
 from vbcli.fsio import read_text
+from vbcli.kaldi import read_segments
 from vbcli.take import Take
-from vbcli.takecheck import read_segments
 from vbcli.vision.pipeline import Timeline, evaluate, has_truth, truth_at
 
 # The paper's reported WER reductions against BeamformIt (%, positive = lower WER), sec. 5 / Fig. 5,

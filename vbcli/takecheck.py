@@ -13,7 +13,8 @@ import soundfile as sf
 
 from vbcli.audio import soundfile_reason
 from vbcli.errors import TakeError, VbeamError
-from vbcli.fsio import is_partial_name, read_text, sha256_file
+from vbcli.fsio import is_partial_name, sha256_file
+from vbcli.kaldi import read_kaldi_map, read_segments
 from vbcli.take import (
     MANIFEST,
     TABLES,
@@ -36,41 +37,6 @@ class Problem:
 
     def __str__(self) -> str:
         return f"{self.file}: {self.message}"
-
-
-def read_kaldi_map(path: Path) -> dict[str, str]:
-    """``utt rest-of-line`` files (text, utt2spk, wav.scp) -> dict, checking duplicates."""
-    out: dict[str, str] = {}
-    for lineno, line in enumerate(read_text(path, "Kaldi 'id text' lines", TakeError).splitlines(), 1):
-        if not line.strip():
-            continue
-        key, _, rest = line.strip().partition(" ")
-        if key in out:
-            raise TakeError(f"{path}: line {lineno}: id {key!r} appears twice")
-        out[key] = rest.strip()
-    return out
-
-
-def read_segments(path: Path) -> dict[str, tuple[str, float, float]]:
-    """Kaldi ``segments``: ``utt rec start end`` (seconds) -> {utt: (rec, start, end)}."""
-    out: dict[str, tuple[str, float, float]] = {}
-    for lineno, line in enumerate(read_text(path, "Kaldi segments ('utt rec start end' lines)", TakeError).splitlines(),
-                                  1):
-        if not line.strip():
-            continue
-        parts = line.split()
-        if len(parts) != 4:
-            raise TakeError(f"{path}: line {lineno}: expected 'utt rec start end', found {line!r}")
-        try:
-            start, end = float(parts[2]), float(parts[3])
-        except ValueError as exc:
-            raise TakeError(f"{path}: line {lineno}: start/end are not numbers: {line!r}") from exc
-        if not 0 <= start < end:
-            raise TakeError(f"{path}: line {lineno}: need 0 <= start < end, found {start} {end}")
-        if parts[0] in out:
-            raise TakeError(f"{path}: line {lineno}: id {parts[0]!r} appears twice")
-        out[parts[0]] = (parts[1], start, end)
-    return out
 
 
 def audio_mismatches(stream: AudioStream, info: Any) -> list[str]:

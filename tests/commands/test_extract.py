@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -135,9 +136,10 @@ def test_stm_refs_truth_dir_and_frames_named_by_stamp(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     take = Take.open(tmp_path / "t")
     text = take.file("refs/text").read_text().splitlines()
-    assert text == ["spk1-rec-0000 hello world", "spk2-rec-0001 good morning"]
-    assert take.file("refs/segments").read_text().splitlines()[1] == "spk2-rec-0001 rec 1.0000 2.0000"
-    assert take.file("refs/utt2spk").read_text().splitlines()[0] == "spk1-rec-0000 spk1"
+    # one utterance-id convention for STM (docs/format.md): <speaker>-<file>-<begin cs>, as score --refs
+    assert text == ["spk1-a-rec-0000020 hello world", "spk2-b-rec-0000100 good morning"]
+    assert take.file("refs/segments").read_text().splitlines()[1] == "spk2-b-rec-0000100 rec 1.0000 2.0000"
+    assert take.file("refs/utt2spk").read_text().splitlines()[0] == "spk1-a-rec-0000020 spk1-a"
     assert take.manifest.streams.truth is not None and take.manifest.streams.truth.scene is not None
     assert validate_take(tmp_path / "t") == []
     # a plain recording whose frames are named by their ROS time
@@ -151,6 +153,24 @@ def test_stm_refs_truth_dir_and_frames_named_by_stamp(tmp_path: Path) -> None:
     idx = read_table(tmp_path / "p" / "frames.csv", TABLES["frames"])
     assert list(idx["stamp_ns"]) == [T0, T0 + 33_333_333, T0 + 66_666_666]
     assert (tmp_path / "p" / idx["file"][1]).read_bytes() == jpeg(1)
+
+
+def test_an_stm_file_names_utterances_alike_through_extract_and_score(tmp_path: Path) -> None:
+    """extract --refs made <spk>-<rec>-<index> ids and score --refs <spk>-<rec>-<begin cs>: the same
+    STM file scored two ways gave two sets of utterance ids."""
+    bag = tmp_path / "r.bag"
+    write_bag(bag, Spec(chunks=40))
+    stm = tmp_path / "ref.stm"
+    stm.write_text("rec 1 bob 1.00 1.80 good morning\nrec 1 ann 0.20 0.90 hello world\n")
+    assert run(bag, "-o", tmp_path / "t", "--refs", stm).exit_code == 0
+    decode = ["--channel", "1", "--decoder", "command", "--command", f"{sys.executable} -c \"print('hi')\" {{wav}}",
+              "-j", "1", "-o", "-", "--overwrite"]
+    ids = []
+    for refs in ([], ["--refs", str(stm)]):
+        res = CliRunner().invoke(cli, ["score", str(tmp_path / "t"), *decode, *refs])
+        assert res.exit_code == 0, res.output
+        ids.append([u["id"] for u in json.loads(res.output)["utterances"]])
+    assert ids[0] == ids[1] == ["ann-rec-0000020", "bob-rec-0000100"]
 
 
 def test_geometry_mismatch_is_a_usage_error(tmp_path: Path) -> None:

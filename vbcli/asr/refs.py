@@ -2,8 +2,8 @@
 
 An ``Utterance`` is one reference with its id, speaker, words and (when
 known) its time span in seconds from audio sample 0.  ``build_references``
-joins the Kaldi maps and checks that their ids agree; ``read_stm`` reads
-an STM file.
+joins the Kaldi maps and checks that their ids agree; ``read_stm`` gives the
+utterances of an STM file.  The files themselves are read by ``vbcli.kaldi``.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from vbcli.errors import ScoreError
 from vbcli.fsio import read_text
+from vbcli.kaldi import read_stm as read_stm_file
 
 MAX_LISTED = 10
 
@@ -90,49 +91,10 @@ def build_references(
 
 
 def read_stm(path: str | os.PathLike[str]) -> list[Utterance]:
-    """NIST STM: ``file channel speaker begin end [<label>] words``; ``;;`` comments.
-
-    Segments whose words are ``ignore_time_segment_in_scoring`` are skipped.
-    Utterance ids are ``<speaker>-<file>-<begin in cs, 7 digits>``.
-    """
-    where = str(path)
-    try:
-        lines = read_text(path, "an STM file ('file channel speaker begin end words' lines)", ScoreError).splitlines()
-    except FileNotFoundError as exc:
-        raise ScoreError(f"{where}: STM file not found") from exc
-    out: list[Utterance] = []
-    seen: set[str] = set()
-    recs: set[str] = set()
-    for lineno, line in enumerate(lines, 1):
-        if not line.strip() or line.startswith(";;"):
-            continue
-        parts = line.split()
-        if len(parts) < 5:
-            raise ScoreError(f"{where}: line {lineno}: expected 'file channel speaker begin end words', found {line!r}")
-        rec, _channel, spk = parts[:3]
-        try:
-            begin, end = float(parts[3]), float(parts[4])
-        except ValueError as exc:
-            raise ScoreError(f"{where}: line {lineno}: begin/end are not numbers: {line!r}") from exc
-        if not 0 <= begin < end:
-            raise ScoreError(f"{where}: line {lineno}: need 0 <= begin < end, found {begin} {end}")
-        words = parts[5:]
-        if words and words[0].startswith("<") and words[0].endswith(">"):
-            words = words[1:]
-        if words == ["ignore_time_segment_in_scoring"]:
-            continue
-        utt = f"{spk}-{rec}-{round(begin * 100):07d}"
-        if utt in seen:
-            raise ScoreError(f"{where}: line {lineno}: two segments of speaker {spk} start at {begin} s")
-        seen.add(utt)
-        recs.add(rec)
-        out.append(Utterance(utt, spk, " ".join(words), begin, end, rec))
-    if not out:
-        raise ScoreError(f"{where}: no segments in the STM file")
-    if len(recs) > 1:
-        raise ScoreError(f"{where}: segments of {len(recs)} recordings ({_listed(sorted(recs))}); one is scored at a time")
-    out.sort(key=lambda u: (u.start_s, u.id))
-    return out
+    """The utterances of a NIST STM file (``vbcli.kaldi.read_stm``: ids ``<speaker>-<file>-<begin cs>``),
+    in time order; the segments must belong to one recording."""
+    data = read_stm_file(path, ScoreError)
+    return build_references(data.text, data.segments, data.utt2spk, str(path))
 
 
 _TRN_LINE = re.compile(r"^(.*?)\s*\(([^()\s]+)\)\s*$")

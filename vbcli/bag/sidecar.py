@@ -22,6 +22,7 @@ import soundfile as sf
 
 from vbcli.audio import audio_writer, iter_blocks
 from vbcli.errors import TakeError
+from vbcli.kaldi import read_kaldi_map, read_segments, read_stm, write_kaldi_map, write_segments
 from vbcli.take import (
     REFS_DIR,
     TABLES,
@@ -35,7 +36,6 @@ from vbcli.take import (
     read_table,
     write_table,
 )
-from vbcli.takecheck import read_kaldi_map, read_segments
 
 LOG = logging.getLogger("vbcli.bag")
 
@@ -52,35 +52,6 @@ class Window:
     @property
     def trivial(self) -> bool:
         return abs(self.shift_s) < 1e-9
-
-
-def read_stm(path: Path) -> tuple[dict[str, tuple[str, float, float]], dict[str, str], dict[str, str]]:
-    """A NIST STM file -> (segments, text, utt2spk); utterance ids ``<spk>-<file>-<nnnn>``."""
-    segs: dict[str, tuple[str, float, float]] = {}
-    text: dict[str, str] = {}
-    spk: dict[str, str] = {}
-    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip() or line.startswith(";;"):
-            continue
-        parts = line.split()
-        if len(parts) < 5:
-            raise TakeError(f"{path}: line {lineno}: expected 'file channel speaker start end [<label>] words'")
-        rec, _chan, speaker = parts[0], parts[1], parts[2]
-        try:
-            start, end = float(parts[3]), float(parts[4])
-        except ValueError as exc:
-            raise TakeError(f"{path}: line {lineno}: start/end are not numbers: {line!r}") from exc
-        words = parts[5:]
-        if words and words[0].startswith("<") and words[0].endswith(">"):
-            words = words[1:]
-        if speaker.lower() == "inter_segment_gap" or (words and words[0] == "ignore_time_segment_in_scoring"):
-            continue
-        spk_id = speaker.split("-")[0]
-        utt = f"{spk_id}-{rec}-{len(segs):04d}"
-        segs[utt] = (rec, start, end)
-        text[utt] = " ".join(words)
-        spk[utt] = spk_id
-    return segs, text, spk
 
 
 def find_references(src: Path) -> tuple[Path, ...] | None:
@@ -111,7 +82,8 @@ def import_references(src: Path, take: Path, window: Window) -> ReferencesStream
     out = take / REFS_DIR
     out.mkdir(exist_ok=True)
     if found[0].suffix.lower() == ".stm":
-        segs, text, spk = read_stm(found[0])
+        stm = read_stm(found[0])
+        segs, text, spk = stm.segments, stm.text, stm.utt2spk
         copy_verbatim = False
     else:
         text_path, seg_path, spk_path = found
@@ -138,18 +110,13 @@ def import_references(src: Path, take: Path, window: Window) -> ReferencesStream
             if path.is_file():
                 shutil.copyfile(path, out / path.name)
     else:
-        (out / "text").write_text("".join(f"{u} {text[u]}\n" for u in kept), encoding="utf-8")
+        write_kaldi_map(out / "text", {u: text[u] for u in kept})
         if segs:
-            (out / "segments").write_text(
-                "".join(
-                    f"{u} {segs[u][0]} {max(0.0, segs[u][1] - window.shift_s):.4f} "
-                    f"{min(window.duration_s, segs[u][2] - window.shift_s):.4f}\n"
-                    for u in kept
-                ),
-                encoding="utf-8",
-            )
+            write_segments(out / "segments", {
+                u: (segs[u][0], max(0.0, segs[u][1] - window.shift_s), min(window.duration_s, segs[u][2] - window.shift_s))
+                for u in kept})
         if spk:
-            (out / "utt2spk").write_text("".join(f"{u} {spk[u]}\n" for u in kept if u in spk), encoding="utf-8")
+            write_kaldi_map(out / "utt2spk", {u: spk[u] for u in kept if u in spk})
     rel = f"{REFS_DIR}/"
     return ReferencesStream(
         text=file_ref(take, rel + "text"),
