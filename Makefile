@@ -47,7 +47,7 @@ bench:
 VBEAM ?= $(VENV)/bin/vbeam
 Q ?= -q
 
-# Every method in vbeam's registry (vbcli.dsp.methods.BEAMFORMERS).
+# Every method in vbeam's registry (vbcli.dsp.beamformers.BEAMFORMERS).
 ifeq ($(origin METHODS), undefined)
 METHODS := $(shell $(VBEAM) experiment methods 2>/dev/null)
 endif

@@ -160,7 +160,7 @@ def main(argv: list[str]) -> int:
     if args.quality is not None:
         quality(args.quality)
         return 0
-    from vbcli.dsp.methods import BEAMFORMERS
+    from vbcli.dsp.beamformers import BEAMFORMERS
 
     methods = args.methods.split(",") if args.methods else list(BEAMFORMERS)
     runs = [(m, False) for m in methods] + [("ds-aoi", True)]

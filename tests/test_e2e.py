@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from vbcli.dsp.methods import BEAMFORMERS
+from vbcli.dsp.beamformers import BEAMFORMERS
 from vbcli.take import Take
 
 ROOT = Path(__file__).resolve().parents[1]

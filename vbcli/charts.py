@@ -3,7 +3,7 @@
 ``vbeam report``'s WER bars (``vbcli.asr.report``) and ``vbeam experiment
 curves``' WER against SNR (``vbcli.experiment``) draw the same methods and
 conditions; both order and colour them here.  Methods come in the order of
-the beamformer registry (``vbcli.dsp.methods.BEAMFORMERS``), then any other
+the beamformer registry (``vbcli.dsp.beamformers.BEAMFORMERS``), then any other
 system by name; conditions in the paper's order (Fig. 5), then the others
 by name.
 """
@@ -11,6 +11,8 @@ by name.
 from __future__ import annotations
 
 from collections.abc import Iterable
+
+from vbcli.dsp.beamformers import BEAMFORMERS
 
 CONDITION_ORDER = ("NST-1", "VbST-1", "NST-2", "VbST-2")  # the paper's Fig. 5, left to right
 
@@ -21,15 +23,9 @@ PALETTE = (
 )
 
 
-def _registry() -> tuple[str, ...]:
-    from vbcli.dsp.methods import BEAMFORMERS
-
-    return tuple(BEAMFORMERS)
-
-
 def order_methods(methods: Iterable[str]) -> list[str]:
     """The methods in chart order: the registry's first, in its order, then the others by name."""
-    known = _registry()
+    known = tuple(BEAMFORMERS)
     given = set(methods)
     return [m for m in known if m in given] + sorted(given - set(known))
 
@@ -37,7 +33,7 @@ def order_methods(methods: Iterable[str]) -> list[str]:
 def method_colours(methods: Iterable[str]) -> dict[str, str]:
     """A colour per method: a registry method always has the same one; other systems take the
     colours after them, by name (the same set of methods gets the same colours in every chart)."""
-    known = _registry()
+    known = tuple(BEAMFORMERS)
     others = sorted(set(methods) - set(known))
     slots = {m: i for i, m in enumerate(known)} | {m: len(known) + i for i, m in enumerate(others)}
     return {m: PALETTE[slots[m] % len(PALETTE)] for m in set(methods)}

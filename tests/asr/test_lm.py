@@ -244,10 +244,10 @@ def test_pocketsphinx_reads_the_model_with_the_same_probabilities(task_arpa: tup
 
 @needs_flite
 def test_pocketsphinx_decodes_with_the_task_model(task_arpa: tuple[Path, BackoffLM], tmp_path: Path) -> None:
-    from vbcli.asr.decoders import DecoderSpec, PocketSphinxDecoder
+    from vbcli.asr.decoders import DecoderSpec, load_decoder
 
     path, _ = task_arpa
-    decoder = PocketSphinxDecoder(DecoderSpec(lm=str(path)))
+    decoder = load_decoder(DecoderSpec(lm=str(path)))
     audio = synth("Take the plate to the bedroom.", tmp_path, "kal16")
     pcm = np.round(np.clip(audio / np.max(np.abs(audio)) * 0.5, -1, 1) * 32767).astype(np.int16)
     assert decoder.decode(pcm) == "take the plate to the bedroom"

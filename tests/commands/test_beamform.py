@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
 from vbcli.audio import read_audio, write_audio
 from vbcli.cli import cli
-from vbcli.commands.beamform import BeamformRequest, beamform_take
+from vbcli.dsp.pipeline import BeamformRequest, beamform_take
 from vbcli.geometry import KINECT
 from vbcli.take import (
     TABLES,

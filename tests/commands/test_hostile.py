@@ -81,7 +81,7 @@ def test_an_unexpected_library_error_names_the_input(full_take: Path, monkeypatc
         def fail(*args: object, error: Exception = error) -> None:
             raise error
 
-        monkeypatch.setattr("vbcli.commands.track.track_take", fail)
+        monkeypatch.setattr("vbcli.vision.pipeline.track_take", fail)
         res = run("track", full_take, "-o", full_take.parent / "aoi.csv")
         assert res.exit_code == 1, res.output
         assert f"Error: {full_take}: unexpected" in res.output and "Traceback" not in res.output

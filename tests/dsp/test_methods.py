@@ -6,7 +6,8 @@ import pytest
 from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
 from vbcli.audio import read_audio, write_audio
 from vbcli.dsp.aoi import AoiTrack
-from vbcli.dsp.methods import BEAMFORMERS, BeamJob, BeamParams, beamform
+from vbcli.dsp.beamformers import BEAMFORMERS
+from vbcli.dsp.methods import BeamJob, BeamParams, beamform
 from vbcli.errors import BeamformError, OutputExistsError
 from vbcli.geometry import KINECT, ArrayGeometry, planar_delays
 
@@ -21,6 +22,11 @@ def wave(tmp_path_factory):
     return path, s, noise
 
 
+def at_40(name):
+    """The options that steer ``name`` to 40 deg without a timeline (the methods with an --angle of their own)."""
+    return {"angle_deg": 40.0} if BEAMFORMERS[name].option("angle_deg") else {}
+
+
 def gain_db(y, s, noise_ref):
     e = (y - s)[3000:-3000]
     return 10 * np.log10(np.mean(noise_ref[3000:-3000] ** 2) / np.mean(e**2))
@@ -29,8 +35,8 @@ def gain_db(y, s, noise_ref):
 @pytest.mark.parametrize("name,expect_db", [("ref", 0.0), ("ds", 6.02), ("ds-aoi", 6.02), ("mvdr-aoi", 6.02)])
 def test_each_method_on_a_plane_wave_in_white_noise(tmp_path, wave, name, expect_db):
     path, s, noise = wave
-    job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams(angle_deg=40.0))
-    out = beamform(name, job, tmp_path / "b.wav", "FLOAT", sidecar=tmp_path / "b.json")
+    job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams())
+    out = beamform(name, job, tmp_path / "b.wav", "FLOAT", sidecar=tmp_path / "b.json", options=at_40(name))
     y, rate = read_audio(tmp_path / "b.wav")
     assert rate == FS and y.shape == (1, 2 * FS)
     assert gain_db(y[0], s, noise[0]) == pytest.approx(expect_db, abs=0.4)
@@ -48,8 +54,8 @@ def test_each_method_on_a_plane_wave_in_white_noise(tmp_path, wave, name, expect
 def test_ref_copies_the_chosen_channel_exactly(tmp_path, wave):
     path, _, _ = wave
     x, _ = read_audio(path)
-    job = BeamJob(path, KINECT, None, BeamParams(channel=2))
-    beamform("ref", job, tmp_path / "r.wav", "FLOAT")
+    job = BeamJob(path, KINECT, None, BeamParams())
+    beamform("ref", job, tmp_path / "r.wav", "FLOAT", options={"channel": 3})  # 1-based: x[2]
     y, _ = read_audio(tmp_path / "r.wav")
     assert np.array_equal(y[0].astype(np.float32), x[2].astype(np.float32))
 
@@ -57,8 +63,8 @@ def test_ref_copies_the_chosen_channel_exactly(tmp_path, wave):
 def test_postfilter_runs_after_every_method(tmp_path, wave):
     path, s, noise = wave
     for name in ("ref", "ds", "ds-aoi", "mvdr-aoi", "beamformit-aoi"):
-        job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams(angle_deg=40.0, postfilter=True))
-        beamform(name, job, tmp_path / f"{name}.wav", "FLOAT", sidecar=tmp_path / f"{name}.json")
+        job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams(postfilter=True))
+        beamform(name, job, tmp_path / f"{name}.wav", "FLOAT", sidecar=tmp_path / f"{name}.json", options=at_40(name))
         y, _ = read_audio(tmp_path / f"{name}.wav")
         assert y.shape == (1, 2 * FS) and np.isfinite(y).all()
         assert json.loads((tmp_path / f"{name}.json").read_text())["parameters"]["postfilter"] is True
@@ -97,8 +103,9 @@ def test_registry_entries_describe_themselves():
 @pytest.mark.parametrize("fractional", [False, True])
 def test_beamformit_aoi_uses_the_timeline_delays(tmp_path, wave, fractional):
     path, s, noise = wave
-    job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams(fractional=fractional))
-    out = beamform("beamformit-aoi", job, tmp_path / "b.wav", "FLOAT", sidecar=tmp_path / "b.json")
+    job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams())
+    out = beamform("beamformit-aoi", job, tmp_path / "b.wav", "FLOAT", sidecar=tmp_path / "b.json",
+                   options={"fractional": fractional})
     ref = out.tool_result.reference
     tau = planar_delays(KINECT, 40.0) * FS
     want = tau - tau[ref] if fractional else np.rint(tau - tau[ref])
@@ -152,8 +159,8 @@ def test_ref_postfilter_filters_the_channel_with_the_gain_of_all_channels(tmp_pa
     path, s, _ = wave
     x, _ = read_audio(path)
     clean = plane_wave(s, 40.0)[1]
-    job = BeamJob(path, KINECT, None, BeamParams(angle_deg=40.0, channel=1, postfilter=True))
-    beamform("ref", job, tmp_path / "pf.wav", "FLOAT")
+    job = BeamJob(path, KINECT, None, BeamParams(postfilter=True))
+    beamform("ref", job, tmp_path / "pf.wav", "FLOAT", options={"angle_deg": 40.0, "channel": 2})  # 1-based: x[1]
     y, _ = read_audio(tmp_path / "pf.wav")
     # not the gain floor (0.1) everywhere: the cross-spectra of the aligned channels set the gain
     assert np.std(y[0]) / np.std(x[1]) > 0.3

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import vbcli
-from vbcli.asr.decoders import DecoderSpec, pocketsphinx_paths
+from vbcli.asr.decoders import DecoderSpec
+from vbcli.asr.recognisers import pocketsphinx_paths
 from vbcli.asr.lm import lm_words, missing_pronunciations
 from vbcli.errors import UsageError
 from vbcli.sim import speech

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from vbcli.vision import testframes as tf
-from vbcli.vision.detectors import DETECTORS, Detection
+from vbcli.vision.detection import Detection
+from vbcli.vision.detectors import DETECTORS
 from vbcli.vision.sign import fit_octagon
 
 

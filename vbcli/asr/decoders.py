@@ -1,76 +1,115 @@
-"""Speech decoders in a registry, and parallel decoding over utterances.
+"""The speech decoders in a registry, and parallel decoding over utterances.
 
 Every decoder turns one utterance (16 kHz mono int16) into a transcript.
-``DECODERS`` maps the names accepted by ``--decoder`` to their entries:
+``DECODERS`` maps the names accepted by ``--decoder`` to their entries (name,
+summary, options); the implementations are in ``vbcli.asr.recognisers``,
+imported only to decode:
 
-* ``pocketsphinx``: CMU PocketSphinx 5 with its bundled US English
-  acoustic model, language model and dictionary, or ``hmm``/``lm``/``dict``/
-  ``jsgf`` given; the feature front end (noise and cepstral-mean estimates)
-  is reset before every utterance, so that results do not depend on the
-  order (or the worker) of decoding;
-* ``vosk`` and ``faster-whisper``: when the package is importable and a
-  local ``model`` directory exists (nothing is ever downloaded);
-* ``command``: any external program through a template whose ``{wav}`` is
-  replaced by a temporary WAV file of the utterance; its stdout is the
-  transcript;
-* ``hyp``: no decoding, an existing hypothesis file is scored
-  (``vbcli.asr.refs.read_hypotheses``).
+* ``pocketsphinx``: CMU PocketSphinx 5 with its bundled en-us model, or the
+  ``--hmm``/``--lm``/``--dict``/``--jsgf`` files given;
+* ``vosk`` and ``faster-whisper``: when the package is importable and a local
+  ``--model`` directory exists (nothing is ever downloaded);
+* ``command``: any external program (``--command 'prog {wav}'``), its stdout
+  is the transcript;
+* ``hyp``: no decoding, an existing hypothesis file is scored (``--hyp``).
 
-``decode_cuts`` runs a decoder over cuts in worker processes, one decoder
-per worker created once by the pool initialiser.
+A ``DecoderSpec`` is a decoder's name and options (picklable: sent to the
+workers).  ``check_decoder`` refuses options the decoder does not take and runs
+its cheap checks once; ``decode_cuts`` runs a decoder over cuts in worker
+processes, one decoder per worker created once by the pool initialiser.
+docs/extending.md: adding a decoder.
 """
 
 from __future__ import annotations
 
-import contextlib
-import importlib
-import importlib.util
-import json
 import logging
-import os
-import shlex
-import subprocess
-import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-import numpy as np
-import soundfile as sf
-
-from vbcli.asr.segment import DECODER_RATE_HZ, AudioSource, Cut
 from vbcli.errors import DecoderError, UsageError
 from vbcli.progress import Progress
+from vbcli.registry import Entry, Option, Registry, resolve_factory
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from vbcli.asr.segment import AudioSource, Cut
 
 LOG = logging.getLogger("vbcli.asr.decoders")
+IMPL = "vbcli.asr.recognisers"
 
 
 @dataclass(frozen=True)
-class DecoderSpec:
-    """Which decoder, with which model files (picklable: sent to the workers)."""
+class DecoderEntry(Entry):
+    """A decoder: its factory builds the decoder (``Decoder``), or for one that needs no audio
+    (``needs_audio`` false) the hypotheses (``Hypotheses``)."""
 
-    name: str = "pocketsphinx"
-    hmm: str | None = None
-    lm: str | None = None
-    dictionary: str | None = None
-    jsgf: str | None = None
-    model: str | None = None
-    command: str | None = None
-    hyp: str | None = None
+    needs_audio: bool = True
+    check: str = ""  # "module:function": cheap checks of the options, run once before any worker
+    describe: str = ""  # "module:function": what the decoder resolves the options to (model files)
+
+    def run_check(self, options: Mapping[str, Any]) -> None:
+        """Refuse options the decoder does not take; then its ``check``."""
+        values = self.resolve(options)
+        if self.check:
+            resolve_factory(self.check)(**values)
+
+    def resolved(self, options: Mapping[str, Any]) -> dict[str, Any]:
+        """``describe``'s fields for ``options`` (none without a ``describe`` function)."""
+        if not self.describe:
+            return {}
+        described: dict[str, Any] = resolve_factory(self.describe)(**self.resolve(options))
+        return described
+
+
+MODEL = Option("model", Path, help="local model directory.", metavar="DIR")
+
+DECODERS: Registry[DecoderEntry] = Registry("decoder", "--decoder", [
+    DecoderEntry(
+        "pocketsphinx", "CMU PocketSphinx 5 (bundled en-us model by default)", f"{IMPL}:PocketSphinxDecoder", (
+            Option("hmm", Path, help="acoustic model directory.", metavar="DIR"),
+            Option("lm", Path, help="language model file (vbeam lm makes the task model).", dir_okay=False),
+            Option("dictionary", Path, help="pronunciation dictionary.", flag="--dict", dir_okay=False),
+            Option("jsgf", Path, help="JSGF grammar (instead of --lm).", dir_okay=False),
+        ), check=f"{IMPL}:check_pocketsphinx", describe=f"{IMPL}:describe_pocketsphinx"),
+    DecoderEntry("vosk", "Vosk (Kaldi) with a local --model DIR", f"{IMPL}:VoskDecoder", (MODEL,),
+                 check=f"{IMPL}:check_vosk"),
+    DecoderEntry("faster-whisper", "faster-whisper (CTranslate2) with a local --model DIR", f"{IMPL}:WhisperDecoder",
+                 (MODEL,), check=f"{IMPL}:check_whisper"),
+    DecoderEntry("command", "an external program: --command 'prog {wav}' prints the transcript",
+                 f"{IMPL}:CommandDecoder", (
+                     Option("command", str, help="e.g. 'mydecoder {wav}': prints the transcript on stdout.",
+                            metavar="TEMPLATE"),
+                 ), check=f"{IMPL}:check_command"),
+    DecoderEntry("hyp", "no decoding: score --hyp FILE", f"{IMPL}:HypothesisFile", (
+        Option("hyp", Path, help="hypothesis file (Kaldi 'utt words' or trn).", dir_okay=False),
+    ), needs_audio=False, check=f"{IMPL}:check_hyp"),
+])
+
+
+@dataclass(frozen=True, init=False)
+class DecoderSpec:
+    """Which decoder, with which options (picklable: sent to the workers)."""
+
+    name: str
+    options: Mapping[str, Any] = field(hash=False)  # by option name; None values dropped
+
+    def __init__(self, name: str = "pocketsphinx", **options: Any) -> None:
+        object.__setattr__(self, "name", name)
+        object.__setattr__(self, "options", {k: v for k, v in options.items() if v is not None})
 
     def describe(self) -> dict[str, Any]:
-        """Name and model paths (defaults resolved) for the score file."""
-        out: dict[str, Any] = {"name": self.name}
-        if self.name == "pocketsphinx":
-            out.update(pocketsphinx_paths(self))
-        for f in fields(self):
-            value = getattr(self, f.name)
-            key = "dict" if f.name == "dictionary" else f.name
-            if key != "name" and value is not None and key not in out:
-                out[key] = value
+        """Name, the files the decoder uses (defaults resolved) and the options given, for the score file."""
+        entry = DECODERS.entry(self.name)
+        out: dict[str, Any] = {"name": self.name, **entry.resolved(self.options)}
+        for option in entry.options:
+            value = self.options.get(option.name)
+            if value is not None and option.key not in out:
+                out[option.key] = value
         return out
 
 
@@ -78,194 +117,37 @@ class Decoder(Protocol):
     def decode(self, pcm: np.ndarray) -> str: ...
 
 
-@dataclass(frozen=True)
-class DecoderInfo:
-    summary: str
-    check: Callable[[DecoderSpec], None]
-    load: Callable[[DecoderSpec], Decoder] | None  # None: no audio is decoded (``hyp``)
+class Hypotheses(Protocol):
+    """What a decoder that needs no audio gives: the hypotheses, by utterance id."""
 
     @property
-    def needs_audio(self) -> bool:
-        return self.load is not None
+    def where(self) -> str: ...
+
+    def hypotheses(self) -> dict[str, str]: ...
 
 
-# --------------------------------------------------------------------------- pocketsphinx
-
-
-def pocketsphinx_paths(spec: DecoderSpec) -> dict[str, str | None]:
-    """The model files PocketSphinx will use: those given, else its bundled en-us model."""
-    import pocketsphinx
-
-    base = Path(pocketsphinx.get_model_path()) / "en-us"
-    lm = spec.lm if spec.lm or spec.jsgf else str(base / "en-us.lm.bin")
-    return {
-        "hmm": spec.hmm or str(base / "en-us"),
-        "lm": lm,
-        "dict": spec.dictionary or str(base / "cmudict-en-us.dict"),
-        "jsgf": spec.jsgf,
-    }
-
-
-def _check_pocketsphinx(spec: DecoderSpec) -> None:
-    if importlib.util.find_spec("pocketsphinx") is None:
-        raise DecoderError("the pocketsphinx decoder needs the pocketsphinx package", hint="pip install pocketsphinx")
-    if spec.lm and spec.jsgf:
-        raise UsageError("give either --lm or --jsgf, not both")
-    paths = pocketsphinx_paths(spec)
-    if not Path(str(paths["hmm"])).is_dir():
-        raise DecoderError(
-            f"{paths['hmm']}: acoustic model directory not found",
-            hint="--hmm takes a PocketSphinx acoustic model directory (with mdef, means, variances...)",
-        )
-    for key in ("lm", "dict", "jsgf"):
-        value = paths[key]
-        if value is not None and not Path(value).is_file():
-            raise DecoderError(f"{value}: {key} file not found (--{key})")
-
-
-class PocketSphinxDecoder:
-    def __init__(self, spec: DecoderSpec) -> None:
-        import pocketsphinx
-
-        paths = pocketsphinx_paths(spec)
-        kwargs: dict[str, Any] = {"hmm": paths["hmm"], "dict": paths["dict"], "loglevel": "FATAL",
-                                  "samprate": DECODER_RATE_HZ}
-        if paths["jsgf"]:
-            kwargs["jsgf"] = paths["jsgf"]
-        else:
-            kwargs["lm"] = paths["lm"]
-        try:
-            self._decoder = pocketsphinx.Decoder(**kwargs)
-        except (RuntimeError, ValueError) as exc:
-            raise DecoderError(f"pocketsphinx cannot load its model ({paths}): {exc}") from exc
-    def decode(self, pcm: np.ndarray) -> str:
-        d = self._decoder
-        d.reinit_feat()  # forget the previous utterance's noise and cepstral-mean estimates
-        d.start_utt()
-        d.process_raw(np.ascontiguousarray(pcm, dtype="<i2").tobytes(), no_search=False, full_utt=True)
-        d.end_utt()
-        hyp = d.hyp()
-        return hyp.hypstr if hyp is not None else ""
-
-
-# --------------------------------------------------------------------------- vosk, faster-whisper
-
-
-def _check_package_and_model(package: str, pip_name: str, spec: DecoderSpec) -> None:
-    if importlib.util.find_spec(package) is None:
-        raise DecoderError(
-            f"the {spec.name} decoder needs the {pip_name} package, which is not installed",
-            hint=f"pip install {pip_name}, put a model in a local directory and pass --model DIR "
-            "(vbeam never downloads models); or use --decoder pocketsphinx",
-        )
-    if not spec.model:
-        raise UsageError(f"the {spec.name} decoder needs --model DIR (a local model directory)")
-    if not Path(spec.model).is_dir():
-        raise DecoderError(f"{spec.model}: model directory not found (--model)")
-
-
-class VoskDecoder:
-    def __init__(self, spec: DecoderSpec) -> None:
-        vosk = importlib.import_module("vosk")
-        vosk.SetLogLevel(-1)
-        try:
-            self._model = vosk.Model(str(spec.model))
-        except Exception as exc:  # vosk raises a bare Exception for unusable models
-            raise DecoderError(f"{spec.model}: vosk cannot load this model: {exc}") from exc
-        self._vosk = vosk
-
-    def decode(self, pcm: np.ndarray) -> str:
-        rec = self._vosk.KaldiRecognizer(self._model, DECODER_RATE_HZ)
-        rec.AcceptWaveform(np.ascontiguousarray(pcm, dtype="<i2").tobytes())
-        return str(json.loads(rec.FinalResult()).get("text", ""))
-
-
-class WhisperDecoder:
-    def __init__(self, spec: DecoderSpec) -> None:
-        fw = importlib.import_module("faster_whisper")
-        try:
-            self._model = fw.WhisperModel(str(spec.model), device="cpu", compute_type="int8", cpu_threads=1)
-        except Exception as exc:  # ctranslate2 raises RuntimeError/ValueError/OSError
-            raise DecoderError(f"{spec.model}: faster-whisper cannot load this model: {exc}") from exc
-
-    def decode(self, pcm: np.ndarray) -> str:
-        audio = pcm.astype(np.float32) / 32768.0
-        segments, _info = self._model.transcribe(audio, language="en", beam_size=5)
-        return " ".join(s.text.strip() for s in segments)
-
-
-# --------------------------------------------------------------------------- external command
-
-
-def _check_command(spec: DecoderSpec) -> None:
-    if not spec.command or "{wav}" not in spec.command:
-        raise UsageError("the command decoder needs --command 'PROGRAM ... {wav} ...' ({wav}: the utterance's WAV file)")
-    try:
-        argv = shlex.split(spec.command)
-    except ValueError as exc:
-        raise UsageError(f"--command {spec.command!r}: {exc}") from exc
-    if not argv:
-        raise UsageError("--command is empty")
-
-
-class CommandDecoder:
-    def __init__(self, spec: DecoderSpec) -> None:
-        self.template = str(spec.command)
-        self._tmp = tempfile.mkdtemp(prefix="vbeam-decode-")
-
-    def decode(self, pcm: np.ndarray) -> str:
-        wav = os.path.join(self._tmp, "utt.wav")
-        sf.write(wav, pcm, DECODER_RATE_HZ, subtype="PCM_16")
-        argv = shlex.split(self.template.replace("{wav}", shlex.quote(wav)))
-        try:
-            proc = subprocess.run(argv, capture_output=True, text=True, check=False)
-        except FileNotFoundError as exc:
-            raise DecoderError(f"--command: program {argv[0]!r} not found") from exc
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(wav)
-        if proc.returncode != 0:
-            tail = " | ".join(proc.stderr.strip().splitlines()[-3:])
-            raise DecoderError(f"--command {self.template!r} exited with status {proc.returncode}: {tail}")
-        return " ".join(proc.stdout.split())
-
-
-def _check_hyp(spec: DecoderSpec) -> None:
-    if not spec.hyp:
-        raise UsageError("the hyp decoder needs --hyp FILE (Kaldi 'utt words' or trn 'words (id)')")
-    if not Path(spec.hyp).is_file():
-        raise DecoderError(f"{spec.hyp}: hypothesis file not found (--hyp)")
-
-
-DECODERS: dict[str, DecoderInfo] = {
-    "pocketsphinx": DecoderInfo("CMU PocketSphinx 5 (bundled en-us model by default)", _check_pocketsphinx,
-                                PocketSphinxDecoder),
-    "vosk": DecoderInfo("Vosk (Kaldi) with a local --model DIR", lambda s: _check_package_and_model("vosk", "vosk", s),
-                        VoskDecoder),
-    "faster-whisper": DecoderInfo(
-        "faster-whisper (CTranslate2) with a local --model DIR",
-        lambda s: _check_package_and_model("faster_whisper", "faster-whisper", s), WhisperDecoder,
-    ),
-    "command": DecoderInfo("an external program: --command 'prog {wav}' prints the transcript", _check_command,
-                           CommandDecoder),
-    "hyp": DecoderInfo("no decoding: score --hyp FILE", _check_hyp, None),
-}
-
-
-def check_decoder(spec: DecoderSpec) -> DecoderInfo:
-    """The registry entry, after checking that its package and model files are there."""
-    info = DECODERS.get(spec.name)
-    if info is None:
-        raise UsageError(f"unknown decoder {spec.name!r}", hint=f"choose one of {', '.join(sorted(DECODERS))}")
-    info.check(spec)
-    return info
+def check_decoder(spec: DecoderSpec) -> DecoderEntry:
+    """The registry entry, after checking its options, package and model files."""
+    entry = DECODERS.entry(spec.name)
+    entry.run_check(spec.options)
+    return entry
 
 
 def load_decoder(spec: DecoderSpec) -> Decoder:
-    info = check_decoder(spec)
-    if info.load is None:
+    entry = check_decoder(spec)
+    if not entry.needs_audio:
         raise UsageError(f"the {spec.name} decoder does not decode audio")
-    return info.load(spec)
+    decoder: Decoder = entry.build(**spec.options)
+    return decoder
+
+
+def load_hypotheses(spec: DecoderSpec) -> Hypotheses:
+    """The hypotheses of a decoder that needs no audio (``hyp``)."""
+    entry = check_decoder(spec)
+    if entry.needs_audio:
+        raise UsageError(f"the {spec.name} decoder decodes audio; it reads no hypotheses")
+    hypotheses: Hypotheses = entry.build(**spec.options)
+    return hypotheses
 
 
 # --------------------------------------------------------------------------- parallel decoding

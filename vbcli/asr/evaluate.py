@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 
 from vbcli import __version__
-from vbcli.asr.decoders import DecoderSpec, check_decoder, decode_cuts
+from vbcli.asr.decoders import DecoderSpec, check_decoder, decode_cuts, load_hypotheses
 from vbcli.asr.normalise import Normalisation
-from vbcli.asr.refs import Utterance, match_hypotheses, read_hypotheses
+from vbcli.asr.refs import Utterance, match_hypotheses
 from vbcli.asr.scoring import Score, UttScore, score_utterances
 from vbcli.asr.segment import AudioSource, cut_by_energy, cut_by_segments
 from vbcli.asr.stats import Interval, bootstrap_ci
@@ -55,15 +55,17 @@ def evaluate(
     seed: int = 0,
     progress: Progress | None = None,
 ) -> Evaluation:
-    """Decode and score ``source`` against ``refs`` (or score ``spec.hyp`` when the decoder is ``hyp``)."""
+    """Decode and score ``source`` against ``refs`` (or score the hypotheses of a decoder that needs
+    no audio, ``hyp``)."""
     info = check_decoder(spec)
     missing: list[str] = []
     if not info.needs_audio:
-        hyps, missing = match_hypotheses(refs, read_hypotheses(str(spec.hyp)), str(spec.hyp))
+        given = load_hypotheses(spec)
+        hyps, missing = match_hypotheses(refs, given.hypotheses(), given.where)
         segmentation, reliable = "none", True
         if missing:
             LOG.warning("%d reference utterance(s) have no hypothesis in %s, scored as empty: %s",
-                        len(missing), spec.hyp, ", ".join(missing[:10]))
+                        len(missing), given.where, ", ".join(missing[:10]))
     else:
         if source is None:
             raise UsageError(f"the {spec.name} decoder needs audio to decode")

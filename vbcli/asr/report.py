@@ -17,11 +17,13 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from vbcli.asr.compare import compare_pair
 from vbcli.asr.evaluate import ScoreFile
 from vbcli.charts import method_colours, order_conditions, order_methods
 from vbcli.errors import ScoreError, UsageError
+from vbcli.fsio import atomic_path, check_writable, write_text
 
 SIGNIFICANCE = 0.05
 
@@ -178,3 +180,20 @@ def plot_report(rep: Report, path: str | os.PathLike[str], title: str = "") -> N
     fig.tight_layout()
     fig.savefig(str(path), format="png")
     plt.close(fig)
+
+
+#: What ``write_report`` writes into its directory.
+REPORT_FILES = ("report.md", "report.csv", "wer.png")
+
+
+def write_report(rep: Report, out: str | os.PathLike[str], overwrite: bool = False) -> list[Path]:
+    """``report.md``, ``report.csv`` and ``wer.png`` in the directory ``out`` (none is written when one
+    exists without ``overwrite``); returns their paths."""
+    paths = [Path(out) / name for name in REPORT_FILES]
+    for path in paths:
+        check_writable(path, overwrite)
+    write_text(paths[0], report_markdown(rep), overwrite=overwrite)
+    write_text(paths[1], report_csv(rep), overwrite=overwrite)
+    with atomic_path(paths[2], overwrite=overwrite) as tmp:
+        plot_report(rep, tmp)
+    return paths

@@ -1,30 +1,20 @@
-"""Glue shared by ``score``, ``compare`` and ``report``: where the audio, references and scores are.
-
-No maths here: it resolves a take's beam or channel and its references to
-paths, reads the Kaldi files (``vbcli.takecheck`` readers), and stores a
-score in a take.
+"""What ``score``, ``compare`` and ``report`` share: the bootstrap options, and comparing or reporting
+score files (``score --compare`` and ``score --report`` do what ``vbeam compare`` and ``vbeam report``
+do).  The work is the library's (``vbcli.asr.pipeline``); this is its command-line side.
 """
 
 from __future__ import annotations
 
 import json
-import logging
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 import click
 
-from vbcli.asr.evaluate import ScoreFile, read_score
-from vbcli.asr.refs import Utterance, build_references, read_stm
-from vbcli.asr.segment import AudioSource
-from vbcli.errors import TakeError, UsageError
-from vbcli.fsio import write_text
-from vbcli.take import SCORES_DIR, ScoreStream, Take, is_take, provenance
-from vbcli.takecheck import read_kaldi_map, read_segments
+from vbcli.commands.options import guard_outputs, status
+from vbcli.fsio import STDIO, write_text
 
-LOG = logging.getLogger("vbcli.commands.score")
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -35,122 +25,32 @@ def bootstrap_options(func: F) -> F:
                         show_default=True, help="Bootstrap resamples.")(func)
 
 
-@dataclass(frozen=True)
-class AudioChoice:
-    path: str
-    channel: int | None  # 0-based
-    system: str  # default system name
-    take: Take | None = None
+def run_compare(inputs: tuple[str, ...], output: str | None, resamples: int, seed: int, overwrite: bool) -> None:
+    """Compare the score files (or takes) ``inputs`` with the first; the table on stdout, the JSON to
+    ``output`` ('-': stdout instead of the table)."""
+    from vbcli.asr.compare import comparisons_json, format_comparisons
+    from vbcli.asr.pipeline import compare_scores
+
+    guard_outputs(inputs, [output])
+    comps = compare_scores(inputs, resamples, seed)
+    if output is not None:
+        write_text(output, json.dumps(comparisons_json(comps), indent=2) + "\n", overwrite=overwrite)
+    if output != STDIO:
+        click.echo(format_comparisons(comps), nl=False)
 
 
-def resolve_audio(target: str, beam: str | None, channel: int | None) -> AudioChoice:
-    """A take's beam or raw channel, or a WAV file / ``-``; ``channel`` is 1-based."""
-    if beam is not None and channel is not None:
-        raise UsageError("give either --beam NAME or --channel N, not both")
-    if target != "-" and Path(target).is_dir():
-        if not is_take(target):
-            raise TakeError(f"{target}: a directory without take.json", hint="pass a take or a WAV file")
-        take = Take.open(target)
-        beams = take.manifest.streams.beams
-        if beam is not None:
-            if beam not in beams:
-                have = ", ".join(sorted(beams)) or "none"
-                raise UsageError(f"{target}: the take has no beam {beam!r} (beams: {have})",
-                                 hint=f"make it with: vbeam beamform {target} --method {beam}")
-            return AudioChoice(str(take.file(beams[beam].audio.path)), None, beam, take)
-        if channel is not None:
-            audio = take.require("audio", "the take has no array audio; make one with vbeam extract")
-            return AudioChoice(str(take.file(audio.file.path)), channel - 1, f"ch{channel}", take)
-        raise UsageError(
-            f"{target}: say which audio of the take to score: --beam NAME "
-            f"(beams: {', '.join(sorted(beams)) or 'none'}) or --channel N"
-        )
-    if beam is not None:
-        raise UsageError("--beam NAME needs a take directory, not an audio file")
-    stem = "stdin" if target == "-" else Path(target).stem
-    return AudioChoice(target, None if channel is None else channel - 1, stem if channel is None else f"{stem}-ch{channel}")
+def run_report(inputs: tuple[str, ...], baseline: str, output: str | None, resamples: int, seed: int,
+               overwrite: bool) -> None:
+    """The report of the score files (or takes) ``inputs`` as Markdown on stdout; with ``output`` (a
+    directory) also report.md, report.csv and wer.png there."""
+    from vbcli.asr.pipeline import report_scores
+    from vbcli.asr.report import REPORT_FILES, report_markdown, write_report
 
-
-def audio_identity(target: str) -> dict[str, Any]:
-    """What a score records of audio it does not decode (the hyp decoder's): name, hash and size."""
-    source = AudioSource(target, channel=0)  # opens and hashes it; no channel is scored
-    return {"path": source.name, "sha256": source.sha256, "sample_rate_hz": source.rate,
-            "samples": source.samples, "channels": source.channels}
-
-
-def load_references(
-    take: Take | None, refs: str | None, segments: str | None, utt2spk: str | None, use_segments: bool = True
-) -> tuple[list[Utterance], dict[str, Any]]:
-    """References from ``--refs`` (Kaldi directory, Kaldi text file or ``.stm``) or the take's ``refs/``."""
-    paths: dict[str, str | None] = {"text": None, "segments": segments, "utt2spk": utt2spk}
-    if refs is not None:
-        ref_path = Path(refs)
-        if ref_path.suffix.lower() == ".stm":
-            utts = read_stm(ref_path)
-            if not use_segments:
-                utts = [Utterance(u.id, u.spk, u.text) for u in utts]
-            return utts, {"stm": str(ref_path)}
-        if ref_path.is_dir():
-            paths["text"] = str(ref_path / "text")
-            for name in ("segments", "utt2spk"):
-                if paths[name] is None and (ref_path / name).is_file():
-                    paths[name] = str(ref_path / name)
-        else:
-            paths["text"] = str(ref_path)
-    elif take is not None:
-        stream = take.require("references", "give --refs DIR, or add refs/ to the take (vbeam extract)")
-        paths["text"] = str(take.file(stream.text.path))
-        for name in ("segments", "utt2spk"):
-            ref = getattr(stream, name)
-            if paths[name] is None and ref is not None:
-                paths[name] = str(take.file(ref.path))
-    else:
-        raise UsageError("no references: give --refs (a Kaldi directory, a Kaldi text file or an STM file)")
-    if not use_segments:
-        paths["segments"] = None
-    for name, value in paths.items():
-        if value is not None and not Path(value).exists():
-            raise TakeError(f"{value}: reference {name} file not found")
-    text = read_kaldi_map(Path(str(paths["text"])))
-    segs = read_segments(Path(paths["segments"])) if paths["segments"] else None
-    spk = read_kaldi_map(Path(paths["utt2spk"])) if paths["utt2spk"] else None
-    return build_references(text, segs, spk, str(paths["text"])), {k: v for k, v in paths.items() if v}
-
-
-def store_score(take: Take, system: str, document: dict[str, Any], overwrite: bool,
-                parameters: dict[str, Any], inputs: list[str]) -> Path:
-    """Write ``scores/<system>.json`` and record a ScoreStream and provenance in the manifest."""
-    if "/" in system or system.startswith("."):
-        raise UsageError(f"system name {system!r} cannot be a file name", hint="use --system NAME without '/'")
-    rel = f"{SCORES_DIR}/{system}.json"
-    write_text(take.file(rel), json.dumps(document, indent=2) + "\n", overwrite=overwrite)
-    totals = document["totals"]
-    stream = ScoreStream(file=take.ref(rel), system=system, wer=totals["wer_percent"] / 100.0,
-                         words=int(totals["words"]), made_by="score")
-    take.update(
-        lambda m: m.with_streams(scores={**m.streams.scores, system: stream}),
-        provenance("score", parameters, inputs),
-    )
-    return take.file(rel)
-
-
-def collect_scores(paths: tuple[str, ...]) -> list[ScoreFile]:
-    """Score files given directly, or every ``scores/*.json`` of the takes given."""
-    out: list[ScoreFile] = []
-    for p in paths:
-        if Path(p).is_dir():
-            found = sorted((Path(p) / SCORES_DIR).glob("*.json"))
-            if not found:
-                raise TakeError(f"{p}: no scores/*.json", hint=f"score it first: vbeam score {p} --beam NAME")
-            for f in found:
-                sf = read_score(f)
-                out.append(sf if sf.condition else _with_condition(sf, Path(p).name))
-        else:
-            out.append(read_score(p))
-    return out
-
-
-def _with_condition(sf: ScoreFile, condition: str) -> ScoreFile:
-    from dataclasses import replace
-
-    return replace(sf, condition=condition)
+    guard_outputs(inputs, [] if output in (None, STDIO) else [Path(output) / name for name in REPORT_FILES])
+    rep = report_scores(inputs, baseline, resamples, seed)
+    if output is not None and output != STDIO:
+        written = write_report(rep, output, overwrite)
+        click.echo(report_markdown(rep), nl=False)
+        status(f"\nwrote {', '.join(str(p) for p in written)}")
+        return
+    click.echo(report_markdown(rep), nl=False)

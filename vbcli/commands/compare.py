@@ -2,29 +2,10 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 
-from vbcli.asr.compare import compare_all, comparisons_json, format_comparisons
-from vbcli.commands._scoring import bootstrap_options, collect_scores
-from vbcli.commands.options import common_options, guard_outputs, overwrite_option
-from vbcli.errors import UsageError
-from vbcli.fsio import write_text
-
-
-def run(inputs: tuple[str, ...], output: str | None, resamples: int, seed: int, overwrite: bool) -> None:
-    guard_outputs(inputs, [output])
-    scores = collect_scores(inputs)
-    if len(scores) < 2:
-        found = f"only {scores[0].path} (system {scores[0].system})" if scores else "none"
-        raise UsageError(f"compare needs a baseline and at least one system to compare with it; found {found}",
-                         hint="give two or more score files (or takes with scores/*.json): BASELINE.json SYSTEM.json...")
-    comps = compare_all(scores, resamples, seed)
-    if output is not None:
-        write_text(output, json.dumps(comparisons_json(comps), indent=2) + "\n", overwrite=overwrite)
-    if output != "-":
-        click.echo(format_comparisons(comps), nl=False)
+from vbcli.commands._scoring import bootstrap_options, run_compare
+from vbcli.commands.options import common_options, overwrite_option
 
 
 @click.command("compare")
@@ -43,4 +24,4 @@ def command(scores: tuple[str, ...], output: str | None, resamples: int, seed: i
     MAPSSWE (utterances as segments, as sclite) and a sign test on
     per-utterance errors.
     """
-    run(scores, output, resamples, seed, overwrite)
+    run_compare(scores, output, resamples, seed, overwrite)

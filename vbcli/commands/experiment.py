@@ -10,7 +10,6 @@ from pathlib import Path
 
 import click
 
-from vbcli import experiment as ex
 from vbcli.commands.options import (
     VbeamCommandGroup,
     common_options,
@@ -22,7 +21,6 @@ from vbcli.commands.options import (
 )
 from vbcli.errors import UsageError
 from vbcli.fsio import atomic_path, check_writable, write_text
-from vbcli.take import Take
 
 EVAL_COLUMNS = ("condition", "snr_db", "beam", "reference", "si_sdr_db", "pesq_mos", "stoi", "lag_samples")
 
@@ -51,7 +49,7 @@ def command() -> None:
 @common_options
 def methods() -> None:
     """Print the beamforming methods of the registry, space-separated (for the Makefile)."""
-    from vbcli.dsp.methods import BEAMFORMERS
+    from vbcli.dsp.beamformers import BEAMFORMERS
 
     click.echo(" ".join(BEAMFORMERS))
 
@@ -63,6 +61,9 @@ def methods() -> None:
 @common_options
 def aoi(takes: tuple[str, ...], output: str | None, overwrite: bool) -> None:
     """Mean |AOI| (truth and tracked) and the tracking error against truth, one CSV row per TAKE."""
+    from vbcli import experiment as ex
+    from vbcli.take import Take
+
     guard_outputs(takes, [output])
     rows = [ex.tracking_summary(Take.open(t)) for t in takes]
     _emit(ex.tracking_csv(rows), output, overwrite)
@@ -76,7 +77,9 @@ def aoi(takes: tuple[str, ...], output: str | None, overwrite: bool) -> None:
 def evaluate(takes: tuple[str, ...], output: str | None, overwrite: bool) -> None:
     """SI-SDR (dB), PESQ (MOS-LQO) and STOI of every beam of each TAKE against each default reference
     (direct-path and early speech images), as CSV (vbeam beamform --eval)."""
-    from vbcli.commands.beamform import evaluate_take
+    from vbcli import experiment as ex
+    from vbcli.dsp.pipeline import evaluate_take
+    from vbcli.take import Take
 
     guard_outputs(takes, [output])
     rows = []
@@ -98,6 +101,8 @@ def evaluate(takes: tuple[str, ...], output: str | None, overwrite: bool) -> Non
 @common_options
 def curves(reports: tuple[str, ...], baseline: str, output: str, overwrite: bool) -> None:
     """WER against SNR from one vbeam report CSV per SNR (dB): a CSV and a chart per condition."""
+    from vbcli import experiment as ex
+
     pairs: dict[float, str] = {}
     for item in reports:
         snr, sep, path = item.partition("=")
@@ -128,6 +133,8 @@ def curves(reports: tuple[str, ...], baseline: str, output: str, overwrite: bool
 @common_options
 def concat(tables: tuple[str, ...], output: str | None, overwrite: bool) -> None:
     """Concatenate CSV tables with the same header (one header kept)."""
+    from vbcli import experiment as ex
+
     guard_outputs(tables, [output])
     _emit(ex.concat_csv(tables), output, overwrite)
 
@@ -137,6 +144,8 @@ def concat(tables: tuple[str, ...], output: str | None, overwrite: bool) -> None
 @common_options
 def table(table: str) -> None:
     """Print a CSV table as Markdown."""
+    from vbcli import experiment as ex
+
     click.echo(ex.markdown_table(ex.read_csv_rows(table)), nl=False)
 
 
@@ -154,6 +163,8 @@ def summary(reports: tuple[str, ...], curves: str | None, eval_csv: str | None, 
             baseline: str, output: str | None, overwrite: bool) -> None:
     """One Markdown page: WER tables (labelled by their directory, e.g. snr5), the paper side by side,
     mean |AOI| and tracking error, signal quality."""
+    from vbcli import experiment as ex
+
     guard_outputs([*reports, *(Path(r).with_suffix(".md") for r in reports), curves, eval_csv, tracking], [output])
     labelled = {_label(r): r for r in reports}
     _emit(ex.summary_markdown(labelled, curves, eval_csv, tracking, baseline), output, overwrite)
@@ -173,6 +184,7 @@ def _label(report_csv: str) -> str:
 @common_options
 def plot_aoi(take: str, output: str, overwrite: bool) -> None:
     """Draw TAKE's AOI timeline (aoi.csv) over time, with the truth when the take has it (as track --plot)."""
+    from vbcli.take import Take
     from vbcli.vision.pipeline import has_truth, truth_at
     from vbcli.vision.plot import plot_timeline
 

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import click
 
-from vbcli.asr.decoders import DecoderSpec, pocketsphinx_paths
 from vbcli.asr.lm import (
     VOCABULARIES,
     missing_pronunciations,
@@ -44,6 +43,9 @@ def command(output: str, texts: tuple[Path, ...], vocabulary: str, order: int, d
     word.  Prints the model's size and the OOV rate and perplexity of the
     test split.
     """
+    from vbcli.asr.decoders import DecoderSpec
+    from vbcli.asr.recognisers import pocketsphinx_paths
+
     fmt = model_format(output)
     if output != STDIO:
         check_writable(Path(output), overwrite)

@@ -2,37 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
 
-from vbcli.asr.report import build_report, plot_report, report_csv, report_markdown
-from vbcli.commands._scoring import bootstrap_options, collect_scores
-from vbcli.commands.options import common_options, guard_outputs, overwrite_option, status
-from vbcli.fsio import STDIO, atomic_path, check_writable, write_text
-
-FILES = ("report.md", "report.csv", "wer.png")
-
-
-def run(inputs: tuple[str, ...], baseline: str, output: str | None, resamples: int, seed: int,
-        overwrite: bool) -> None:
-    if not inputs:
-        raise click.UsageError("give score JSON files or takes")
-    guard_outputs(inputs, [] if output in (None, STDIO) else [Path(output) / name for name in FILES])
-    rep = build_report(collect_scores(inputs), baseline, resamples, seed)
-    md = report_markdown(rep)
-    if output is None or output == STDIO:
-        click.echo(md, nl=False)
-        return
-    out = Path(output)
-    for name in FILES:
-        check_writable(out / name, overwrite)
-    write_text(out / FILES[0], md, overwrite=overwrite)
-    write_text(out / FILES[1], report_csv(rep), overwrite=overwrite)
-    with atomic_path(out / FILES[2], overwrite=overwrite) as tmp:
-        plot_report(rep, tmp)
-    click.echo(md, nl=False)
-    status(f"\nwrote {', '.join(str(out / n) for n in FILES)}")
+from vbcli.commands._scoring import bootstrap_options, run_report
+from vbcli.commands.options import common_options, overwrite_option
 
 
 @click.command("report")
@@ -52,4 +25,4 @@ def command(inputs: tuple[str, ...], baseline: str, output: str | None, resample
     system name.  Markdown goes to stdout; with -o DIR also CSV and a bar
     chart in the style of the paper's Fig. 5.
     """
-    run(inputs, baseline, output, resamples, seed, overwrite)
+    run_report(inputs, baseline, output, resamples, seed, overwrite)

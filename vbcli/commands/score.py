@@ -5,23 +5,13 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
-from vbcli.asr.decoders import DECODERS, DecoderSpec, check_decoder
-from vbcli.asr.evaluate import evaluate, format_score, score_document
-from vbcli.asr.normalise import Normalisation
-from vbcli.asr.scoring import format_pra, trn_lines
-from vbcli.asr.segment import AudioSource
-from vbcli.commands import compare as compare_cmd
-from vbcli.commands import report as report_cmd
-from vbcli.commands._scoring import (
-    audio_identity,
-    bootstrap_options,
-    load_references,
-    resolve_audio,
-    store_score,
-)
+from vbcli.asr.decoders import DECODERS
+from vbcli.commands._registry import given_options, given_paths, registry_epilog, registry_options
+from vbcli.commands._scoring import bootstrap_options, run_compare, run_report
 from vbcli.commands.options import (
     choice_of,
     common_options,
@@ -34,12 +24,11 @@ from vbcli.commands.options import (
 )
 from vbcli.errors import UsageError
 from vbcli.fsio import check_writable, write_text
-from vbcli.take import SCORES_DIR, Take
 
 LOG = logging.getLogger("vbcli.commands.score")
 
 
-@click.command("score")
+@click.command("score", epilog=registry_epilog(DECODERS, "Decoders"))
 @click.argument("inputs", nargs=-1, metavar="[TAKE | AUDIO.wav | - | SCORE.json...]")
 @click.option("--beam", metavar="NAME", help="Score the take's beams/NAME.wav (e.g. ds-aoi).")
 @click.option("--channel", type=click.IntRange(min=1), help="Score channel N (1-based) of the take's audio.wav or the WAV.")
@@ -52,14 +41,7 @@ LOG = logging.getLogger("vbcli.commands.score")
               help="Seconds added before and after each segment (clipped to the audio).")
 @click.option("--decoder", type=choice_of(DECODERS), default="pocketsphinx", show_default=True,
               help="Speech decoder.")
-@click.option("--hmm", type=click.Path(), help="pocketsphinx: acoustic model directory.")
-@click.option("--lm", type=click.Path(), help="pocketsphinx: language model file.")
-@click.option("--dict", "dictionary", type=click.Path(), help="pocketsphinx: pronunciation dictionary.")
-@click.option("--jsgf", type=click.Path(), help="pocketsphinx: JSGF grammar (instead of --lm).")
-@click.option("--model", type=click.Path(), help="vosk / faster-whisper: local model directory.")
-@click.option("--command", "command_template", metavar="TEMPLATE",
-              help="command decoder: e.g. 'mydecoder {wav}', prints the transcript on stdout.")
-@click.option("--hyp", type=click.Path(), help="hyp decoder: hypothesis file (Kaldi 'utt words' or trn).")
+@registry_options(DECODERS)
 @click.option("--system", help="System name (default: the beam name, chN, or the file's stem).")
 @click.option("--condition", help="Condition name for reports (default: the take's directory name).")
 @click.option("--spell-numbers", is_flag=True, help="Normalisation: spell digits out as words.")
@@ -78,10 +60,9 @@ LOG = logging.getLogger("vbcli.commands.score")
 @common_options
 def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs: str | None,
             segments: str | None, utt2spk: str | None, no_segments: bool, collar: float, decoder: str,
-            hmm: str | None, lm: str | None, dictionary: str | None, jsgf: str | None, model: str | None,
-            command_template: str | None, hyp: str | None, system: str | None, condition: str | None,
-            spell_numbers: bool, details: bool, trn_dir: str | None, output: str | None, resamples: int,
-            seed: int, do_compare: bool, do_report: bool, baseline: str, overwrite: bool, jobs: int) -> None:
+            system: str | None, condition: str | None, spell_numbers: bool, details: bool, trn_dir: str | None,
+            output: str | None, resamples: int, seed: int, do_compare: bool, do_report: bool, baseline: str,
+            overwrite: bool, jobs: int, **given: Any) -> None:
     """Decode AUDIO (a take's beam or channel, a WAV, or - for a WAV on stdin) and score it.
 
     \b
@@ -97,18 +78,28 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
     hypothesis alike (docs/scoring.md); the 95 % interval is a bootstrap over
     utterances.
     """
+    from vbcli.asr.decoders import DecoderSpec, check_decoder
+    from vbcli.asr.evaluate import evaluate, format_score, score_document
+    from vbcli.asr.normalise import Normalisation
+    from vbcli.asr.pipeline import audio_identity, load_references, resolve_audio, store_score
+    from vbcli.asr.scoring import format_pra, trn_lines
+    from vbcli.asr.segment import AudioSource
+    from vbcli.take import SCORES_DIR, Take
+
+    options = given_options(DECODERS, given)
     if do_compare and do_report:
         raise UsageError("give either --compare or --report")
     if do_compare:
-        compare_cmd.run(inputs, output, resamples, seed, overwrite)
+        run_compare(inputs, output, resamples, seed, overwrite)
         return
     if do_report:
-        report_cmd.run(inputs, baseline, output, resamples, seed, overwrite)
+        run_report(inputs, baseline, output, resamples, seed, overwrite)
         return
-    guard_outputs([*inputs, refs, segments, utt2spk, hyp, hmm, lm, dictionary, jsgf, model],
+    guard_outputs([*inputs, refs, segments, utt2spk, *given_paths(DECODERS, options)],
                   [output, *((Path(trn_dir) / n for n in ("ref.trn", "hyp.trn")) if trn_dir else ())])
-    spec = DecoderSpec(decoder, hmm, lm, dictionary, jsgf, model, command_template, hyp)
+    spec = DecoderSpec(decoder, **options)
     info = check_decoder(spec)
+    hyp = options.get("hyp")
     if len(inputs) > 1:
         raise UsageError(f"score takes one TAKE or AUDIO, got {len(inputs)}", hint="did you mean --compare?")
     if not inputs and info.needs_audio:

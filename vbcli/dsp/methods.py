@@ -1,11 +1,16 @@
-"""The beamforming methods of ``vbeam beamform``: the ``BEAMFORMERS`` registry.
+"""The beamforming methods of ``vbeam beamform`` (registered in ``vbcli.dsp.beamformers``).
 
 Every method reads the multichannel file in blocks and writes one mono
 beam (atomically: nothing is left behind on failure) plus what the JSON
 sidecar needs: the per-window delays (samples, + = lags the reference),
 weights and AOI.  Methods built on delay-and-sum or MVDR can hand their
 time-aligned channels to the Zelinski post-filter (``params.postfilter``).
-See docs/methods.md for each method's assumptions and defaults.
+
+A method is built by its registry entry's factory (the functions at the end:
+``ref``, ``ds``, ``ds_aoi``...) from its own options; what every method shares
+(speed of sound, post-filter, lost-target policy) is ``BeamParams``.  See
+docs/methods.md for each method's assumptions and defaults, docs/extending.md
+for adding one.
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TextIO
@@ -22,11 +27,15 @@ import numpy as np
 
 from vbcli.audio import audio_info, audio_writer
 from vbcli.dsp.aoi import AoiTrack, LostPolicy
+from vbcli.dsp.beamformers import BEAMFORMERS, BeamformerEntry
+from vbcli.dsp.beamformit import BeamformItConfig, write_tool_files
+from vbcli.dsp.beamformit import beamformit as run_beamformit
+from vbcli.dsp.beamformit import output_subtype as tool_subtype
 from vbcli.dsp.das import DasSteering, delay_and_sum, merge_steering
 from vbcli.dsp.mvdr import MvdrConfig, mvdr
 from vbcli.dsp.ola import FileReader, Reader
 from vbcli.dsp.postfilter import PostfilterConfig, postfilter
-from vbcli.errors import BeamformError
+from vbcli.errors import BeamformError, UsageError
 from vbcli.fsio import atomic_open, atomic_path
 from vbcli.geometry import DEFAULT_SPEED_OF_SOUND, ArrayGeometry, planar_delays
 from vbcli.progress import Progress
@@ -43,19 +52,12 @@ ProgressFn = Progress
 
 @dataclass(frozen=True)
 class BeamParams:
-    """Parameters common to the methods (each uses the ones it needs)."""
+    """What every method shares; a method's own settings are its options (its registry entry)."""
 
-    angle_deg: float = 0.0  # ds: steering angle (deg, + = left of the MRA)
-    channel: int | None = None  # ref: 0-based channel (default: the geometry's reference)
-    window_ms: float = 50.0  # ds/ds-aoi: steering update interval (ms)
-    crossfade_ms: float = 12.5  # ds/ds-aoi: transition between two windows' steerings (ms, <= window)
     c: float = DEFAULT_SPEED_OF_SOUND  # speed of sound (m/s)
-    lost: LostPolicy = field(default_factory=LostPolicy)
+    lost: LostPolicy = field(default_factory=LostPolicy)  # AOI methods: recorded with the beam
     postfilter: bool = False
     postfilter_config: PostfilterConfig = field(default_factory=PostfilterConfig)
-    mvdr: MvdrConfig = field(default_factory=MvdrConfig)
-    bfit_config: Any = None  # vbcli.dsp.beamformit.BeamformItConfig (None: the tool's defaults)
-    fractional: bool = False  # beamformit-aoi: keep fractional delays
 
 
 @dataclass(frozen=True)
@@ -118,14 +120,39 @@ class BeamOutput:
 
 
 class Beamformer(Protocol):
+    """What a beamformer entry's factory returns (``BeamMethod`` gives the defaults)."""
+
     @property
     def name(self) -> str: ...
-    @property
-    def description(self) -> str: ...
-    @property
-    def needs_aoi(self) -> bool: ...
 
-    def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput: ...
+    def window_samples(self, rate: int) -> int:
+        """The shortest audio (samples at ``rate``) the method can analyse: one analysis window."""
+        ...
+
+    def output_subtype(self, audio: Path, requested: str | None) -> str:
+        """The beam's sample format (soundfile subtype) for the input ``audio``; ``requested``: --format."""
+        ...
+
+    def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
+        """Write the beam of ``job`` to ``wav`` (a temporary path) and say what was done."""
+        ...
+
+    def tool_files(self, out: BeamOutput, stem: Path, overwrite: bool) -> list[Path]:
+        """Files the method writes beside the beam (``<stem>.del`` ...), after ``run``."""
+        ...
+
+
+class BeamMethod:
+    """The defaults of a beamformer: one-sample window, 16-bit output, no tool files."""
+
+    def window_samples(self, rate: int) -> int:
+        return 1
+
+    def output_subtype(self, audio: Path, requested: str | None) -> str:
+        return requested or "PCM_16"
+
+    def tool_files(self, out: BeamOutput, stem: Path, overwrite: bool) -> list[Path]:
+        return []
 
 
 # --------------------------------------------------------------------------- shared pieces
@@ -144,15 +171,21 @@ def _write_stream(wav: Path, rate: int, subtype: str, blocks: Iterator[np.ndarra
     return n
 
 
-def _hop(job: BeamJob, rate: int) -> int:
-    hop = int(round(job.params.window_ms * 1e-3 * rate))
-    if hop < 1:
-        raise BeamformError(f"window {job.params.window_ms} ms is shorter than one sample at {rate} Hz")
-    return hop
+@dataclass(frozen=True)
+class Windows:
+    """Steering updates of the delay-and-sum methods: every ``window_ms``, changed over ``crossfade_ms``."""
 
+    window_ms: float = 50.0  # steering update interval (ms)
+    crossfade_ms: float = 12.5  # transition between two windows' steerings (ms, <= window)
 
-def _crossfade(job: BeamJob, rate: int, hop: int) -> int:
-    return int(np.clip(round(job.params.crossfade_ms * 1e-3 * rate), 1, hop))
+    def hop(self, rate: int) -> int:
+        hop = int(round(self.window_ms * 1e-3 * rate))
+        if hop < 1:
+            raise BeamformError(f"window {self.window_ms} ms is shorter than one sample at {rate} Hz")
+        return hop
+
+    def crossfade(self, rate: int, hop: int) -> int:
+        return int(np.clip(round(self.crossfade_ms * 1e-3 * rate), 1, hop))
 
 
 def _max_delay(geometry: ArrayGeometry, c: float, rate: int) -> float:
@@ -178,9 +211,7 @@ def _angles(job: BeamJob, samples: np.ndarray, fixed_deg: float | None) -> np.nd
     return job.aoi.at(samples)
 
 
-def _finish(
-    blocks: Iterator[np.ndarray], job: BeamJob, reader: Reader, wav: Path, subtype: str
-) -> int:
+def _finish(blocks: Iterator[np.ndarray], job: BeamJob, reader: Reader, wav: Path, subtype: str) -> int:
     if job.params.postfilter:
         blocks = postfilter(blocks, reader.n_samples, reader.sample_rate, reader.channels,
                             job.params.postfilter_config)
@@ -199,13 +230,20 @@ def _common_parameters(job: BeamJob) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class Reference:
+class Reference(BeamMethod):
+    """One channel as it is; with the post-filter, filtered with the gain of every channel aligned on
+    it for a source at ``angle_deg``."""
+
+    channel: int | None = None  # 0-based (default: the geometry's reference)
+    angle_deg: float = 0.0
+    windows: Windows = Windows()
     name: str = "ref"
-    description: str = "the reference channel alone (no beamforming)"
-    needs_aoi: bool = False
+
+    def window_samples(self, rate: int) -> int:
+        return self.windows.hop(rate)
 
     def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
-        ch = job.geometry.reference if job.params.channel is None else job.params.channel
+        ch = job.geometry.reference if self.channel is None else self.channel
         with FileReader(job.audio) as reader:
             if not 0 <= ch < reader.channels:
                 raise BeamformError(
@@ -214,7 +252,7 @@ class Reference:
             rate = reader.sample_rate
             n_ch = reader.channels
             if job.params.postfilter:
-                blocks = _channel_with_aligned(reader, job, ch, progress)
+                blocks = _channel_with_aligned(reader, job, ch, self.angle_deg, self.windows, progress)
             else:
                 blocks = _copy_channel(reader, ch, progress)
             n = _finish(blocks, job, reader, wav, subtype)
@@ -224,21 +262,22 @@ class Reference:
                           np.array([0]), delays, weights)
 
 
-def _channel_with_aligned(reader: Reader, job: BeamJob, ch: int, progress: ProgressFn | None) -> Iterator[np.ndarray]:
+def _channel_with_aligned(reader: Reader, job: BeamJob, ch: int, angle_deg: float, windows: Windows,
+                          progress: ProgressFn | None) -> Iterator[np.ndarray]:
     """``(1 + C, n)`` blocks for the post-filter of one channel: the channel ``ch`` itself, then every
-    channel aligned on it for a source at ``--angle`` (weighted ``1/C`` as delay-and-sum weighs them:
+    channel aligned on it for a source at ``angle_deg`` (weighted ``1/C`` as delay-and-sum weighs them:
     the post-filter's gain estimate, a ratio of their cross- and auto-spectra, does not depend on it)."""
     rate, n_ch = reader.sample_rate, reader.channels
-    tau = planar_delays(job.geometry, job.params.angle_deg, job.params.c) * rate
+    tau = planar_delays(job.geometry, angle_deg, job.params.c) * rate
     tau = tau - tau[ch]
     uniform = np.full(n_ch, 1.0 / n_ch)
 
     def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.tile(tau, (len(s), 1)), np.tile(uniform, (len(s), 1))
 
-    hop = _hop(job, rate)
+    hop = windows.hop(rate)
     aligned = delay_and_sum(reader, hop, steer, 2 * _max_delay(job.geometry, job.params.c, rate),
-                            _crossfade(job, rate, hop), aligned=True, progress=progress)
+                            windows.crossfade(rate, hop), aligned=True, progress=progress)
     for block in aligned:
         block[0] = n_ch * block[1 + ch]  # the channel (zero delay), not the sum
         yield block
@@ -253,18 +292,21 @@ def _copy_channel(reader: Reader, ch: int, progress: ProgressFn | None, block: i
 
 
 @dataclass(frozen=True)
-class DelayAndSum:
+class DelayAndSum(BeamMethod):
     """Uniform-weight delay-and-sum, at a fixed angle (``ds``) or following the AOI (``ds-aoi``)."""
 
     name: str
-    description: str
-    needs_aoi: bool
+    angle_deg: float | None  # None: steered by the job's AOI timeline
+    windows: Windows = Windows()
+
+    def window_samples(self, rate: int) -> int:
+        return self.windows.hop(rate)
 
     def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
-        fixed = None if self.needs_aoi else job.params.angle_deg
+        fixed = self.angle_deg
         with FileReader(job.audio) as reader:
             rate, n_ch = reader.sample_rate, reader.channels
-            hop = _hop(job, rate)
+            hop = self.windows.hop(rate)
             delays_of = _delays_fn(job, rate, fixed)
             uniform = np.full(n_ch, 1.0 / n_ch)
 
@@ -273,12 +315,12 @@ class DelayAndSum:
 
             record: list[DasSteering] = []
             blocks = delay_and_sum(reader, hop, steer, _max_delay(job.geometry, job.params.c, rate),
-                                   _crossfade(job, rate, hop), aligned=job.params.postfilter, record=record,
-                                   progress=progress)
+                                   self.windows.crossfade(rate, hop), aligned=job.params.postfilter,
+                                   record=record, progress=progress)
             n = _finish(blocks, job, reader, wav, subtype)
         st = merge_steering(record)
-        params = {**_common_parameters(job), "window_ms": job.params.window_ms, "window_samples": hop,
-                  "crossfade_samples": _crossfade(job, rate, hop)}
+        params = {**_common_parameters(job), "window_ms": self.windows.window_ms, "window_samples": hop,
+                  "crossfade_samples": self.windows.crossfade(rate, hop)}
         if fixed is not None:
             params["angle_deg"] = fixed
         else:
@@ -290,13 +332,17 @@ class DelayAndSum:
 
 
 @dataclass(frozen=True)
-class MvdrAoi:
+class MvdrAoi(BeamMethod):
+    """MVDR steered by the job's AOI timeline."""
+
+    config: MvdrConfig = MvdrConfig()
     name: str = "mvdr-aoi"
-    description: str = "MVDR steered by the AOI, noise covariance from VAD-silent frames, diagonal loading"
-    needs_aoi: bool = True
+
+    def window_samples(self, rate: int) -> int:
+        return self.config.frame_len
 
     def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
-        cfg = job.params.mvdr
+        cfg = self.config
         with FileReader(job.audio) as reader:
             rate = reader.sample_rate
             delays_of = _delays_fn(job, rate, None)
@@ -319,27 +365,35 @@ class MvdrAoi:
 
 
 @dataclass(frozen=True)
-class BeamformItMethod:
+class BeamformItMethod(BeamMethod):
     """BeamformIt (``beamformit``) or B+AOI (``beamformit-aoi``: delays from the AOI timeline)."""
 
     name: str
-    description: str
     needs_aoi: bool
+    config: BeamformItConfig = BeamformItConfig()
+    fractional: bool = False  # B+AOI: keep fractional delays
+
+    def window_samples(self, rate: int) -> int:
+        return int(self.config.window_size * rate // 1000)
+
+    def output_subtype(self, audio: Path, requested: str | None) -> str:
+        return tool_subtype(self.config, audio_info(audio).subtype, requested)
+
+    def tool_files(self, out: BeamOutput, stem: Path, overwrite: bool) -> list[Path]:
+        return write_tool_files(out.tool_result, stem, overwrite)
 
     def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
-        from vbcli.dsp.beamformit import BeamformItConfig, beamformit
-
-        cfg = job.params.bfit_config or BeamformItConfig()
+        cfg = self.config
         delays_fn = _delays_fn(job, _rate(job.audio), None) if self.needs_aoi else None
-        fractional = bool(job.params.fractional and self.needs_aoi)
+        fractional = bool(self.fractional and self.needs_aoi)
         if job.params.postfilter:
             with atomic_path(wav.with_name(wav.stem + "-bfit.wav"), overwrite=True) as raw:
-                result = beamformit(job.audio, raw, cfg, subtype="FLOAT", overwrite=True, delays_fn=delays_fn,
-                                    fractional=fractional, progress=progress)
+                result = run_beamformit(job.audio, raw, cfg, subtype="FLOAT", overwrite=True,
+                                        delays_fn=delays_fn, fractional=fractional, progress=progress)
                 _postfilter_bfit(job, raw, result, wav, subtype)
         else:
-            result = beamformit(job.audio, wav, cfg, subtype=subtype, overwrite=True, delays_fn=delays_fn,
-                                fractional=fractional, progress=progress)
+            result = run_beamformit(job.audio, wav, cfg, subtype=subtype, overwrite=True,
+                                    delays_fn=delays_fn, fractional=fractional, progress=progress)
         delays = result.fractional_delays if result.fractional_delays is not None else result.delays
         params = {**_common_parameters(job), "config": asdict(cfg), "reference_channel": result.reference + 1,
                   "gain": result.gain}
@@ -385,23 +439,48 @@ def _postfilter_bfit(job: BeamJob, raw: Path, result: Any, wav: Path, subtype: s
         _finish(with_beam(), job, reader, wav, subtype)
 
 
-BEAMFORMERS: dict[str, Beamformer] = {
-    "ref": Reference(),
-    "ds": DelayAndSum("ds", "delay-and-sum steered to a fixed --angle (default 0 deg = the MRA)", False),
-    "ds-aoi": DelayAndSum("ds-aoi", "the paper's D&S+AOI: delay-and-sum following the AOI timeline, "
-                                    "updated every 50 ms window", True),
-    "mvdr-aoi": MvdrAoi(),
-    "beamformit": BeamformItMethod("beamformit", "BeamformIt re-implemented faithfully (blind weighted "
-                                                 "delay-and-sum; --config FILE, --kaldi)", False),
-    "beamformit-aoi": BeamformItMethod("beamformit-aoi", "the paper's B+AOI: BeamformIt with the AOI "
-                                                         "timeline's delays (whole samples; --fractional)", True),
-}
+# --------------------------------------------------------------------------- the factories
+# (named by the entries of vbcli.dsp.beamformers.BEAMFORMERS; their keyword arguments are the
+# entries' options, as the command line gives them)
+
+
+def ref(channel: int | None = None, angle_deg: float = 0.0, window_ms: float = 50.0) -> Reference:
+    """``channel``: 1-based (None: the geometry's reference)."""
+    return Reference(None if channel is None else channel - 1, angle_deg, Windows(window_ms))
+
+
+def ds(angle_deg: float = 0.0, window_ms: float = 50.0) -> DelayAndSum:
+    return DelayAndSum("ds", angle_deg, Windows(window_ms))
+
+
+def ds_aoi(window_ms: float = 50.0) -> DelayAndSum:
+    return DelayAndSum("ds-aoi", None, Windows(window_ms))
+
+
+def mvdr_aoi() -> MvdrAoi:
+    return MvdrAoi()
+
+
+def _bfit_config(config: str | None, kaldi: bool) -> BeamformItConfig:
+    if config and kaldi:
+        raise UsageError("give --config FILE or --kaldi, not both")
+    if config:
+        return BeamformItConfig.from_file(config)
+    return BeamformItConfig.kaldi() if kaldi else BeamformItConfig()
+
+
+def beamformit(config: str | None = None, kaldi: bool = False) -> BeamformItMethod:
+    return BeamformItMethod("beamformit", False, _bfit_config(config, kaldi))
+
+
+def beamformit_aoi(config: str | None = None, kaldi: bool = False, fractional: bool = False) -> BeamformItMethod:
+    return BeamformItMethod("beamformit-aoi", True, _bfit_config(config, kaldi), fractional)
 
 
 # --------------------------------------------------------------------------- the entry point
 
 
-def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
+def check_inputs(method: Beamformer, job: BeamJob, needs_aoi: bool) -> tuple[int, int, int]:
     """Check audio, geometry and AOI fit together; returns (channels, samples, rate)."""
     with FileReader(job.audio) as reader:
         n_ch, n, rate = reader.channels, reader.n_samples, reader.sample_rate
@@ -417,36 +496,23 @@ def check_inputs(method: Beamformer, job: BeamJob) -> tuple[int, int, int]:
             f"the audio has {n_ch}",
             hint="drop --postfilter for one-channel audio",
         )
-    window = max(_hop(job, rate), 1)
-    if isinstance(method, BeamformItMethod):
-        window = int(getattr(job.params.bfit_config, "window_size", 500) * rate // 1000)
+    window = max(method.window_samples(rate), 1)
     if n < window:
         raise BeamformError(
             f"{job.audio}: the audio is {n} samples ({n / rate * 1e3:.1f} ms), shorter than one "
             f"analysis window ({window} samples)",
         )
-    if method.needs_aoi and job.aoi is None:
+    if needs_aoi and job.aoi is None:
         raise BeamformError(
             f"method {method.name} needs an AOI timeline and there is none",
             hint="run `vbeam track TAKE` first (or pass --aoi FILE, or --angle DEG for a fixed direction)",
         )
-    if method.needs_aoi and job.aoi is not None:
+    if needs_aoi and job.aoi is not None:
         covered = job.aoi.coverage(n)
         if covered < MIN_AOI_COVERAGE:
             LOG.warning("%s: the AOI timeline covers %.1f %% of the audio (%.3f s); outside it the first "
                         "or last angle is held", job.aoi.source, 100 * covered, n / rate)
     return n_ch, n, rate
-
-
-def output_subtype(method: Beamformer, job: BeamJob, requested: str | None = None) -> str:
-    """The beam's sample format: ``requested``, else 16-bit PCM; for the BeamformIt methods the tool's
-    ``output_format`` decides when ``requested`` is None (default: the input's format)."""
-    if isinstance(method, BeamformItMethod):
-        from vbcli.dsp.beamformit import BeamformItConfig
-        from vbcli.dsp.beamformit import output_subtype as tool_subtype
-
-        return tool_subtype(job.params.bfit_config or BeamformItConfig(), audio_info(job.audio).subtype, requested)
-    return requested or "PCM_16"
 
 
 def beamform(
@@ -457,27 +523,40 @@ def beamform(
     overwrite: bool = False,
     sidecar: str | Path | None = None,
     progress: ProgressFn | None = None,
+    options: Mapping[str, Any] | None = None,
 ) -> BeamOutput:
-    """Run ``method_name`` on ``job``; write ``wav`` and its JSON ``sidecar`` atomically.
-
-    ``subtype`` is the sample format (``None``: the method's default, ``output_subtype``).  Both
-    files appear only when both are complete; neither replaces an existing file without ``overwrite``.
-    """
+    """Run the method ``method_name``, built with its ``options`` (its registry entry's), on ``job``;
+    write ``wav`` and its JSON ``sidecar`` atomically (``run_beamformer``)."""
     if method_name not in BEAMFORMERS:
         raise BeamformError(f"unknown method {method_name!r}", hint=f"use one of {', '.join(sorted(BEAMFORMERS))}")
-    method = BEAMFORMERS[method_name]
-    check_inputs(method, job)
-    subtype = output_subtype(method, job, subtype)
+    entry = BEAMFORMERS[method_name]
+    return run_beamformer(entry, entry.build(**(options or {})), job, wav, subtype, overwrite, sidecar, progress)
+
+
+def run_beamformer(
+    entry: BeamformerEntry,
+    method: Beamformer,
+    job: BeamJob,
+    wav: str | Path,
+    subtype: str | None = "PCM_16",
+    overwrite: bool = False,
+    sidecar: str | Path | None = None,
+    progress: ProgressFn | None = None,
+) -> BeamOutput:
+    """Run ``method`` (built by ``entry``) on ``job``; write ``wav`` and its JSON ``sidecar`` atomically.
+
+    ``subtype`` is the sample format (``None``: the method's default, ``Beamformer.output_subtype``).
+    Both files appear only when both are complete; neither replaces an existing file without
+    ``overwrite``.
+    """
+    check_inputs(method, job, entry.needs_aoi)
+    subtype = method.output_subtype(job.audio, subtype)
     with contextlib.ExitStack() as stack:
         tmp_json = stack.enter_context(atomic_path(sidecar, overwrite)) if sidecar is not None else None
         tmp_wav = stack.enter_context(atomic_path(wav, overwrite))
         out = method.run(job, tmp_wav, subtype, progress)
         out.subtype = subtype
-        if out.tool_result is not None:
-            from vbcli.dsp.beamformit import write_tool_files
-
-            stem = Path(wav).with_suffix("")
-            out.extra_files = write_tool_files(out.tool_result, stem, overwrite)
+        out.extra_files = method.tool_files(out, Path(wav).with_suffix(""), overwrite)
         if tmp_json is not None:
             with atomic_open(tmp_json, "w", overwrite=True) as handle:
                 out.write_sidecar(handle)  # type: ignore[arg-type]

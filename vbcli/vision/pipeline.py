@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import dataclasses
-import inspect
 import logging
 import math
 import multiprocessing as mp
@@ -16,7 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vbcli.errors import TakeError, UsageError
+from vbcli.errors import TakeError
 from vbcli.geometry import KINECT_RGB, CameraIntrinsics, CameraMount
 from vbcli.progress import Progress
 from vbcli.take import TABLES, TableStream, Take, read_table
@@ -33,27 +32,14 @@ HEAD_PAN = "head_pan_joint_rad"
 
 
 def build_detector(name: str, options: dict[str, Any]) -> Detector:
-    """``DETECTORS[name](**options)``, refusing options the detector does not take."""
-    check_options(name, options)
-    return DETECTORS[name](**options)
+    """The detector ``name`` built with ``options`` (``DETECTORS``), refusing options it does not take."""
+    detector: Detector = DETECTORS.entry(name).build(**options)
+    return detector
 
 
 def check_options(name: str, options: dict[str, Any]) -> None:
-    """A ``UsageError`` for an unknown detector or an option it does not take."""
-    if name not in DETECTORS:
-        raise UsageError(f"unknown detector {name!r}", hint=f"choose one of {', '.join(sorted(DETECTORS))}")
-    factory = DETECTORS[name]
-    params = inspect.signature(factory).parameters
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-    if not takes_any:
-        extra = sorted(set(options) - set(params))
-        if extra:
-            raise UsageError(
-                f"option(s) {', '.join('--' + e.replace('_', '-') for e in extra)} do not apply to the "
-                f"{name} detector",
-                hint=f"the {name} detector takes: "
-                + (", ".join("--" + p.replace("_", "-") for p in params) or "no options"),
-            )
+    """A ``UsageError`` for an unknown detector, or an option (or value) it does not take."""
+    DETECTORS.entry(name).resolve(options)
 
 
 # --------------------------------------------------------------------------- frames
