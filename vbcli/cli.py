@@ -2,13 +2,22 @@
 
 Commands live in ``vbcli/commands/<name>.py``, each exposing ``command`` (a
 ``click.Command``); they are found by module name and imported only when
-used, so ``vbeam info`` does not pay for OpenCV or pyroomacoustics.
+used, so ``vbeam info`` does not pay for OpenCV or pyroomacoustics.  ``vbeam
+--help`` imports none of them: it reads each command's one-line help from
+the docstring of its ``command`` function in the module's source.  A command
+module imports at its top only what its options need (click, the options
+helpers, the registries); it imports the libraries when it runs, so that
+``vbeam CMD --help`` loads no numerical library either
+(tests/commands/test_help.py checks both).
 """
 
 from __future__ import annotations
 
+import ast
 import importlib
+import importlib.util
 import pkgutil
+from pathlib import Path
 
 import click
 
@@ -33,6 +42,28 @@ class LazyGroup(VbeamCommandGroup):
         module = importlib.import_module(f"vbcli.commands.{cmd_name}")
         command: click.Command = module.command
         return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The commands with their one-line help, as click lists them, without importing them."""
+        names = self.list_commands(ctx)
+        if not names:
+            return
+        limit = formatter.width - 6 - max(len(name) for name in names)
+        rows = [(name, click.Command(name, help=docstring(name)).get_short_help_str(limit)) for name in names]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+def docstring(name: str) -> str | None:
+    """The docstring of the ``command`` function of ``vbcli/commands/<name>.py``, from its source."""
+    spec = importlib.util.find_spec(f"vbcli.commands.{name}")
+    if spec is None or spec.origin is None:
+        return None
+    tree = ast.parse(Path(spec.origin).read_text(encoding="utf-8"))
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and node.name == "command":
+            return ast.get_docstring(node, clean=False)
+    return None
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

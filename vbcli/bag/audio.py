@@ -29,26 +29,15 @@ from typing import Any, Literal
 
 import numpy as np
 
+from vbcli.bag.formats import MAX_RATE, SAMPLE_FORMATS
 from vbcli.errors import AudioFormatError, BagError
 from vbcli.take import Gap
 
-# ROS sample_format -> (numpy dtype of one sample, soundfile subtype, bytes per sample)
-SAMPLE_FORMATS: dict[str, tuple[str, str, int]] = {
-    "S16LE": ("<i2", "PCM_16", 2),
-    "S16BE": (">i2", "PCM_16", 2),
-    "S24LE": ("<i4", "PCM_24", 3),
-    "S32LE": ("<i4", "PCM_32", 4),
-    "S32BE": (">i4", "PCM_32", 4),
-    "F32LE": ("<f4", "FLOAT", 4),
-    "F32BE": (">f4", "FLOAT", 4),
-    "F64LE": ("<f8", "DOUBLE", 8),
-}
 WAVE_CODINGS = ("wave", "wav", "pcm", "raw", "")
 CODINGS = ("wave", "mp3")
 
 StampAt = Literal["first", "end"]
 Clock = Literal["stamps", "samples"]  # what places a chunk: its stamp (gaps, overlaps) or the sample count alone
-MAX_RATE = 1_000_000  # Hz: no audio recording samples faster (beyond it a rate is a typo, not a recording)
 MIN_RATE = 1000  # Hz: a rate the stamps imply below this is not a rate but stamps that do not follow the audio
 RATE_TOLERANCE = 0.10  # the stamps may imply a rate this far (relative) from the stated one
 RATE_WINDOW_NS = 1_000_000_000  # stamp time over which StampRate measures one local rate

@@ -12,7 +12,6 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 BagFormat = Literal["ros1", "ros2-sqlite3", "ros2-mcap"]
-BAG_FORMATS: tuple[str, ...] = ("ros1", "ros2-sqlite3", "ros2-mcap")
 
 AUDIO_MSGS = {
     "audio_common_msgs/msg/AudioData": "uint8[] data\n",

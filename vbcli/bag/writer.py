@@ -13,7 +13,8 @@ from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 
-from vbcli.bag.types import BAG_FORMATS, Messages, ros_of, typestore_for
+from vbcli.bag.formats import BAG_FORMATS
+from vbcli.bag.types import Messages, ros_of, typestore_for
 from vbcli.errors import UsageError
 from vbcli.fsio import check_writable
 

@@ -7,9 +7,7 @@ from pathlib import Path
 
 import click
 
-from vbcli.bag.audio import MAX_RATE, SAMPLE_FORMATS
-from vbcli.bag.extract import ExtractOptions, extract_bag, format_listing, list_bag
-from vbcli.bag.recording import RecordingOptions, extract_recording
+from vbcli.bag.formats import MAX_RATE, SAMPLE_FORMATS
 from vbcli.commands.options import (
     common_options,
     finite,
@@ -19,8 +17,6 @@ from vbcli.commands.options import (
     progress,
 )
 from vbcli.errors import UsageError
-from vbcli.take import Take
-from vbcli.takecheck import describe_take, format_description
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".mp3", ".aif", ".aiff")
 PATH = click.Path(path_type=Path)
@@ -140,6 +136,11 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     after separately with --end/--start); float samples that are NaN or
     infinite (the data is not in that --audio-format).
     """
+    from vbcli.bag.extract import ExtractOptions, extract_bag, format_listing, list_bag
+    from vbcli.bag.recording import RecordingOptions, extract_recording
+    from vbcli.take import Take
+    from vbcli.takecheck import describe_take, format_description
+
     plain = inputs[0].suffix.lower() in AUDIO_SUFFIXES
     if list_only:
         if plain:

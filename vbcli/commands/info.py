@@ -7,8 +7,6 @@ import json
 import click
 
 from vbcli.commands.options import common_options
-from vbcli.take import Take
-from vbcli.takecheck import describe_take, format_description
 
 
 @click.command("info")
@@ -17,5 +15,8 @@ from vbcli.takecheck import describe_take, format_description
 @common_options
 def command(take: str, as_json: bool) -> None:
     """Show a take's streams, durations, rates, gaps and the steps that made it."""
+    from vbcli.take import Take
+    from vbcli.takecheck import describe_take, format_description
+
     desc = describe_take(Take.open(take))
     click.echo(json.dumps(desc, indent=2) if as_json else format_description(desc))

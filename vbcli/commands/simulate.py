@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from vbcli.bag.types import BAG_FORMATS
+from vbcli.bag.formats import BAG_FORMATS
 from vbcli.commands.options import (
     choice_of,
     common_options,
@@ -17,10 +17,8 @@ from vbcli.commands.options import (
     progress,
 )
 from vbcli.errors import UsageError
-from vbcli.sim.run import SimRequest, simulate
 from vbcli.sim.scene import CONDITIONS, PRESETS, Scene
 from vbcli.sim.speech import SPLITS
-from vbcli.take import truth_dir_for
 
 
 def list_conditions() -> str:
@@ -73,6 +71,9 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
     flite reads the test split of vbeam's sentences (--split train: the training sentences, for
     adaptation data); scene.json's "sentences" names the split and the id of every sentence read.
     """
+    from vbcli.sim.run import SimRequest, simulate
+    from vbcli.take import truth_dir_for
+
     if list_conditions:
         click.echo(_listing())
         return

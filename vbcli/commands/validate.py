@@ -5,7 +5,6 @@ from __future__ import annotations
 import click
 
 from vbcli.commands.options import VbeamClickException, common_options, status
-from vbcli.takecheck import validate_take
 
 
 @click.command("validate")
@@ -19,6 +18,8 @@ def command(takes: tuple[str, ...], no_hash: bool) -> None:
     Partial outputs an interrupted command left in or beside a take
     (.NAME.partial-*) are problems too.
     """
+    from vbcli.takecheck import validate_take
+
     total = 0
     for take in takes:
         problems = validate_take(take, hashes=not no_hash)

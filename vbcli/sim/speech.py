@@ -27,9 +27,9 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import soundfile as sf
-from scipy.signal import resample_poly
 
+# soundfile and scipy are imported where they are used: `vbeam simulate --help` imports this module
+# (for SPLITS) and must not load them.
 from vbcli.errors import MissingToolError, SimulationError, UsageError
 
 FS = 16000
@@ -134,6 +134,10 @@ def to_16k(audio: np.ndarray, rate: int) -> np.ndarray:
     if rate == FS:
         return audio
     frac = Fraction(FS, int(rate)).limit_denominator(1000)
+    from scipy.signal import (
+        resample_poly,  # imported here: `vbeam simulate --help` needs SPLITS, not scipy
+    )
+
     return resample_poly(audio, frac.numerator, frac.denominator)
 
 
@@ -166,6 +170,8 @@ def _flite_cached(text: str, voice: str) -> np.ndarray:
         if proc.returncode != 0 or not out.is_file():
             raise SimulationError(f"flite failed for voice {voice!r}: {proc.stderr.strip() or proc.returncode}",
                                   hint=f"check `flite -lv` lists {voice}")
+        import soundfile as sf
+
         audio, rate = sf.read(str(out), dtype="float64", always_2d=True)
     return normalise(to_16k(audio[:, 0], rate))
 
@@ -189,6 +195,8 @@ AUDIO_EXT = (".wav", ".flac", ".ogg", ".mp3")
 
 
 def _read_mono(path: Path) -> np.ndarray | None:
+    import soundfile as sf
+
     try:
         audio, rate = sf.read(str(path), dtype="float64", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, OSError):
