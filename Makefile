@@ -29,8 +29,10 @@ test: unit lint typecheck
 unit:
 	$(PYTHON) -m pytest -q
 
+# ruff (with the complexity limit, C901) and the import contracts of pyproject.toml (import-linter)
 lint:
 	$(PYTHON) -m ruff check vbcli tests benchmarks
+	$(dir $(PYTHON))lint-imports --no-cache --no-logo
 
 typecheck:
 	$(PYTHON) -m mypy vbcli

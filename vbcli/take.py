@@ -318,17 +318,7 @@ def _convert(tp: Any, data: Any, where: str) -> Any:
     if tp is Any:
         return data
     if origin in (typing.Union, types.UnionType):
-        if data is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _convert(arg, data, where)
-            except TakeError as exc:
-                errors.append(str(exc))
-        raise TakeError("; ".join(errors))
+        return _convert_union(args, data, where)
     if origin is Literal:
         if data not in args:
             raise TakeError(f"{where}: {data!r} is not one of {list(args)}")
@@ -343,22 +333,44 @@ def _convert(tp: Any, data: Any, where: str) -> Any:
             raise TakeError(f"{where}: expected an object, found {type(data).__name__}")
         return {str(k): _convert(args[1], v, f"{where}.{k}") for k, v in data.items()}
     if dataclasses.is_dataclass(tp):
-        if not isinstance(data, dict):
-            raise TakeError(f"{where}: expected an object, found {type(data).__name__}")
-        hints = typing.get_type_hints(tp)
-        kwargs: dict[str, Any] = {}
-        known = {f.name for f in dataclasses.fields(tp)} - {UNKNOWN}
-        if isinstance(tp, type) and issubclass(tp, Record):
-            # kept verbatim for the writer (a newer minor version's fields; "unknown" itself included)
-            kwargs[UNKNOWN] = {str(k): v for k, v in data.items() if k not in known}
-        for f in dataclasses.fields(tp):
-            if f.name == UNKNOWN:
-                continue
-            if f.name in data:
-                kwargs[f.name] = _convert(hints[f.name], data[f.name], f"{where}.{f.name}")
-            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise TakeError(f"{where}: missing field {f.name!r}")
-        return typing.cast(Any, tp)(**kwargs)
+        return _convert_dataclass(tp, data, where)
+    return _convert_scalar(tp, data, where)
+
+
+def _convert_union(args: tuple[Any, ...], data: Any, where: str) -> Any:
+    if data is None and type(None) in args:
+        return None
+    errors = []
+    for arg in args:
+        if arg is type(None):
+            continue
+        try:
+            return _convert(arg, data, where)
+        except TakeError as exc:
+            errors.append(str(exc))
+    raise TakeError("; ".join(errors))
+
+
+def _convert_dataclass(tp: Any, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise TakeError(f"{where}: expected an object, found {type(data).__name__}")
+    hints = typing.get_type_hints(tp)
+    kwargs: dict[str, Any] = {}
+    known = {f.name for f in dataclasses.fields(tp)} - {UNKNOWN}
+    if isinstance(tp, type) and issubclass(tp, Record):
+        # kept verbatim for the writer (a newer minor version's fields; "unknown" itself included)
+        kwargs[UNKNOWN] = {str(k): v for k, v in data.items() if k not in known}
+    for f in dataclasses.fields(tp):
+        if f.name == UNKNOWN:
+            continue
+        if f.name in data:
+            kwargs[f.name] = _convert(hints[f.name], data[f.name], f"{where}.{f.name}")
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise TakeError(f"{where}: missing field {f.name!r}")
+    return typing.cast(Any, tp)(**kwargs)
+
+
+def _convert_scalar(tp: Any, data: Any, where: str) -> Any:
     if tp is float:
         if isinstance(data, bool) or not isinstance(data, (int, float)):
             raise TakeError(f"{where}: expected a number, found {data!r}")

@@ -12,8 +12,8 @@ import pytest
 
 import vbcli
 from vbcli.asr.decoders import DecoderSpec
-from vbcli.asr.recognisers import pocketsphinx_paths
 from vbcli.asr.lm import lm_words, missing_pronunciations
+from vbcli.asr.recognisers import pocketsphinx_paths
 from vbcli.errors import UsageError
 from vbcli.sim import speech
 from vbcli.sim.speech import SPLITS, draw_sentences, sentence_pool, sentences
