@@ -26,8 +26,8 @@ single_thread()
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from tests.vision import testframes as tf  # noqa: E402
 from vbcli.take import Take  # noqa: E402
-from vbcli.vision import testframes as tf  # noqa: E402
 from vbcli.vision.detectors import DETECTORS  # noqa: E402
 from vbcli.vision.pipeline import evaluate, track_take  # noqa: E402
 

@@ -14,10 +14,10 @@ import soundfile as sf
 from click.testing import CliRunner
 
 from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
+from tests.vision import testframes as tf
 from vbcli.cli import cli
 from vbcli.geometry import KINECT_RGB
 from vbcli.take import TABLES, Take, read_table
-from vbcli.vision import testframes as tf
 
 AOI_DEG = 15.0  # the sign's (and the talker's) AOI: left of the image centre
 FPS = 10.0

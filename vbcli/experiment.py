@@ -30,17 +30,17 @@ from vbcli.charts import CONDITION_ORDER, method_colours, order_conditions, orde
 from vbcli.errors import TakeError, described
 from vbcli.fsio import read_text
 from vbcli.kaldi import read_segments
+from vbcli.sim.scene import PAPER_MEAN_ABS_AOI_DEG
 from vbcli.take import Take
 from vbcli.vision.pipeline import Timeline, evaluate, has_truth, truth_at
 
-# The paper's reported WER reductions against BeamformIt (%, positive = lower WER), sec. 5 / Fig. 5,
-# and its mean |AOI| (deg) with the head fixed and with visual servoing.
+# The paper's reported WER reductions against BeamformIt (%, positive = lower WER), sec. 5 / Fig. 5
+# (its mean |AOI| with the head fixed and with visual servoing: vbcli.sim.scene.PAPER_MEAN_ABS_AOI_DEG).
 PAPER_REDUCTIONS: dict[str, dict[str, float]] = {
     "beamformit-aoi": {"NST-1": 6.0, "VbST-1": 9.4, "NST-2": 0.9, "VbST-2": 5.2},
     "ds-aoi": {"NST-1": 12.2, "VbST-1": 15.7, "NST-2": 8.0, "VbST-2": 9.7},
 }
 PAPER_LABELS = {"beamformit-aoi": "B+AOI", "ds-aoi": "D&S+AOI"}
-PAPER_MEAN_ABS_AOI_DEG = {"NST": 15.7, "VbST": 4.5}
 PAPER_CONDITIONS = CONDITION_ORDER
 
 

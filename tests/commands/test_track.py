@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from tests.vision import testframes as tf
 from vbcli.cli import cli
 from vbcli.take import TABLES, Take, read_table
-from vbcli.vision import testframes as tf
 
 FPS = 30.0
 

@@ -1,4 +1,5 @@
-"""BeamformIt stage by stage, on crafted inputs, against hand-computed values and slow loops from the spec."""
+"""BeamformIt stage by stage, on crafted inputs, against hand-computed values and slow loops written from
+docs/beamformit.md."""
 
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ def slow_nbest(row: np.ndarray, margin: int, nbest: int) -> tuple[list[int], lis
 
 
 def slow_gcc(x_in: np.ndarray, x_ref: np.ndarray, margin: int) -> np.ndarray:
-    """GCC-PHAT in float64 from the spec: lags -m-1 .. m-1."""
+    """GCC-PHAT in float64 as docs/beamformit.md describes it: lags -m-1 .. m-1."""
     w = len(x_in)
     nfft = fft_size(w)
     win = 0.54 - 0.46 * np.cos(2 * np.pi * np.arange(w) / (w - 1))
@@ -316,7 +317,7 @@ def test_nbest_viterbi_hand_lattice():
 
 
 def _slow_pass1(delays, values, w):
-    """Pass 1 from the spec, channel by channel, with slow loops."""
+    """Pass 1 as docs/beamformit.md describes it, channel by channel, with slow loops."""
     T, C, N = delays.shape
 
     def emission(vals):
@@ -342,7 +343,8 @@ def _slow_pass1(delays, values, w):
 
 
 def _slow_pass2(delays, values, w):
-    """Pass 2 from the spec: 2**C states, channel 0 the MSB, transition sum leaving the last channel out."""
+    """Pass 2 as docs/beamformit.md describes it: 2**C states, channel 0 the MSB, transition sum leaving the
+    last channel out."""
     T, C, N = delays.shape
     K = 1 << C
     combo = [[(s >> (C - 1 - c)) & 1 for c in range(C)] for s in range(K)]

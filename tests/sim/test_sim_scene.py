@@ -20,7 +20,7 @@ from vbcli.sim.scene import (
 
 def test_span_gives_the_paper_mean_aoi() -> None:
     motion = Motion()
-    span = span_for_mean_aoi(PAPER_MEAN_ABS_AOI_DEG, 2.0, motion)
+    span = span_for_mean_aoi(PAPER_MEAN_ABS_AOI_DEG["NST"], 2.0, motion)
     assert mean_abs_aoi_deg(span, 2.0, motion) == pytest.approx(15.7, abs=1e-3)
     # constant speed at vmax would need a smaller span: dwell-free trapezoid spends longer near the ends
     uniform = np.linspace(-1, 1, 100001)

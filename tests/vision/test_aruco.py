@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.vision import testframes as tf
 from vbcli.errors import UsageError
-from vbcli.vision import testframes as tf
 from vbcli.vision.aruco import ArucoDetector, marker_center
 from vbcli.vision.detectors import DETECTORS
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.vision import testframes as tf
 from vbcli.geometry import KINECT, KINECT_RGB, CameraIntrinsics, CameraMount, planar_delays
 from vbcli.take import Take
-from vbcli.vision import testframes as tf
 from vbcli.vision.bearing import azimuth_at, pixels_to_aoi, undistort_pixels
 from vbcli.vision.pipeline import track_take
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.vision import testframes as tf
 from vbcli.take import Take
-from vbcli.vision import testframes as tf
 from vbcli.vision.pipeline import evaluate, track_take
 
 

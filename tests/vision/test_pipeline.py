@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 import soundfile as sf
 
+from tests.vision import testframes as tf
 from vbcli.bag.recording import RecordingOptions, extract_recording
 from vbcli.errors import TakeError
 from vbcli.fsio import write_text
 from vbcli.geometry import KINECT_RGB, CameraIntrinsics
 from vbcli.take import CAMERA_FILE, TABLES, CameraStream, Take, read_table, write_table
-from vbcli.vision import testframes as tf
 from vbcli.vision.pipeline import kinect_defaults, track_take
 
 BASE = CameraIntrinsics(640, 480, 600.0, 600.0, 330.0, 250.0)

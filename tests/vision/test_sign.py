@@ -7,7 +7,7 @@ import zlib
 import numpy as np
 import pytest
 
-from vbcli.vision import testframes as tf
+from tests.vision import testframes as tf
 from vbcli.vision.detection import Detection
 from vbcli.vision.detectors import DETECTORS
 from vbcli.vision.sign import fit_octagon

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.vision import testframes as tf
 from vbcli.errors import DetectorError, UsageError
-from vbcli.vision import testframes as tf
 from vbcli.vision.detectors import DETECTORS
 from vbcli.vision.face import FaceDetector, bundled_cascade
 

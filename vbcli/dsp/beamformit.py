@@ -13,7 +13,7 @@ whole samples, ``d_c`` of channel ``c`` against the reference ``r`` means
 ``vbcli.geometry.planar_delays``.  Frame ``k`` analyses samples
 ``[k*S, k*S + W)``; hop ``k`` sums the ``2*S`` samples from ``k*S + d_c(k)``.
 
-Besides the spec, these details of the tool's source are reproduced: the
+Besides the stages docs/beamformit.md describes, these details of the tool's source are reproduced: the
 output scale also takes the maximum of a short last segment when ``n`` is
 not a multiple of the number of segments; the N-best search ignores maxima
 at or below -1; the Viterbi backtrace stops at frame 1, so frame 0 keeps

@@ -23,7 +23,7 @@ from vbcli.geometry import KINECT_RGB, CameraIntrinsics
 from vbcli.sim.scene import Box, Scene
 
 NEAR = 0.05
-SIGN_BGR = (32, 16, 200)  # RGB (200, 16, 32)
+SIGN_BGR = (32, 16, 200)  # the sign plate's face, RGB (200, 16, 32); the tests' frames draw it too
 
 
 def world_to_camera(yaw: float) -> np.ndarray:

@@ -15,7 +15,9 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-PAPER_MEAN_ABS_AOI_DEG = 15.7  # paper, section 5: head fixed at 0 deg
+#: The paper's mean |AOI| (section 5), deg: head fixed at 0 deg (the NST conditions) and with visual
+#: servoing (VbST).
+PAPER_MEAN_ABS_AOI_DEG = {"NST": 15.7, "VbST": 4.5}
 PAPER_SERVO_MEAN_ABS_AOI_DEG = 4.5
 
 
@@ -119,7 +121,7 @@ class Scene:
     rt60_s: float = 0.5
     path_y_m: float = 1.6  # the line the base moves along
     p2_x_m: float = 4.0
-    head_height_m: float = 1.3  # Kinect height on the PR2 head (issue; PR2 head ~1.3-1.4 m)
+    head_height_m: float = 1.3  # Kinect height on the PR2 head (about 1.3-1.4 m; docs/simulation.md)
     pan_axis_to_array_m: float = 0.10  # Kinect sits ~10 cm in front of the pan axis on the PR2 head
     target_distance_m: float = 2.0  # paper, section 2.2: 2 m from P2
     speaker_centre_z_m: float = 1.15  # TANNOY 501a box on a stand, its centre
@@ -159,7 +161,7 @@ class Scene:
     def span_m(self) -> float:
         if self.motion.span_m > 0:
             return self.motion.span_m
-        return span_for_mean_aoi(PAPER_MEAN_ABS_AOI_DEG, self.target_distance_m, self.motion)
+        return span_for_mean_aoi(PAPER_MEAN_ABS_AOI_DEG["NST"], self.target_distance_m, self.motion)
 
     def noise_positions(self) -> list[tuple[float, float, float]]:
         return [self.noise1_m, self.noise2_m][: self.noise_sources]

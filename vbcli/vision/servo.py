@@ -36,7 +36,7 @@ Detector = Callable[[np.ndarray], Sequence[DetectionLike]]
 
 @dataclass(frozen=True)
 class ServoParams:
-    latency_s: float = 0.10  # detector round trip (the paper's GPU server); issue default
+    latency_s: float = 0.10  # detector round trip (the paper's GPU server; docs/simulation.md)
     deadband_deg: float = 1.0  # "if the target is not centred"
     kp_per_s: float = 6.0  # velocity command per rad of pan error (1/s)
     ki_per_s2: float = 0.0  # optional integral term (PI)

@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 
 from vbcli.geometry import KINECT_RGB, CameraIntrinsics
+from vbcli.sim.camera import SIGN_BGR  # the plate's face, as the simulator draws it
 
-SIGN_BGR = (32, 16, 200)  # the plate's face, RGB (200, 16, 32)
 _SHIFT = 4
 _ONE = 1 << _SHIFT
 
