@@ -211,14 +211,21 @@ def _angles(job: BeamJob, samples: np.ndarray, fixed_deg: float | None) -> np.nd
     return job.aoi.at(samples)
 
 
-def _finish(blocks: Iterator[np.ndarray], job: BeamJob, reader: Reader, wav: Path, subtype: str) -> int:
+def write_beam(blocks: Iterator[np.ndarray], job: BeamJob, reader: Reader, wav: Path, subtype: str) -> int:
+    """Write a method's beam to ``wav``; returns its length in samples.
+
+    ``blocks`` are ``(1, n)`` pieces of the beam, in order; with the post-filter (``job.params.postfilter``)
+    ``(1 + C, n)``: the beam, then the channels time-aligned on it and weighted as the beam weighs
+    them, from which the post-filter estimates its gain.
+    """
     if job.params.postfilter:
         blocks = postfilter(blocks, reader.n_samples, reader.sample_rate, reader.channels,
                             job.params.postfilter_config)
     return _write_stream(wav, reader.sample_rate, subtype, blocks)
 
 
-def _common_parameters(job: BeamJob) -> dict[str, Any]:
+def common_parameters(job: BeamJob) -> dict[str, Any]:
+    """The sidecar parameters every method records: speed of sound, geometry, post-filter."""
     out: dict[str, Any] = {"c_m_s": job.params.c, "geometry": job.geometry.name,
                            "postfilter": job.params.postfilter}
     if job.params.postfilter:
@@ -255,10 +262,10 @@ class Reference(BeamMethod):
                 blocks = _channel_with_aligned(reader, job, ch, self.angle_deg, self.windows, progress)
             else:
                 blocks = _copy_channel(reader, ch, progress)
-            n = _finish(blocks, job, reader, wav, subtype)
+            n = write_beam(blocks, job, reader, wav, subtype)
         delays = np.zeros((1, n_ch))
         weights = np.eye(n_ch)[ch][None]
-        return BeamOutput(self.name, {**_common_parameters(job), "channel": ch + 1}, rate, n,
+        return BeamOutput(self.name, {**common_parameters(job), "channel": ch + 1}, rate, n,
                           np.array([0]), delays, weights)
 
 
@@ -317,9 +324,9 @@ class DelayAndSum(BeamMethod):
             blocks = delay_and_sum(reader, hop, steer, _max_delay(job.geometry, job.params.c, rate),
                                    self.windows.crossfade(rate, hop), aligned=job.params.postfilter,
                                    record=record, progress=progress)
-            n = _finish(blocks, job, reader, wav, subtype)
+            n = write_beam(blocks, job, reader, wav, subtype)
         st = merge_steering(record)
-        params = {**_common_parameters(job), "window_ms": self.windows.window_ms, "window_samples": hop,
+        params = {**common_parameters(job), "window_ms": self.windows.window_ms, "window_samples": hop,
                   "crossfade_samples": self.windows.crossfade(rate, hop)}
         if fixed is not None:
             params["angle_deg"] = fixed
@@ -349,12 +356,12 @@ class MvdrAoi(BeamMethod):
             masks: list[np.ndarray] = []
             blocks = mvdr(reader, delays_of, cfg, aligned=job.params.postfilter, noise_mask=masks,
                           progress=progress)
-            n = _finish(blocks, job, reader, wav, subtype)
+            n = write_beam(blocks, job, reader, wav, subtype)
             n_ch = reader.channels
         hop = cfg.frame_len // 2
         starts = np.arange(0, n, hop)
         noise = np.concatenate(masks) if masks else np.zeros(0, bool)
-        params = {**_common_parameters(job), "frame_len": cfg.frame_len, "hop": hop,
+        params = {**common_parameters(job), "frame_len": cfg.frame_len, "hop": hop,
                   "forget_s": cfg.forget_s, "loading": cfg.loading, "vad": asdict(cfg.vad),
                   "lost": asdict(job.params.lost)}
         return BeamOutput(self.name, params, rate, n, starts, delays_of(starts),
@@ -395,7 +402,7 @@ class BeamformItMethod(BeamMethod):
             result = run_beamformit(job.audio, wav, cfg, subtype=subtype, overwrite=True,
                                     delays_fn=delays_fn, fractional=fractional, progress=progress)
         delays = result.fractional_delays if result.fractional_delays is not None else result.delays
-        params = {**_common_parameters(job), "config": asdict(cfg), "reference_channel": result.reference + 1,
+        params = {**common_parameters(job), "config": asdict(cfg), "reference_channel": result.reference + 1,
                   "gain": result.gain}
         if self.needs_aoi:
             params["fractional"] = fractional
@@ -436,7 +443,7 @@ def _postfilter_bfit(job: BeamJob, raw: Path, result: Any, wav: Path, subtype: s
                 pos += block.shape[1]
                 yield block
 
-        _finish(with_beam(), job, reader, wav, subtype)
+        write_beam(with_beam(), job, reader, wav, subtype)
 
 
 # --------------------------------------------------------------------------- the factories
