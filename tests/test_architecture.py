@@ -15,6 +15,11 @@ import tomllib
 
 import vbcli
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: import-linter's own TOML reader
+    import tomli as tomllib  # type: ignore[no-redef]
+
 pytest.importorskip("importlinter", reason="import-linter is in the dev extra")
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -461,3 +461,14 @@ def test_eval_ref_names_a_reference_the_take_lacks(take):
     res = invoke("beamform", take, "-m", "ds-aoi", "--eval", "--eval-ref", "early")
     assert res.exit_code == 1 and "clean_early.wav" in res.output
     assert Take.open(take).manifest.streams.beams == {}  # checked before beamforming
+
+
+@pytest.mark.parametrize("option", ["--aoi", "--config"])
+def test_an_output_over_a_method_option_file_is_refused(take, tmp_path, option):
+    """The files a method's options name (--aoi, --config) are inputs: -o may not write over them."""
+    path = tmp_path / "given.txt"
+    path.write_text("keep\n")
+    method = "ds-aoi" if option == "--aoi" else "beamformit"
+    res = invoke("beamform", take, "-m", method, option, path, "-o", path, "--overwrite")
+    assert res.exit_code == 2 and "input" in res.output
+    assert path.read_text() == "keep\n"

@@ -72,9 +72,9 @@ DECODERS: Registry[DecoderEntry] = Registry("decoder", "--decoder", [
     DecoderEntry(
         "pocketsphinx", "CMU PocketSphinx 5 (bundled en-us model by default)", f"{IMPL}:PocketSphinxDecoder", (
             Option("hmm", Path, help="acoustic model directory.", metavar="DIR"),
-            Option("lm", Path, help="language model file (vbeam lm makes the task model).", dir_okay=False),
-            Option("dictionary", Path, help="pronunciation dictionary.", flag="--dict", dir_okay=False),
-            Option("jsgf", Path, help="JSGF grammar (instead of --lm).", dir_okay=False),
+            Option("lm", Path, help="language model file (vbeam lm makes the task model).", metavar="FILE"),
+            Option("dictionary", Path, help="pronunciation dictionary.", flag="--dict", metavar="FILE"),
+            Option("jsgf", Path, help="JSGF grammar (instead of --lm).", metavar="FILE"),
         ), check=f"{IMPL}:check_pocketsphinx", describe=f"{IMPL}:describe_pocketsphinx"),
     DecoderEntry("vosk", "Vosk (Kaldi) with a local --model DIR", f"{IMPL}:VoskDecoder", (MODEL,),
                  check=f"{IMPL}:check_vosk"),
@@ -86,7 +86,7 @@ DECODERS: Registry[DecoderEntry] = Registry("decoder", "--decoder", [
                             metavar="TEMPLATE"),
                  ), check=f"{IMPL}:check_command"),
     DecoderEntry("hyp", "no decoding: score --hyp FILE", f"{IMPL}:HypothesisFile", (
-        Option("hyp", Path, help="hypothesis file (Kaldi 'utt words' or trn).", dir_okay=False),
+        Option("hyp", Path, help="hypothesis file (Kaldi 'utt words' or trn).", metavar="FILE"),
     ), needs_audio=False, check=f"{IMPL}:check_hyp"),
 ])
 

@@ -26,6 +26,8 @@ def _click_type(option: Option) -> Any:
     if option.choices:
         return click.Choice(option.choices)
     if option.type is int:
+        if option.min is None and option.max is None:
+            return int
         return click.IntRange(min=None if option.min is None else int(option.min),
                               max=None if option.max is None else int(option.max))
     if option.type is float:
@@ -52,8 +54,11 @@ def option_help(registry: Registry[Any], name: str) -> str:
     for entry, option in declared:
         helps.setdefault(option.help, []).append(entry)
     everyone = len(declared) == len(registry)
-    text = "; ".join(help_.rstrip(".") if everyone and len(helps) == 1 else f"{', '.join(users)}: {help_.rstrip('.')}"
-                     for help_, users in helps.items()) + "."
+    if everyone and len(helps) == 1:
+        text = next(iter(helps)).rstrip(".") + "."
+        text = text[:1].upper() + text[1:]
+    else:
+        text = "; ".join(f"{', '.join(users)}: {help_.rstrip('.')}" for help_, users in helps.items()) + "."
     defaults = {entry: option.default for entry, option in declared
                 if option.default is not None and option.type is not bool}
     if defaults:

@@ -33,7 +33,7 @@ class BeamformerEntry(Entry):
 ANGLE_HELP = "deg from the MRA, + = left"
 #: The options of every AOI-steered method, consumed by the take-level code, not by the method.
 STEERING = (
-    Option("aoi", str, help="AOI timeline CSV (default: the take's aoi.csv; '-' reads stdin; the columns "
+    Option("aoi", Path, help="AOI timeline CSV (default: the take's aoi.csv; '-' reads stdin; the columns "
            "stamp_ns,aoi_deg suffice).", metavar="FILE|-"),
     Option("angle_deg", float, help=f"a known, fixed direction ({ANGLE_HELP}) that replaces the AOI timeline.",
            flag="--angle", metavar="DEG", min=-90, max=90),
