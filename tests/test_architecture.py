@@ -43,13 +43,14 @@ def test_every_module_of_vbcli_is_in_a_layer():
 def test_the_contracts_hold():
     proc = lint(ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "3 kept, 0 broken" in proc.stdout
+    assert "4 kept, 0 broken" in proc.stdout
 
 
 @pytest.mark.parametrize(("module", "line", "broken"), [
     ("vbcli/take.py", "import vbcli.commands.options", "vbcli is layered: no import points up"),
     ("vbcli/dsp/pipeline.py", "import click", "click only in vbcli.cli and vbcli.commands"),
     ("vbcli/dsp/aoi.py", "import vbcli.dsp.pipeline", "no import cycle between the modules of a package"),
+    ("vbcli/commands/score.py", "import vbcli.commands.report", "no command imports another command"),
 ])
 def test_a_wrong_import_breaks_a_contract(tmp_path, module, line, broken):
     shutil.copytree(ROOT / "vbcli", tmp_path / "vbcli", ignore=shutil.ignore_patterns("__pycache__"))
