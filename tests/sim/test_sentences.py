@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 
 import vbcli
-from vbcli.asr.decoders import DecoderSpec
+from vbcli.asr.decoders import DecoderSpec, pocketsphinx_paths
 from vbcli.asr.lm import lm_words, missing_pronunciations
-from vbcli.asr.recognisers import pocketsphinx_paths
 from vbcli.errors import UsageError
 from vbcli.sim import speech
 from vbcli.sim.speech import SPLITS, draw_sentences, sentence_pool, sentences

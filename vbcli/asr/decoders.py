@@ -75,7 +75,7 @@ DECODERS: Registry[DecoderEntry] = Registry("decoder", "--decoder", [
             Option("lm", Path, help="language model file (vbeam lm makes the task model).", metavar="FILE"),
             Option("dictionary", Path, help="pronunciation dictionary.", flag="--dict", metavar="FILE"),
             Option("jsgf", Path, help="JSGF grammar (instead of --lm).", metavar="FILE"),
-        ), check=f"{IMPL}:check_pocketsphinx", describe=f"{IMPL}:describe_pocketsphinx"),
+        ), check=f"{IMPL}:check_pocketsphinx", describe=f"{IMPL}:pocketsphinx_files"),
     DecoderEntry("vosk", "Vosk (Kaldi) with a local --model DIR", f"{IMPL}:VoskDecoder", (MODEL,),
                  check=f"{IMPL}:check_vosk"),
     DecoderEntry("faster-whisper", "faster-whisper (CTranslate2) with a local --model DIR", f"{IMPL}:WhisperDecoder",
@@ -124,6 +124,13 @@ class Hypotheses(Protocol):
     def where(self) -> str: ...
 
     def hypotheses(self) -> dict[str, str]: ...
+
+
+def pocketsphinx_paths(spec: DecoderSpec) -> dict[str, str | None]:
+    """The model files PocketSphinx uses for ``spec``: those given, else its bundled en-us model."""
+    from vbcli.asr.recognisers import pocketsphinx_files
+
+    return pocketsphinx_files(**spec.options)
 
 
 def check_decoder(spec: DecoderSpec) -> DecoderEntry:

@@ -13,7 +13,7 @@
 * ``HypothesisFile``: no decoding, an existing hypothesis file is scored.
 
 The ``check_*`` functions are the entries' cheap checks (packages, model
-files), run once before any worker starts; ``describe_pocketsphinx`` resolves
+files), run once before any worker starts; ``pocketsphinx_files`` resolves
 the model files a score file records.
 """
 
@@ -29,7 +29,7 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import soundfile as sf
@@ -38,16 +38,13 @@ from vbcli.asr.refs import read_hypotheses
 from vbcli.asr.segment import DECODER_RATE_HZ
 from vbcli.errors import DecoderError, UsageError
 
-if TYPE_CHECKING:
-    from vbcli.asr.decoders import DecoderSpec
-
-
 # --------------------------------------------------------------------------- pocketsphinx
 
 
-def describe_pocketsphinx(hmm: str | None = None, lm: str | None = None, dictionary: str | None = None,
-                          jsgf: str | None = None) -> dict[str, str | None]:
-    """The model files PocketSphinx will use: those given, else its bundled en-us model."""
+def pocketsphinx_files(hmm: str | None = None, lm: str | None = None, dictionary: str | None = None,
+                       jsgf: str | None = None) -> dict[str, str | None]:
+    """The model files PocketSphinx will use: those given, else its bundled en-us model (what the
+    score file records)."""
     import pocketsphinx
 
     base = Path(pocketsphinx.get_model_path()) / "en-us"
@@ -59,18 +56,13 @@ def describe_pocketsphinx(hmm: str | None = None, lm: str | None = None, diction
     }
 
 
-def pocketsphinx_paths(spec: DecoderSpec) -> dict[str, str | None]:
-    """``describe_pocketsphinx`` of a pocketsphinx ``spec``."""
-    return describe_pocketsphinx(**spec.options)
-
-
 def check_pocketsphinx(hmm: str | None = None, lm: str | None = None, dictionary: str | None = None,
                        jsgf: str | None = None) -> None:
     if importlib.util.find_spec("pocketsphinx") is None:
         raise DecoderError("the pocketsphinx decoder needs the pocketsphinx package", hint="pip install pocketsphinx")
     if lm and jsgf:
         raise UsageError("give either --lm or --jsgf, not both")
-    paths = describe_pocketsphinx(hmm, lm, dictionary, jsgf)
+    paths = pocketsphinx_files(hmm, lm, dictionary, jsgf)
     if not Path(str(paths["hmm"])).is_dir():
         raise DecoderError(
             f"{paths['hmm']}: acoustic model directory not found",
@@ -87,7 +79,7 @@ class PocketSphinxDecoder:
                  jsgf: str | None = None) -> None:
         import pocketsphinx
 
-        paths = describe_pocketsphinx(hmm, lm, dictionary, jsgf)
+        paths = pocketsphinx_files(hmm, lm, dictionary, jsgf)
         kwargs: dict[str, Any] = {"hmm": paths["hmm"], "dict": paths["dict"], "loglevel": "FATAL",
                                   "samprate": DECODER_RATE_HZ}
         if paths["jsgf"]:

@@ -43,8 +43,7 @@ def command(output: str, texts: tuple[Path, ...], vocabulary: str, order: int, d
     word.  Prints the model's size and the OOV rate and perplexity of the
     test split.
     """
-    from vbcli.asr.decoders import DecoderSpec
-    from vbcli.asr.recognisers import pocketsphinx_paths
+    from vbcli.asr.decoders import DecoderSpec, pocketsphinx_paths
 
     fmt = model_format(output)
     if output != STDIO:
