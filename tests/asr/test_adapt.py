@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from vbcli.asr import adapt as adapt_mod
 from vbcli.asr import s3io
 from vbcli.asr.adapt import AdaptRequest, adapt, run_tool, tools_available
-from vbcli.asr.decoders import DecoderSpec, PocketSphinxDecoder, pocketsphinx_paths
+from vbcli.asr.decoders import DecoderSpec, load_decoder, pocketsphinx_paths
 from vbcli.cli import cli
 from vbcli.errors import ToolError
 from vbcli.fsio import sha256_file
@@ -92,7 +92,7 @@ def test_pocketsphinx_decodes_with_the_adapted_model(map_model: tuple[Path, adap
     utts = json.loads((model / "work/data/utterances.json").read_text())["utterances"]
     clean = next(u for u in utts if u["noisy"] is False)
     pcm, _ = sf.read(str(model / "work/wav" / f"{clean['fileid']}.wav"), dtype="int16")
-    hyp = PocketSphinxDecoder(DecoderSpec(hmm=str(model))).decode(pcm)
+    hyp = load_decoder(DecoderSpec(hmm=str(model))).decode(pcm)
     ref = next(line.split(" ", 1)[1] for line in (train / "refs/text").read_text().splitlines()
                if line.startswith(clean["utt"] + " "))
     assert len(set(hyp.split()) & set(ref.lower().split())) >= 2, (hyp, ref)

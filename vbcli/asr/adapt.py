@@ -77,6 +77,7 @@ import soundfile as sf
 
 from vbcli import __version__
 from vbcli.asr import s3io
+from vbcli.asr.models import MANIFEST, MANIFEST_SCHEMA, METHODS, model_summary  # noqa: F401
 from vbcli.asr.refs import build_references
 from vbcli.asr.segment import DECODER_RATE_HZ, AudioSource, cut_by_segments
 from vbcli.errors import (
@@ -88,18 +89,15 @@ from vbcli.errors import (
     UsageError,
 )
 from vbcli.fsio import sha256_file, write_bytes, write_text
+from vbcli.sim.scene import TRAIN_SCENE_SCHEMA
 from vbcli.take import Take
 from vbcli.takecheck import read_kaldi_map, read_segments
 
 LOG = logging.getLogger("vbcli.asr.adapt")
 
-METHODS = ("map", "mllr")
 MIXW_FLOOR = 1e-7  # the bundled en-us sendump's largest byte, 158, stands for weights of 1e-7
 MODEL_FILES = ("mdef", "means", "variances", "transition_matrices", "sendump", "feat.params", "noisedict")
-MANIFEST = "manifest.json"
-MANIFEST_SCHEMA = "vbeam.adapted-model"
 MANIFEST_VERSION = "1.0"
-TRAIN_SCENE_SCHEMA = "vbeam.train-scene"  # truth/scene.json of vbeam simulate --train
 WORK = "work"
 LOG_TAIL_LINES = 6
 
@@ -878,28 +876,3 @@ def adapt(req: AdaptRequest, progress: StageProgress | None = None) -> AdaptResu
                        tuple(s.stage for s in stamps if s.reused))
 
 
-def model_summary(hmm: str | os.PathLike[str]) -> dict[str, Any] | None:
-    """What a score file records of an adapted model directory: its manifest's hash and summary,
-    and whether the model files still hash as the manifest says; None without a manifest."""
-    path = Path(hmm) / MANIFEST
-    if not path.is_file():
-        return None
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        if doc.get("schema") != MANIFEST_SCHEMA:
-            return None
-        training = doc["training"]
-        files = doc["files"]
-        match = all((Path(hmm) / n).is_file() and sha256_file(Path(hmm) / n) == h for n, h in files.items())
-        return {
-            "manifest": str(path), "manifest_sha256": sha256_file(path), "method": doc["method"],
-            "created": doc.get("created"), "base_model": doc["base_model"]["path"],
-            "takes": [t["path"] for t in training["takes"]], "utterances": training["utterances"],
-            "audio_s": training["audio_s"], "speakers": training["speakers"],
-            "excluded_speakers": training.get("excluded_speakers", []),
-            "sentence_splits": sorted({str((t.get("scene") or {}).get("sentence_split")) for t in training["takes"]}),
-            "files_match_manifest": match,
-        }
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise DecoderError(f"{path}: not a readable adapted-model manifest: {exc}",
-                           hint="re-make the model with vbeam adapt, or remove manifest.json") from exc

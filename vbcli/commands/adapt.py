@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from vbcli.asr.adapt import METHODS, AdaptRequest, adapt
+from vbcli.asr.models import METHODS
 from vbcli.commands.options import (
     common_options,
     finite,
@@ -82,6 +82,8 @@ def command(takes: tuple[str, ...], output: Path | None, method: str, channel: i
     A finished MODEL_DIR is replaced only with --overwrite.  Progress and stage
     messages (-v) go to stderr; the summary (CPU seconds, minutes of audio) to stdout.
     """
+    from vbcli.asr.adapt import AdaptRequest, adapt
+
     if not takes:
         raise UsageError("give one or more training takes", hint="make one with: vbeam simulate --train -o train")
     if output is None:

@@ -56,7 +56,6 @@ import numpy as np
 from scipy.signal import fftconvolve
 
 from vbcli import __version__
-from vbcli.asr.adapt import TRAIN_SCENE_SCHEMA
 from vbcli.audio import audio_writer
 from vbcli.errors import SimulationError, UsageError
 from vbcli.fsio import write_text
@@ -70,7 +69,7 @@ from vbcli.sim.acoustics import (
 )
 from vbcli.sim.noise import RestaurantNoise, RobotNoise
 from vbcli.sim.run import START_NS, _robot_gains
-from vbcli.sim.scene import Scene, array_to_room, mic_positions
+from vbcli.sim.scene import TRAIN_SCENE_SCHEMA, Scene, array_to_room, mic_positions
 from vbcli.sim.speech import (
     FLITE_VOICES,
     Sentence,
