@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 from vbcli.audio import write_audio
 from vbcli.geometry import KINECT, KINECT_RGB
@@ -101,3 +102,16 @@ def build_full_take(path: Path, seed: int = 0, seconds: float = 2.0) -> Path:
 @pytest.fixture
 def full_take(tmp_path: Path) -> Path:
     return build_full_take(tmp_path / "take")
+
+
+# Hypothesis profiles: ``ci`` (the default: few examples, the same ones every run) and ``thorough`` for
+# local runs (``pytest --hypothesis-profile thorough``: many random examples; failures kept in .hypothesis/).
+settings.register_profile(
+    "ci", max_examples=40, deadline=None, derandomize=True, database=None, print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+settings.register_profile(
+    "thorough", max_examples=1000, deadline=None, print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+settings.load_profile("ci")
