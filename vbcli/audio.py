@@ -35,6 +35,23 @@ def unreadable(where: object, exc: BaseException) -> AudioFormatError:
     return AudioFormatError(f"{shown_path(str(where))}: not a readable audio file: {soundfile_reason(exc)}")
 
 
+def check_finite(block: np.ndarray, path: str | os.PathLike[str], start: int, sample_rate: int) -> None:
+    """Refuse a ``(channels, n)`` block of the file ``path`` (from sample ``start``) with a NaN or an
+    infinity in it: naming the first one's channel and sample, and what usually causes it."""
+    bad = ~np.isfinite(block)
+    if not bad.any():
+        return
+    ch, i = (int(v[0]) for v in np.nonzero(bad))
+    first = start + i
+    raise AudioFormatError(
+        f"{shown_path(str(path))}: channel {ch + 1}, sample {first} ({first / sample_rate:.3f} s) is {block[ch, i]}: "
+        f"the audio has non-finite samples ({int(bad.sum())} in samples {start}..{start + block.shape[1] - 1})",
+        hint="float audio with NaN or infinities is damaged or was decoded with the wrong sample format "
+             "(e.g. extract --audio-format f32le on 16-bit data); re-extract it and check the take with "
+             "`vbeam validate`",
+    )
+
+
 def audio_info(path: str | os.PathLike[str]) -> sf._SoundFileInfo:
     try:
         return sf.info(str(path))
@@ -45,12 +62,15 @@ def audio_info(path: str | os.PathLike[str]) -> sf._SoundFileInfo:
 def read_audio(
     path: str | os.PathLike[str], start: int = 0, stop: int | None = None, dtype: str = "float64"
 ) -> tuple[np.ndarray, int]:
-    """Samples ``[start, stop)`` as ``(channels, samples)`` floats in [-1, 1), and the rate in Hz."""
+    """Samples ``[start, stop)`` as ``(channels, samples)`` floats in [-1, 1), and the rate in Hz
+    (``AudioFormatError`` for a NaN or an infinity in a float file: :func:`check_finite`)."""
     try:
         data, rate = sf.read(str(path), start=start, stop=stop, dtype=dtype, always_2d=True)
     except (RuntimeError, sf.LibsndfileError) as exc:
         raise unreadable(path, exc) from exc
-    return np.ascontiguousarray(data.T), int(rate)
+    signal = np.ascontiguousarray(data.T)
+    check_finite(signal, path, start, int(rate))
+    return signal, int(rate)
 
 
 def iter_blocks(
@@ -71,6 +91,7 @@ def iter_blocks(
     with handle:
         buf = np.empty((block, handle.channels), dtype=dtype)
         kept = 0  # samples of the previous block at the start of buf
+        position = 0  # of the first sample read next
         while True:
             try:
                 got = len(handle.read(out=buf[kept:]))
@@ -79,6 +100,8 @@ def iter_blocks(
             if not got:
                 return
             end = kept + got
+            check_finite(buf[kept:end].T, path, position, handle.samplerate)
+            position += got
             yield buf[:end].T.copy()  # a new array: buf is read into again
             kept = min(overlap, end)
             buf[:kept] = buf[end - kept:end]

@@ -25,7 +25,7 @@ import numpy as np
 import soundfile as sf
 
 from vbcli.asr.refs import Utterance
-from vbcli.audio import resample, unreadable
+from vbcli.audio import check_finite, resample, unreadable
 from vbcli.errors import AudioFormatError, ScoreError
 from vbcli.fsio import sha256_file
 
@@ -92,11 +92,16 @@ class AudioSource:
         with self._open() as f:
             f.seek(start)
             data = f.read(stop - start, dtype="float64", always_2d=True)
-        return np.ascontiguousarray(data[:, self.channel])
+        signal = np.ascontiguousarray(data[:, self.channel])
+        check_finite(signal[None], self.name, start, self.rate)
+        return signal
 
     def blocks(self, block: int) -> Iterator[np.ndarray]:
         with self._open() as f:
+            start = 0
             for chunk in f.blocks(blocksize=block, dtype="float64", always_2d=True):
+                check_finite(chunk[:, self.channel][None], self.name, start, self.rate)
+                start += len(chunk)
                 yield chunk[:, self.channel]
 
     def pcm16(self, cut: Cut) -> np.ndarray:

@@ -47,9 +47,8 @@ from typing import Protocol
 import numpy as np
 import scipy.fft
 
-from vbcli.audio import audio_info, audio_writer, read_audio
+from vbcli.audio import audio_info, audio_writer, check_finite, read_audio
 from vbcli.dsp.gcc import fft_size, gcc_phat_lags, nbest_peaks, spectra
-from vbcli.dsp.ola import check_finite
 from vbcli.errors import BeamformError, UsageError
 from vbcli.fsio import atomic_open, check_writable
 from vbcli.progress import Progress

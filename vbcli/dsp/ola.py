@@ -12,7 +12,6 @@ the recording; output comes out in order, sample-aligned with the input.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,8 +21,7 @@ import numpy as np
 import scipy.fft
 import soundfile as sf
 
-from vbcli.audio import unreadable
-from vbcli.errors import AudioFormatError
+from vbcli.audio import check_finite, unreadable
 
 
 class Reader(Protocol):
@@ -50,23 +48,6 @@ class ArrayReader:
         if b > a:
             out[:, a - start : b - start] = self.signal[:, a:b]
         return out
-
-
-def check_finite(block: np.ndarray, path: str | os.PathLike[str], start: int, sample_rate: int) -> None:
-    """Refuse a ``(channels, n)`` block of the file ``path`` (from sample ``start``) with a NaN or an
-    infinity in it: naming the first one's channel and sample, and what usually causes it."""
-    bad = ~np.isfinite(block)
-    if not bad.any():
-        return
-    ch, i = (int(v[0]) for v in np.nonzero(bad))
-    first = start + i
-    raise AudioFormatError(
-        f"{path}: channel {ch + 1}, sample {first} ({first / sample_rate:.3f} s) is {block[ch, i]}: "
-        f"the audio has non-finite samples ({int(bad.sum())} in samples {start}..{start + block.shape[1] - 1})",
-        hint="float audio with NaN or infinities is damaged or was decoded with the wrong sample format "
-             "(e.g. extract --audio-format f32le on 16-bit data); re-extract it and check the take with "
-             "`vbeam validate`",
-    )
 
 
 class FileReader:
