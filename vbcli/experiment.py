@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -28,7 +27,7 @@ import numpy as np
 
 from vbcli.charts import CONDITION_ORDER, method_colours, order_conditions, order_methods
 from vbcli.errors import TakeError, described
-from vbcli.fsio import read_text
+from vbcli.fsio import read_json, read_text
 from vbcli.take import Take
 from vbcli.takecheck import read_segments
 from vbcli.vision.pipeline import Timeline, evaluate, has_truth, truth_at
@@ -74,10 +73,24 @@ def _csv_dicts(path: str | os.PathLike[str]) -> csv.DictReader[str]:
     return csv.DictReader(io.StringIO(text, newline=""))
 
 
-def read_csv_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:
-    """A CSV file with a header line as a list of dicts (strings)."""
+def read_csv_rows(path: str | os.PathLike[str], columns: Sequence[str] = (),
+                  what: str = "a CSV table") -> list[dict[str, str]]:
+    """A CSV file with a header line as a list of dicts (strings); ``TakeError`` naming the file
+    when the header lacks one of ``columns`` or a line has more or fewer fields than the header."""
+    reader = _csv_dicts(path)
     try:
-        return list(_csv_dicts(path))
+        header = list(reader.fieldnames or [])
+        missing = [c for c in columns if c not in header]
+        if missing:
+            raise TakeError(f"{path}: no column {', '.join(missing)} in the header {','.join(header)!r}",
+                            hint=f"expected {what} (columns {', '.join(columns)}...)")
+        rows = []
+        for row in reader:
+            if None in row or None in row.values():
+                more = "more" if None in row else "fewer"
+                raise TakeError(f"{path}: line {reader.line_num} has {more} fields than the header's {len(header)}")
+            rows.append(row)
+        return rows
     except csv.Error as exc:
         raise TakeError(f"{path}: not a readable CSV file: {exc}") from exc
 
@@ -99,6 +112,13 @@ def concat_csv(paths: Sequence[str | os.PathLike[str]]) -> str:
         except csv.Error as exc:
             raise TakeError(f"{path}: not a readable CSV file: {exc}") from exc
     return rows_to_csv(rows, header or [])
+
+
+# The columns each summary reads from the CSV tables of the other steps (report.csv, experiment aoi, eval).
+REPORT_INPUT = ("condition", "method", "wer_percent", "ci_low_percent", "ci_high_percent", "utterances")
+TRACKING_INPUT = ("condition", "snr_db", "true_mean_abs_aoi_deg", "tracked_mean_abs_aoi_deg", "error_mean_abs_deg",
+                  "error_rms_deg", "error_p95_deg", "detection_rate")
+EVAL_INPUT = ("beam", "si_sdr_db", "pesq_mos", "stoi")
 
 
 def _num(text: str | None) -> float:
@@ -156,9 +176,15 @@ def take_snr_db(take: Take) -> float:
     truth = take.manifest.streams.truth
     if truth is None or truth.scene is None:
         return math.nan
-    scene = json.loads(take.file(truth.scene.path).read_text(encoding="utf-8"))
-    value = scene.get("results", {}).get("snr_db", scene.get("scene", {}).get("snr_db"))
-    return math.nan if value is None else float(value)
+    path = take.file(truth.scene.path)
+    scene = read_json(path, "the simulator's scene (JSON)", TakeError)
+    parts = [scene.get(key) for key in ("results", "scene")] if isinstance(scene, dict) else []
+    found = [part["snr_db"] for part in parts if isinstance(part, dict) and part.get("snr_db") is not None]
+    if not found:
+        return math.nan
+    if isinstance(found[0], bool) or not isinstance(found[0], (int, float)):
+        raise TakeError(f"{path}: snr_db is {found[0]!r}, expected a number (dB)")
+    return float(found[0])
 
 
 def _mean_abs(values: np.ndarray) -> float:
@@ -414,14 +440,14 @@ def summary_markdown(
         if report_md.is_file():
             parts.append(read_text(report_md, "a vbeam report.md"))
         if baseline == "beamformit":
-            parts.append("\n" + paper_comparison(read_csv_rows(path), label))
+            parts.append("\n" + paper_comparison(read_csv_rows(path, REPORT_INPUT, "a vbeam report.csv"), label))
     if curves is not None:
         parts.append("## WER against SNR\n")
         parts.append(f"`{Path(curves).name}` and `{Path(curves).with_suffix('.png').name}`.\n")
     if tracking is not None:
         parts.append("## Angle of incidence and tracking\n")
-        parts.append(aoi_comparison(read_csv_rows(tracking)))
+        parts.append(aoi_comparison(read_csv_rows(tracking, TRACKING_INPUT, "vbeam experiment aoi's CSV")))
     if eval_csv is not None:
         parts.append("\n## Signal quality per method\n")
-        parts.append(eval_means(read_csv_rows(eval_csv)))
+        parts.append(eval_means(read_csv_rows(eval_csv, EVAL_INPUT, "vbeam experiment eval's CSV")))
     return "\n".join(parts)

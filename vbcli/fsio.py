@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import hashlib
+import json
 import os
 import shutil
 import sys
@@ -200,6 +201,19 @@ def read_text(path: str | os.PathLike[str], what: str = "text",
             f"{shown}: not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}); expected {what}",
             hint="is it the right file? Text in another encoding converts with: iconv -t UTF-8",
         ) from None
+
+
+def read_json(path: str | os.PathLike[str], what: str = "JSON", error: type[VbeamError] = VbeamError) -> Any:
+    """A user's JSON file, parsed; ``error`` naming the file when it is missing, not UTF-8 or not JSON."""
+    try:
+        text = read_text(path, what, error)
+    except FileNotFoundError:
+        raise error(f"{os.fspath(path)}: file not found; expected {what}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{os.fspath(path)}: not valid JSON ({exc.msg}, line {exc.lineno} column {exc.colno}); "
+                    f"expected {what}") from None
 
 
 def _umask() -> int:

@@ -152,24 +152,27 @@ class ArrayGeometry:
     @classmethod
     def from_dict(cls, data: dict[str, Any], origin: str = "geometry") -> ArrayGeometry:
         try:
-            mics = tuple(_triple(p) for p in data["mics_m"])
+            mics = tuple(_triple(p) for p in _mapping(data, "the geometry")["mics_m"])
             names = tuple(str(n) for n in data.get("channel_names") or [f"ch{i + 1}" for i in range(len(mics))])
-            cam = data.get("camera") or {}
+            cam = _mapping(data.get("camera") or {}, "camera")
             mount = CameraMount(
                 translation_m=_triple(cam.get("translation_m", (0.0, 0.0, 0.0))),
-                yaw_deg=float(cam.get("yaw_deg", 0.0)),
-                pitch_deg=float(cam.get("pitch_deg", 0.0)),
-                roll_deg=float(cam.get("roll_deg", 0.0)),
+                yaw_deg=_number(cam.get("yaw_deg", 0.0), "camera.yaw_deg"),
+                pitch_deg=_number(cam.get("pitch_deg", 0.0), "camera.pitch_deg"),
+                roll_deg=_number(cam.get("roll_deg", 0.0), "camera.roll_deg"),
             )
             return cls(
                 name=str(data.get("name", origin)),
                 mics_m=mics,
                 channel_names=names,
-                reference=int(data.get("reference", 0)),
-                speed_of_sound_m_s=float(data.get("speed_of_sound_m_s", DEFAULT_SPEED_OF_SOUND)),
+                reference=_integer(data.get("reference", 0), "reference"),
+                speed_of_sound_m_s=_number(data.get("speed_of_sound_m_s", DEFAULT_SPEED_OF_SOUND),
+                                           "speed_of_sound_m_s"),
                 camera=mount,
                 note=str(data.get("note", "")),
             )
+        except GeometryError as exc:
+            raise GeometryError(f"{origin}: {exc.message}", hint=exc.hint) from exc
         except (KeyError, TypeError, ValueError) as exc:
             raise GeometryError(
                 f"{origin}: not a valid array geometry ({described(exc)})",
@@ -178,13 +181,41 @@ class ArrayGeometry:
             ) from exc
 
 
+def _mapping(value: Any, what: str) -> Any:
+    if not isinstance(value, dict):
+        raise TypeError(f"{what} is {type(value).__name__}, expected an object")
+    return value
+
+
+def _number(value: Any, what: str, finite: bool = True) -> float:
+    """A (finite) number of a user's geometry or intrinsics (``ValueError`` naming ``what`` otherwise)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ValueError(f"{what} is {value!r}, expected a number")
+    try:
+        number = float(value)
+    except ValueError:
+        raise ValueError(f"{what} is {value!r}, expected a number") from None
+    if finite and not math.isfinite(number):
+        raise ValueError(f"{what} is {value!r}, expected a finite number")
+    return number
+
+
+def _integer(value: Any, what: str) -> int:
+    number = _number(value, what)
+    if number != int(number):
+        raise ValueError(f"{what} is {value!r}, expected a whole number")
+    return int(number)
+
+
 def _triple(value: Any) -> tuple[float, float, float]:
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"position {value!r} is not a list of 2 or 3 coordinates")
     seq = list(value)
     if len(seq) == 2:
         seq.append(0.0)
     if len(seq) != 3:
         raise ValueError(f"position {value!r} does not have 2 or 3 coordinates")
-    return (float(seq[0]), float(seq[1]), float(seq[2]))
+    return (_number(seq[0], "x"), _number(seq[1], "y"), _number(seq[2], "z"))
 
 
 KINECT = ArrayGeometry(
@@ -303,15 +334,19 @@ class CameraIntrinsics:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CameraIntrinsics:
+        """Intrinsics from JSON data; ``ValueError``, ``KeyError`` or ``TypeError`` naming the field
+        when one is missing or not a number (the image size: a whole one).  Values no camera has
+        (fx <= 0, NaN) are for the caller to judge (``vbcli.vision.pipeline.check_intrinsics``)."""
+        _mapping(data, "the intrinsics")
+        distortion = data.get("distortion", ()) or ()
+        if not isinstance(distortion, (list, tuple)):
+            raise ValueError(f"distortion is {distortion!r}, expected a list of numbers")
         return cls(
-            width=int(data["width"]),
-            height=int(data["height"]),
-            fx=float(data["fx"]),
-            fy=float(data["fy"]),
-            cx=float(data["cx"]),
-            cy=float(data["cy"]),
+            width=_integer(data["width"], "width"),
+            height=_integer(data["height"], "height"),
+            **{k: _number(data[k], k, finite=False) for k in ("fx", "fy", "cx", "cy")},
             distortion_model=str(data.get("distortion_model", "plumb_bob")),
-            distortion=tuple(float(v) for v in data.get("distortion", ()) or ()),
+            distortion=tuple(_number(v, "distortion", finite=False) for v in distortion),
         )
 
 

@@ -30,7 +30,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 
 from vbcli import __version__
-from vbcli.errors import SchemaVersionError, TakeError
+from vbcli.errors import GeometryError, SchemaVersionError, TakeError, described
 from vbcli.fsio import atomic_dir, atomic_open, read_text, sha256_file, write_text
 from vbcli.geometry import ArrayGeometry, CameraIntrinsics
 
@@ -229,7 +229,15 @@ class Manifest(Record):
 
     @property
     def array(self) -> ArrayGeometry:
-        return ArrayGeometry.from_dict(self.geometry, origin=f"{MANIFEST} geometry")
+        return self.array_of(MANIFEST)
+
+    def array_of(self, where: str) -> ArrayGeometry:
+        """The array geometry (``where``: the manifest's path for messages); a ``TakeError`` (the
+        take's data, not the user's request) when it is not valid."""
+        try:
+            return ArrayGeometry.from_dict(self.geometry, origin=f"{where} geometry")
+        except GeometryError as exc:
+            raise TakeError(exc.message, hint=exc.hint) from exc
 
     def with_streams(self, **changes: Any) -> Manifest:
         return dataclasses.replace(self, streams=dataclasses.replace(self.streams, **changes))
@@ -290,6 +298,11 @@ def _jsonable(value: Any) -> Any:
 
 
 UNKNOWN = "unknown"  # the field of Record that holds a record's unknown JSON fields
+# The least value a manifest field may hold, by field name in every record that has it (a rate of
+# 0 Hz or -1 samples is refused when read, as a wrong type is); every integer fits in 64 bits.
+FIELD_MIN = {"sample_rate_hz": 1, "channels": 1, "samples": 0, "bytes": 0, "count": 0, "width": 0, "height": 0,
+             "rows": 0, "utterances": 0, "words": 0}
+INT64 = 1 << 63
 
 
 def to_dict(obj: Any) -> Any:
@@ -355,9 +368,14 @@ def _convert(tp: Any, data: Any, where: str) -> Any:
             if f.name == UNKNOWN:
                 continue
             if f.name in data:
-                kwargs[f.name] = _convert(hints[f.name], data[f.name], f"{where}.{f.name}")
+                kwargs[f.name] = value = _convert(hints[f.name], data[f.name], f"{where}.{f.name}")
+                least = FIELD_MIN.get(f.name)
+                if least is not None and isinstance(value, int) and value < least:
+                    raise TakeError(f"{where}.{f.name}: {value!r} is out of range, expected at least {least}")
             elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise TakeError(f"{where}: missing field {f.name!r}")
+        if tp is FileRef:
+            _check_ref_path(kwargs["path"], f"{where}.path")
         return typing.cast(Any, tp)(**kwargs)
     if tp is float:
         if isinstance(data, bool) or not isinstance(data, (int, float)):
@@ -366,6 +384,8 @@ def _convert(tp: Any, data: Any, where: str) -> Any:
     if tp is int:
         if isinstance(data, bool) or not isinstance(data, int):
             raise TakeError(f"{where}: expected an integer, found {data!r}")
+        if not -INT64 <= data < INT64:
+            raise TakeError(f"{where}: {data!r} is out of range (a 64-bit integer)")
         return data
     if tp is str:
         if not isinstance(data, str):
@@ -378,16 +398,24 @@ def _convert(tp: Any, data: Any, where: str) -> Any:
     raise TakeError(f"{where}: unsupported type {tp!r}")  # pragma: no cover
 
 
+def _check_ref_path(path: str, where: str) -> None:
+    """A file of the take is named by a path relative to it, inside it."""
+    parts = Path(path).parts
+    if not parts or Path(path).is_absolute() or ".." in parts:
+        raise TakeError(f"{where}: {path!r} is not the path of a file inside the take",
+                        hint="file paths in take.json are relative to the take directory, e.g. audio.wav")
+
+
 def manifest_to_json(manifest: Manifest) -> str:
     return json.dumps(to_dict(manifest), indent=2, sort_keys=False) + "\n"
 
 
-def parse_version(text: str) -> tuple[int, int]:
+def parse_version(text: str, where: str = MANIFEST) -> tuple[int, int]:
     try:
         major, minor = text.split(".")
         return int(major), int(minor)
     except ValueError as exc:
-        raise TakeError(f"schema version {text!r} is not of the form MAJOR.MINOR") from exc
+        raise TakeError(f"{where}: schema version {text!r} is not of the form MAJOR.MINOR") from exc
 
 
 def manifest_from_json(text: str, where: str = MANIFEST) -> Manifest:
@@ -406,7 +434,7 @@ def manifest_from_json(text: str, where: str = MANIFEST) -> Manifest:
     version = data.get("version")
     if not isinstance(version, str):
         raise TakeError(f"{where}: missing schema version")
-    major, minor = parse_version(version)
+    major, minor = parse_version(version, where)
     ours = parse_version(SCHEMA_VERSION)
     if major > ours[0]:
         raise SchemaVersionError(
@@ -618,6 +646,8 @@ def read_table(
     kinds = {c.name: c.kind for c in schema.columns}
     blank: dict[str, Any] = {c.name: (np.nan if c.kind is float else "") for c in schema.columns
                              if c.name in schema.optional and c.kind is not int}
+    parsers = {col: _int64 if kinds.get(col, schema.extra_kind) is int else kinds.get(col, schema.extra_kind)
+               for col in header}
     parts: dict[str, list[np.ndarray]] = {col: [] for col in header}
     first = 0  # index of the chunk's first body row (line first + 2)
     # Parsed in chunks of rows so that a long timeline does not hold every row as Python strings.
@@ -629,10 +659,11 @@ def read_table(
                 if len(row) != len(header):
                     raise TakeError(f"{name}: line {i + 2} has {len(row)} fields, expected {len(header)}")
                 try:
-                    values.append(blank[col] if col in blank and not row[j].strip() else kind(row[j]))
+                    values.append(blank[col] if col in blank and not row[j].strip() else parsers[col](row[j]))
                 except ValueError as exc:
                     raise TakeError(
-                        f"{name}: line {i + 2}, column {col}: {row[j]!r} is not {kind.__name__}"
+                        f"{name}: line {i + 2}, column {col}: {row[j]!r} is not "
+                        f"{ {int: 'a (64-bit) integer', float: 'a number'}.get(kind, kind.__name__)}"
                     ) from exc
             dtype = {int: np.int64, float: np.float64}.get(kind, object)
             parts[col].append(np.array(values, dtype=dtype))
@@ -660,6 +691,14 @@ def read_table(
                 f"({stamps[i - 1]} -> {stamps[i]})"
             )
     return out
+
+
+def _int64(text: str) -> int:
+    """An integer cell (``ValueError`` beyond 64 bits, as for one that is no integer)."""
+    value = int(text)
+    if not -INT64 <= value < INT64:
+        raise ValueError(f"{text!r} does not fit in 64 bits")
+    return value
 
 
 def _check_header(name: str, header: list[str], schema: TableSchema) -> None:
@@ -732,7 +771,7 @@ class Take:
 
     @property
     def geometry(self) -> ArrayGeometry:
-        return self.manifest.array
+        return self.manifest.array_of(str(self.path / MANIFEST))
 
     def intrinsics(self) -> CameraIntrinsics | None:
         cam = self.manifest.streams.camera
@@ -742,10 +781,14 @@ class Take:
             data = json.loads(self.file(cam.file.path).read_text(encoding="utf-8"))
             return CameraIntrinsics.from_dict(data)
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise TakeError(f"{self.file(cam.file.path)}: not valid camera intrinsics: {exc}") from exc
+            raise TakeError(f"{self.file(cam.file.path)}: not valid camera intrinsics: {described(exc)}") from exc
 
     def read_table(self, stream: TableStream) -> dict[str, np.ndarray]:
-        return read_table(self.file(stream.file.path), TABLES[stream.table])
+        schema = TABLES.get(stream.table)
+        if schema is None:
+            raise TakeError(f"{self.path / MANIFEST}: {stream.file.path} is listed as a table of kind "
+                            f"{stream.table!r}, not one of {', '.join(TABLES)}")
+        return read_table(self.file(stream.file.path), schema)
 
     def require(self, stream: str, made_by_hint: str) -> Any:
         value = getattr(self.manifest.streams, stream)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,13 +12,14 @@ from typing import Any
 import numpy as np
 import soundfile as sf
 
-from vbcli.audio import soundfile_reason
-from vbcli.errors import TakeError, VbeamError
+from vbcli.audio import iter_blocks, soundfile_reason
+from vbcli.errors import AudioFormatError, TakeError, VbeamError
 from vbcli.fsio import is_partial_name, read_text, sha256_file
 from vbcli.take import (
     MANIFEST,
     TABLES,
     AudioStream,
+    BeamStream,
     FileRef,
     Manifest,
     TableStream,
@@ -26,7 +28,8 @@ from vbcli.take import (
     to_dict,
 )
 
-GAPS_SHOWN = 10  # gaps and overlaps listed one per line by format_description
+GAPS_SHOWN = 10
+FLOAT_SUBTYPES = ("FLOAT", "DOUBLE")  # the sample formats that can hold a NaN  # gaps and overlaps listed one per line by format_description
 
 
 @dataclass(frozen=True)
@@ -65,31 +68,33 @@ def read_segments(path: Path) -> dict[str, tuple[str, float, float]]:
             start, end = float(parts[2]), float(parts[3])
         except ValueError as exc:
             raise TakeError(f"{path}: line {lineno}: start/end are not numbers: {line!r}") from exc
-        if not 0 <= start < end:
-            raise TakeError(f"{path}: line {lineno}: need 0 <= start < end, found {start} {end}")
+        if not 0 <= start < end < math.inf:
+            raise TakeError(f"{path}: line {lineno}: need 0 <= start < end (finite), found {start} {end}")
         if parts[0] in out:
             raise TakeError(f"{path}: line {lineno}: id {parts[0]!r} appears twice")
         out[parts[0]] = (parts[1], start, end)
     return out
 
 
-def audio_mismatches(stream: AudioStream, info: Any) -> list[str]:
-    """How the audio file (its ``soundfile`` info) differs from its manifest entry ``stream``."""
+def audio_mismatches(stream: AudioStream | BeamStream, info: Any) -> list[str]:
+    """How the audio file (its ``soundfile`` info) differs from its manifest entry ``stream``
+    (a beam: mono)."""
     return [
         f"{what}: file has {found}, manifest says {expected}"
         for what, found, expected in (
             ("samples", info.frames, stream.samples),
-            ("channels", info.channels, stream.channels),
+            ("channels", info.channels, getattr(stream, "channels", 1)),
             ("sample rate (Hz)", info.samplerate, stream.sample_rate_hz),
+            ("sample format", info.subtype, stream.sample_format),
         )
         if found != expected
     ]
 
 
-def check_audio_file(take: Take, stream: AudioStream) -> Path:
-    """The path of ``stream``'s file, after checking that its length, channels and rate are the
-    manifest's (``TakeError`` otherwise: a truncated or replaced file)."""
-    path = take.file(stream.file.path)
+def check_audio_file(take: Take, stream: AudioStream | BeamStream) -> Path:
+    """The path of ``stream``'s file (an audio stream or a beam), after checking that its length,
+    channels, rate and format are the manifest's (``TakeError`` otherwise: a truncated or replaced file)."""
+    path = take.file(stream.audio.path if isinstance(stream, BeamStream) else stream.file.path)
     try:
         info = sf.info(str(path))
     except (RuntimeError, sf.LibsndfileError) as exc:
@@ -131,10 +136,11 @@ class _Checker:
             return False
         return True
 
-    def audio(self, stream: AudioStream) -> None:
-        if not self.ref(stream.file):
+    def audio(self, stream: AudioStream | BeamStream) -> None:
+        ref = stream.audio if isinstance(stream, BeamStream) else stream.file
+        if not self.ref(ref):
             return
-        path = self.take.file(stream.file.path)
+        path = self.take.file(ref.path)
         try:
             info = sf.info(str(path))
         except (RuntimeError, sf.LibsndfileError) as exc:
@@ -142,6 +148,9 @@ class _Checker:
             return
         for message in audio_mismatches(stream, info):
             self.add(path, message)
+        self.samples(path, info)
+        if isinstance(stream, BeamStream):
+            return
         if stream.channel_names and len(stream.channel_names) != stream.channels:
             self.add(path, f"{len(stream.channel_names)} channel names for {stream.channels} channels")
         for gap in stream.gaps:
@@ -151,6 +160,16 @@ class _Checker:
             if gap.channel is not None and gap.channel not in stream.channel_names:
                 self.add(path, f"{where}: no channel {gap.channel!r} in channel_names "
                          f"({', '.join(stream.channel_names) or 'none'})")
+
+    def samples(self, path: Path, info: Any) -> None:
+        """With ``hashes`` (every byte is read anyway): a float file's samples are all finite."""
+        if not self.hashes or info.subtype not in FLOAT_SUBTYPES:
+            return
+        try:
+            for _ in iter_blocks(path, 1 << 16):
+                pass
+        except AudioFormatError as exc:
+            self.add(path, exc.message.removeprefix(f"{path}: "))
 
     def table(self, stream: TableStream, strict: bool = False) -> dict[str, np.ndarray] | None:
         if not self.ref(stream.file):
@@ -202,16 +221,7 @@ class _Checker:
             if s.truth.scene:
                 self.json_file(s.truth.scene)
         for beam in s.beams.values():
-            if self.ref(beam.audio):
-                path = self.take.file(beam.audio.path)
-                try:
-                    info = sf.info(str(path))
-                    if info.frames != beam.samples:
-                        self.add(path, f"{info.frames} samples, manifest says {beam.samples}")
-                    if info.samplerate != beam.sample_rate_hz:
-                        self.add(path, f"{info.samplerate} Hz, manifest says {beam.sample_rate_hz}")
-                except (RuntimeError, sf.LibsndfileError) as exc:
-                    self.add(path, f"not readable audio: {soundfile_reason(exc)}")
+            self.audio(beam)
             self.json_file(beam.sidecar)
             for extra in beam.extra_files:
                 self.ref(extra)
@@ -341,6 +351,15 @@ def validate_take(path: str | Path, hashes: bool = True) -> list[Problem]:
     return _Checker(take, hashes).run() + stray_partials(path)
 
 
+def _geometry_summary(take: Take) -> dict[str, Any]:
+    """The array's name and microphone count, or what is wrong with take.json's geometry."""
+    try:
+        array = take.geometry
+    except VbeamError as exc:
+        return {"name": None, "mics": None, "problem": str(exc)}
+    return {"name": array.name, "mics": array.n_mics}
+
+
 def describe_take(take: Take) -> dict[str, Any]:
     """A JSON-ready summary of the take (what ``vbeam info --json`` prints)."""
     m: Manifest = take.manifest
@@ -349,7 +368,7 @@ def describe_take(take: Take) -> dict[str, Any]:
         "path": str(take.path),
         "schema": f"{m.schema} {m.version}",
         "time_base_ns": m.time_base_ns,
-        "geometry": {"name": m.geometry.get("name"), "mics": len(m.geometry.get("mics_m", []))},
+        "geometry": _geometry_summary(take),
         "source": to_dict(m.source),
         "streams": {},
         "steps": [
@@ -399,7 +418,10 @@ def format_description(desc: dict[str, Any]) -> str:
     """The text form of ``describe_take``."""
     lines = [f"take      {desc['path']}  ({desc['schema']})", f"time base {desc['time_base_ns']} ns (ROS time)"]
     geo = desc["geometry"]
-    lines.append(f"geometry  {geo['name']}, {geo['mics']} microphones")
+    if "problem" in geo:
+        lines.append(f"geometry  not valid: {geo['problem']}")
+    else:
+        lines.append(f"geometry  {geo['name']}, {geo['mics']} microphones")
     src = desc["source"]
     files = ", ".join(f["path"] for f in src.get("files", []))
     lines.append(f"source    {src['kind']}{': ' + files if files else ''} (stamps: {src.get('stamps')})")

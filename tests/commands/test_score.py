@@ -194,7 +194,9 @@ def test_compare(tmp_path):
     assert cmp["relative_change_percent"] < 0 and cmp["mapsswe"]["p_value"] < 1e-6
     assert cmp["sign_test"]["b_better"] == 30 and cmp["sign_test"]["p_value"] < 1e-6
     doc = json.loads(b.read_text())
-    doc["utterances"] = doc["utterances"][1:]
+    doc["utterances"] = doc["utterances"][1:]  # a score of fewer utterances, its totals theirs
+    utts = doc["utterances"]
+    doc["totals"]["wer_percent"] = 100 * sum(u["errors"] for u in utts) / sum(u["n"] for u in utts)
     b.write_text(json.dumps(doc))
     res = run("compare", a, b)
     assert res.exit_code == 1 and "only in" in res.output and "spk0-000" in res.output

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -184,18 +185,50 @@ def read_score(path: str | os.PathLike[str]) -> ScoreFile:
         raise SchemaVersionError(f"{where}: score schema {version} is not {SCHEMA_VERSION.split('.')[0]}.x, "
                                  f"which this vbeam {__version__} reads")
     try:
-        utts = data["utterances"]
-        ids = tuple(str(u["id"]) for u in utts)
-        errors = np.array([int(u["errors"]) for u in utts], dtype=np.int64)
-        n = np.array([int(u["n"]) for u in utts], dtype=np.int64)
-        ci = data.get("ci", {})
+        utts = _typed(data["utterances"], list, "utterances")
+        rows = [_typed(u, dict, f"utterances[{i}]") for i, u in enumerate(utts)]
+        ids = tuple(_typed(u["id"], str, f"utterances[{i}].id") for i, u in enumerate(rows))
+        errors = np.array([_count(u["errors"], f"utterances[{i}].errors") for i, u in enumerate(rows)], dtype=np.int64)
+        n = np.array([_count(u["n"], f"utterances[{i}].n") for i, u in enumerate(rows)], dtype=np.int64)
+        twice = sorted({u for u in ids if ids.count(u) > 1})
+        if twice:
+            raise ValueError(f"utterance id {twice[0]!r} appears twice")
+        totals = _typed(data["totals"], dict, "totals")
+        wer = _number(totals["wer_percent"], "totals.wer_percent")
+        if n.sum() and abs(wer - 100.0 * errors.sum() / n.sum()) > 1e-6 * max(1.0, wer):
+            raise ValueError(f"totals.wer_percent {wer:g} is not the utterances' 100 errors / words = "
+                             f"{100.0 * errors.sum() / n.sum():g}")
+        ci = _typed(data.get("ci", {}), dict, "ci")
         return ScoreFile(
-            where, str(data["system"]), str(data.get("condition", "")), float(data["totals"]["wer_percent"]),
-            ids, errors, n, float(ci.get("low_percent", "nan")), float(ci.get("high_percent", "nan")),
-            bool(data.get("reliable", True)), data,
+            where, _typed(data["system"], str, "system"), _typed(data.get("condition", ""), str, "condition"), wer,
+            ids, errors, n, _number(ci.get("low_percent", math.nan), "ci.low_percent", nan=True),
+            _number(ci.get("high_percent", math.nan), "ci.high_percent", nan=True),
+            _typed(data.get("reliable", True), bool, "reliable"), data,
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ScoreError(f"{where}: score file lacks or mangles a field: {described(exc)}") from exc
+
+
+def _typed(value: Any, kind: type, what: str) -> Any:
+    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+        raise TypeError(f"{what} is {value!r}, expected {_KINDS[kind]}")
+    return value
+
+
+_KINDS = {list: "a list", dict: "an object", str: "a string", bool: "true or false"}
+
+
+def _count(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 1 << 62:
+        raise ValueError(f"{what} is {value!r}, expected a count (an integer >= 0)")
+    return value
+
+
+def _number(value: Any, what: str, nan: bool = False) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not ok or not (math.isfinite(value) or (nan and math.isnan(value))) or value < 0:
+        raise ValueError(f"{what} is {value!r}, expected a number >= 0")
+    return float(value)
 
 
 def format_score(doc: dict[str, Any]) -> str:

@@ -107,6 +107,9 @@ def score(
     from pesq import pesq as pesq_fn
     from pystoi import stoi as stoi_fn
 
+    if min(len(estimate), len(reference)) < sample_rate // 4:
+        raise BeamformError(f"too little audio to score ({min(len(estimate), len(reference))} samples at "
+                            f"{sample_rate} Hz)")
     est, lag = align(np.asarray(estimate, float), np.asarray(reference, float), int(max_lag_s * sample_rate))
     ref = np.asarray(reference, float)
     if segments:
