@@ -43,7 +43,7 @@ from vbcli.take import (
     provenance,
     read_table,
 )
-from vbcli.takecheck import check_audio_file
+from vbcli.takecheck import check_audio_file, read_segments
 
 LOG = logging.getLogger("vbcli.beamform")
 FORMATS = {"int16": "PCM_16", "float": "FLOAT"}
@@ -236,17 +236,31 @@ def _segments(take: Take, rate: int) -> list[tuple[int, int]] | None:
     refs = take.manifest.streams.references
     if refs is None or refs.segments is None:
         return None
-    path = take.file(refs.segments.path)
-    out = []
-    for i, line in enumerate(read_text(path, "Kaldi segments ('utt rec start end' lines)", BeamformError).splitlines()):
-        parts = line.split()
-        if not parts:
-            continue
-        try:
-            out.append((int(round(float(parts[2]) * rate)), int(round(float(parts[3]) * rate))))
-        except (IndexError, ValueError) as exc:
-            raise BeamformError(f"{path}: line {i + 1} is not 'utt rec start end'") from exc
-    return out or None
+    segments = read_segments(take.file(refs.segments.path))
+    return [(int(round(start * rate)), int(round(end * rate))) for _, start, end in segments.values()] or None
+
+
+@dataclass(frozen=True)
+class EvalInputs:
+    """What a take's beams are scored against: the clean references (each checked against take.json
+    and read), their rate and the speech segments."""
+
+    paths: dict[str, Path]
+    cleans: dict[str, Any]
+    rate: int
+    segments: list[tuple[int, int]] | None
+
+
+def eval_inputs(take: Take, which: list[str]) -> EvalInputs:
+    """Read the references ``which`` (keys of REFERENCES) and the segments; a damaged one raises
+    here, before any beam is made or scored."""
+    truth = take.manifest.streams.truth
+    paths, cleans, rate = {}, {}, 0
+    for key in which:
+        paths[key] = check_audio_file(take, getattr(truth, REFERENCES[key].stream))
+        clean, rate = read_audio(paths[key])
+        cleans[key] = clean[0]
+    return EvalInputs(paths, cleans, rate, _segments(take, rate))
 
 
 def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bool = True,
@@ -254,31 +268,29 @@ def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bo
     """Score the take's beams (all, or ``beams``) and its reference microphone against each of
     ``references`` (keys of REFERENCES; default: ``eval_references``)."""
     take = Take.open(take_path)
-    truth = take.manifest.streams.truth
     which = eval_references(take, references)
     names = sorted(take.manifest.streams.beams) if beams is None else beams
     signals: list[tuple[str, Path]] = []
     if with_input and take.manifest.streams.audio is not None:
-        signals.append((f"(input ch{take.geometry.reference + 1})", take.file(take.manifest.streams.audio.file.path)))
+        signals.append((f"(input ch{take.geometry.reference + 1})", check_audio_file(take, take.manifest.streams.audio)))
     for name in names:
         beam = take.manifest.streams.beams.get(name)
         if beam is None:
             raise BeamformError(f"{take.path}: no beam named {name!r}")
-        signals.append((name, take.file(beam.audio.path)))
-    cleans = {}
-    for key in which:
-        stream = getattr(truth, REFERENCES[key].stream)
-        clean, rate = read_audio(take.file(stream.file.path))
-        cleans[key] = clean[0]
-    segments = _segments(take, rate)
+        signals.append((name, check_audio_file(take, beam)))
+    inputs = eval_inputs(take, which)
     rows = []
     for label, path in signals:
         sig, srate = read_audio(path)
-        if srate != rate:
-            raise BeamformError(f"{path}: {srate} Hz, the clean reference is {rate} Hz")
+        if srate != inputs.rate:
+            raise BeamformError(f"{path}: {srate} Hz, the clean reference is {inputs.rate} Hz")
         channel = sig[take.geometry.reference] if label.startswith("(input") else sig[0]
         for key in which:
-            rows.append(EvalRow(str(take.path), label, score(channel, cleans[key], rate, segments), key))
+            try:
+                scores = score(channel, inputs.cleans[key], inputs.rate, inputs.segments)
+            except BeamformError as exc:
+                raise BeamformError(f"{path} against {inputs.paths[key]}: {exc.message}", hint=exc.hint) from exc
+            rows.append(EvalRow(str(take.path), label, scores, key))
     return rows
 
 
@@ -389,7 +401,8 @@ def command(takes: tuple[str, ...], method: str | None, aoi: str | None, output:
         raise UsageError("--eval scores beams stored in the take; drop -o")
     if do_eval:
         for take in takes:
-            eval_references(Take.open(take), eval_refs)
+            opened = Take.open(take)
+            eval_inputs(opened, eval_references(opened, eval_refs))
     if fractional and method != "beamformit-aoi":
         raise UsageError("--fractional applies to --method beamformit-aoi")
     needs_aoi = BEAMFORMERS[method].needs_aoi

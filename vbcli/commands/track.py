@@ -99,6 +99,9 @@ def command(take: str, detector: str, marker_id: int | None, dictionary: str | N
     with progress("track", "frames") as bar:
         timeline = track_take(opened, detector, options, resolve_jobs(jobs), config, bar, smooth)
     cols: dict[str, Any] = dict(timeline.columns)
+    # everything is read before anything is written: a damaged truth table fails the command with no output
+    truth = truth_at(opened, cols["stamp_ns"])[:2] if plot_path and has_truth(opened) else None
+    ev = evaluate(timeline, opened) if do_eval else None
     write_table(output if output is not None else opened.file(AOI_FILE), TABLES["aoi"], cols, overwrite=overwrite)
     if in_take:
         stream = TableStream(file=opened.ref(AOI_FILE), table="aoi", rows=timeline.rows,
@@ -108,9 +111,7 @@ def command(take: str, detector: str, marker_id: int | None, dictionary: str | N
         inputs = [opened.file(frames.index.path)] if frames else []
         opened.update(lambda m: m.with_streams(aoi=stream), provenance("track", params, inputs))
     if plot_path:
-        truth = truth_at(opened, cols["stamp_ns"])[:2] if has_truth(opened) else None
         plot_timeline(plot_path, cols, truth, title=f"{Path(take).name}: {detector}", overwrite=overwrite)
-    if do_eval:
-        ev = evaluate(timeline, opened)
+    if ev is not None:
         text = json.dumps(evaluation_dict(ev), indent=2) if as_json else format_evaluation(ev)
         click.echo(text, err=output == STDIO)

@@ -10,12 +10,14 @@ from vbcli.takecheck import validate_take
 
 @click.command("validate")
 @click.argument("takes", nargs=-1, required=True, type=click.Path(path_type=str))
-@click.option("--no-hash", is_flag=True, help="Skip the sha256 checks (faster on big takes).")
+@click.option("--no-hash", is_flag=True,
+              help="Skip the sha256 checks and the scan of float audio for NaN (faster on big takes).")
 @common_options
 def command(takes: tuple[str, ...], no_hash: bool) -> None:
     """Check that every file of each TAKE is present and agrees with take.json.
 
     Prints one problem per line, naming the file; exits 1 if any is found.
+    Float audio is read through: a NaN or an infinity in it is a problem.
     Partial outputs an interrupted command left in or beside a take
     (.NAME.partial-*) are problems too.
     """

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
 
-from vbcli.fsio import atomic_path
+from vbcli.fsio import atomic_path, check_writable
 
 
 def plot_timeline(
@@ -24,8 +25,19 @@ def plot_timeline(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    check_writable(path, overwrite)  # before drawing: a figure is kept by pyplot until it is closed
     t = (columns["stamp_ns"] - columns["stamp_ns"][0]) * 1e-9 if len(columns["stamp_ns"]) else np.zeros(0)
     fig, (ax, ax2) = plt.subplots(2, 1, sharex=True, figsize=(9, 5), gridspec_kw={"height_ratios": [3, 1]})
+    try:
+        _draw(fig, ax, ax2, t, columns, truth, title)
+        with atomic_path(path, overwrite) as tmp:
+            fig.savefig(tmp, dpi=100, format="png")
+    finally:
+        plt.close(fig)
+
+
+def _draw(fig: Any, ax: Any, ax2: Any, t: np.ndarray, columns: dict[str, np.ndarray],
+          truth: tuple[np.ndarray, np.ndarray] | None, title: str) -> None:
     state = columns["state"]
     aoi = columns["aoi_deg"]
     if truth is not None:
@@ -51,6 +63,3 @@ def plot_timeline(
     ax2.set_xlabel("time (s from the first frame)")
     ax2.grid(True, alpha=0.3)
     fig.tight_layout()
-    with atomic_path(path, overwrite) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
