@@ -18,6 +18,7 @@ its caller passes (``TakeError`` by default).
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -54,8 +55,8 @@ def _span(path: str | os.PathLike[str], lineno: int, start: str, end: str, line:
         a, b = float(start), float(end)
     except ValueError as exc:
         raise error(f"{path}: line {lineno}: start/end are not numbers: {line!r}") from exc
-    if not 0 <= a < b:
-        raise error(f"{path}: line {lineno}: need 0 <= start < end, found {a} {b}")
+    if not 0 <= a < b < math.inf:
+        raise error(f"{path}: line {lineno}: need 0 <= start < end (finite), found {a} {b}")
     return a, b
 
 

@@ -70,12 +70,11 @@ def command(takes: tuple[str, ...], method: str | None, output: str | None, name
         beam_name,
         beamform_take,
         beamform_takes,
-        eval_references,
+        check_eval_inputs,
         evaluate_take,
         format_eval,
         request_from_options,
     )
-    from vbcli.take import Take
 
     given = given_options(BEAMFORMERS, options)
     aoi = given.get("aoi")
@@ -97,7 +96,7 @@ def command(takes: tuple[str, ...], method: str | None, output: str | None, name
         raise UsageError("--eval scores beams stored in the take; drop -o")
     if do_eval:
         for take in takes:
-            eval_references(Take.open(take), eval_refs)
+            check_eval_inputs(take, eval_refs)
     req = request_from_options(method, given, postfilter, output=output, name=name, geometry=geometry, c=c,
                                sample_format=sample_format, overwrite=overwrite)
     if req.aoi == STDIO:

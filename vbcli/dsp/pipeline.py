@@ -24,6 +24,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from vbcli.audio import read_audio
 from vbcli.dsp.aoi import AOI_INPUT, AoiTrack, LostPolicy
 from vbcli.dsp.beamformers import (
@@ -249,36 +251,65 @@ def _segments(take: Take, rate: int) -> list[tuple[int, int]] | None:
     return [(int(round(start * rate)), int(round(end * rate))) for _, start, end in segments.values()] or None
 
 
+@dataclass(frozen=True)
+class EvalInputs:
+    """What a take's beams are scored against: the clean references (each checked against take.json
+    and read), their rate and the speech segments."""
+
+    paths: dict[str, Path]
+    cleans: dict[str, np.ndarray]
+    rate: int
+    segments: list[tuple[int, int]] | None
+
+
+def eval_inputs(take: Take, which: list[str]) -> EvalInputs:
+    """Read the references ``which`` (keys of EVAL_REFERENCES) and the segments; a damaged one raises
+    here, before any beam is made or scored."""
+    truth = take.manifest.streams.truth
+    paths, cleans, rate = {}, {}, 0
+    for key in which:
+        paths[key] = check_audio_file(take, getattr(truth, EVAL_REFERENCES[key].stream))
+        clean, rate = read_audio(paths[key])
+        cleans[key] = clean[0]
+    return EvalInputs(paths, cleans, rate, _segments(take, rate))
+
+
+def check_eval_inputs(take_path: str, references: tuple[str, ...] = ()) -> None:
+    """Read everything ``evaluate_take`` scores against (the chosen references and the segments),
+    so that ``beamform --eval`` fails on a damaged one before it makes any beam."""
+    take = Take.open(take_path)
+    eval_inputs(take, eval_references(take, references))
+
+
 def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bool = True,
                   references: tuple[str, ...] = ()) -> list[EvalRow]:
     """Score the take's beams (all, or ``beams``) and its reference microphone against each of
-    ``references`` (keys of EVAL_REFERENCES; default: ``eval_references``)."""
+    ``references`` (keys of EVAL_REFERENCES; default: ``eval_references``); every signal is checked
+    against take.json first, and a signal that cannot be scored is named with its reference."""
     take = Take.open(take_path)
-    truth = take.manifest.streams.truth
     which = eval_references(take, references)
     names = sorted(take.manifest.streams.beams) if beams is None else beams
     signals: list[tuple[str, Path]] = []
     if with_input and take.manifest.streams.audio is not None:
-        signals.append((f"(input ch{take.geometry.reference + 1})", take.file(take.manifest.streams.audio.file.path)))
+        signals.append((f"(input ch{take.geometry.reference + 1})", check_audio_file(take, take.manifest.streams.audio)))
     for name in names:
         beam = take.manifest.streams.beams.get(name)
         if beam is None:
             raise BeamformError(f"{take.path}: no beam named {name!r}")
-        signals.append((name, take.file(beam.audio.path)))
-    cleans = {}
-    for key in which:
-        stream = getattr(truth, EVAL_REFERENCES[key].stream)
-        clean, rate = read_audio(take.file(stream.file.path))
-        cleans[key] = clean[0]
-    segments = _segments(take, rate)
+        signals.append((name, check_audio_file(take, beam)))
+    inputs = eval_inputs(take, which)
     rows = []
     for label, path in signals:
         sig, srate = read_audio(path)
-        if srate != rate:
-            raise BeamformError(f"{path}: {srate} Hz, the clean reference is {rate} Hz")
+        if srate != inputs.rate:
+            raise BeamformError(f"{path}: {srate} Hz, the clean reference is {inputs.rate} Hz")
         channel = sig[take.geometry.reference] if label.startswith("(input") else sig[0]
         for key in which:
-            rows.append(EvalRow(str(take.path), label, score(channel, cleans[key], rate, segments), key))
+            try:
+                scores = score(channel, inputs.cleans[key], inputs.rate, inputs.segments)
+            except BeamformError as exc:
+                raise BeamformError(f"{path} against {inputs.paths[key]}: {exc.message}", hint=exc.hint) from exc
+            rows.append(EvalRow(str(take.path), label, scores, key))
     return rows
 
 
