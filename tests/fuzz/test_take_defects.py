@@ -253,8 +253,17 @@ def test_beamform_eval_leaves_no_beam_when_a_reference_is_damaged(w: Path) -> No
 def test_beamform_eval_names_a_truncated_input(w: Path, cut: int) -> None:
     take = damaged(w, Damage("take/audio.wav", "cut", (cut,)))
     res = run("beamform", take, "--eval")
-    fails(res, 1, f"{take}/audio.wav")
+    fails(res, 1, f"{take}/audio.wav does not match take.json: samples: file has ")
     assert "PESQ failed" not in res.output and "IndexError" not in res.output
+
+
+def test_eval_names_a_beam_too_short_to_score(w: Path) -> None:
+    take = damaged(w, Damage("take/beams/ref.wav", "replace", (1, 16000, 100, "PCM_16", "noise")),
+                   Damage("take/take.json", "set", (("streams", "beams", "ref", "samples"), 100)), consistent=True)
+    res = run("beamform", take, "--eval")
+    fails(res, 1, f"{take}/beams/ref.wav against {take}/truth/clean_direct.wav: too little audio to score "
+          "(100 samples at 16000 Hz)")
+    assert "PESQ failed" not in res.output
 
 
 def test_eval_names_the_signals_it_cannot_score(w: Path) -> None:
