@@ -95,6 +95,16 @@ class AudioFormatError(VbeamError):
     """Audio whose sample format, rate or channel count is wrong or unknown."""
 
 
+class MessageError(BagError):
+    """One message of a bag that cannot be decoded: extraction leaves it out and lists it
+    (``source.skipped``), unless no message of its topic can be read."""
+
+
+class AudioPayloadError(MessageError, AudioFormatError):
+    """An audio message whose payload does not fit the audio format (a corrupt message, or a wrong
+    format when it is every message)."""
+
+
 class DetectorError(VbeamError):
     """A detector or its model cannot be loaded or used."""
 

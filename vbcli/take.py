@@ -35,7 +35,7 @@ from vbcli.fsio import atomic_dir, atomic_open, read_text, sha256_file, write_te
 from vbcli.geometry import ArrayGeometry, CameraIntrinsics
 
 SCHEMA_NAME = "vbeam.take"
-SCHEMA_VERSION = "1.2"
+SCHEMA_VERSION = "1.3"
 MANIFEST = "take.json"
 
 T = TypeVar("T")
@@ -80,6 +80,32 @@ class SourceFile(Record):
 
 
 @dataclass(frozen=True)
+class Skipped(Record):
+    """Since 1.3: messages of the source that could not be read and were left out of the take.
+
+    One corrupt message (``count`` 1), or what a damaged chunk held: ``count`` messages of ``topic``
+    from ``stamp_ns`` on (``None`` where the damage hides it: topic, stamp, index or count unknown).
+    ``index`` is the position of the (first) message among its topic's messages in the extracted span.
+    """
+
+    topic: str | None
+    index: int | None
+    stamp_ns: int | None
+    reason: str
+    count: int | None = 1
+
+    def describe(self) -> str:
+        what = self.topic or "messages of unknown topics"
+        if self.count != 1:
+            what = f"{self.count if self.count is not None else 'the'} messages of {what}" + (
+                "" if self.count is not None else " (how many unknown)")
+        where = (f" message {self.index}" if self.index is not None and self.count == 1 else
+                 f" from message {self.index}" if self.index is not None else "")
+        when = f" ({self.stamp_ns} ns)" if self.stamp_ns is not None else ""
+        return f"{what}{where}{when}: {self.reason}"
+
+
+@dataclass(frozen=True)
 class Source(Record):
     """Where the take came from."""
 
@@ -88,6 +114,7 @@ class Source(Record):
     topics: dict[str, str] = field(default_factory=dict)  # role -> topic, e.g. "audio": "/kinect/audio"
     stamps: str = "header"  # "header" (message header stamps), "receive" (bag times) or "none"
     notes: str = ""
+    skipped: tuple[Skipped, ...] = ()  # since 1.3: messages left out as unreadable
 
 
 @dataclass(frozen=True)

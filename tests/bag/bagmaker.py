@@ -37,6 +37,8 @@ class Spec:
     seed: int = 0
     audio_topic: str = "/kinect/audio"
     extra: dict = field(default_factory=dict)
+    corrupt: tuple[tuple[str, int], ...] = ()  # (kind, index): that message's bytes cut in half (undecodable)
+    camera_infos: int = 1  # CameraInfo messages (with frames), the k-th at T0 + k * 100 ms
 
 
 def signal(spec: Spec) -> np.ndarray:
@@ -80,8 +82,9 @@ def raw_image(i: int, encoding: str, w: int = 32, h: int = 24) -> np.ndarray:
 def write_bag(path: Path, spec: Spec) -> np.ndarray:
     """Write the bag; returns the signal it carries (drops included, as (samples, channels))."""
     sig = signal(spec)
-    with BagWriter(path, spec.fmt, overwrite=True) as bag:
-        m = bag.msgs
+    with BagWriter(path, spec.fmt, overwrite=True) as writer:
+        bag = _Corrupting(writer, spec.corrupt)
+        m = writer.msgs
         if spec.info:
             ch = 1 if spec.per_channel else spec.channels
             bag.write("/audio_info", T.AUDIO_INFO, T0 - 1000,
@@ -99,11 +102,12 @@ def write_bag(path: Path, spec: Spec) -> np.ndarray:
         for k in range(spec.tf):
             events.append(("tf", T0 + k * 50_000_000, k))
         events.sort(key=lambda e: (e[1], e[0]))
-        if spec.frames:
-            bag.write("/camera/rgb/camera_info", T.CAMERA_INFO, T0,
-                      m.camera_info(T0, "camera_rgb_optical_frame", 64, 48, 525.0, 526.0, 31.5, 23.5,
-                                    (0.1, -0.2, 0.0, 0.0, 0.01)))
+        for k in range(spec.camera_infos if spec.frames else 0):
+            bag.write("/camera/rgb/camera_info", T.CAMERA_INFO, T0 + k * 100_000_000,
+                      m.camera_info(T0 + k * 100_000_000, "camera_rgb_optical_frame", 64, 48, 525.0, 526.0, 31.5,
+                                    23.5, (0.1, -0.2, 0.0, 0.0, 0.01)), ("caminfo", k))
         for kind, t, i in events:
+            bag.key = (kind, i)
             if kind == "audio":
                 block = sig[i * spec.chunk:(i + 1) * spec.chunk]
                 stamp = t + round(spec.chunk * 1e9 / spec.rate) if spec.stamp_end else t
@@ -134,6 +138,20 @@ def write_bag(path: Path, spec: Spec) -> np.ndarray:
                 bag.write("/tf", T.TF_MESSAGE, t + 1_000_000, m.tf(t, "odom", "base_link", 0.01 * i, 0.5, 0.0,
                                                                     0.02 * i))
     return sig
+
+
+class _Corrupting:
+    """A BagWriter that cuts the messages named in ``corrupt`` in half (the one at ``key`` by default)."""
+
+    def __init__(self, writer: BagWriter, corrupt: tuple[tuple[str, int], ...]) -> None:
+        self.writer, self.corrupt = writer, set(corrupt)
+        self.key: tuple[str, int] = ("", -1)
+
+    def write(self, topic: str, msgtype: str, stamp_ns: int, msg: object, key: tuple[str, int] | None = None) -> None:
+        data = self.writer.serialize(msg, msgtype)
+        if (key or self.key) in self.corrupt:
+            data = data[:len(data) // 2]
+        self.writer.write_raw(topic, msgtype, stamp_ns, data)
 
 
 def mp3_packets(pcm: np.ndarray, rate: int, step: int, kbps: int = 64, flush: bool = False) -> list[bytes]:

@@ -18,7 +18,7 @@ from vbcli.bag.mp3 import Mp3FrameCounter
 from vbcli.bag.writer import BagWriter
 from vbcli.errors import AudioFormatError, BagError, OutputExistsError, UsageError
 from vbcli.fsio import fingerprint_file, sha256_file
-from vbcli.take import TABLES, Gap, Take, read_table
+from vbcli.take import SCHEMA_VERSION, TABLES, Gap, Take, read_table
 from vbcli.takecheck import validate_take
 
 FORMATS = ["ros1", "ros2-sqlite3", "ros2-mcap"]
@@ -659,7 +659,7 @@ def test_per_channel_gap_names_its_channel(tmp_path: Path, order: str | None, na
     np.testing.assert_array_equal(read_wav(tmp_path / "t"), expected)  # the other channels keep their audio
     assert validate_take(tmp_path / "t") == []
     stored = Take.open(tmp_path / "t").manifest
-    assert stored.version == "1.2" and stored.streams.audio is not None
+    assert stored.version == SCHEMA_VERSION and stored.streams.audio is not None
     assert [g.channel for g in stored.streams.audio.gaps] == [name, None, last]
 
 

@@ -30,7 +30,7 @@ from typing import Any, Literal
 import numpy as np
 
 from vbcli.bag.formats import MAX_RATE, SAMPLE_FORMATS
-from vbcli.errors import AudioFormatError, BagError
+from vbcli.errors import AudioFormatError, AudioPayloadError, BagError
 from vbcli.take import Gap
 
 WAVE_CODINGS = ("wave", "wav", "pcm", "raw", "")
@@ -87,7 +87,7 @@ class AudioFormat:
         """Interleaved PCM bytes -> ``(frames, channels)`` samples (int16/int32/float), exact; a new array."""
         buf = np.asarray(payload, dtype=np.uint8) if not isinstance(payload, bytes) else np.frombuffer(payload, np.uint8)
         if buf.size % self.frame_bytes:
-            raise AudioFormatError(
+            raise AudioPayloadError(
                 f"{where}: payload of {buf.size} bytes is not a whole number of frames of "
                 f"{self.channels} channels x {self.sample_bytes} bytes ({self.describe()}, from {self.origin})",
                 hint="the AudioInfo (or --channels/--audio-format) disagrees with the data; "

@@ -23,7 +23,7 @@ import logging
 import math
 import os
 import re
-from collections import deque
+from collections import defaultdict, deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
@@ -75,7 +75,7 @@ from vbcli.bag.types import (
     TF_MESSAGE,
     Raw,
 )
-from vbcli.errors import AudioFormatError, BagError, GeometryError, UsageError
+from vbcli.errors import AudioFormatError, BagError, GeometryError, MessageError, UsageError
 from vbcli.fsio import fingerprint_file, sha256_file, write_text
 from vbcli.geometry import (
     KINECT,
@@ -99,6 +99,7 @@ from vbcli.take import (
     Gap,
     Manifest,
     Source,
+    Skipped,
     SourceFile,
     TableStream,
     create_take,
@@ -481,6 +482,10 @@ def _intrinsics(msg: Any) -> dict[str, Any]:
         cy=float(k[5]), distortion_model=str(msg.distortion_model) or "plumb_bob",
         distortion=tuple(float(v) for v in d),
     )
+    values = (intr.fx, intr.fy, intr.cx, intr.cy, *intr.distortion)
+    if not all(math.isfinite(v) for v in values):
+        raise MessageError(f"a CameraInfo message holds non-finite intrinsics (fx {intr.fx}, fy {intr.fy}, "
+                           f"cx {intr.cx}, cy {intr.cy}, distortion {list(intr.distortion)})")
     return {**intr.to_dict(), "frame_id": str(msg.header.frame_id)}
 
 
@@ -888,17 +893,21 @@ def extract_bag(
             topics.update({name: t for name, t in zip(geometry.channel_names, audio, strict=True)})
             notes.append("channel order: " + ", ".join(f"{n}={t}" for n, t in
                                                         zip(geometry.channel_names, audio, strict=True)))
+        skipped = result["skipped"]
+        if skipped:
+            notes.append(describe_skipped(skipped))
         source = Source(kind="rosbag", files=tuple(files), topics=topics,
                         stamps=("header" if use_header else "receive") if audio else
-                        ("header" if frame_header else "receive"), notes="; ".join(notes))
+                        ("header" if frame_header else "receive"), notes="; ".join(notes), skipped=skipped)
         manifest = new_manifest(geometry, source, time_base or 0).with_streams(**streams)
         manifest = manifest.with_provenance(_provenance(params, files))
         write_manifest(take, manifest)
     final = Result(Path(out), manifest, src.stopped)
-    if src.stopped and not opts.allow_truncated:
+    damage = ([src.stopped.describe(src.start_ns)] if src.stopped else []) + (
+        [describe_skipped(manifest.source.skipped)] if manifest.source.skipped else [])
+    if damage and not opts.allow_truncated:
         raise BagError(
-            f"the bag is truncated or corrupt: {src.stopped.describe(src.start_ns)}; the readable part was "
-            f"extracted into {out}",
+            f"the bag is truncated or corrupt: {'; '.join(damage)}; the readable part was extracted into {out}",
             hint="pass --allow-truncated to accept the readable part (exit status 0)",
         )
     return final
@@ -972,56 +981,66 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
         t0 = start if start is not None else src.start_ns
         total = ((stop if stop is not None else src.end_ns) - t0) / 1e9
         decode = _decoders(src, roles, audio_type, use_header)
+        skips = _Skips(src)
         for conn, t, raw in src.messages(wanted, start=start, stop=stop):
             key = conn_key(conn)
             role = roles[key]
-            if role == "audio":
-                if audio_state is not None:
-                    stamp, payload = decode[key](raw)
-                    audio_state.add(lanes[key], stamp if use_header else t, payload)
-            elif role == "image" and frames is not None:
-                stamp, *content = decode[key](raw)
-                stamp = stamp if frame_header else t
-                if frames.wants(stamp):
-                    if conn.msgtype == COMPRESSED_IMAGE:
-                        frames.add_compressed(stamp, content[1], content[0], src.locate(content[1]))
-                    else:
-                        height, width, encoding, bigendian, step, data = content
-                        frames.add_raw(stamp, height, width, encoding, bigendian, step, data, src.locate(data))
-                    first_ns = stamp if first_ns is None else first_ns
-            elif role == "audioinfo" and watch is not None:
-                watch.see(t, src.deserialize(raw, AUDIO_INFO))
-            elif role == "caminfo":
-                if camera is None:
-                    camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
-            elif role == "joint":
-                stamp, names, pos = decode[key](raw)
-                if joints_table is None:
-                    joint_names = _choose_joints(opts.joints, [str(n) for n in names], joint or "")
-                    joints_table = _Table(take / JOINTS_FILE, "joints", [_joint_column(n) for n in joint_names],
-                                          joint or "")
-                    stack.callback(joints_table.close)
-                if names != last_names:  # the name -> position index changes rarely: cache it
-                    last_names = list(names)
-                    index = {n: i for i, n in enumerate(last_names)}
-                    picks = [index.get(n, -1) for n in joint_names]
-                values = [float(pos[i]) if 0 <= i < len(pos) else math.nan for i in picks]
-                joints_table.add(stamp if frame_header else t, values)
-            elif role == "tf":
-                msg = src.deserialize(raw, TF_MESSAGE)
-                for tr in msg.transforms:
-                    parent = str(tr.header.frame_id).lstrip("/")
-                    child = str(tr.child_frame_id).lstrip("/")
-                    if pose_pair is None and parent in ODOM_FRAMES and child in BASE_FRAMES:
-                        pose_pair = (parent, child)
-                        pose_table = _Table(take / BASE_POSE_FILE, "base_pose", [], f"{tf} {parent}->{child}")
-                        stack.callback(pose_table.close)
-                    if pose_table is not None and (parent, child) == pose_pair:
-                        tt = tr.transform
-                        pose_table.add(_stamp(tr) if frame_header else t,
-                                       [float(tt.translation.x), float(tt.translation.y), _yaw(tt.rotation)])
+            skips.drain()
+            nth = skips.next(conn.topic)
+            try:
+                if role == "audio":
+                    if audio_state is not None:
+                        stamp, payload = decode[key](raw)
+                        audio_state.add(lanes[key], stamp if use_header else t, payload)
+                elif role == "image" and frames is not None:
+                    stamp, *content = decode[key](raw)
+                    stamp = stamp if frame_header else t
+                    if frames.wants(stamp):
+                        if conn.msgtype == COMPRESSED_IMAGE:
+                            frames.add_compressed(stamp, content[1], content[0], src.locate(content[1]))
+                        else:
+                            height, width, encoding, bigendian, step, data = content
+                            frames.add_raw(stamp, height, width, encoding, bigendian, step, data, src.locate(data))
+                        first_ns = stamp if first_ns is None else first_ns
+                elif role == "audioinfo" and watch is not None:
+                    watch.see(t, src.deserialize(raw, AUDIO_INFO))
+                elif role == "caminfo":
+                    if camera is None:
+                        camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
+                elif role == "joint":
+                    stamp, names, pos = decode[key](raw)
+                    if joints_table is None:
+                        joint_names = _choose_joints(opts.joints, [str(n) for n in names], joint or "")
+                        joints_table = _Table(take / JOINTS_FILE, "joints", [_joint_column(n) for n in joint_names],
+                                              joint or "")
+                        stack.callback(joints_table.close)
+                    if names != last_names:  # the name -> position index changes rarely: cache it
+                        last_names = list(names)
+                        index = {n: i for i, n in enumerate(last_names)}
+                        picks = [index.get(n, -1) for n in joint_names]
+                    values = [float(pos[i]) if 0 <= i < len(pos) else math.nan for i in picks]
+                    joints_table.add(stamp if frame_header else t, values)
+                elif role == "tf":
+                    msg = src.deserialize(raw, TF_MESSAGE)
+                    for tr in msg.transforms:
+                        parent = str(tr.header.frame_id).lstrip("/")
+                        child = str(tr.child_frame_id).lstrip("/")
+                        if pose_pair is None and parent in ODOM_FRAMES and child in BASE_FRAMES:
+                            pose_pair = (parent, child)
+                            pose_table = _Table(take / BASE_POSE_FILE, "base_pose", [], f"{tf} {parent}->{child}")
+                            stack.callback(pose_table.close)
+                        if pose_table is not None and (parent, child) == pose_pair:
+                            tt = tr.transform
+                            pose_table.add(_stamp(tr) if frame_header else t,
+                                           [float(tt.translation.x), float(tt.translation.y), _yaw(tt.rotation)])
+            except MessageError as exc:
+                skips.fail(conn.topic, nth, t, exc)
+            else:
+                skips.succeeded(conn.topic)
             if progress is not None:
                 progress(max(0.0, (t - t0) / 1e9), total)
+        skips.drain()
+        skips.check()
         # --- audio
         channels = 0
         if audio_state is not None:
@@ -1081,7 +1100,68 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
     elif tf:
         LOG.info("%s: no odom -> base_link transform; no base pose", tf)
     notes.extend(watch.notes if watch is not None else ())
-    return {"streams": streams, "channels": channels, "notes": notes, "first_ns": first_ns or 0}
+    return {"streams": streams, "channels": channels, "notes": notes, "first_ns": first_ns or 0,
+            "skipped": tuple(skips.entries)}
+
+
+class _Skips:
+    """The messages the pass leaves out as unreadable (``MessageError``), and what the source lost
+    (``BagSource.lost``: damaged chunks), each topic's messages counted for their index.
+
+    A topic none of whose messages can be read is not damaged but misread (a wrong format, a
+    type vbeam does not know): its first error is raised, after ``LIMIT`` failures in a row or at the end.
+    """
+
+    LIMIT = 20
+
+    def __init__(self, src: BagSource) -> None:
+        self.src = src
+        self.entries: list[Skipped] = []
+        self.seen: dict[str, int] = defaultdict(int)
+        self.good: set[str] = set()
+        self.first: dict[str, MessageError] = {}
+
+    def next(self, topic: str) -> int:
+        """The index of the topic's next message (counted)."""
+        self.seen[topic] += 1
+        return self.seen[topic] - 1
+
+    def drain(self) -> None:
+        """Take in what the source lost since the last message (it lies before the next one)."""
+        for topic, stamp, count, reason in self.src.lost:
+            index = None
+            if topic is not None and count is not None:
+                index = self.seen[topic]
+                self.seen[topic] += count
+            self.entries.append(Skipped(topic, index, stamp, reason, count))
+            if len(self.entries) <= 3:
+                LOG.warning("%s: %s", self.src.name, self.entries[-1].describe())
+        self.src.lost.clear()
+
+    def fail(self, topic: str, index: int, stamp: int, exc: MessageError) -> None:
+        self.first.setdefault(topic, exc)
+        if topic not in self.good and self.seen[topic] >= self.LIMIT:
+            raise exc
+        self.entries.append(Skipped(topic, index, stamp, exc.message))
+        if len(self.entries) <= 3:
+            LOG.warning("%s message %d (%d ns) left out: %s", topic, index, stamp, exc.message)
+
+    def succeeded(self, topic: str) -> None:
+        self.good.add(topic)
+
+    def check(self) -> None:
+        """Raise the first error of a topic that had no readable message."""
+        for topic, exc in self.first.items():
+            if topic not in self.good:
+                raise exc
+
+
+def describe_skipped(entries: Sequence[Skipped], limit: int = 5) -> str:
+    """The messages left out, for the summary (the first ``limit``; take.json lists them all)."""
+    total = sum(e.count or 1 for e in entries)
+    shown = "; ".join(e.describe() for e in entries[:limit])
+    more = f"; and {len(entries) - limit} more (source.skipped in take.json)" if len(entries) > limit else ""
+    return f"{total} unreadable message{'s' if total != 1 else ''} left out: {shown}{more}"
 
 
 def _json(data: dict[str, Any]) -> str:

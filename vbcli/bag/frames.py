@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from vbcli.bag.framesink import TRANSFORMS, FrameSink, SinkError, write_file
-from vbcli.errors import BagError
+from vbcli.errors import BagError, MessageError
 from vbcli.take import FRAMES_DIR, FRAMES_INDEX, TABLES
 
 LOG = logging.getLogger("vbcli.bag")
@@ -46,7 +46,7 @@ def image_array(msg: Any, where: str) -> np.ndarray:
     """A ``sensor_msgs/Image`` -> ``(height, width[, channels])`` array in OpenCV channel order."""
     enc = str(msg.encoding)
     if enc not in RAW_ENCODINGS:
-        raise BagError(f"{where}: image encoding {enc!r} is not supported",
+        raise MessageError(f"{where}: image encoding {enc!r} is not supported",
                        hint=f"supported: {', '.join(RAW_ENCODINGS)}")
     dtype, chans, order = RAW_ENCODINGS[enc]
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
@@ -54,7 +54,7 @@ def image_array(msg: Any, where: str) -> np.ndarray:
     row = w * chans * dt.itemsize
     data = np.asarray(msg.data, dtype=np.uint8)
     if step < row or data.size < h * step:
-        raise BagError(f"{where}: {enc} image {w}x{h} with step {step} needs {h * step} bytes, has {data.size}")
+        raise MessageError(f"{where}: {enc} image {w}x{h} with step {step} needs {h * step} bytes, has {data.size}")
     arr = data[: h * step].reshape(h, step)[:, :row].copy().view(dt).astype(dt.newbyteorder("="))
     arr = arr.reshape(h, w, chans) if chans > 1 else arr.reshape(h, w)
     if order == "rgb":
@@ -132,11 +132,11 @@ def _compressed_ext(data: np.ndarray, fmt: str, where: str) -> tuple[str, int]:
         if head[COMPRESSED_DEPTH_HEADER:].startswith(b"\x89PNG"):
             return "png", COMPRESSED_DEPTH_HEADER  # a 16-bit PNG of the depth in mm behind the header
         if image_format(head) is None:
-            raise BagError(f"{where}: compressedDepth image ({fmt!r}) that is not PNG (RVL?)",
+            raise MessageError(f"{where}: compressedDepth image ({fmt!r}) that is not PNG (RVL?)",
                            hint="vbeam reads compressedDepth PNG; republish the depth as raw Image or PNG")
     ext = image_format(head)
     if ext is None:
-        raise BagError(f"{where}: compressed image format {fmt!r} is not an image format OpenCV reads "
+        raise MessageError(f"{where}: compressed image format {fmt!r} is not an image format OpenCV reads "
                        f"(data starts {head[:8].hex()})",
                        hint="vbeam writes CompressedImage bytes as they are and reads JPEG, PNG, WebP, TIFF... "
                        "frames")
@@ -212,7 +212,7 @@ class FrameWriter:
             return
         payload = np.asarray(data, dtype=np.uint8)[: height * step]
         if payload.size < height * step:
-            raise BagError(f"{where_s}: {encoding} image {width}x{height} with step {step} needs "
+            raise MessageError(f"{where_s}: {encoding} image {width}x{height} with step {step} needs "
                            f"{height * step} bytes, has {payload.size}")
         transform = "swap3" if order == "bgr" else "swap16" if size == 2 and not bigendian else ""
         header = f"P{5 if chans == 1 else 6}\n{width} {height}\n{255 if size == 1 else 65535}\n".encode()
@@ -251,7 +251,7 @@ class FrameWriter:
             if shape is None:
                 img = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_UNCHANGED)
                 if img is None:
-                    raise BagError(f"{self.topic}: frame {self.count} cannot be decoded as {ext}")
+                    raise MessageError(f"{self.topic}: frame {self.count} cannot be decoded as {ext}")
                 shape = img.shape[:2]
             self.height, self.width = int(shape[0]), int(shape[1])
             self.ros_encoding = label

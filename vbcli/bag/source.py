@@ -41,7 +41,7 @@ from rosbags.typesys.store import Typestore
 
 from vbcli.bag.mapped import Mapped, mapped_messages
 from vbcli.bag.types import Raw, typestore_for
-from vbcli.errors import BagError
+from vbcli.errors import BagError, MessageError, described
 
 LOG = logging.getLogger("vbcli.bag")
 
@@ -120,6 +120,9 @@ class BagSource:
         self.stopped: Stop | None = None
         self.recovered = False  # True: read by a recovery scan (ROS 1, MCAP, sqlite3)
         self.indexed: Mapped | None = None  # the current memory-mapped pass (ROS 1 indexed, MCAP), if any
+        # messages a damaged chunk took with it, as they are met while iterating (the caller empties the list):
+        # (topic or None, stamp ns of the first or None, count or None, reason)
+        self.lost: list[tuple[str | None, int | None, int | None, str]] = []
 
     def locate(self, arr: Any) -> tuple[str, int] | None:
         """``(bag file, byte offset)`` where a view of the message just read lies in the file, or None."""
@@ -149,7 +152,7 @@ class BagSource:
                 return self.typestore.deserialize_ros1(raw, msgtype)
             return self.typestore.deserialize_cdr(raw, msgtype)
         except Exception as exc:  # rosbags raises several types for corrupt payloads
-            raise BagError(f"{self.name}: a {msgtype} message cannot be decoded: {exc}") from exc
+            raise MessageError(f"{self.name}: a {msgtype} message cannot be decoded: {described(exc)}") from exc
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
                  stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:

@@ -54,14 +54,20 @@ class BagWriter:
         return self
 
     def write(self, topic: str, msgtype: str, stamp_ns: int, msg: Any) -> None:
+        self.write_raw(topic, msgtype, stamp_ns, self.serialize(msg, msgtype))
+
+    def serialize(self, msg: Any, msgtype: str) -> bytes:
+        """``msg`` as this bag stores it (ROS 1 serialisation or CDR)."""
+        if self.ros == "ros1":
+            return bytes(self.store.serialize_ros1(msg, msgtype))
+        return bytes(self.store.serialize_cdr(msg, msgtype))
+
+    def write_raw(self, topic: str, msgtype: str, stamp_ns: int, data: bytes) -> None:
+        """A message already serialised (``serialize``), written as it is."""
         conn = self._conns.get(topic)
         if conn is None:
             conn = self._writer.add_connection(topic, msgtype, typestore=self.store)
             self._conns[topic] = conn
-        if self.ros == "ros1":
-            data = self.store.serialize_ros1(msg, msgtype)
-        else:
-            data = self.store.serialize_cdr(msg, msgtype)
         self._writer.write(conn, int(stamp_ns), data)
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:

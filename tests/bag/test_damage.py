@@ -1,0 +1,73 @@
+"""Damaged bags: an undecodable message or chunk is left out and listed (source.skipped), the rest
+of the bag is extracted; bags that cannot be read at all fail with a message naming the file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from tests.bag.bagmaker import Spec, chunk_ns, write_bag
+from vbcli.bag.extract import ExtractOptions, extract_bag
+from vbcli.errors import BagError
+from vbcli.take import TABLES, Skipped, Take, read_table
+
+FORMATS = ["ros1", "ros2-sqlite3", "ros2-mcap"]
+
+
+def bag_path(tmp: Path, fmt: str) -> Path:
+    return tmp / ("b.bag" if fmt == "ros1" else "b")
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_corrupt_messages_are_left_out_and_listed(tmp_path: Path, fmt: str) -> None:
+    spec = Spec(fmt=fmt, chunks=20, chunk=800, frames=5, camera_infos=2, joints=10, tf=6,
+                corrupt=(("joint", 3), ("tf", 2), ("caminfo", 0), ("frame", 1), ("audio", 7)))
+    sig = write_bag(bag_path(tmp_path, fmt), spec)
+    with pytest.raises(BagError, match="5 unreadable messages left out") as err:
+        extract_bag([bag_path(tmp_path, fmt)], tmp_path / "t")
+    assert "/joint_states message 3" in str(err.value) and "--allow-truncated" in str(err.value)
+    m = Take.open(tmp_path / "t").manifest
+    got = {(s.topic, s.index, s.count) for s in m.source.skipped}
+    assert got == {("/joint_states", 3, 1), ("/tf", 2, 1), ("/camera/rgb/camera_info", 0, 1),
+                   ("/camera/rgb/image_raw/compressed", 1, 1), ("/kinect/audio", 7, 1)}
+    stamps = {s.topic: s.stamp_ns for s in m.source.skipped}
+    assert stamps["/kinect/audio"] == chunk_ns(spec, 7) + 2_000_000  # its receive time
+    assert all(s.reason for s in m.source.skipped)
+    # everything else is there: the lost audio chunk is a gap of zeros, one frame and row fewer
+    audio, _ = sf.read(tmp_path / "t" / "audio.wav", dtype="int16", always_2d=True)
+    expected = sig.copy()
+    expected[7 * 800:8 * 800] = 0
+    np.testing.assert_array_equal(audio, expected)
+    assert m.streams.frames is not None and m.streams.frames.count == 4
+    assert m.streams.camera is not None
+    assert m.streams.joints is not None and m.streams.joints.rows == 9
+    assert m.streams.base_pose is not None and m.streams.base_pose.rows == 5
+    joints = read_table(tmp_path / "t" / "joints.csv", TABLES["joints"])
+    assert 3 * 20_000_000 + 1_700_000_000_000_000_000 not in set(joints["stamp_ns"])
+    # stored in take.json as 1.3 records
+    data = json.loads((tmp_path / "t" / "take.json").read_text())
+    assert data["version"] == "1.3"
+    assert {"topic": "/tf", "index": 2, "stamp_ns": 1_700_000_000_000_000_000 + 2 * 50_000_000 + 1_000_000,
+            "count": 1} == {k: v for k, v in next(s for s in data["source"]["skipped"]
+                                                  if s["topic"] == "/tf").items() if k != "reason"}
+    # --allow-truncated accepts it (exit status 0), the same take
+    extract_bag([bag_path(tmp_path, fmt)], tmp_path / "t2", ExtractOptions(allow_truncated=True))
+    assert Take.open(tmp_path / "t2").manifest.source.skipped == m.source.skipped
+
+
+def test_a_topic_none_of_whose_messages_reads_is_refused(tmp_path: Path) -> None:
+    """Every JointState undecodable: not damage but a misread, refused with its first error."""
+    spec = Spec(chunks=4, joints=3, corrupt=(("joint", 0), ("joint", 1), ("joint", 2)))
+    write_bag(tmp_path / "j.bag", spec)
+    with pytest.raises(BagError, match="JointState message cannot be decoded"):
+        extract_bag([tmp_path / "j.bag"], tmp_path / "t")
+    assert not (tmp_path / "t").exists()
+
+
+def test_skipped_round_trip() -> None:
+    s = Skipped("/tf", None, 5, "chunk at byte 9 cannot be decompressed", None)
+    assert "the messages of /tf (how many unknown) (5 ns)" in s.describe()
