@@ -12,6 +12,7 @@ import soundfile as sf
 
 from tests.bag.bagmaker import Spec, chunk_ns, write_bag
 from vbcli.bag.extract import ExtractOptions, extract_bag
+from vbcli.bag.source import open_bag
 from vbcli.errors import BagError
 from vbcli.take import TABLES, Skipped, Take, read_table
 
@@ -71,3 +72,83 @@ def test_a_topic_none_of_whose_messages_reads_is_refused(tmp_path: Path) -> None
 def test_skipped_round_trip() -> None:
     s = Skipped("/tf", None, 5, "chunk at byte 9 cannot be decompressed", None)
     assert "the messages of /tf (how many unknown) (5 ns)" in s.describe()
+
+
+def _unindexed(bag: Path) -> None:
+    """The bag header's index position set to 0, as a recorder that never closed the bag leaves it."""
+    data = bytearray(bag.read_bytes())
+    at = data.index(b"index_pos=") + len(b"index_pos=")
+    data[at:at + 8] = bytes(8)
+    bag.write_bytes(bytes(data))
+
+
+def _ros1_chunks(bag: Path) -> list[int]:
+    with open_bag([bag]) as src:
+        return sorted(src.connections[0].owner.chunks)
+
+
+def _spoil_record_in_chunk(path: Path, after: int, field: bytes = b"conn=") -> None:
+    """The first ``field`` header field after byte ``after`` gets a length that runs past its header."""
+    data = bytearray(path.read_bytes())
+    at = data.index(field, after) - 4
+    data[at:at + 4] = (0x7FFF).to_bytes(4, "little")
+    path.write_bytes(bytes(data))
+
+
+def test_ros1_scan_a_damaged_chunk_ends_that_chunk_only(tmp_path: Path) -> None:
+    bag = tmp_path / "s.bag"
+    spec = Spec(chunks=400, chunk=1024)
+    sig = write_bag(bag, spec)
+    chunks = _ros1_chunks(bag)
+    assert len(chunks) >= 3
+    _unindexed(bag)
+    _spoil_record_in_chunk(bag, chunks[1] + 5000)
+    with pytest.raises(BagError, match="unreadable messages left out") as err:
+        extract_bag([bag], tmp_path / "t")
+    assert "cannot be read at" not in str(err.value) and "chunk at byte" in str(err.value)
+    m = Take.open(tmp_path / "t").manifest
+    (lost,) = m.source.skipped
+    assert lost.topic == "/kinect/audio" and lost.count is not None and lost.index is not None
+    assert m.source.notes.count("index missing") <= 1
+    audio, _ = sf.read(tmp_path / "t" / "audio.wav", dtype="int16", always_2d=True)
+    first = lost.index
+    assert lost.stamp_ns == chunk_ns(spec, first) + 2_000_000  # the receive time of the first lost chunk
+    expected = sig.copy()
+    expected[first * 1024:(first + lost.count) * 1024] = 0
+    np.testing.assert_array_equal(audio, expected)  # every other chunk, before and after, is there
+    assert m.streams.audio is not None and m.streams.audio.samples == len(sig)
+
+
+def _mcap_of(path: Path) -> Path:
+    return next(path.glob("*.mcap"))
+
+
+def test_mcap_scan_a_damaged_chunk_ends_that_chunk_only(tmp_path: Path) -> None:
+    bag = tmp_path / "m"
+    spec = Spec(fmt="ros2-mcap", chunks=400, chunk=1024)
+    sig = write_bag(bag, spec)
+    mcap = _mcap_of(bag)
+    data = bytearray(mcap.read_bytes())
+    with open_bag([bag]) as src:
+        chunks = sorted(c.chunk_start_offset for c in src.connections[0].owner.storages[0].chunks)
+    assert len(chunks) >= 3
+    end = data.rindex(bytes([0x0F]) + (4).to_bytes(8, "little"))  # the data end record
+    data = data[:end + 13]  # summary and footer cut off: read by the scan
+    # the 3rd message record of the 2nd chunk gets a length running past the chunk
+    inner = chunks[1] + 9 + 40  # op, length, times, size, crc, compression "" (u32), records length
+    pos = inner
+    for _ in range(2):
+        pos += 9 + int.from_bytes(data[pos + 1:pos + 9], "little")
+    assert data[pos] == 0x05
+    data[pos + 1:pos + 9] = (1 << 40).to_bytes(8, "little")
+    mcap.write_bytes(bytes(data))
+    (tmp_path / "m" / "metadata.yaml").unlink()
+    with pytest.raises(BagError, match="unreadable messages left out"):
+        extract_bag([bag], tmp_path / "t")
+    m = Take.open(tmp_path / "t").manifest
+    (lost,) = m.source.skipped
+    assert lost.topic == "/kinect/audio" and lost.count and lost.index is not None
+    audio, _ = sf.read(tmp_path / "t" / "audio.wav", dtype="int16", always_2d=True)
+    expected = sig.copy()
+    expected[lost.index * 1024:(lost.index + lost.count) * 1024] = 0
+    np.testing.assert_array_equal(audio, expected)

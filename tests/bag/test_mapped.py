@@ -128,7 +128,7 @@ def test_compressed_chunks_are_not_located(tmp_path: Path) -> None:
     assert len(seen) == 20 and all(w is None for w in seen)
 
 
-def test_a_damaged_record_stops_reading_with_a_message(tmp_path: Path) -> None:
+def test_a_damaged_record_ends_its_chunk_only(tmp_path: Path) -> None:
     bag = tmp_path / "rec.bag"
     write_bag(bag, Spec(chunks=30))
     with open_bag([bag]) as src:
@@ -145,8 +145,11 @@ def test_a_damaged_record_stops_reading_with_a_message(tmp_path: Path) -> None:
     bag.write_bytes(bytes(data))
     with open_bag([bag]) as src:
         got = list(src.messages(src.connections))
-        assert src.stopped is not None and "expected message data" in src.stopped.reason
-        assert 19 <= len(got) < total
+        assert src.stopped is None  # the next chunks are read
+        assert src.lost and all("expected message data" in why and "chunk at byte" in why
+                                for _t, _s, _n, why in src.lost)
+        assert 19 <= len(got) < total and len(got) + sum(n for _t, _s, n, _w in src.lost) == total
+        assert ("/kinect/audio", got[-1][1]) not in {(t, s) for t, s, _n, _w in src.lost}
 
 
 def mcap_bag(path: Path, zstd: bool = False) -> None:
@@ -211,7 +214,9 @@ def test_mcap_frames_are_located_and_crc_checked(tmp_path: Path) -> None:
     mcap.write_bytes(bytes(data))
     with open_bag([bag]) as src:
         got = list(src.messages(src.connections))
-        assert src.stopped is not None and "CRC mismatch" in src.stopped.reason and len(got) < 140
+        assert src.stopped is None and len(got) < 140  # the damaged chunk is left out, the others read
+        assert src.lost and all("CRC mismatch" in why for _t, _s, _n, why in src.lost)
+        assert len(got) + sum(n for _t, _s, n, _w in src.lost) == 140
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap"])

@@ -136,6 +136,19 @@ class Mapped:
         self._files = list(files)  # objects with an open ``bio`` and a ``path``
         self.paths = [str(f.path) for f in self._files]
         self._maps: dict[int, tuple[mmap.mmap, memoryview, int]] = {}  # file -> (map, view, address)
+        # messages of damaged chunks, as met (``BagSource.lost``): (topic, first stamp, count, reason)
+        self.lost: list[tuple[str | None, int | None, int | None, str]] = []
+        self._lost_key: tuple[Any, ...] | None = None
+
+    def _lose(self, key: tuple[Any, ...], topic: str, stamp: int, count: int, reason: str) -> None:
+        """Note ``count`` messages of ``topic`` lost with a damaged chunk (``key``: the chunk and topic;
+        consecutive ones of one chunk are one entry)."""
+        if self.lost and self._lost_key == key:
+            t, first, n, why = self.lost[-1]
+            self.lost[-1] = (t, first, (n or 0) + count, why)
+            return
+        self._lost_key = key
+        self.lost.append((topic, stamp, count, reason))
 
     def _map(self, rdr: int) -> tuple[mmap.mmap, memoryview, int]:
         if rdr not in self._maps:
@@ -206,30 +219,46 @@ class Ros1Messages(Mapped):
         current: tuple[int, int] = (-1, -1)
         view = memoryview(b"")
         conns, readers = self._conns, self._files
+        bad: dict[tuple[int, int], str] = {}  # damaged chunks: their messages not yet read are lost
         for first in range(0, len(self._table), _BLOCK):
             for time, rdr, chunk_pos, offset, rank in self._table[first:first + _BLOCK].tolist():
-                if (rdr, chunk_pos) != current:
-                    if current[0] >= 0:
-                        self._done(*current)
-                    chunk = readers[rdr].chunks[chunk_pos]
-                    _mm, whole, _ = self._map(rdr)
-                    end = chunk.datapos + chunk.datasize
-                    self._check(rdr, end, f"chunk at byte {chunk_pos}")
-                    if chunk.decompressor is _IDENTITY:
-                        view = whole[chunk.datapos:end]
-                    else:
-                        view = memoryview(chunk.decompressor(bytes(whole[chunk.datapos:end]))).toreadonly()
-                    current = (rdr, chunk_pos)
                 conn = conns[rank]
-                op, cid, lo, hi = _record(view, offset)
-                while op == _OP_CONNECTION:  # rosbags skips connection records the index points at
-                    op, cid, lo, hi = _record(view, hi)
-                if op != _OP_MSGDATA or cid != conn.id:
-                    raise IndexMismatch(f"chunk at byte {chunk_pos}, offset {offset}: expected message data "
-                                        f"of connection {conn.id}, found op {op} connection {cid}")
+                if (rdr, chunk_pos) in bad:
+                    self._lose((rdr, chunk_pos, rank), conn.topic, time, 1, bad[rdr, chunk_pos])
+                    continue
+                try:
+                    if (rdr, chunk_pos) != current:
+                        if current[0] >= 0:
+                            self._done(*current)
+                        current = (rdr, chunk_pos)
+                        view = self._view(rdr, chunk_pos)
+                    op, cid, lo, hi = _record(view, offset)
+                    while op == _OP_CONNECTION:  # rosbags skips connection records the index points at
+                        op, cid, lo, hi = _record(view, hi)
+                    if op != _OP_MSGDATA or cid != conn.id:
+                        raise IndexMismatch(f"offset {offset}: expected message data of connection {conn.id}, "
+                                            f"found op {op} connection {cid}")
+                except (IndexMismatch, struct.error) as exc:
+                    bad[rdr, chunk_pos] = f"{self.paths[rdr]}: chunk at byte {chunk_pos} is damaged ({exc})"
+                    self._lose((rdr, chunk_pos, rank), conn.topic, time, 1, bad[rdr, chunk_pos])
+                    continue
                 yield conn, time, view[lo:hi]
         if current[0] >= 0:
             self._done(*current)
+
+    def _view(self, rdr: int, chunk_pos: int) -> memoryview:
+        """The records of a chunk (a view of the map when uncompressed); ``IndexMismatch`` when its
+        data cannot be decompressed, ``EOFError`` when the file no longer holds it."""
+        chunk = self._files[rdr].chunks[chunk_pos]
+        _mm, whole, _ = self._map(rdr)
+        end = chunk.datapos + chunk.datasize
+        self._check(rdr, end, f"chunk at byte {chunk_pos}")
+        if chunk.decompressor is _IDENTITY:
+            return whole[chunk.datapos:end]
+        try:
+            return memoryview(chunk.decompressor(bytes(whole[chunk.datapos:end]))).toreadonly()
+        except Exception as exc:  # noqa: BLE001 (each decompressor raises its own errors)
+            raise IndexMismatch(f"its data cannot be decompressed: {exc}") from exc
 
 
 class McapMessages(Mapped):
@@ -266,35 +295,46 @@ class McapMessages(Mapped):
 
     def _chunk(self, rank: int, chunk: Any, channels: dict[int, Connection], lo: int,
                hi: int) -> Iterator[tuple[int, int, int, Connection | None, memoryview]]:
-        """A chunk's messages in ``[lo, hi)`` sorted by time; first a marker at its start time (read lazily)."""
+        """A chunk's messages in ``[lo, hi)`` sorted by time; first a marker at its start time (read lazily).
+
+        A damaged chunk (CRC, compression, a record running past its end) yields the messages before
+        the damage and notes the rest of its wanted messages as lost (its index counts them per channel).
+        """
         at = chunk.chunk_start_offset
         yield chunk.message_start_time, at, -1, None, memoryview(b"")
         _mm, whole, _ = self._map(rank)
         begin = at + 9 + 40 + len(chunk.compression)  # op, length, 3 times + CRC, compression, size
         end = begin + chunk.compressed_size
         self._check(rank, end, f"MCAP chunk at byte {at}")
-        (crc,) = _U32.unpack_from(whole, at + 9 + 24)
-        if chunk.compression:
-            view = memoryview(mcap_decompress(bytes(whole[begin:end]), chunk.compression,
-                                              chunk.uncompressed_size, crc)).toreadonly()
-        else:
-            view = whole[begin:end]
-            if crc and zlib.crc32(view) != crc:
-                raise IndexMismatch(f"MCAP chunk at byte {at}: CRC mismatch (the file is damaged)")
-        out = []
-        pos, size = 0, len(view)
-        while pos < size:
-            op = view[pos]
-            (length,) = _U64.unpack_from(view, pos + 1)
-            body = pos + 9
-            if body + length > size:
-                raise IndexMismatch(f"MCAP chunk at byte {at}: a record runs past the chunk's end")
-            if op == _MCAP_MESSAGE:
-                cid, _seq, log_time = _MCAP_MSG.unpack_from(view, body)
-                conn = channels.get(cid)
-                if conn is not None and lo <= log_time < hi:
-                    out.append((log_time, at, pos, conn, view[body + 22:body + length]))
-            pos = body + length
+        out: list[tuple[int, int, int, Connection | None, memoryview]] = []
+        try:
+            (crc,) = _U32.unpack_from(whole, at + 9 + 24)
+            if chunk.compression:
+                view = memoryview(mcap_decompress(bytes(whole[begin:end]), chunk.compression,
+                                                  chunk.uncompressed_size, crc)).toreadonly()
+            else:
+                view = whole[begin:end]
+                if crc and zlib.crc32(view) != crc:
+                    raise IndexMismatch("CRC mismatch")
+            pos, size = 0, len(view)
+            while pos < size:
+                op = view[pos]
+                (length,) = _U64.unpack_from(view, pos + 1)
+                body = pos + 9
+                if body + length > size:
+                    raise IndexMismatch("a record runs past the chunk's end")
+                if op == _MCAP_MESSAGE:
+                    cid, _seq, log_time = _MCAP_MSG.unpack_from(view, body)
+                    conn = channels.get(cid)
+                    if conn is not None and lo <= log_time < hi:
+                        out.append((log_time, at, pos, conn, view[body + 22:body + length]))
+                pos = body + length
+        except Exception as exc:  # noqa: BLE001 (IndexMismatch, struct.error, the decompressors' own errors)
+            reason = f"{self.paths[rank]}: MCAP chunk at byte {at} is damaged ({exc})"
+            for cid, conn in channels.items():
+                lost = chunk.channel_count.get(cid, 0) - sum(1 for item in out if item[3] is conn)
+                if lost > 0:
+                    self._lose((rank, at, cid), conn.topic, max(lo, chunk.message_start_time), lost, reason)
         out.sort(key=_time_of)  # stable: ties keep their order in the chunk
         yield from out
         self._release(rank, at, end)

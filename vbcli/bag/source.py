@@ -17,9 +17,11 @@ left-over ``-wal``, or damaged, by ``vbcli.bag.sqlite3scan.Sqlite3Scan``.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import struct
+import zlib
 from collections import defaultdict
 from collections.abc import Generator, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -204,14 +206,17 @@ class AnySource(BagSource):
         try:
             self.reader = AnyReader(list(paths), default_typestore=store)
             self.reader.open()
-        except AnyReaderError as exc:
+        except Exception as exc:  # noqa: BLE001 (rosbags raises many types for damaged files: all are named here)
             hint = {
                 "ros2-mcap": "the file may be truncated or corrupt; 'mcap recover IN -o OUT' (mcap CLI) rebuilds "
                 "a readable file from what is left",
                 "ros2-sqlite3": "the database may be truncated or corrupt; sqlite3's '.recover' can salvage the "
                 "rows, then 'ros2 bag reindex' rebuilds metadata.yaml",
             }.get(fmt)
-            raise BagError(f"{self.name}: cannot open the bag: {exc}", hint=hint) from exc
+            with contextlib.suppress(Exception):
+                self.reader.close()
+            raise BagError(f"{self.name}: cannot open the bag: {described(exc) or type(exc).__name__}",
+                           hint=hint) from exc
         self.connections = list(self.reader.connections)
         self.typestore = self.reader.typestore
         if self.connections and self.reader.message_count:
@@ -228,6 +233,7 @@ class AnySource(BagSource):
             gen: Iterable[tuple[Connection, int, Raw]]
             mapped = mapped_messages(conns, self.fmt, start, stop)
             if mapped is not None:
+                mapped.lost = self.lost
                 gen = self.indexed = mapped
             else:
                 gen = self.reader.messages(connections=conns, start=start, stop=stop)
@@ -255,8 +261,15 @@ class AnySource(BagSource):
 # --------------------------------------------------------------------------- ROS 1 recovery
 
 
+class RecordError(ValueError):
+    """A ROS 1 record whose header does not parse (damaged bytes, not the end of the file)."""
+
+
 def _read_header(data: bytes, pos: int) -> tuple[dict[str, bytes], int]:
-    """A ROS 1 record header at ``pos`` -> (fields, position after it)."""
+    """A ROS 1 record header at ``pos`` -> (fields, position after it); ``EOFError`` when the data
+    ends inside it, ``RecordError`` when its fields do not parse."""
+    if pos + 4 > len(data):
+        raise EOFError("record header length cut off")
     (size,) = struct.unpack_from("<I", data, pos)
     pos += 4
     end = pos + size
@@ -264,17 +277,87 @@ def _read_header(data: bytes, pos: int) -> tuple[dict[str, bytes], int]:
         raise EOFError("record header runs past the end")
     fields: dict[str, bytes] = {}
     while pos < end:
+        if pos + 4 > end:
+            raise RecordError(f"a header field length runs past the header's end (byte {pos})")
         (flen,) = struct.unpack_from("<I", data, pos)
         pos += 4
-        name, _, value = data[pos:pos + flen].partition(b"=")
-        fields[name.decode()] = value
+        if pos + flen > end:
+            raise RecordError(f"a header field of {flen} bytes runs past the header's end (byte {pos})")
+        name, eq, value = data[pos:pos + flen].partition(b"=")
+        if not eq:
+            raise RecordError(f"a header field without '=' (byte {pos})")
+        fields[name.decode("latin-1")] = value
         pos += flen
     return fields, end
 
 
+def _u32(value: bytes) -> int:
+    if len(value) != 4:
+        raise RecordError(f"a 4-byte field has {len(value)} bytes")
+    return int(struct.unpack("<I", value)[0])
+
+
 def _time(value: bytes) -> int:
+    if len(value) != 8:
+        raise RecordError(f"a time field has {len(value)} bytes, not 8")
     sec, nsec = struct.unpack("<II", value)
     return sec * 1_000_000_000 + nsec
+
+
+class _ChunkRecords:
+    """The message records of a chunk's data, in order; after iterating, ``bad`` is the offset of the
+    damaged record that ended it (None: every record read, or the data was cut short) and ``why``."""
+
+    def __init__(self, scan: Ros1Scan, raw: bytes, collect: bool, complete: bool) -> None:
+        self.scan, self.raw, self.collect, self.complete = scan, raw, collect, complete
+        self.bad: int | None = None
+        self.why = ""
+
+    def __iter__(self) -> Iterator[tuple[int, int, bytes]]:
+        raw, pos = self.raw, 0
+        while pos + 4 <= len(raw):
+            start = pos
+            try:
+                fields, pos = _read_header(raw, pos)
+                if pos + 4 > len(raw):
+                    raise EOFError("data length cut off")
+                (dlen,) = struct.unpack_from("<I", raw, pos)
+                pos += 4
+                if pos + dlen > len(raw):
+                    raise EOFError(f"data of {dlen} bytes runs past the end")
+                data = raw[pos:pos + dlen]
+                pos += dlen
+                op = fields.get("op", b"\0")[:1] or b"\0"
+                if op[0] == 7:
+                    if self.collect:
+                        self.scan._add_connection(fields, data)
+                elif op[0] == 2:
+                    item = (_u32(fields["conn"]), _time(fields["time"]), data)
+                    yield item
+            except EOFError as exc:
+                if self.complete:  # not the end of a cut chunk: a damaged length
+                    self.bad, self.why = start, f"a record runs past the chunk's end: {exc}"
+                return
+            except (RecordError, KeyError) as exc:
+                self.bad, self.why = start, described(exc)
+                return
+        if self.complete and pos < len(raw):
+            self.bad, self.why = pos, "a record runs past the chunk's end"
+
+
+def _lost(into: list[tuple[str | None, int | None, int | None, str]], wanted: dict[int, Connection],
+          start: int | None, stop: int | None, conn_id: int | None, stamp: int | None, count: int | None,
+          reason: str) -> None:
+    """Note a scan's lost messages when they are of a wanted connection (unknown: noted) in the window."""
+    if conn_id is None:
+        into.append((None, stamp, count, reason))
+        return
+    conn = wanted.get(conn_id)
+    if conn is None or stamp is None or (stop is not None and stamp >= stop):
+        return
+    if start is not None and stamp < start:
+        return  # (the messages from start on are not told apart: the chunk's first decides)
+    into.append((conn.topic, stamp, count, reason))
 
 
 class Ros1Scan(BagSource):
@@ -296,11 +379,13 @@ class Ros1Scan(BagSource):
         self._scan_stop = self._stop_info
 
     def _records(self, collect: bool) -> Iterator[tuple[str, Any]]:
-        """Records in file order: ("msg", (conn, time, raw)); stops at the first incomplete one."""
+        """Records in file order: ("msg", (conn, time, raw)) and ("lost", (conn or None, first time or None,
+        count or None, reason)) for the messages of a damaged chunk; stops at the first incomplete record."""
         self._stop_info: Stop | None = None
         size = os.path.getsize(self.path)
         count = 0
         last: int | None = None
+        damaged: list[Any] | None = None  # [reason, first bad offset in the chunk, any index record seen]
         with open(self.path, "rb") as handle:
             if handle.read(len(ROS1_MAGIC)) != ROS1_MAGIC:
                 raise BagError(f"{self.path}: not a ROS 1 bag (file magic is not {ROS1_MAGIC!r})")
@@ -311,18 +396,35 @@ class Ros1Scan(BagSource):
                 except EOFError as exc:
                     self._stop_info = Stop(str(self.path), f"file ends inside a record ({exc})", pos, last, count)
                     return
-                op = fields.get("op", b"\0")[0]
-                if op == 5:  # chunk
-                    compression = fields.get("compression", b"none").decode()
+                except RecordError as exc:
+                    self._stop_info = Stop(str(self.path), f"a damaged record ({exc})", pos, last, count)
+                    return
+                op = fields.get("op", b"\0")[:1] or b"\0"
+                op = op[0]
+                if op == 5 and damaged is not None and not damaged[2]:
+                    yield "lost", (None, None, None, damaged[0])
+                if op == 5:
+                    damaged = None
+                    compression = fields.get("compression", b"none").decode("latin-1")
                     try:
                         raw = data if cut and compression == "none" else decompressors[compression](data)
-                    except Exception as exc:
-                        self._stop_info = Stop(str(self.path), f"chunk cannot be decompressed ({exc})", pos, last, count)
-                        return
-                    for item in self._chunk_records(raw, collect):
+                    except Exception as exc:  # noqa: BLE001 (each decompressor raises its own errors)
+                        if cut:
+                            self._stop_info = Stop(str(self.path), f"chunk cannot be decompressed ({exc})", pos,
+                                                   last, count)
+                            return
+                        damaged = [f"{self.path}: chunk at byte {pos} cannot be decompressed ({exc})", 0, False]
+                        LOG.warning("%s; its messages are left out", damaged[0])
+                        raw = b""
+                    parsed = self._chunk_records(raw, collect, complete=not cut)
+                    for item in parsed:
                         count += 1
                         last = item[1]
                         yield "msg", item
+                    if parsed.bad is not None and not cut and damaged is None:
+                        damaged = [f"{self.path}: chunk at byte {pos} is damaged at offset {parsed.bad} of its "
+                                   f"data ({parsed.why})", parsed.bad, False]
+                        LOG.warning("%s; the rest of the chunk is left out", damaged[0])
                 if cut:
                     self._stop_info = Stop(
                         str(self.path), f"file ends inside a record (op {op}, {cut})", handle.tell(), last, count
@@ -330,55 +432,73 @@ class Ros1Scan(BagSource):
                     return
                 elif op == 7 and collect:
                     self._add_connection(fields, data)
+                elif op == 4 and damaged is not None:
+                    damaged[2] = True
+                    yield from self._lost_of_index(fields, data, damaged[1], damaged[0])
                 elif op == 2:
-                    item = (struct.unpack("<I", fields["conn"])[0], _time(fields["time"]), data)
-                    count += 1
-                    last = item[1]
-                    yield "msg", item
+                    try:
+                        item = (_u32(fields["conn"]), _time(fields["time"]), data)
+                    except (KeyError, RecordError):
+                        pass  # a damaged message record outside any chunk
+                    else:
+                        count += 1
+                        last = item[1]
+                        yield "msg", item
                 pos = handle.tell()
+        if damaged is not None and not damaged[2]:
+            yield "lost", (None, None, None, damaged[0])
         self._stop_info = None
 
-    def _chunk_records(self, raw: bytes, collect: bool) -> Iterator[tuple[int, int, bytes]]:
-        """Complete records of a chunk's data (a cut chunk ends at its last complete record)."""
-        pos = 0
-        while pos + 4 <= len(raw):
-            try:
-                fields, pos = _read_header(raw, pos)
-                (dlen,) = struct.unpack_from("<I", raw, pos)
-            except (EOFError, struct.error):
-                return
-            pos += 4
-            if pos + dlen > len(raw):
-                return
-            data = raw[pos:pos + dlen]
-            pos += dlen
-            op = fields.get("op", b"\0")[0]
-            if op == 7:
-                if collect:
-                    self._add_connection(fields, data)
-            elif op == 2:
-                yield struct.unpack("<I", fields["conn"])[0], _time(fields["time"]), data
+    @staticmethod
+    def _lost_of_index(fields: dict[str, bytes], data: bytes, bad: int,
+                       reason: str) -> Iterator[tuple[str, Any]]:
+        """The messages an index data record (op 4) lists at or after offset ``bad`` of its damaged chunk."""
+        try:
+            conn = _u32(fields["conn"])
+            entries = [struct.unpack_from("<III", data, i) for i in range(0, len(data) - len(data) % 12, 12)]
+        except (KeyError, RecordError, struct.error):
+            yield "lost", (None, None, None, reason)
+            return
+        times = [sec * 1_000_000_000 + nsec for sec, nsec, offset in entries if offset >= bad]
+        if times:
+            yield "lost", (conn, min(times), len(times), reason)
+
+    def _chunk_records(self, raw: bytes, collect: bool, complete: bool) -> _ChunkRecords:
+        """Complete records of a chunk's data (a cut chunk ends at its last complete record); ``bad`` on
+        the result says where a damaged record ended it (None: read to the end)."""
+        return _ChunkRecords(self, raw, collect, complete)
 
     def _add_connection(self, fields: dict[str, bytes], data: bytes) -> None:
-        conn_id = struct.unpack("<I", fields["conn"])[0]
+        try:
+            conn_id = _u32(fields["conn"])
+            info, _ = _read_header(struct.pack("<I", len(data)) + data, 0)
+            topic = fields["topic"].decode()
+            msgtype = info["type"].decode()
+            definition = info.get("message_definition", b"").decode()
+            md5 = info.get("md5sum", b"").decode()
+        except (KeyError, RecordError, UnicodeDecodeError) as exc:
+            LOG.warning("%s: a damaged connection record is left out (%s): its messages cannot be read",
+                        self.path, described(exc))
+            return
         if conn_id in self._conns:
             return
-        info, _ = _read_header(struct.pack("<I", len(data)) + data, 0)
-        topic = fields["topic"].decode()
-        msgtype = info["type"].decode()
         if "/msg/" not in msgtype:
             pkg, _, name = msgtype.partition("/")
             msgtype = f"{pkg}/msg/{name}"
-        msgdef = MessageDefinition(MessageDefinitionFormat.MSG, info.get("message_definition", b"").decode())
+        msgdef = MessageDefinition(MessageDefinitionFormat.MSG, definition)
         self._conns[conn_id] = Connection(
             conn_id, topic if topic.startswith("/") else "/" + topic, msgtype, msgdef,
-            info.get("md5sum", b"").decode(), 0, ConnectionExtRosbag1(None, None), self,
+            md5, 0, ConnectionExtRosbag1(None, None), self,
         )
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
                  stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         wanted = {c.id: c for c in (connections or self.connections)}
-        for _kind, (conn_id, stamp, raw) in self._records(collect=False):
+        for kind, item in self._records(collect=False):
+            if kind == "lost":
+                _lost(self.lost, wanted, start, stop, *item)
+                continue
+            conn_id, stamp, raw = item
             conn = wanted.get(conn_id)
             if conn is None or (start is not None and stamp < start) or (stop is not None and stamp >= stop):
                 continue
@@ -407,6 +527,9 @@ def _store_from(connections: Sequence[Connection], ros: str) -> Typestore:
     return store
 
 
+MAX_RECORD = 1 << 31  # no record header is this long: a damaged length
+
+
 def _read_record(handle: BinaryIO) -> tuple[dict[str, bytes], bytes, str]:
     """The next record: (header fields, data, "" or what was cut off when the file ends inside its data)."""
     head = handle.read(4)
@@ -418,6 +541,8 @@ def _read_record(handle: BinaryIO) -> tuple[dict[str, bytes], bytes, str]:
         raise EOFError("header cut off")
     fields, _ = _read_header(head + hdr, 0)
     dhead = handle.read(4)
+    if hlen > MAX_RECORD or not fields:
+        raise RecordError(f"a record header of {hlen} bytes with fields {sorted(fields)}")
     if len(dhead) < 4:
         raise EOFError("data length cut off")
     (dlen,) = struct.unpack("<I", dhead)
@@ -449,10 +574,15 @@ class McapScan(BagSource):
         self.stopped = self._stop_info
 
     def _records(self, collect: bool) -> Iterator[tuple[int, int, bytes]]:
-        """Messages (channel, log time, data) in file order, record by record (memory: one chunk)."""
+        """Messages (channel, log time, data) in file order, record by record (memory: one chunk).
+
+        A complete chunk that cannot be read is left out (``self._found_lost``: what its message
+        index records list) and reading goes on; the first record the file does not hold ends it."""
         self._stop_info: Stop | None = None
+        self._found_lost: list[tuple[int | None, int | None, int | None, str]] = []
         count = 0
         last: int | None = None
+        damaged: list[Any] | None = None  # [reason, first bad offset in the chunk's records, index seen]
         with open(self.path, "rb") as handle:
             if handle.read(8) != MCAP_MAGIC:
                 raise BagError(f"{self.path}: not an MCAP file (bad magic)")
@@ -461,32 +591,61 @@ class McapScan(BagSource):
                 head = handle.read(9)
                 if len(head) < 9:
                     self._stop_info = Stop(str(self.path), "file ends between records", pos, last, count)
-                    return
+                    break
                 op = head[0]
                 (length,) = struct.unpack_from("<Q", head, 1)
                 rec = handle.read(length)
                 cut = len(rec) < length
                 if op == 0x0F:  # data end: the summary follows, all messages were read
-                    return
+                    break
+                if op == 0x07 and damaged is not None and not cut:
+                    damaged[2] = True
+                    self._lost_of_index(rec, damaged[1], damaged[0])
+                    continue
                 if op == 0x06:
+                    if damaged is not None and not damaged[2]:
+                        self._found_lost.append((None, None, None, damaged[0]))
+                    damaged = None
                     inner = self._chunk(rec, cut)
                     if inner is None:
-                        self._stop_info = Stop(str(self.path), "a chunk is cut off or cannot be decompressed",
-                                               pos, last, count)
-                        return
-                    items = self._parse(inner, collect)
+                        if cut:
+                            self._stop_info = Stop(str(self.path), "a chunk is cut off or cannot be decompressed",
+                                                   pos, last, count)
+                            break
+                        damaged = [f"{self.path}: MCAP chunk at byte {pos} cannot be read", 0, False]
+                        LOG.warning("%s; its messages are left out", damaged[0])
+                        inner = b""
+                    parsed = _McapRecords(self, inner, collect, complete=not cut)
                 elif not cut:
-                    items = self._parse(head + rec, collect)
+                    parsed = _McapRecords(self, head + rec, collect)
                 else:
-                    items = iter(())
-                for item in items:
+                    parsed = _McapRecords(self, b"", collect)
+                for item in parsed:
                     count += 1
                     last = item[1]
                     yield item
+                if op == 0x06 and parsed.bad is not None and not cut and damaged is None:
+                    damaged = [f"{self.path}: MCAP chunk at byte {pos} is damaged at offset {parsed.bad} of its "
+                               "records", parsed.bad, False]
+                    LOG.warning("%s; the rest of the chunk is left out", damaged[0])
                 if cut:
                     self._stop_info = Stop(str(self.path), f"file ends inside a record (op 0x{op:02x})",
                                            handle.tell(), last, count)
-                    return
+                    break
+        if damaged is not None and not damaged[2]:
+            self._found_lost.append((None, None, None, damaged[0]))
+
+    def _lost_of_index(self, rec: bytes, bad: int, reason: str) -> None:
+        """The messages a message index record (op 0x07) lists at or after offset ``bad`` of its chunk."""
+        try:
+            channel, size = struct.unpack_from("<HI", rec, 0)
+            pairs = [struct.unpack_from("<QQ", rec, 6 + i) for i in range(0, min(size, len(rec) - 6) // 16 * 16, 16)]
+        except struct.error:
+            self._found_lost.append((None, None, None, reason))
+            return
+        times = [t for t, offset in pairs if offset >= bad]
+        if times:
+            self._found_lost.append((channel, min(times), len(times), reason))
 
     @staticmethod
     def _chunk(rec: bytes, cut: bool) -> bytes | None:
@@ -495,61 +654,91 @@ class McapScan(BagSource):
             return None
         size = struct.unpack_from("<Q", rec, 16)[0]
         (clen,) = struct.unpack_from("<I", rec, 28)
-        compression = rec[32:32 + clen].decode()
+        compression = rec[32:32 + clen].decode("latin-1")
         off = 32 + clen + 8
         payload = rec[off:]
         if cut:
             return payload if compression == "" else None
         from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
 
+        (crc,) = struct.unpack_from("<I", rec, 24)
         try:
-            return bytes(DECOMPRESSORS[compression](payload, size))
-        except Exception:
+            out = payload if compression == "" else bytes(DECOMPRESSORS[compression](payload, size))
+            return None if crc and zlib.crc32(out) != crc else out
+        except Exception:  # noqa: BLE001 (each decompressor raises its own errors; KeyError: unknown)
             return None
-
-    def _parse(self, data: bytes, collect: bool) -> Iterator[tuple[int, int, bytes]]:
-        pos = 0
-        while pos + 9 <= len(data):
-            op = data[pos]
-            (length,) = struct.unpack_from("<Q", data, pos + 1)
-            start = pos + 9
-            if start + length > len(data):
-                return
-            if op == 0x05:
-                channel, _seq, log_time = struct.unpack_from("<HIQ", data, start)
-                yield channel, log_time, data[start + 22:start + length]
-            elif collect and op == 0x03:
-                sid = struct.unpack_from("<H", data, start)[0]
-                name, p = _mcap_str(data, start + 2)
-                enc, p = _mcap_str(data, p)
-                (dlen,) = struct.unpack_from("<I", data, p)
-                self._schemas[sid] = (name, enc, data[p + 4:p + 4 + dlen].decode())
-            elif collect and op == 0x04:
-                cid, sid = struct.unpack_from("<HH", data, start)
-                topic, p = _mcap_str(data, start + 4)
-                menc, p = _mcap_str(data, p)
-                name, enc, text = self._schemas.get(sid, ("", "", ""))
-                fmt = {"ros2msg": MessageDefinitionFormat.MSG, "ros2idl": MessageDefinitionFormat.IDL,
-                       "omgidl": MessageDefinitionFormat.IDL}.get(enc, MessageDefinitionFormat.NONE)
-                if cid not in self._conns:
-                    self._conns[cid] = Connection(cid, topic, name, MessageDefinition(fmt, text), "", 0,
-                                                  ConnectionExtRosbag2(menc, []), self)
-            pos = start + length
 
     def messages(self, connections: Sequence[Connection], start: int | None = None,
                  stop: int | None = None) -> Generator[tuple[Connection, int, Raw], None, None]:
         wanted = {c.id: c for c in (connections or self.connections)}
         for conn_id, stamp, raw in self._records(collect=False):
+            for item in self._found_lost:
+                _lost(self.lost, wanted, start, stop, *item)
+            self._found_lost.clear()
             conn = wanted.get(conn_id)
             if conn is None or (start is not None and stamp < start) or (stop is not None and stamp >= stop):
                 continue
             yield conn, stamp, raw
+        for item in self._found_lost:
+            _lost(self.lost, wanted, start, stop, *item)
         self.stopped = self._stop_info
 
 
 def _mcap_str(data: bytes, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", data, pos)
+    if pos + 4 + n > len(data):
+        raise struct.error(f"a string of {n} bytes runs past its record")
     return data[pos + 4:pos + 4 + n].decode(), pos + 4 + n
+
+
+class _McapRecords:
+    """The messages of a run of MCAP records (a chunk's, or one record), schemas and channels noted
+    on the scan when ``collect``; after iterating, ``bad`` is the offset of a damaged message record
+    that ended the run (None: read to the end, or cut short)."""
+
+    def __init__(self, scan: McapScan, data: bytes, collect: bool, complete: bool = True) -> None:
+        self.scan, self.data, self.collect, self.complete = scan, data, collect, complete
+        self.bad: int | None = None
+
+    def __iter__(self) -> Iterator[tuple[int, int, bytes]]:
+        data, pos, scan = self.data, 0, self.scan
+        while pos + 9 <= len(data):
+            op = data[pos]
+            (length,) = struct.unpack_from("<Q", data, pos + 1)
+            start = pos + 9
+            if start + length > len(data):
+                if self.complete:
+                    self.bad = pos
+                return
+            try:
+                if op == 0x05:
+                    channel, _seq, log_time = struct.unpack_from("<HIQ", data, start)
+                    if length < 22:
+                        raise struct.error(f"a message record of {length} bytes")
+                    yield channel, log_time, data[start + 22:start + length]
+                elif self.collect and op == 0x03:
+                    sid = struct.unpack_from("<H", data, start)[0]
+                    name, p = _mcap_str(data, start + 2)
+                    enc, p = _mcap_str(data, p)
+                    (dlen,) = struct.unpack_from("<I", data, p)
+                    scan._schemas[sid] = (name, enc, data[p + 4:p + 4 + dlen].decode())
+                elif self.collect and op == 0x04:
+                    cid, sid = struct.unpack_from("<HH", data, start)
+                    topic, p = _mcap_str(data, start + 4)
+                    menc, p = _mcap_str(data, p)
+                    name, enc, text = scan._schemas.get(sid, ("", "", ""))
+                    fmt = {"ros2msg": MessageDefinitionFormat.MSG, "ros2idl": MessageDefinitionFormat.IDL,
+                           "omgidl": MessageDefinitionFormat.IDL}.get(enc, MessageDefinitionFormat.NONE)
+                    if cid not in scan._conns:
+                        scan._conns[cid] = Connection(cid, topic, name, MessageDefinition(fmt, text), "", 0,
+                                                      ConnectionExtRosbag2(menc, []), scan)
+            except (struct.error, UnicodeDecodeError) as exc:
+                LOG.warning("%s: a damaged MCAP record (op 0x%02x) at offset %d is left out (%s)", scan.path, op,
+                            pos, exc)
+                if op == 0x05:
+                    self.bad = pos
+                    return
+            pos = start + length
 
 
 # --------------------------------------------------------------------------- open
@@ -596,9 +785,14 @@ def open_bag(paths: Sequence[str | os.PathLike[str]]) -> BagSource:
 
 
 def _ros2_target(path: Path) -> Path:
-    """rosbags reads a ROS 2 bag from its directory, or a lone .mcap/.db3 file without metadata."""
+    """rosbags reads a ROS 2 bag from its directory, or a lone .mcap/.db3 file without metadata
+    (a directory without metadata.yaml: its one storage file)."""
     if path.is_file() and (path.parent / "metadata.yaml").is_file():
         return path.parent
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        files = sorted([*path.glob("*.mcap"), *path.glob("*.db3")])
+        if len(files) == 1:
+            return files[0]
     return path
 
 
