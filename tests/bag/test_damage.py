@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -152,3 +153,73 @@ def test_mcap_scan_a_damaged_chunk_ends_that_chunk_only(tmp_path: Path) -> None:
     expected = sig.copy()
     expected[lost.index * 1024:(lost.index + lost.count) * 1024] = 0
     np.testing.assert_array_equal(audio, expected)
+
+
+def _run(*args: str) -> Any:
+    from click.testing import CliRunner
+
+    from vbcli.cli import cli
+
+    return CliRunner().invoke(cli, list(args))
+
+
+def test_random_bytes_named_bag_is_a_clear_error(tmp_path: Path) -> None:
+    bag = tmp_path / "noise.bag"
+    bag.write_bytes(np.random.default_rng(0).integers(0, 256, 20000, dtype=np.uint8).tobytes())
+    res = _run("extract", str(bag), "-o", str(tmp_path / "t"))
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert f"{bag}: not a ROS 1 bag: its first bytes are" in res.output
+    assert not (tmp_path / "t").exists()
+    mcap = tmp_path / "noise.mcap"
+    mcap.write_bytes(bag.read_bytes())
+    res = _run("extract", str(mcap), "-o", str(tmp_path / "t"))
+    assert res.exit_code == 1 and f"{mcap}: not an MCAP file" in res.output
+
+
+def test_inflated_index_count_is_read_by_scanning(tmp_path: Path) -> None:
+    """An index data record claiming 2^31 entries: rosbags cannot open the bag; the scan reads it all."""
+    bag = tmp_path / "i.bag"
+    sig = write_bag(bag, Spec(chunks=30, joints=10))
+    data = bytearray(bag.read_bytes())
+    at = data.index(b"count=") + len(b"count=")
+    data[at:at + 4] = (0x7FFFFFFF).to_bytes(4, "little")
+    bag.write_bytes(bytes(data))
+    res = _run("extract", str(bag), "-o", str(tmp_path / "t"))
+    assert res.exit_code == 0, res.output
+    assert "Traceback" not in res.output
+    audio, _ = sf.read(tmp_path / "t" / "audio.wav", dtype="int16", always_2d=True)
+    np.testing.assert_array_equal(audio, sig)
+
+
+def test_corrupt_sqlite3_message_definitions_use_the_built_in_types(tmp_path: Path, caplog: Any) -> None:
+    import sqlite3
+
+    bag = tmp_path / "q"
+    sig = write_bag(bag, Spec(fmt="ros2-sqlite3", chunks=10, joints=5))
+    con = sqlite3.connect(bag / "q.db3")
+    con.execute("UPDATE message_definitions SET encoded_message_definition = 'uint8[ garbage )))'")
+    con.commit()
+    con.close()
+    res = _run("extract", str(bag), "-o", str(tmp_path / "t"))
+    assert res.exit_code == 0, res.output
+    assert "cannot be parsed" in caplog.text and "using vbeam's own definition" in caplog.text
+    audio, _ = sf.read(tmp_path / "t" / "audio.wav", dtype="int16", always_2d=True)
+    np.testing.assert_array_equal(audio, sig)
+
+
+def test_a_damaged_record_header_in_a_scanned_bag_is_a_named_stop(tmp_path: Path) -> None:
+    """A header field length running past its header (was struct.error from Ros1Scan._read_header)."""
+    bag = tmp_path / "h.bag"
+    write_bag(bag, Spec(chunks=400, chunk=1024))
+    chunks = _ros1_chunks(bag)
+    _unindexed(bag)
+    data = bytearray(bag.read_bytes())
+    at = chunks[2]  # the third chunk record's own header
+    (hlen,) = np.frombuffer(bytes(data[at:at + 4]), "<u4")
+    data[at + 4:at + 8] = (int(hlen) + 100).to_bytes(4, "little")  # its first field runs past the header
+    bag.write_bytes(bytes(data))
+    res = _run("extract", str(bag), "-o", str(tmp_path / "t"))
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert f"{bag}: reading stopped at byte {at}: a damaged record" in res.output
+    m = Take.open(tmp_path / "t").manifest
+    assert m.streams.audio is not None and 0 < m.streams.audio.samples < 400 * 1024

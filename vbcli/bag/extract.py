@@ -768,8 +768,8 @@ def extract_bag(
     with ExitStack() as stack:
         src = stack.enter_context(open_bag(paths))
         if not src.connections or not any(t.count for t in src.topics()):
-            raise BagError(f"{src.name}: the bag is empty (no messages)"
-                           + (f"; {src.stopped.describe()}" if src.stopped else ""))
+            raise BagError(f"{src.name}: no message could be read; {src.stopped.describe()}" if src.stopped
+                           else f"{src.name}: the bag is empty (no messages)")
         conns = _conns_by_topic(src)
         audio = _pick_audio(src, opts.audio_topic)
         info_topic = _pick_info(src, opts.audio_info_topic, audio) if audio else None

@@ -512,14 +512,22 @@ def _store_from(connections: Sequence[Connection], ros: str) -> Typestore:
     for conn in connections:
         if not conn.msgdef.data:
             continue
-        if conn.msgdef.format == MessageDefinitionFormat.MSG:
-            types.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
-        elif conn.msgdef.format == MessageDefinitionFormat.IDL:
-            sep = "=" * 80 + "\n"
-            parts = conn.msgdef.data.split(sep)[1:] if conn.msgdef.data.startswith(f"{sep}IDL: ") else [
-                "IDL: \n" + conn.msgdef.data]
-            for part in parts:
-                types.update(get_types_from_idl(part.split("\n", 1)[1]))
+        found: dict[str, Any] = {}
+        try:
+            if conn.msgdef.format == MessageDefinitionFormat.MSG:
+                found.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+            elif conn.msgdef.format == MessageDefinitionFormat.IDL:
+                sep = "=" * 80 + "\n"
+                parts = conn.msgdef.data.split(sep)[1:] if conn.msgdef.data.startswith(f"{sep}IDL: ") else [
+                    "IDL: \n" + conn.msgdef.data]
+                for part in parts:
+                    found.update(get_types_from_idl(part.split("\n", 1)[1]))
+        except Exception as exc:  # noqa: BLE001 (rosbags' parsers raise several types for damaged text)
+            LOG.warning("%s: the definition of %s stored in the bag cannot be parsed (%s); using vbeam's own "
+                        "definition of it", conn.topic, conn.msgtype, str(exc).splitlines()[0] if str(exc) else
+                        type(exc).__name__)
+            continue
+        types.update(found)
     fallback = typestore_for("ros1" if ros == "ros1" else "ros2")
     types.update({k: v for k, v in fallback.fielddefs.items() if k not in types})
     store = get_typestore_empty()
@@ -760,6 +768,8 @@ def open_bag(paths: Sequence[str | os.PathLike[str]]) -> BagSource:
     for p in items:
         if p.is_file() and p.stat().st_size == 0:
             raise BagError(f"{p}: the bag is empty (0 bytes)")
+    for f in _storage_files(items, fmt) if fmt != "ros2-sqlite3" else ():  # (sqlite3: the scan tells more)
+        _check_magic(f, fmt)
     target: list[Path] = items
     if fmt != "ros1":
         target = [_ros2_target(items[0])]
@@ -782,6 +792,33 @@ def open_bag(paths: Sequence[str | os.PathLike[str]]) -> BagSource:
             LOG.warning("%s; scanning the file sequentially", exc.message)
             return McapScan(mcap, items[0])
         raise
+
+
+MAGICS = {"ros1": (ROS1_MAGIC, "a ROS 1 bag"), "ros2-mcap": (MCAP_MAGIC, "an MCAP file")}
+
+
+def _storage_files(items: Sequence[Path], fmt: str) -> list[Path]:
+    """The files that hold the messages: the .bag files, or the .mcap/.db3 files of a ROS 2 bag."""
+    ext = {"ros1": ".bag", "ros2-mcap": ".mcap"}[fmt]
+    out: list[Path] = []
+    for p in items:
+        out.extend(sorted(p.glob(f"*{ext}")) if p.is_dir() else [p])
+    return out
+
+
+def _check_magic(path: Path, fmt: str) -> None:
+    """Refuse a file that does not start as its format's files do (random bytes, another format)."""
+    magic, what = MAGICS[fmt]
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(len(magic))
+    except OSError as exc:
+        raise BagError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
+    if head != magic:
+        raise BagError(f"{path}: not {what}: its first bytes are {head.hex()}, not the format's {magic.hex()} "
+                       f"({magic.decode('latin-1').strip()!r})",
+                       hint="the file is damaged from its first byte, or is not a bag; check which file was "
+                       "copied here")
 
 
 def _ros2_target(path: Path) -> Path:
