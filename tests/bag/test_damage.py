@@ -223,3 +223,18 @@ def test_a_damaged_record_header_in_a_scanned_bag_is_a_named_stop(tmp_path: Path
     assert f"{bag}: reading stopped at byte {at}: a damaged record" in res.output
     m = Take.open(tmp_path / "t").manifest
     assert m.streams.audio is not None and 0 < m.streams.audio.samples < 400 * 1024
+
+
+def test_mcap_with_its_footer_cut_is_noted(tmp_path: Path, caplog: Any) -> None:
+    """The file ends inside the footer: every message is read by the scan, and the take says how."""
+    bag = tmp_path / "f"
+    sig = write_bag(bag, Spec(fmt="ros2-mcap", chunks=30))
+    mcap = _mcap_of(bag)
+    mcap.write_bytes(mcap.read_bytes()[:-12])
+    res = _run("extract", str(bag), "-o", str(tmp_path / "t"))
+    assert res.exit_code == 0, res.output
+    assert "scanning the file sequentially" in caplog.text and "nothing lost" in caplog.text
+    m = Take.open(tmp_path / "t").manifest
+    assert "read by a recovery scan (summary missing: records read by scanning)" in m.source.notes
+    audio, _ = sf.read(tmp_path / "t" / "audio.wav", dtype="int16", always_2d=True)
+    np.testing.assert_array_equal(audio, sig)

@@ -885,6 +885,9 @@ def extract_bag(
             LOG.warning("references/truth need the audio to align with; left out")
         files = files_future.result()
         notes = early_notes + list(result["notes"])
+        if src.recovered:
+            notes.append(f"read by a recovery scan ({RECOVERED.get(src.fmt, 'rows read by scanning')})"
+                         + (f": {src.recovered_why}" if src.recovered_why else ""))
         if src.stopped:
             notes.append("truncated: " + src.stopped.describe(src.start_ns))
         topics = {k: v for k, v in (("audio", ",".join(audio)), ("audio_info", info_topic), ("image", image),

@@ -121,6 +121,7 @@ class BagSource:
         self.end_ns = 0
         self.stopped: Stop | None = None
         self.recovered = False  # True: read by a recovery scan (ROS 1, MCAP, sqlite3)
+        self.recovered_why = ""  # why the scan read it (what rosbags could not open)
         self.indexed: Mapped | None = None  # the current memory-mapped pass (ROS 1 indexed, MCAP), if any
         # messages a damaged chunk took with it, as they are met while iterating (the caller empties the list):
         # (topic or None, stamp ns of the first or None, count or None, reason)
@@ -786,11 +787,14 @@ def open_bag(paths: Sequence[str | os.PathLike[str]]) -> BagSource:
             LOG.warning("%s; scanning the file sequentially", exc.message)
             scan = Ros1Scan(items[0])
             scan.stopped = scan._scan_stop
-            return scan
+            scan.recovered_why = exc.message
+            return _scanned(scan)
         mcap = _mcap_file(items[0]) if fmt == "ros2-mcap" and len(items) == 1 else None
         if mcap is not None and _has_magic(mcap, MCAP_MAGIC):
             LOG.warning("%s; scanning the file sequentially", exc.message)
-            return McapScan(mcap, items[0])
+            mscan = McapScan(mcap, items[0])
+            mscan.recovered_why = exc.message
+            return _scanned(mscan)
         raise
 
 
@@ -819,6 +823,14 @@ def _check_magic(path: Path, fmt: str) -> None:
                        f"({magic.decode('latin-1').strip()!r})",
                        hint="the file is damaged from its first byte, or is not a bag; check which file was "
                        "copied here")
+
+
+def _scanned(scan: BagSource) -> BagSource:
+    """A scanned bag, with a warning when the scan found every message (only the index or summary was lost)."""
+    if scan.stopped is None:
+        LOG.warning("%s: all %d messages were read, nothing lost", scan.name,
+                    sum(c.msgcount for c in scan.connections))
+    return scan
 
 
 def _ros2_target(path: Path) -> Path:
@@ -852,9 +864,8 @@ def _sqlite_scan(db: Path, name: Path, why: str) -> BagSource:
     LOG.warning("%s: %s; reading %s%s directly", name, why, db.name,
                 f" and its write-ahead log {wal.name}" if wal.exists() else "")
     scan = Sqlite3Scan(db, name)
-    if scan.stopped is None:
-        LOG.warning("%s: all %d messages were read, nothing lost", name, sum(c.msgcount for c in scan.connections))
-    return scan
+    scan.recovered_why = why
+    return _scanned(scan)
 
 
 def _has_magic(path: Path, magic: bytes) -> bool:
