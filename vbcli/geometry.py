@@ -76,9 +76,13 @@ class CameraMount:
         return rz @ rx @ ry @ axes
 
 
+NO_ARRAY_NAME = "none"  # the geometry of a take without audio: no microphones
+
+
 @dataclass(frozen=True)
 class ArrayGeometry:
-    """Microphone positions (metres, array frame) in channel order."""
+    """Microphone positions (metres, array frame) in channel order (none: ``NO_ARRAY``, a take
+    without audio or frames)."""
 
     name: str
     mics_m: tuple[tuple[float, float, float], ...]
@@ -89,6 +93,8 @@ class ArrayGeometry:
     note: str = ""
 
     def __post_init__(self) -> None:
+        if self.name == NO_ARRAY_NAME and not self.mics_m and not self.channel_names:
+            return  # a take without audio (joints, poses only): no array to describe
         if len(self.mics_m) < 1:
             raise GeometryError(f"geometry {self.name!r} has no microphones")
         if len(self.channel_names) != len(self.mics_m):
@@ -233,6 +239,9 @@ KINECT = ArrayGeometry(
         "(ch1, the lone microphone, on the image-right end), y along the optical axis (MRA)"
     ),
 )
+
+NO_ARRAY = ArrayGeometry(name=NO_ARRAY_NAME, mics_m=(), channel_names=(),
+                         note="the take has no audio and no frames: no microphone array or camera is described")
 
 PRESETS: dict[str, ArrayGeometry] = {"kinect": KINECT}
 

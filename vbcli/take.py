@@ -531,7 +531,7 @@ TABLES: dict[str, TableSchema] = {
     "joints": TableSchema(
         "joints",
         (Column("stamp_ns", int, "ROS time (ns)"),),
-        extra_suffixes=("_rad", "_m"),
+        extra_suffixes=("_rad", "_m", "_pos"),
     ),
     "base_pose": TableSchema(
         "base_pose",

@@ -238,3 +238,27 @@ def test_mcap_with_its_footer_cut_is_noted(tmp_path: Path, caplog: Any) -> None:
     assert "read by a recovery scan (summary missing: records read by scanning)" in m.source.notes
     audio, _ = sf.read(tmp_path / "t" / "audio.wav", dtype="int16", always_2d=True)
     np.testing.assert_array_equal(audio, sig)
+
+
+def test_joints_only_take_claims_no_array_and_starts_at_its_first_row(tmp_path: Path) -> None:
+    from tests.bag.bagmaker import T0
+    from vbcli.bag import types as T
+    from vbcli.bag.writer import BagWriter
+    from vbcli.takecheck import validate_take
+
+    bag = tmp_path / "arm.bag"
+    names = ["head_pan_joint", "torso_lift_joint", "finger_slide_joint", "wrist_joint"]
+    with BagWriter(bag) as w:
+        for k in range(5):
+            w.write("/joint_states", T.JOINT_STATE, T0 + k * 10_000_000 + 1000,
+                    w.msgs.joint_state(T0 + k * 10_000_000, names, [0.1 * k, 0.2, 0.01 * k, -0.5]))
+    m = extract_bag([bag], tmp_path / "t", ExtractOptions(joints="all")).manifest
+    assert m.time_base_ns == T0  # the first row, not 0
+    assert m.geometry["name"] == "none" and m.geometry["mics_m"] == []  # not the Kinect
+    assert m.streams.joints is not None
+    assert m.streams.joints.columns == ("stamp_ns", "head_pan_joint_rad", "torso_lift_joint_m",
+                                        "finger_slide_joint_pos", "wrist_joint_pos")
+    table = read_table(tmp_path / "t" / "joints.csv", TABLES["joints"])
+    np.testing.assert_allclose(table["finger_slide_joint_pos"], [0.0, 0.01, 0.02, 0.03, 0.04])
+    assert validate_take(tmp_path / "t") == []
+    assert Take.open(tmp_path / "t").manifest.array.name == "none"

@@ -521,8 +521,8 @@ def test_joints_all_with_changing_name_order(tmp_path: Path) -> None:
         bag.write("/joint_states", T.JOINT_STATE, T0 + 20, m.joint_state(T0 + 20, ["b_joint"], [5.0]))
     mf = extract_bag([tmp_path / "j.bag"], tmp_path / "t", ExtractOptions(joints="all")).manifest
     tab = Take.open(tmp_path / "t").read_table(mf.streams.joints)  # type: ignore[arg-type]
-    np.testing.assert_array_equal(tab["a_joint_rad"], [1.0, 4.0, np.nan])
-    np.testing.assert_array_equal(tab["b_joint_rad"], [2.0, 3.0, 5.0])
+    np.testing.assert_array_equal(tab["a_joint_pos"], [1.0, 4.0, np.nan])
+    np.testing.assert_array_equal(tab["b_joint_pos"], [2.0, 3.0, 5.0])
     write_bag(tmp_path / "pr2.bag", Spec(chunks=2, joints=3))
     cols = extract_bag([tmp_path / "pr2.bag"], tmp_path / "pr2", ExtractOptions(joints="all")).manifest.streams.joints
     assert cols is not None and cols.columns == ("stamp_ns", "torso_lift_joint_m", "head_pan_joint_rad",

@@ -79,6 +79,7 @@ from vbcli.errors import AudioFormatError, BagError, GeometryError, MessageError
 from vbcli.fsio import fingerprint_file, sha256_file, write_text
 from vbcli.geometry import (
     KINECT,
+    NO_ARRAY,
     ArrayGeometry,
     CameraIntrinsics,
     load_geometry,
@@ -115,8 +116,15 @@ LOG = logging.getLogger("vbcli.bag")
 AUDIO_TYPES = (AUDIO_DATA_STAMPED, AUDIO_DATA)
 IMAGE_TYPES = (COMPRESSED_IMAGE, IMAGE)
 HEAD_JOINTS = ("head_pan_joint", "head_tilt_joint")
-# JointState does not say which joints slide; these PR2 joints do (metres), all others are radians.
+# JointState does not say which joints slide: these PR2 joints do (metres), these turn (radians); the
+# positions of any other joint are written as `<joint>_pos`, in the units of its type.
 PRISMATIC_JOINTS = frozenset({"torso_lift_joint", "l_gripper_joint", "r_gripper_joint"})
+REVOLUTE_JOINTS = frozenset({
+    "head_pan_joint", "head_tilt_joint", "laser_tilt_mount_joint",
+    *(f"{side}_{joint}_joint" for side in "lr" for joint in (
+        "shoulder_pan", "shoulder_lift", "upper_arm_roll", "elbow_flex", "forearm_roll", "wrist_flex", "wrist_roll",
+        "gripper_l_finger", "gripper_r_finger", "gripper_l_finger_tip", "gripper_r_finger_tip")),
+})
 ODOM_FRAMES = ("odom", "odom_combined")
 BASE_FRAMES = ("base_link", "base_footprint")
 NONE = "none"  # a topic option set to this skips the stream
@@ -447,6 +455,7 @@ class _Table:
         self.rows = 0
         self.dropped = 0
         self._last: int | None = None
+        self.first: int | None = None  # the first row's stamp
 
     def add(self, stamp_ns: int, values: Sequence[float]) -> None:
         if self._last is not None and stamp_ns < self._last:
@@ -456,6 +465,7 @@ class _Table:
                             self.where, stamp_ns, self._last)
             return
         self._last = stamp_ns
+        self.first = stamp_ns if self.first is None else self.first
         self._csv.writerow([str(int(stamp_ns))] + ["nan" if v != v else repr(float(v)) for v in values])
         self.rows += 1
 
@@ -847,8 +857,11 @@ def extract_bag(
         result = _run_pass(src, take, opts, fmt, audio, audio_type, info_topic, info_msg, image, caminfo, joint, tf,
                            start, stop, base_ns, use_header, frame_header, progress,
                            jobs or min(MAX_FRAME_WORKERS, os.cpu_count() or 1))
-        geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
         streams: dict[str, Any] = result["streams"]
+        if opts.geometry is None and not streams.get("audio") and not streams.get("frames"):
+            geometry = NO_ARRAY  # joints, poses, camera info only: no array to claim
+        else:
+            geometry = resolve_geometry(opts.geometry, opts.channel_order, result["channels"])
         if not any(streams.values()):
             span = ""
             if start is not None or stop is not None:
@@ -1103,6 +1116,10 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
     elif tf:
         LOG.info("%s: no odom -> base_link transform; no base pose", tf)
     notes.extend(watch.notes if watch is not None else ())
+    # the take's start without audio: its first frame, else its first joint or pose row
+    firsts = [t.first for t in (joints_table, pose_table) if t is not None and t.first is not None]
+    if first_ns is None and firsts:
+        first_ns = min(firsts)
     return {"streams": streams, "channels": channels, "notes": notes, "first_ns": first_ns or 0,
             "skipped": tuple(skips.entries)}
 
@@ -1174,7 +1191,11 @@ def _json(data: dict[str, Any]) -> str:
 
 
 def _joint_column(name: str) -> str:
-    return f"{name}_m" if name in PRISMATIC_JOINTS else f"{name}_rad"
+    """``<joint>_rad`` for the revolute joints vbeam knows, ``_m`` for its prismatic ones, ``_pos`` for the
+    rest (JointState positions are radians or metres by the joint's type, which the message does not say)."""
+    if name in PRISMATIC_JOINTS:
+        return f"{name}_m"
+    return f"{name}_rad" if name in REVOLUTE_JOINTS else f"{name}_pos"
 
 
 def _choose_joints(option: str | None, names: list[str], topic: str) -> list[str]:
