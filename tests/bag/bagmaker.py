@@ -39,6 +39,7 @@ class Spec:
     extra: dict = field(default_factory=dict)
     corrupt: tuple[tuple[str, int], ...] = ()  # (kind, index): that message's bytes cut in half (undecodable)
     camera_infos: int = 1  # CameraInfo messages (with frames), the k-th at T0 + k * 100 ms
+    chunk_bytes: int | None = None  # ROS 1 / MCAP chunk size (None: the writers' default, 1 MiB)
 
 
 def signal(spec: Spec) -> np.ndarray:
@@ -84,6 +85,9 @@ def write_bag(path: Path, spec: Spec) -> np.ndarray:
     sig = signal(spec)
     with BagWriter(path, spec.fmt, overwrite=True) as writer:
         bag = _Corrupting(writer, spec.corrupt)
+        if spec.chunk_bytes is not None:
+            inner = writer._writer
+            getattr(inner, "storage", inner).chunk_threshold = spec.chunk_bytes
         m = writer.msgs
         if spec.info:
             ch = 1 if spec.per_channel else spec.channels

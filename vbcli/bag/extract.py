@@ -998,7 +998,8 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
         total = ((stop if stop is not None else src.end_ns) - t0) / 1e9
         decode = _decoders(src, roles, audio_type, use_header)
         skips = _Skips(src)
-        for conn, t, raw in src.messages(wanted, start=start, stop=stop):
+        # (no connection wanted: no pass; the readers take an empty list for all connections)
+        for conn, t, raw in src.messages(wanted, start=start, stop=stop) if wanted else ():
             key = conn_key(conn)
             role = roles[key]
             skips.drain()

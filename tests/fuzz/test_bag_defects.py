@@ -1,0 +1,25 @@
+"""The minimal cases of what the bag fuzzer (tests/fuzz/test_fuzz_bags.py) found, each a regression test."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tests.bag.bagmaker import T0
+from tests.fuzz.takes import run
+from vbcli.bag.writer import BagWriter
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-mcap", "ros2-sqlite3"])
+def test_a_bag_of_no_wanted_topic_reads_none(tmp_path: Path, fmt: str) -> None:
+    """Nothing to extract (a bag whose only topic is of another type; the fuzzer: MCAP schemas lost):
+    the pass asked for no connection, which the readers take for all of them (KeyError)."""
+    bag = tmp_path / ("s.bag" if fmt == "ros1" else "s")
+    with BagWriter(bag, fmt) as w:
+        string = w.store.types["std_msgs/msg/String"]
+        for k in range(3):
+            w.write("/chatter", "std_msgs/msg/String", T0 + k, string(data=f"hello {k}"))
+    res = run("extract", bag, "-o", tmp_path / "t")
+    assert res.exit_code == 1 and "nothing to extract" in res.output
+    assert not (tmp_path / "t").exists()
