@@ -53,9 +53,9 @@ def test_corrupt_messages_are_left_out_and_listed(tmp_path: Path, fmt: str) -> N
     # stored in take.json as 1.3 records
     data = json.loads((tmp_path / "t" / "take.json").read_text())
     assert data["version"] == "1.3"
-    assert {"topic": "/tf", "index": 2, "stamp_ns": 1_700_000_000_000_000_000 + 2 * 50_000_000 + 1_000_000,
-            "count": 1} == {k: v for k, v in next(s for s in data["source"]["skipped"]
-                                                  if s["topic"] == "/tf").items() if k != "reason"}
+    assert {k: v for k, v in next(s for s in data["source"]["skipped"]
+                                                  if s["topic"] == "/tf").items() if k != "reason"} == {"topic": "/tf", "index": 2, "stamp_ns": 1_700_000_000_000_000_000 + 2 * 50_000_000 + 1_000_000,
+            "count": 1}
     # --allow-truncated accepts it (exit status 0), the same take
     extract_bag([bag_path(tmp_path, fmt)], tmp_path / "t2", ExtractOptions(allow_truncated=True))
     assert Take.open(tmp_path / "t2").manifest.source.skipped == m.source.skipped

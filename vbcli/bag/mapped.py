@@ -218,7 +218,7 @@ class Ros1Messages(Mapped):
     def __iter__(self) -> Iterator[tuple[Connection, int, memoryview]]:
         current: tuple[int, int] = (-1, -1)
         view = memoryview(b"")
-        conns, readers = self._conns, self._files
+        conns = self._conns
         bad: dict[tuple[int, int], str] = {}  # damaged chunks: their messages not yet read are lost
         for first in range(0, len(self._table), _BLOCK):
             for time, rdr, chunk_pos, offset, rank in self._table[first:first + _BLOCK].tolist():

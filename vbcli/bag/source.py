@@ -400,8 +400,7 @@ class Ros1Scan(BagSource):
                 except RecordError as exc:
                     self._stop_info = Stop(str(self.path), f"a damaged record ({exc})", pos, last, count)
                     return
-                op = fields.get("op", b"\0")[:1] or b"\0"
-                op = op[0]
+                op = (fields.get("op", b"\0")[:1] or b"\0")[0]
                 if op == 5 and damaged is not None and not damaged[2]:
                     yield "lost", (None, None, None, damaged[0])
                 if op == 5:

@@ -136,7 +136,13 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     after separately with --end/--start); float samples that are NaN or
     infinite (the data is not in that --audio-format).
     """
-    from vbcli.bag.extract import ExtractOptions, describe_skipped, extract_bag, format_listing, list_bag
+    from vbcli.bag.extract import (
+        ExtractOptions,
+        describe_skipped,
+        extract_bag,
+        format_listing,
+        list_bag,
+    )
     from vbcli.bag.recording import RecordingOptions, extract_recording
     from vbcli.take import Take
     from vbcli.takecheck import describe_take, format_description
