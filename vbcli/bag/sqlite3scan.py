@@ -46,7 +46,7 @@ from rosbags.interfaces import (
     MessageDefinitionFormat,
 )
 
-from vbcli.bag.source import SQLITE_MAGIC, BagSource, Stop
+from vbcli.bag.base import SQLITE_MAGIC, BagSource, Stop
 from vbcli.bag.types import Raw
 from vbcli.errors import BagError
 
@@ -58,6 +58,17 @@ BATCH = 256  # rows a query
 LATE_WARN_NS = 10_000_000_000  # a reorder window this long is worth a warning (memory)
 TAIL = 16  # last rows checked against a page the end of the file cuts in two
 MSGDEF_FORMATS = {"ros2msg": MessageDefinitionFormat.MSG, "ros2idl": MessageDefinitionFormat.IDL}
+
+
+def sqlite_file(path: Path) -> Path | None:
+    """The bag's one .db3 file (None: a split bag, left to rosbags and metadata.yaml)."""
+    if path.is_file():
+        return path
+    files = sorted(path.glob("*.db3"))
+    if len(files) > 1 and not (path / "metadata.yaml").is_file():
+        raise BagError(f"{path}: {len(files)} .db3 files and no metadata.yaml to say how they fit together",
+                       hint="extract them one at a time, or rebuild metadata.yaml with 'ros2 bag reindex'")
+    return files[0] if len(files) == 1 else None
 
 
 def recover_hint(db: Path) -> str:
