@@ -8,6 +8,7 @@ import pytest
 
 from tests.bag.bagmaker import T0
 from tests.fuzz.takes import run
+from tests.fuzz.test_fuzz_bags import Damage, build
 from vbcli.bag.writer import BagWriter
 
 
@@ -23,3 +24,21 @@ def test_a_bag_of_no_wanted_topic_reads_none(tmp_path: Path, fmt: str) -> None:
     res = run("extract", bag, "-o", tmp_path / "t")
     assert res.exit_code == 1 and "nothing to extract" in res.output
     assert not (tmp_path / "t").exists()
+
+
+def _damaged_base(tmp_path: Path, fmt: str, damage: Damage) -> Path:
+    """The fuzzer's base bag of ``fmt`` with ``damage`` made: the bag's path."""
+    base = build(tmp_path / "base", fmt)
+    damage.apply(base.root / base.storage)
+    if damage.no_metadata:
+        (base.root / base.bag / "metadata.yaml").unlink()
+    return base.root / base.bag
+
+
+def test_an_overflowing_mcap_record_length_ends_the_read(tmp_path: Path) -> None:
+    """A flipped bit in a record length inside an MCAP chunk: rosbags' reader raised OverflowError
+    while iterating, which ended extraction with a traceback; now it ends the read (a named stop)."""
+    bag = _damaged_base(tmp_path, "ros2-mcap", Damage(flips=((6961, 2),), no_metadata=True))
+    res = run("extract", bag, "-o", tmp_path / "t", "-j", "1")
+    assert res.exit_code == 1 and "reading stopped" in res.output and "OverflowError" in res.output, res.output
+    assert "no message of /audio_info (AudioInfo) can be read" in res.output  # not "no AudioInfo in the bag"

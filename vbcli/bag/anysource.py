@@ -4,14 +4,12 @@
 from __future__ import annotations
 
 import contextlib
-import struct
 from collections.abc import Generator, Iterable, Sequence
 from pathlib import Path
 
 import apsw
-from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
-from rosbags.rosbag1.reader import ReaderError
 
 from vbcli.bag.base import LOG, BagSource, Stop
 from vbcli.bag.mapped import mapped_messages
@@ -70,9 +68,8 @@ class AnySource(BagSource):
             if db is None:
                 raise BagError(f"{self.name}: {exc} after {count} messages") from exc
             self.stopped = yield from read_on(db, self.paths[0], connections, exc, count, last, same, start, stop)
-        except (AnyReaderError, ReaderError, OSError, ValueError, KeyError, IndexError, struct.error, EOFError,
-                RuntimeError) as exc:
-            self.stopped = Stop(self.name, f"{type(exc).__name__}: {exc}", None, last, count)
+        except Exception as exc:  # noqa: BLE001 (rosbags' readers raise any type on damaged bytes: all end the read)
+            self.stopped = Stop(self.name, f"{type(exc).__name__}: {described(exc)}", None, last, count)
             LOG.warning("%s", self.stopped.describe(self.start_ns))
 
     def close(self) -> None:

@@ -811,6 +811,10 @@ def extract_bag(
 
         info_msg = (_info_in_effect(src, info_topic, start)
                     if info_topic is not None and audio_type in AUDIO_TYPES else None)
+        if info_topic is not None and info_msg is None and src.stopped is not None and opts.audio_format is None:
+            raise BagError(f"{src.name}: no message of {info_topic} (AudioInfo) can be read: "
+                           f"{src.stopped.describe(src.start_ns)}",
+                           hint="give the audio's format with --audio-format --channels --rate to read it without")
         fmt = _audio_format(src, opts, info_topic, audio, info_msg) if audio else None
         if opts.mp3_delay is not None and fmt is not None and fmt.coding != "mp3":
             LOG.warning("--mp3-delay is for MP3 audio; %s carries %s: ignored", audio[0], fmt.describe())
