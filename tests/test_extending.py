@@ -124,3 +124,46 @@ def test_the_decoder_example(tmp_path):
 def test_each_example_is_a_module_and_one_entry(heading):
     blocks = python_blocks(heading)
     assert len(blocks) == 2 and blocks[0].startswith("# vbcli/")
+
+
+def test_the_bag_message_type_example(tmp_path):
+    """The chatter sink from the page: its role registered, a bag with String messages (one cut
+    short) extracted; the role's file, stream and topic are in the take, the cut one is listed."""
+    from tests.bag.bagmaker import T0
+    from vbcli.bag import roles
+    from vbcli.bag.writer import BagWriter
+    from vbcli.take import manifest_to_json
+
+    module_code, entry_code = python_blocks("A bag message type")
+    module = types.ModuleType("vbcli.bag.sinks.chatter")
+    sys.modules[module.__name__] = module
+    saved = list(roles.ROLES)
+    try:
+        exec(compile(module_code, f"{DOC} (chatter)", "exec"), module.__dict__)  # noqa: S102
+        role = eval(entry_code.strip().rstrip(","), {"Role": roles.Role, "ChatterSink": module.ChatterSink})  # noqa: S307
+        roles.register(role)
+        bag = tmp_path / "talk.bag"
+        with BagWriter(bag) as w:
+            string = w.store.types["std_msgs/msg/String"]
+            for k, text in enumerate(["hello", "there", "cut", "again"]):
+                data = w.serialize(string(data=text), "std_msgs/msg/String")
+                w.write_raw("/chatter", "std_msgs/msg/String", T0 + k * 1000, data[:3] if text == "cut" else data)
+            w.write("/joint_states", "sensor_msgs/msg/JointState", T0,
+                    w.msgs.joint_state(T0, ["head_pan_joint"], [0.5]))
+        res = run("extract", bag, "-o", tmp_path / "take")
+        assert res.exit_code == 1 and "/chatter message 2" in res.output, res.output
+        assert (tmp_path / "take" / "chatter.txt").read_text() == (
+            f"{T0} hello\n{T0 + 1000} there\n{T0 + 3000} again\n")
+        m = Take.open(tmp_path / "take").manifest
+        assert m.source.topics["chatter"] == "/chatter"
+        assert [(s.topic, s.index) for s in m.source.skipped] == [("/chatter", 2)]
+        stored = json.loads(manifest_to_json(m))["streams"]["chatter"]
+        assert stored["path"] == "chatter.txt" and stored["bytes"] == len((tmp_path / "take" / "chatter.txt").read_bytes())
+        assert m.time_base_ns == T0
+        from vbcli.takecheck import validate_take
+
+        assert validate_take(tmp_path / "take") == []
+    finally:
+        roles.ROLES[:] = saved
+        del sys.modules[module.__name__]
+    assert [r.name for r in roles.ROLES] == ["image", "camera_info", "joints", "tf"]
