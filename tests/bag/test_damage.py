@@ -262,3 +262,21 @@ def test_joints_only_take_claims_no_array_and_starts_at_its_first_row(tmp_path: 
     np.testing.assert_allclose(table["finger_slide_joint_pos"], [0.0, 0.01, 0.02, 0.03, 0.04])
     assert validate_take(tmp_path / "t") == []
     assert Take.open(tmp_path / "t").manifest.array.name == "none"
+
+
+def test_a_damaged_indexed_chunk_is_one_entry_per_topic(tmp_path: Path) -> None:
+    """The messages of several topics interleaved in a damaged chunk: one skipped entry per topic,
+    with the count of its messages lost (not one entry per message)."""
+    bag = tmp_path / "c.bag"
+    spec = Spec(chunks=400, chunk=1024, joints=1200)
+    write_bag(bag, spec)
+    chunks = _ros1_chunks(bag)
+    data = bytearray(bag.read_bytes())
+    at = data.index(b"op=\x02", chunks[1] + 64)
+    data[at + 3] = 9  # the first message record of the 2nd chunk: an op no record has
+    bag.write_bytes(bytes(data))
+    with pytest.raises(BagError, match="unreadable messages left out"):
+        extract_bag([bag], tmp_path / "t")
+    skipped = Take.open(tmp_path / "t").manifest.source.skipped
+    assert sorted(s.topic for s in skipped if s.topic) == ["/joint_states", "/kinect/audio"]
+    assert all(s.count and s.count > 1 for s in skipped)

@@ -3,7 +3,7 @@
 For every damaged copy of one small bag per format (audio, AudioInfo,
 frames, camera info, joints, tf; several chunks) and one extract run on it:
 
-* no traceback, exit 0, 1 or 2 (``tests.fuzz.takes.run``);
+* no traceback, exit 0, 1 or 2 (``tests.fuzz.takes.run``), for ``extract`` and ``extract --list``;
 * the bag is not changed, no ``.partial`` is left, an output that was there
   is replaced only with ``--overwrite``;
 * a take is there only after exit 0, or exit 1 saying the readable part was
@@ -127,8 +127,9 @@ def flips(size: int) -> st.SearchStrategy[Damage]:
     return st.builds(Damage, flips=st.lists(flip, min_size=1, max_size=4).map(tuple), no_metadata=st.booleans())
 
 
-def exercise(base: Base, damage: Damage, allow: bool, existing: bool, overwrite: bool) -> None:
-    """Extract a damaged copy of ``base``; check what the module docstring says."""
+def exercise(base: Base, damage: Damage, allow: bool, existing: bool, overwrite: bool, listing: bool = False) -> None:
+    """Extract a damaged copy of ``base`` (with ``listing``, list it first: ``extract --list``, which
+    may fail (exit 1) but writes nothing); check what the module docstring says."""
     with tempfile.TemporaryDirectory(prefix="fuzz-bag-") as tmp:
         root = Path(tmp) / "w"
         shutil.copytree(base.root, root)
@@ -140,6 +141,9 @@ def exercise(base: Base, damage: Damage, allow: bool, existing: bool, overwrite:
             out.mkdir()
             (out / "mine.txt").write_text("the user's own file\n")
         before = tree(root)
+        if listing:
+            shown = run("extract", "--list", "--json", root / base.bag)
+            assert shown.exit_code in (0, 1) and tree(root) == before, shown.output
         argv = ["extract", root / base.bag, "-o", out, "-j", "1"] + (["--allow-truncated"] if allow else []) + (
             ["--overwrite"] if overwrite else [])
         res = run(*argv)
@@ -169,7 +173,8 @@ def fuzz(fmt: str, kind: str):  # type: ignore[no-untyped-def]
         damage = data.draw(cuts(size) if kind == "cut" else flips(size), label="damage")
         existing = data.draw(st.booleans(), label="existing")
         overwrite = data.draw(st.booleans(), label="overwrite") if existing else False
-        exercise(base, damage, data.draw(st.booleans(), label="allow"), existing, overwrite)
+        listing = data.draw(st.sampled_from([False, False, False, True]), label="listing")
+        exercise(base, damage, data.draw(st.booleans(), label="allow"), existing, overwrite, listing)
 
     return test
 

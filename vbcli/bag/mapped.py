@@ -138,16 +138,19 @@ class Mapped:
         self._maps: dict[int, tuple[mmap.mmap, memoryview, int]] = {}  # file -> (map, view, address)
         # messages of damaged chunks, as met (``BagSource.lost``): (topic, first stamp, count, reason)
         self.lost: list[tuple[str | None, int | None, int | None, str]] = []
-        self._lost_key: tuple[Any, ...] | None = None
+        self._lost_at: dict[tuple[Any, ...], int] = {}  # key -> its entry in ``lost`` (until it is emptied)
 
     def _lose(self, key: tuple[Any, ...], topic: str, stamp: int, count: int, reason: str) -> None:
         """Note ``count`` messages of ``topic`` lost with a damaged chunk (``key``: the chunk and topic;
-        consecutive ones of one chunk are one entry)."""
-        if self.lost and self._lost_key == key:
-            t, first, n, why = self.lost[-1]
-            self.lost[-1] = (t, first, (n or 0) + count, why)
+        the ones of one chunk and topic met before the next message read are one entry)."""
+        if not self.lost:  # the reader's caller took the entries: start afresh
+            self._lost_at = {}
+        at = self._lost_at.get(key)
+        if at is not None:
+            t, first, n, why = self.lost[at]
+            self.lost[at] = (t, first, (n or 0) + count, why)
             return
-        self._lost_key = key
+        self._lost_at[key] = len(self.lost)
         self.lost.append((topic, stamp, count, reason))
 
     def _map(self, rdr: int) -> tuple[mmap.mmap, memoryview, int]:
