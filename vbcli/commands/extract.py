@@ -79,7 +79,8 @@ class AutoOrSamples(click.ParamType):
 @click.option("--channel-order", help="Which geometry channel each recorded channel is, 1-based (4,3,2,1).")
 @click.option("--refs", type=PATH, help="References: a Kaldi dir (text, segments, utt2spk) or an STM file.")
 @click.option("--truth", type=PATH, help="Ground-truth dir (truth_aoi.csv, positions.csv, clean*.wav, scene.json).")
-@click.option("--allow-truncated", is_flag=True, help="Accept the readable part of a truncated bag (exit 0).")
+@click.option("--allow-truncated", is_flag=True,
+              help="Accept the readable part of a truncated or damaged bag (exit 0).")
 @click.option("--source-hash", type=click.Choice(["fingerprint", "full"]), default="fingerprint", show_default=True,
               help="How take.json identifies the input files: a fingerprint (size + 4 MiB of sampled blocks, "
               "SHA-256) or also the SHA-256 of every byte (reads the whole bag a second time).")
@@ -124,7 +125,8 @@ def command(inputs: tuple[Path, ...], output: Path | None, list_only: bool, as_j
     simulator bag (BAG.truth/) are brought in and cut with --start/--end.
     A truncated or corrupt bag: the readable part is extracted, the stop
     (and any damage skipped) is reported and the exit status is 1 unless
-    --allow-truncated.  A ROS 1 bag without its index and an MCAP without
+    --allow-truncated; a message that cannot be decoded, or the messages of
+    a damaged chunk, are left out and listed (take.json source.skipped).  A ROS 1 bag without its index and an MCAP without
     its summary are scanned; a ROS 2 sqlite3 bag without metadata.yaml (a
     killed recorder) is read from its .db3 and .db3-wal, past damaged pages.
     --jobs: processes that hash and write the frames (the take does not
