@@ -115,8 +115,8 @@ def check_flipped(ref: Reference, path: Path, touched: set[tuple[str, int]]) -> 
     """The take of the bag with changed bytes: see the module docstring."""
     m, audio, joints = read_take(path)
     _check_joints(ref, joints, touched)
-    if audio is None:
-        return
+    if audio is None or any(t == "/audio_info" for t, _ in touched):
+        return  # (a changed AudioInfo may say another rate or format: nothing to compare the samples with)
     _same_format(ref, m, audio)
     n, chunk = len(audio), ref.chunk
     index: dict[bytes, list[int]] = {}

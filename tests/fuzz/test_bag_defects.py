@@ -42,3 +42,31 @@ def test_an_overflowing_mcap_record_length_ends_the_read(tmp_path: Path) -> None
     res = run("extract", bag, "-o", tmp_path / "t", "-j", "1")
     assert res.exit_code == 1 and "reading stopped" in res.output and "OverflowError" in res.output, res.output
     assert "no message of /audio_info (AudioInfo) can be read" in res.output  # not "no AudioInfo in the bag"
+
+
+def test_a_huge_mcap_record_length_is_no_memory_error(tmp_path: Path) -> None:
+    """A changed byte in the length of the MCAP header record: the scan read that many bytes (MemoryError)."""
+    bag = _damaged_base(tmp_path, "ros2-mcap", Damage(flips=((13, 6),)))
+    res = run("extract", bag, "-o", tmp_path / "t", "-j", "1")
+    assert res.exit_code == 1 and "Traceback" not in res.output
+
+
+def test_a_huge_ros1_record_length_is_no_memory_error(tmp_path: Path) -> None:
+    """The same in a ROS 1 bag's header record length (read by the chunk scan)."""
+    bag = _damaged_base(tmp_path, "ros1", Damage(flips=((16, 0x40),)))
+    res = run("extract", bag, "-o", tmp_path / "t", "-j", "1")
+    assert res.exit_code == 1 and "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("cut", [36221, 36068, 36066])
+def test_a_row_cut_in_two_by_the_end_of_a_sqlite3_file_is_left_out(tmp_path: Path, cut: int) -> None:
+    """The end of the .db3 cuts a page inside a row's payload: SQLite returns it with zeros for the
+    missing bytes (garbage audio samples, a joint row at a wrong stamp); it is left out and listed."""
+    from tests.fuzz.test_fuzz_bags import exercise
+
+    base = build(tmp_path / "base", "ros2-sqlite3")
+    assert (base.root / base.storage).stat().st_size > cut
+    exercise(base, Damage(cut=cut), allow=False, existing=False, overwrite=False)  # the oracle: a prefix
+    damaged = _damaged_base(tmp_path / "again", "ros2-sqlite3", Damage(cut=cut))
+    res = run("extract", damaged, "-o", tmp_path / "t", "-j", "1")
+    assert res.exit_code == 1 and "runs into the part of the last page" in res.output, res.output

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from collections.abc import Generator, Iterator, Sequence
@@ -49,6 +50,7 @@ class McapScan(BagSource):
         last: int | None = None
         damaged: list[Any] | None = None  # [reason, first bad offset in the chunk's records, index seen]
         with open(self.path, "rb") as handle:
+            size = os.fstat(handle.fileno()).st_size
             if handle.read(8) != MCAP_MAGIC:
                 raise BagError(f"{self.path}: not an MCAP file (bad magic)")
             while True:
@@ -59,7 +61,7 @@ class McapScan(BagSource):
                     break
                 op = head[0]
                 (length,) = struct.unpack_from("<Q", head, 1)
-                rec = handle.read(length)
+                rec = handle.read(min(length, size - handle.tell()))  # (a damaged length: no huge read)
                 cut = len(rec) < length
                 if op == 0x0F:  # data end: the summary follows, all messages were read
                     break

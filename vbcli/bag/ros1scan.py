@@ -262,7 +262,8 @@ def _read_record(handle: BinaryIO) -> tuple[dict[str, bytes], bytes, str]:
     if len(head) < 4:
         raise EOFError("header length cut off")
     (hlen,) = struct.unpack("<I", head)
-    hdr = handle.read(hlen)
+    left = os.fstat(handle.fileno()).st_size - handle.tell()  # a damaged length: no read past the end
+    hdr = handle.read(min(hlen, left))
     if len(hdr) < hlen:
         raise EOFError("header cut off")
     fields, _ = _read_header(head + hdr, 0)
@@ -272,7 +273,7 @@ def _read_record(handle: BinaryIO) -> tuple[dict[str, bytes], bytes, str]:
     if len(dhead) < 4:
         raise EOFError("data length cut off")
     (dlen,) = struct.unpack("<I", dhead)
-    data = handle.read(dlen)
+    data = handle.read(min(dlen, os.fstat(handle.fileno()).st_size - handle.tell()))
     cut = f"data cut off after {len(data)} of {dlen} bytes" if len(data) < dlen else ""
     return fields, data, cut
 

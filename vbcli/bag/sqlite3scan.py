@@ -57,6 +57,7 @@ MAX_ID = 2**63 - 1
 BATCH = 256  # rows a query
 LATE_WARN_NS = 10_000_000_000  # a reorder window this long is worth a warning (memory)
 TAIL = 16  # last rows checked against a page the end of the file cuts in two
+ANCHOR = 4  # bytes of a row's payload before the cut that locate it in the cut page (a CDR header)
 MSGDEF_FORMATS = {"ros2msg": MessageDefinitionFormat.MSG, "ros2idl": MessageDefinitionFormat.IDL}
 
 
@@ -134,6 +135,7 @@ class Sqlite3Scan(BagSource):
         con = sqlite3.connect(uri, uri=True, check_same_thread=False)
         try:
             con.execute("PRAGMA writable_schema=ON")  # a file cut short: trust its size, not the header
+            con.execute("PRAGMA cell_size_check=ON")  # a page cut short: its cells refused, not read as garbage
             con.execute("PRAGMA query_only=ON")
             tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.OperationalError:
@@ -258,6 +260,18 @@ class Sqlite3Scan(BagSource):
                 torn.add(row_id)
         return torn
 
+    def _cut_page(self) -> tuple[bytes, int] | None:
+        """The last page, when the end of the file cuts it: (the page as SQLite reads it, the held
+        bytes then zeros; how many bytes of it the file holds); None when the file ends on a page."""
+        page = _page_size(self.db)
+        size = self.db.stat().st_size
+        if page is None or size % page == 0:
+            return None
+        with open(self.db, "rb") as handle:
+            handle.seek(size - size % page)
+            held = handle.read()
+        return held + bytes(page - len(held)), len(held)
+
     def _next_readable(self, sql: str, args: Sequence[Any], start: int) -> tuple[int | None, int | None]:
         """Past damage at ``start``: (the first seek point > ``start`` that reads, the id found there).
 
@@ -347,8 +361,13 @@ class Sqlite3Scan(BagSource):
         held: list[tuple[int, int, int, bytes]] = []  # (timestamp, id, topic id, data)
         latest: int | None = None
         damage: list[Damage] = []
+        tail = self._cut_page()
         for row_id, topic_id, stamp, data in self._rows(f", CASE WHEN {cond} THEN data ELSE 0 END", damage, args):
             if not isinstance(data, bytes):
+                continue
+            if tail is not None and _runs_into_cut(data, *tail):
+                self.lost.append((wanted[topic_id].topic, stamp, 1, f"{self.db}: message id {row_id}: its data runs "
+                                  "into the part of the last page that the end of the file cut off"))
                 continue
             if not self._lateness:
                 yield wanted[topic_id], stamp, data
@@ -366,6 +385,19 @@ class Sqlite3Scan(BagSource):
 
     def close(self) -> None:
         self._con.close()
+
+
+def _runs_into_cut(data: bytes, page: bytes, held: int) -> bool:
+    """``data`` (a row's payload as SQLite returned it) lies in the cut last page ``page`` across the
+    end of the file (its tail the zeros SQLite reads for the missing bytes): its cell was cut in two.
+
+    Located by its bytes: at least ``ANCHOR`` of them, not all zero, before the cut (an all-zero
+    payload elsewhere would match the zeros)."""
+    at = page.find(data)
+    if at < 0 or at + len(data) <= held:
+        return False
+    before = data[:held - at]
+    return len(before) >= ANCHOR and any(before)
 
 
 def _lost(d: Damage) -> int:
