@@ -40,6 +40,13 @@ PAPER_REDUCTIONS: dict[str, dict[str, float]] = {
     "ds-aoi": {"NST-1": 12.2, "VbST-1": 15.7, "NST-2": 8.0, "VbST-2": 9.7},
 }
 PAPER_LABELS = {"beamformit-aoi": "B+AOI", "ds-aoi": "D&S+AOI"}
+# What the paper found for each pooled test (vbcli.asr.pooled), keyed by (kind, baseline, system); a
+# servo test is keyed by its kind alone.  None: the paper has no such comparison.
+PAPER_VERDICTS: dict[tuple[str, ...], str] = {
+    ("method", "beamformit", "ds-aoi"): "D&S+AOI better than BeamformIt (8.0-15.7 % lower WER at 5 dB)",
+    ("method", "beamformit", "beamformit-aoi"): "B+AOI better than BeamformIt (0.9-9.4 % lower WER at 5 dB)",
+    ("servo",): "the servo helps (larger gains over BeamformIt with it: VbST-1/2 against NST-1/2)",
+}
 PAPER_CONDITIONS = CONDITION_ORDER
 
 
@@ -119,6 +126,9 @@ REPORT_INPUT = ("condition", "method", "wer_percent", "ci_low_percent", "ci_high
 TRACKING_INPUT = ("condition", "snr_db", "true_mean_abs_aoi_deg", "tracked_mean_abs_aoi_deg", "error_mean_abs_deg",
                   "error_rms_deg", "error_p95_deg", "detection_rate")
 EVAL_INPUT = ("beam", "si_sdr_db", "pesq_mos", "stoi")
+POOLED_INPUT = ("kind", "baseline", "system", "cells", "utterances", "words", "wer_a_percent", "wer_b_percent",
+                "rel_change_percent", "prob_b_better", "p_bootstrap", "p_mapsswe")
+SIGNIFICANCE = 0.05
 
 
 def _num(text: str | None) -> float:
@@ -425,20 +435,67 @@ def eval_means(eval_rows: Sequence[Mapping[str, str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def verdict(row: Mapping[str, str]) -> tuple[str, str]:
+    """(what the paper found, whether this pooled test agrees) for one row of ``pooled.csv``."""
+    kind = row["kind"]
+    paper = PAPER_VERDICTS.get((kind,) if kind == "servo" else (kind, row["baseline"], row["system"]))
+    rel, p = _num(row["rel_change_percent"]), _num(row["p_mapsswe"])
+    better, significant = rel < 0, p < SIGNIFICANCE
+    found = ("B better" if better else "B worse" if rel > 0 else "no change") + \
+        (f", significant (p {p:.2g})" if significant else f", not significant (p {p:.2g})")
+    if paper is None:
+        return "not in the paper", found
+    if better:
+        return paper, ("agrees: " if significant else "same direction, not significant: ") + found
+    return paper, ("disagrees: " if significant else "does not agree: ") + found
+
+
+def pooled_summary(rows: Sequence[Mapping[str, str]], scope: str) -> str:
+    """Markdown: the pooled tests of one ``pooled.csv`` (``vbeam report``), each with its verdict."""
+    lines = [
+        f"Pooled over {scope}, stratified by cell (paired bootstrap over utterances within cells, "
+        "MAPSSWE on the pooled segments; WER in %, change of B against A, negative = B better; two-sided "
+        "p-values, with the reference words behind them).",
+        "",
+        "| B vs A | cells | words | WER A | WER B | change % | P(B better) | p bootstrap | p MAPSSWE | paper | "
+        "this run |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        paper, found = verdict(r)
+        lines.append(
+            f"| `{r['system']}` vs `{r['baseline']}` | {r['cells']} | {r['words']} | "
+            f"{_fmt(_num(r['wer_a_percent']), '.1f')} | {_fmt(_num(r['wer_b_percent']), '.1f')} | "
+            f"{_fmt(_num(r['rel_change_percent']), '+.1f')} | {_fmt(_num(r['prob_b_better']), '.3f')} | "
+            f"{_fmt(_num(r['p_bootstrap']), '.3g')} | {_fmt(_num(r['p_mapsswe']), '.3g')} | {paper} | {found} |")
+    return "\n".join(lines) + "\n"
+
+
 def summary_markdown(
     reports: Mapping[str, str | os.PathLike[str]],
     curves: str | os.PathLike[str] | None = None,
     eval_csv: str | os.PathLike[str] | None = None,
     tracking: str | os.PathLike[str] | None = None,
     baseline: str = "beamformit",
+    pooled: str | os.PathLike[str] | None = None,
 ) -> str:
-    """The whole run on one page: per report the WER table and the paper side by side, AOI, eval."""
+    """The whole run on one page: the pooled verdicts (``pooled``: the ``pooled.csv`` of a report over
+    every take of the run), per report the WER table, its pooled tests (the ``pooled.csv`` beside its
+    ``report.csv``) and the paper side by side, AOI, eval."""
     parts = ["# vbeam reproduction: results\n"]
+    if pooled is not None:
+        parts.append("## Verdicts: pooled over conditions and SNRs\n")
+        parts.append(pooled_summary(read_csv_rows(pooled, POOLED_INPUT, "a vbeam pooled.csv"),
+                                    "every condition and SNR"))
     for label, path in reports.items():
         report_md = Path(path).with_suffix(".md")
         parts.append(f"## WER, {label}\n")
         if report_md.is_file():
             parts.append(read_text(report_md, "a vbeam report.md"))
+        pooled_csv = Path(path).with_name("pooled.csv")
+        rows = read_csv_rows(pooled_csv, POOLED_INPUT, "a vbeam pooled.csv") if pooled_csv.is_file() else []
+        if rows:
+            parts.append("\n" + pooled_summary(rows, f"the conditions at {label}"))
         if baseline == "beamformit":
             parts.append("\n" + paper_comparison(read_csv_rows(path, REPORT_INPUT, "a vbeam report.csv"), label))
     if curves is not None:

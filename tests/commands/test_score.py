@@ -233,6 +233,13 @@ def test_report(tmp_path):
 
     img = matplotlib.image.imread(str(tmp_path / "rep/wer.png"))
     assert img.shape[0] > 100 and img.shape[1] > 100
+    # pooled over the two cells, stratified by cell: ds-aoi makes 2 errors fewer an utterance than beamformit
+    pooled = {r["test"]: r for r in csv.DictReader(io.StringIO((tmp_path / "rep/pooled.csv").read_text()))}
+    ds = pooled["ds-aoi vs beamformit"]
+    assert ds["cells"] == "2" and ds["strata"] == "NST-1 VbST-1" and ds["utterances"] == "60"
+    assert int(ds["words"]) == 2 * int(cell[("NST-1", "ds-aoi")]["words"])
+    assert float(ds["p_mapsswe"]) < 1e-6 and float(ds["prob_b_better"]) > 0.99
+    assert "Pooled over the 2 cells" in (tmp_path / "rep/report.md").read_text()
     res = run("score", "--report", *files, "--baseline", "b-aoi")
     assert res.exit_code == 0 and "relative to `b-aoi`" in res.output
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from vbcli.asr.compare import compare_pair
 from vbcli.asr.evaluate import ScoreFile
+from vbcli.asr.pooled import POOLED_COLUMNS, PooledTest, pooled_markdown, pooled_rows, pooled_tests
 from vbcli.charts import method_colours, order_conditions, order_methods
 from vbcli.errors import ScoreError, UsageError
 from vbcli.fsio import atomic_path, check_writable, write_text
@@ -54,6 +55,13 @@ class Report:
     conditions: tuple[str, ...]
     methods: tuple[str, ...]
     cells: dict[tuple[str, str], Cell]
+    pooled: tuple[PooledTest, ...] = ()  # over every cell, stratified by cell (vbcli.asr.pooled)
+
+
+def _group(f: ScoreFile) -> str:
+    """The directory a score's take is in (``results/snr5/NST-1/scores/ds.json`` -> ``snr5``)."""
+    path = Path(f.path)
+    return (path.parent.parent.parent if path.parent.name == "scores" else path.parent).name
 
 
 def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resamples: int = 1000,
@@ -62,15 +70,25 @@ def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resam
 
     Conditions and methods keep the order in which they first appear (the
     baseline method first), so the caller orders the table and the chart.
+    Scores of the same condition and method from takes in different directories (e.g. one run's
+    snr5/NST-1 and snr20/NST-1) are cells of their own, their condition qualified by the directory
+    (``snr5/NST-1``).  The pooled tests (``vbcli.asr.pooled``) run over every cell.
     """
     if not files:
         raise ScoreError("no score files to report on")
+    keys = [(f.condition or "-", f.system) for f in files]
+    qualify = len(set(keys)) < len(keys)
     by_key: dict[tuple[str, str], ScoreFile] = {}
-    for f in files:
-        key = (f.condition or "-", f.system)
+    cells3: dict[tuple[str, str, str], ScoreFile] = {}
+    for f, (cond, method) in zip(files, keys, strict=True):
+        group = _group(f) if qualify else ""
+        key = (f"{group}/{cond}" if group else cond, method)
         if key in by_key:
-            raise ScoreError(f"two scores for condition {key[0]!r} and method {key[1]!r}: {by_key[key].path} and {f.path}")
+            where = f" in {group}/" if group else ""
+            raise ScoreError(f"two scores for condition {cond!r} and method {method!r}{where}: "
+                             f"{by_key[key].path} and {f.path}")
         by_key[key] = f
+        cells3[(group, cond, method)] = f
     conditions = tuple(dict.fromkeys(c for c, _ in by_key))  # in the order given
     systems = list(dict.fromkeys(m for _, m in by_key))
     if baseline not in systems:
@@ -87,7 +105,8 @@ def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resam
                      "p_mapsswe": comp.mapsswe.p_value, "p_sign": comp.sign.p_value}
         cells[(cond, method)] = Cell(cond, method, f.wer_percent, f.ci_low, f.ci_high, len(f.ids),
                                      int(f.n.sum()), f.reliable, **extra)  # type: ignore[arg-type]
-    return Report(baseline, conditions, methods, cells)
+    pooled = tuple(pooled_tests(cells3, resamples, seed)) if len(conditions) > 1 else ()
+    return Report(baseline, conditions, methods, cells, pooled)
 
 
 def _fmt(value: float | None, spec: str, none: str = "") -> str:
@@ -119,6 +138,8 @@ def report_markdown(rep: Report) -> str:
                 text += " (u)"
             row.append(text)
         lines.append("| " + " | ".join(row) + " |")
+    if rep.pooled:
+        lines += ["", pooled_markdown(rep.pooled, f"the {len(rep.conditions)} cells").rstrip("\n")]
     return "\n".join(lines) + "\n"
 
 
@@ -183,12 +204,13 @@ def plot_report(rep: Report, path: str | os.PathLike[str], title: str = "") -> N
 
 
 #: What ``write_report`` writes into its directory.
-REPORT_FILES = ("report.md", "report.csv", "wer.png")
+REPORT_FILES = ("report.md", "report.csv", "wer.png", "pooled.csv")
 
 
 def write_report(rep: Report, out: str | os.PathLike[str], overwrite: bool = False) -> list[Path]:
-    """``report.md``, ``report.csv`` and ``wer.png`` in the directory ``out`` (none is written when one
-    exists without ``overwrite``); returns their paths."""
+    """``report.md``, ``report.csv``, ``wer.png`` and ``pooled.csv`` (the pooled tests; only its header
+    when the report has one cell) in the directory ``out`` (none is written when one exists without
+    ``overwrite``); returns their paths."""
     paths = [Path(out) / name for name in REPORT_FILES]
     for path in paths:
         check_writable(path, overwrite)
@@ -196,4 +218,13 @@ def write_report(rep: Report, out: str | os.PathLike[str], overwrite: bool = Fal
     write_text(paths[1], report_csv(rep), overwrite=overwrite)
     with atomic_path(paths[2], overwrite=overwrite) as tmp:
         plot_report(rep, tmp)
+    write_text(paths[3], pooled_csv(rep.pooled), overwrite=overwrite)
     return paths
+
+
+def pooled_csv(tests: Sequence[PooledTest]) -> str:
+    out = io.StringIO()
+    writer = csv.DictWriter(out, POOLED_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(pooled_rows(tests))
+    return out.getvalue()

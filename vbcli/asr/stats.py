@@ -20,7 +20,7 @@ WERs are in percent.  All random draws use ``numpy.random.default_rng(seed)``.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,12 +67,21 @@ def _corpus_wer(errors: np.ndarray, n: np.ndarray) -> np.ndarray:
     return 100.0 * np.where(total > 0, e / np.maximum(total, 1.0), e)
 
 
-def _resample_indices(count: int, resamples: int, seed: int) -> Iterator[np.ndarray]:
+def _resample_indices(count: int, resamples: int, seed: int,
+                      strata: Sequence[int] | None = None) -> Iterator[np.ndarray]:
+    """Blocks of ``(k, count)`` bootstrap indices.  With ``strata`` (the sizes of consecutive groups of
+    the ``count`` items, summing to ``count``) each group is resampled within itself, so every resample
+    keeps each group's size; one stratum (the default) is the plain bootstrap, drawn identically."""
+    sizes = [count] if strata is None else [int(s) for s in strata]
+    if sum(sizes) != count or any(s < 0 for s in sizes):
+        raise ValueError(f"strata sizes {sizes} do not add up to the {count} items")
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     rng = np.random.default_rng(seed)
     done = 0
     while done < resamples:
         k = min(BLOCK, resamples - done)
-        yield rng.integers(0, count, size=(k, count))
+        yield np.concatenate([start + rng.integers(0, size, size=(k, size))
+                              for start, size in zip(starts, sizes, strict=True) if size], axis=1)
         done += k
 
 
@@ -99,14 +108,17 @@ def bootstrap_ci(
 
 def paired_bootstrap(
     errors_a: np.ndarray, errors_b: np.ndarray, n: np.ndarray, level: float = 0.95,
-    resamples: int = 1000, seed: int = 0,
+    resamples: int = 1000, seed: int = 0, strata: Sequence[int] | None = None,
 ) -> PairedBootstrap:
-    """Paired bootstrap of two systems scored on the same utterances (same ``n``)."""
+    """Paired bootstrap of two systems scored on the same utterances (same ``n``).
+
+    ``strata``: the sizes of consecutive groups of utterances (e.g. the cells of a pooled test, one
+    condition at one SNR each), resampled each within itself; None: one group."""
     ea, eb, n = np.asarray(errors_a), np.asarray(errors_b), np.asarray(n)
     if not ea.shape == eb.shape == n.shape:
         raise ValueError("paired bootstrap needs the same utterances for both systems")
     deltas = np.concatenate(
-        [_corpus_wer(eb[idx], n[idx]) - _corpus_wer(ea[idx], n[idx]) for idx in _resample_indices(n.size, resamples, seed)]
+        [_corpus_wer(eb[idx], n[idx]) - _corpus_wer(ea[idx], n[idx]) for idx in _resample_indices(n.size, resamples, seed, strata)]
     )
     tail = 100.0 * (1.0 - level) / 2.0
     low, high = np.percentile(deltas, [tail, 100.0 - tail])

@@ -42,7 +42,7 @@ def run_compare(inputs: tuple[str, ...], output: str | None, resamples: int, see
 def run_report(inputs: tuple[str, ...], baseline: str, output: str | None, resamples: int, seed: int,
                overwrite: bool) -> None:
     """The report of the score files (or takes) ``inputs`` as Markdown on stdout; with ``output`` (a
-    directory) also report.md, report.csv and wer.png there."""
+    directory) also report.md, report.csv, wer.png and pooled.csv there."""
     from vbcli.asr.pipeline import report_scores
     from vbcli.asr.report import REPORT_FILES, report_markdown, write_report
 

@@ -155,19 +155,23 @@ def table(table: str) -> None:
 @click.option("--curves", type=click.Path(dir_okay=False, exists=True), help="wer_vs_snr.csv (experiment curves).")
 @click.option("--eval", "eval_csv", type=click.Path(dir_okay=False, exists=True), help="Signal-quality CSV (experiment eval).")
 @click.option("--tracking", type=click.Path(dir_okay=False, exists=True), help="Tracking CSV (experiment aoi).")
+@click.option("--pooled", type=click.Path(dir_okay=False, exists=True),
+              help="pooled.csv of a vbeam report over every take of the run (the verdicts).")
 @click.option("--baseline", default="beamformit", show_default=True, help="The reports' baseline.")
 @output_option
 @overwrite_option
 @common_options
 def summary(reports: tuple[str, ...], curves: str | None, eval_csv: str | None, tracking: str | None,
-            baseline: str, output: str | None, overwrite: bool) -> None:
-    """One Markdown page: WER tables (labelled by their directory, e.g. snr5), the paper side by side,
-    mean |AOI| and tracking error, signal quality."""
+            pooled: str | None, baseline: str, output: str | None, overwrite: bool) -> None:
+    """One Markdown page: the pooled verdicts (--pooled), WER tables (labelled by their directory, e.g.
+    snr5) with the pooled tests beside each report.csv (pooled.csv), the paper side by side, mean |AOI|
+    and tracking error, signal quality."""
     from vbcli import experiment as ex
 
-    guard_outputs([*reports, *(Path(r).with_suffix(".md") for r in reports), curves, eval_csv, tracking], [output])
+    siblings = [p for r in reports for p in (Path(r).with_suffix(".md"), Path(r).with_name("pooled.csv"))]
+    guard_outputs([*reports, *siblings, curves, eval_csv, tracking, pooled], [output])
     labelled = {_label(r): r for r in reports}
-    _emit(ex.summary_markdown(labelled, curves, eval_csv, tracking, baseline), output, overwrite)
+    _emit(ex.summary_markdown(labelled, curves, eval_csv, tracking, baseline, pooled), output, overwrite)
 
 
 def _label(report_csv: str) -> str:

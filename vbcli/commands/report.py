@@ -12,7 +12,7 @@ from vbcli.commands.options import common_options, overwrite_option
 @click.argument("inputs", nargs=-1, required=True, metavar="SCORE.json|TAKE...")
 @click.option("--baseline", default="beamformit", show_default=True,
               help="Method the others are compared with, in each condition.")
-@click.option("-o", "--output", metavar="DIR", help="Write report.md, report.csv and wer.png here.")
+@click.option("-o", "--output", metavar="DIR", help="Write report.md, report.csv, wer.png and pooled.csv here.")
 @bootstrap_options
 @overwrite_option
 @common_options

@@ -53,7 +53,7 @@ LOG = logging.getLogger("vbcli.commands.score")
 @click.option("--compare", "do_compare", is_flag=True, help="Compare score JSONs (the first is the baseline), "
               "as vbeam compare.")
 @click.option("--report", "do_report", is_flag=True, help="Report on score JSONs or takes, as vbeam report "
-              "(Markdown on stdout, or -o DIR for report.md, report.csv, wer.png).")
+              "(Markdown on stdout, or -o DIR for report.md, report.csv, wer.png, pooled.csv).")
 @click.option("--baseline", default="beamformit", show_default=True, help="--report: the baseline method.")
 @overwrite_option
 @jobs_option(0)
