@@ -148,14 +148,51 @@ RESULTS ?= results
 UTTS ?= 60
 SNRS ?= 5 10 15 20
 CONDITIONS ?= NST-1 NST-2 VbST-1 VbST-2
-REPRO_METHODS ?= beamformit beamformit-aoi ds-aoi ref ds mvdr-aoi
+# Beam names: a method of the registry, or METHOD+pf for that method with the post-filter
+# (vbeam beamform --method METHOD --postfilter, which names its beam METHOD+pf).
+REPRO_METHODS ?= beamformit beamformit-aoi ds-aoi ref ds mvdr-aoi beamformit+pf beamformit-aoi+pf ds-aoi+pf mvdr-aoi+pf
 SEED ?= 1
+# The recogniser every beam is scored with: adapted (the bundled en-us model MAP-adapted to
+# simulated EbT-like training data, vbeam simulate --train + vbeam adapt, with the task trigram of
+# vbeam lm), tasklm (the bundled acoustic model with the task trigram) or bundled (pocketsphinx's
+# own model and LM: the ablation).
+RECOGNISER ?= adapted
+TRAIN_UTTS ?= 800
+TRAIN_SEED ?= $(SEED)
+ADAPT_JOBS ?= 1
+MODEL_DIR = $(RESULTS)/model
+TRAIN_TAKE = $(MODEL_DIR)/train
+MAP_MODEL = $(MODEL_DIR)/map
+TASK_LM = $(MODEL_DIR)/task.lm.bin
+ifeq ($(RECOGNISER),adapted)
+SCORE_OPTS = --hmm $(MAP_MODEL) --lm $(TASK_LM)
+SCORE_DEPS = $(MAP_MODEL)/manifest.json $(TASK_LM)
+else ifeq ($(RECOGNISER),tasklm)
+SCORE_OPTS = --lm $(TASK_LM)
+SCORE_DEPS = $(TASK_LM)
+else ifeq ($(RECOGNISER),bundled)
+SCORE_OPTS =
+SCORE_DEPS =
+else
+$(error RECOGNISER=$(RECOGNISER): use adapted, tasklm or bundled)
+endif
 # Your own recordings instead of the simulation: BAGS="a.bag b.bag" REFS="a_refs b_refs"
 # (a Kaldi dir or an STM file per bag, same order; the condition is the bag's name);
 # optionally TRUTHS="a.truth b.truth" (ground-truth folders, for the tracking error).
 BAGS ?=
 REFS ?=
 TRUTHS ?=
+
+# The recogniser, trained once: EbT-like training take (train split only) -> MAP model; task LM.
+$(TRAIN_TAKE)/audio.wav:
+	@mkdir -p $(MODEL_DIR)
+	$(VBEAM) simulate $(Q) --train --utterances $(TRAIN_UTTS) --seed $(TRAIN_SEED) -o $(TRAIN_TAKE) --overwrite \
+	  > $(MODEL_DIR)/train.txt
+$(MAP_MODEL)/manifest.json: $(TRAIN_TAKE)/audio.wav
+	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) -o $(MAP_MODEL) --jobs $(ADAPT_JOBS) --overwrite > $(MODEL_DIR)/adapt.txt
+$(TASK_LM):
+	@mkdir -p $(MODEL_DIR)
+	$(VBEAM) lm $(Q) -o $@ --overwrite > $(MODEL_DIR)/lm.txt
 
 # take_rules(DIR, COND): track, beamform, score and evaluate the take DIR/COND.
 define take_rules
@@ -164,10 +201,13 @@ $(1)/$(2)/aoi.csv: $(1)/$(2)/audio.wav
 $(1)/$(2)/beams/%.wav: $(1)/$(2)/audio.wav
 	@mkdir -p $(1)/logs
 	$$(VBEAM) beamform $$(Q) $(1)/$(2) --method $$* --overwrite > $(1)/logs/$(2)-beamform-$$*.txt
-$(foreach m,$(filter %-aoi,$(REPRO_METHODS)),$(1)/$(2)/beams/$(m).wav): $(1)/$(2)/aoi.csv
-$(1)/$(2)/scores/%.json: $(1)/$(2)/beams/%.wav
+$(1)/$(2)/beams/%+pf.wav: $(1)/$(2)/audio.wav
 	@mkdir -p $(1)/logs
-	$$(VBEAM) score $$(Q) $(1)/$(2) --beam $$* --overwrite -j $$(SCORE_JOBS) > $(1)/logs/$(2)-score-$$*.txt
+	$$(VBEAM) beamform $$(Q) $(1)/$(2) --method $$* --postfilter --overwrite > $(1)/logs/$(2)-beamform-$$*+pf.txt
+$(foreach m,$(filter %-aoi %-aoi+pf,$(REPRO_METHODS)),$(1)/$(2)/beams/$(m).wav): $(1)/$(2)/aoi.csv
+$(1)/$(2)/scores/%.json: $(1)/$(2)/beams/%.wav $$(SCORE_DEPS)
+	@mkdir -p $(1)/logs
+	$$(VBEAM) score $$(Q) $(1)/$(2) --beam $$* $$(SCORE_OPTS) --overwrite -j $$(SCORE_JOBS) > $(1)/logs/$(2)-score-$$*.txt
 $(1)/eval/$(2).csv: $(foreach m,$(REPRO_METHODS),$(1)/$(2)/beams/$(m).wav)
 	@mkdir -p $(1)/eval
 	$$(VBEAM) experiment eval $(1)/$(2) -o $$@ --overwrite
@@ -178,18 +218,26 @@ endef
 
 scores_of = $(foreach c,$(2),$(foreach m,$(REPRO_METHODS),$(1)/$(c)/scores/$(m).json))
 
-# sim_rules(SNR, COND): simulate and extract one condition at one SNR.
+# image_rules(COND): render one condition once (speech, noise and robot images per channel).
+define image_rules
+$(RESULTS)/images/$(1)/images.json:
+	@mkdir -p $(RESULTS)/images
+	$$(VBEAM) simulate $$(Q) --condition $(1) --utterances $$(UTTS) --seed $$(SEED) --images $(RESULTS)/images/$(1) \
+	  --overwrite > $(RESULTS)/images/$(1).txt
+endef
+
+# sim_rules(SNR, COND): mix one condition at one SNR from its images, extract it.
 define sim_rules
-$(RESULTS)/snr$(1)/bags/$(2).bag:
+$(RESULTS)/snr$(1)/bags/$(2).bag: $(RESULTS)/images/$(2)/images.json
 	@mkdir -p $(RESULTS)/snr$(1)/bags
-	$$(VBEAM) simulate $$(Q) --condition $(2) --utterances $$(UTTS) --snr $(1) --seed $$(SEED) -o $$@ --overwrite \
+	$$(VBEAM) simulate $$(Q) --mix-from $(RESULTS)/images/$(2) --snr $(1) -o $$@ --overwrite \
 	  > $(RESULTS)/snr$(1)/bags/$(2).txt
 $(RESULTS)/snr$(1)/$(2)/audio.wav: $(RESULTS)/snr$(1)/bags/$(2).bag
 	$$(VBEAM) extract $$(Q) $$< -o $(RESULTS)/snr$(1)/$(2) --overwrite > $(RESULTS)/snr$(1)/bags/$(2).extract.txt
 $(call take_rules,$(RESULTS)/snr$(1),$(2))
 endef
 
-# report_rules(DIR, CONDS): the WER table of one SNR (or of your bags).
+# report_rules(DIR, CONDS): the WER table of one SNR (or of your bags), with its pooled tests.
 define report_rules
 $(1)/report/report.csv: $(call scores_of,$(1),$(2))
 	$$(VBEAM) report $$(Q) $(foreach c,$(2),$(1)/$(c)) --baseline $$(BASELINE) -o $(1)/report --overwrite > /dev/null
@@ -197,9 +245,15 @@ endef
 
 ifeq ($(strip $(BAGS)),)
 SNR_DIRS = $(foreach s,$(SNRS),$(RESULTS)/snr$(s))
+$(foreach c,$(CONDITIONS),$(eval $(call image_rules,$(c))))
 $(foreach s,$(SNRS),$(foreach c,$(CONDITIONS),$(eval $(call sim_rules,$(s),$(c)))))
 $(foreach d,$(SNR_DIRS),$(eval $(call report_rules,$(d),$(CONDITIONS))))
 REPORTS = $(foreach d,$(SNR_DIRS),$(d)/report/report.csv)
+# every take of every SNR in one report: the pooled verdicts over conditions and SNRs
+POOLED = $(RESULTS)/pooled/pooled.csv
+$(POOLED): $(foreach d,$(SNR_DIRS),$(call scores_of,$(d),$(CONDITIONS)))
+	$(VBEAM) report $(Q) $(foreach d,$(SNR_DIRS),$(foreach c,$(CONDITIONS),$(d)/$(c))) --baseline $(BASELINE) \
+	  -o $(RESULTS)/pooled --overwrite > /dev/null
 EVALS = $(foreach d,$(SNR_DIRS),$(foreach c,$(CONDITIONS),$(d)/eval/$(c).csv))
 TRACKING = $(foreach d,$(SNR_DIRS),$(foreach c,$(CONDITIONS),$(d)/tracking/$(c).csv))
 CURVES = $(RESULTS)/wer_vs_snr.csv
@@ -221,6 +275,7 @@ REPORTS = $(USER_DIR)/report/report.csv
 EVALS =
 TRACKING = $(foreach c,$(USER_CONDS),$(USER_DIR)/tracking/$(c).csv)
 CURVES =
+POOLED =
 endif
 
 reproduce: $(RESULTS)/summary.md
@@ -236,10 +291,10 @@ $(RESULTS)/eval.csv: $(EVALS)
 $(RESULTS)/tracking.csv: $(TRACKING)
 	$(VBEAM) experiment concat $^ -o $@ --overwrite
 
-$(RESULTS)/summary.md: $(REPORTS) $(CURVES) $(if $(EVALS),$(RESULTS)/eval.csv) $(RESULTS)/tracking.csv
+$(RESULTS)/summary.md: $(REPORTS) $(CURVES) $(if $(EVALS),$(RESULTS)/eval.csv) $(RESULTS)/tracking.csv $(POOLED)
 	$(VBEAM) experiment summary $(foreach d,$(SNR_DIRS),$(d)/report/report.csv) \
 	  $(if $(CURVES),--curves $(RESULTS)/wer_vs_snr.csv) $(if $(EVALS),--eval $(RESULTS)/eval.csv) \
-	  --tracking $(RESULTS)/tracking.csv --baseline $(BASELINE) -o $@ --overwrite
+	  --tracking $(RESULTS)/tracking.csv $(if $(POOLED),--pooled $(POOLED)) --baseline $(BASELINE) -o $@ --overwrite
 
 reproduce-clean:
 	rm -rf $(RESULTS)

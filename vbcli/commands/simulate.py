@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
@@ -19,6 +20,9 @@ from vbcli.commands.options import (
 from vbcli.errors import UsageError
 from vbcli.sim.scene import CONDITIONS, PRESETS, Scene
 from vbcli.sim.speech import SPLITS
+
+if TYPE_CHECKING:
+    from vbcli.sim.run import SimResult
 
 
 def list_conditions() -> str:
@@ -61,12 +65,18 @@ def list_conditions() -> str:
               "utterances in static scenes like the paper's EbT data (11 AOIs -150..150 deg x 1, 2, 3 m, 25 % "
               "noise-free, the rest with restaurant + robot noise at 10-20 dB; docs/scoring.md) "
               "[--utterances default: 600].")
+@click.option("--images", type=click.Path(path_type=Path), default=None, metavar="DIR",
+              help="Render the condition once into DIR (the speech, noise and robot images per channel, float; "
+              "the frames; the trajectory) instead of a bag; mix bags at any SNR from it with --mix-from.")
+@click.option("--mix-from", "mix_from", type=click.Path(path_type=Path), default=None, metavar="DIR",
+              help="Mix the bag -o at --snr from the images DIR of --images: the same bytes as a direct "
+              "vbeam simulate of the same options at that SNR.")
 @overwrite_option
 @common_options
 def command(condition: str | None, utterances: int | None, seed: int, output: Path | None, fmt: str,
             snr: float | None, rt60: float | None, fps: float | None, pause: float | None, speech_dir: str | None,
             split: str | None, target: str, preset: str | None, list_conditions: bool, train: bool,
-            overwrite: bool) -> None:
+            images: Path | None, mix_from: Path | None, overwrite: bool) -> None:
     """Simulate the paper's testbed (PR2 + head Kinect, moving base, noise loudspeakers) as a ROS bag.
 
     Writes OUTPUT and, beside it, OUTPUT-stem.truth/ (segments, text, utt2spk,
@@ -82,6 +92,15 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
     if list_conditions:
         click.echo(_listing())
         return
+    if mix_from is not None:
+        _mix(mix_from, snr, output, fmt, overwrite, {
+            "--condition": condition, "--utterances": utterances, "--seed": seed or None, "--rt60": rt60,
+            "--fps": fps, "--pause": pause, "--speech": speech_dir, "--split": split, "--preset": preset,
+            "--train": train or None, "--images": images, "--target": None if target == "sign" else target})
+        return
+    if images is not None and (snr is not None or output is not None or train):
+        raise UsageError("--images renders a condition for every SNR: --snr, -o and --train do not apply",
+                             hint="mix a bag from it with: vbeam simulate --mix-from DIR --snr S -o BAG")
     if train:
         given = [name for name, value in (("--condition", condition), ("--preset", preset), ("--snr", snr),
                                           ("--fps", fps), ("--pause", pause), ("--split", split))
@@ -102,17 +121,44 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
         utterances = utterances or p.utterances
     if condition is None:
         raise UsageError("missing --condition", hint=f"use one of {', '.join(CONDITIONS)} or --preset sample")
-    if output is None:
+    if output is None and images is None:
         raise UsageError("missing -o/--output", hint="e.g. -o run/NST-1.bag")
-    guard_outputs([speech_dir], [output, truth_dir_for(output)])
+    guard_outputs([speech_dir], [images] if images is not None else [output, truth_dir_for(output)])
     changes: dict[str, object] = {"target_marker": target}
     for key, value in (("snr_db", snr), ("rt60_s", rt60), ("fps", fps), ("pause_s", pause)):
         if value is not None:
             changes[key] = value
     scene = replace(scene, **changes)  # type: ignore[arg-type]
-    req = SimRequest(condition=condition, utterances=utterances or 10, seed=seed, output=output, fmt=fmt,
-                     overwrite=overwrite, scene=scene, speech_dir=speech_dir, split=split)
-    result = simulate(req, progress=progress("simulate", "samples"))
+    req = SimRequest(condition=condition, utterances=utterances or 10, seed=seed, output=output or Path(images or ""),
+                     fmt=fmt, overwrite=overwrite, scene=scene, speech_dir=speech_dir, split=split)
+    if images is not None:
+        from vbcli.sim.run import render_images
+
+        render_images(req, images, progress=progress("simulate --images", "samples"))
+        click.echo(f"wrote the images of {condition} ({req.utterances} utterances, seed {seed}) to {images}/; "
+                   f"mix a bag with: vbeam simulate --mix-from {images} --snr S -o BAG")
+        return
+    _echo_result(simulate(req, progress=progress("simulate", "samples")))
+
+
+def _mix(images: Path, snr: float | None, output: Path | None, fmt: str, overwrite: bool,
+         fixed: dict[str, object]) -> None:
+    """--mix-from: the bag at --snr from an images directory; the scene's options were fixed by --images."""
+    from vbcli.sim.run import mix_images
+    from vbcli.take import truth_dir_for
+
+    given = [name for name, value in fixed.items() if value is not None]
+    if given:
+        raise UsageError(f"--mix-from mixes images made with their scene and seed: {', '.join(given)} "
+                         f"{'does' if len(given) == 1 else 'do'} not apply",
+                         hint="pass them to vbeam simulate --images instead")
+    if snr is None or output is None:
+        raise UsageError("--mix-from needs --snr and -o/--output", hint="e.g. --mix-from images/NST-1 --snr 5 -o NST-1.bag")
+    guard_outputs([images], [output, truth_dir_for(output)])
+    _echo_result(mix_images(images, snr, output, fmt, overwrite))
+
+
+def _echo_result(result: SimResult) -> None:
     click.echo(f"wrote {result.bag} ({result.duration_s:.1f} s audio, {result.utterances} utterances, "
                f"{result.frames} frames) and {result.truth_dir}/")
     click.echo(f"mean |AOI| {result.mean_abs_aoi_deg:.2f} deg over the run, "

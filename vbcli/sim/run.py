@@ -28,8 +28,10 @@ import heapq
 import json
 import logging
 import math
+import os
 import shutil
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -80,6 +82,10 @@ from vbcli.take import TABLES, TRUTH_FILES, truth_dir_for, write_table
 from vbcli.vision.servo import Detector, HeadServo, ServoParams
 
 LOG = logging.getLogger("vbcli.sim")
+
+#: An images directory (``vbeam simulate --images DIR``): what pass 1 renders, mixed by ``mix_images``.
+IMAGES_FILES = {"state": "images.json", "audio": "audio.f32", "frames": "frames.jpg", "trajectory": "trajectory.npy"}
+IMAGES_SCHEMA, IMAGES_VERSION = "vbeam.sim-images", "1.0"
 
 FS = 16000
 CHUNK = 1024  # frames per /kinect/audio message
@@ -219,15 +225,25 @@ def simulate(req: SimRequest, progress: Callable[[int, int], None] | None = None
     bag_path.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{bag_path.name}.sim-", dir=bag_path.parent))
     try:
-        return _simulate(req, progress, detector, geometry, work)
+        _render(req, progress, detector, geometry, work)
+        return mix_images(work, req.scene.snr_db, bag_path, req.fmt, req.overwrite)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, detector: Detector | None,
-              geometry: ArrayGeometry, work: Path) -> SimResult:
-    import time
+def render_images(req: SimRequest, images: str | os.PathLike[str], progress: Callable[[int, int], None] | None = None,
+                  detector: Detector | None = None, geometry: ArrayGeometry = KINECT) -> Path:
+    """Pass 1 of ``req`` into the directory ``images``: the per-channel speech, noise-loudspeaker and robot
+    images (float32), the early and direct speech images, the JPEG frames, the trajectory and the state
+    (``IMAGES_FILES``), from which ``mix_images`` makes the bag at any SNR (``req.scene.snr_db`` unused)."""
+    with atomic_dir(images, req.overwrite) as tmp:
+        _render(req, progress, detector, geometry, tmp)
+    return Path(images)
 
+
+def _render(req: SimRequest, progress: Callable[[int, int], None] | None, detector: Detector | None,
+            geometry: ArrayGeometry, work: Path) -> None:
+    """Pass 1 into ``work`` (module docstring)."""
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
     if req.condition not in CONDITIONS:
@@ -236,8 +252,6 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     split = _split(req)
     if req.static_array:
         scene = replace(scene, head_servo=False)
-    bag_path = Path(req.output)
-    truth = truth_dir_for(bag_path)
     servo: HeadServo | None = None
     if scene.head_servo:
         servo = HeadServo(detector if detector is not None else _load_detector(scene.target_marker), req.servo,
@@ -331,8 +345,8 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     frame_period = 1.0 / scene.fps
     n_frames = int(math.floor((n_total / FS - 1e-9) / frame_period)) + 1
 
-    spill_path = work / "audio.f32"
-    jpeg_path = work / "frames.jpg"
+    spill_path = work / IMAGES_FILES["audio"]
+    jpeg_path = work / IMAGES_FILES["frames"]
     traj = np.zeros(((n_super * SUPER + BLOCK) // STEP + 2, 4))  # per 2 ms step: dx, v, pan, pan_rate
     frame_offsets: list[tuple[int, int]] = []
     p_s = 0.0
@@ -389,14 +403,55 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
                 progress(min(s + SUPER, n_total), n_total)
     timings["camera_and_servo"] = t_cam
     timings["audio_render"] = t_audio
-    traj_arr = traj[:steps_done]
-    # exact levels: active speech at the reference mic at speech_level_dbfs, noise at the SNR below it
+    # exact levels: active speech at the reference mic at speech_level_dbfs (the noise's gain, set by the
+    # SNR, is the mix's: mix_images)
     n_active = sum(min(b, n_total) - a for a, b in intervals)
     speech_gain2 = 10 ** (scene.speech_level_dbfs / 20) / math.sqrt(p_s / max(n_active, 1)) if p_s > 0 else 1.0
-    p_s *= speech_gain2**2
+    timings["render_total"] = time.perf_counter() - t_start
+    state = {
+        "schema": IMAGES_SCHEMA, "version": IMAGES_VERSION, "vbeam_version": __version__,
+        "request": {"condition": req.condition, "seed": req.seed, "utterances": req.utterances,
+                    "speech_dir": req.speech_dir, "acoustics": asdict(req.acoustics), "servo": asdict(req.servo)},
+        "scene": asdict(scene), "split": split, "n_channels": len(mics_local), "reference": ref,
+        "n_total": n_total, "frame_offsets": frame_offsets, "segments": segments, "intervals": intervals,
+        "sentence_ids": [u.sentence for u in speech], "babble": babble_ids,
+        "speech_power": p_s * speech_gain2**2, "noise_power": p_n, "speech_gain": speech_gain2, "span_m": span,
+        "absorption": absorption, "rir_cache_hits": sum(a.hits for a in acoustics),
+        "rir_cache_misses": sum(a.misses for a in acoustics), "detections": servo.state.detections if servo else 0,
+        "timings_s": timings,
+    }
+    np.save(work / IMAGES_FILES["trajectory"], traj[:steps_done])
+    write_text(work / IMAGES_FILES["state"], json.dumps(state, indent=1) + "\n", overwrite=True)
+    (work / "speech.f32").unlink()  # the utterances, now in the images
+
+
+def mix_images(images: str | os.PathLike[str], snr_db: float, output: str | os.PathLike[str], fmt: str = "ros1",
+               overwrite: bool = False) -> SimResult:
+    """Pass 2: the bag and truth folder of the images in ``images`` (``render_images``) at ``snr_db``.
+
+    The mix is linear: the speech image at its level, the noise-loudspeaker image scaled to ``snr_db``
+    below it over the speech, the robot noise at its own level; the same bytes as ``simulate`` at that
+    SNR from the same request.
+    """
+    t_start = time.perf_counter()
+    state, traj_arr = _read_images(Path(images))
+    bag_path = Path(output)
+    truth = truth_dir_for(bag_path)
+    check_writable(bag_path, overwrite)
+    check_writable(truth, overwrite)
+    bag_path.parent.mkdir(parents=True, exist_ok=True)
+    request = state["request"]
+    scene = replace(Scene.from_dict(state["scene"]), snr_db=snr_db)
+    p_s, p_n = float(state["speech_power"]), float(state["noise_power"])
     noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
+    n_total, n_ch, ref = int(state["n_total"]), int(state["n_channels"]), int(state["reference"])
+    intervals = [(int(a), int(b)) for a, b in state["intervals"]]
+    segments = [(str(u), str(spk), str(text), float(a), float(b)) for u, spk, text, a, b in state["segments"]]
+    frame_offsets = [(int(o), int(n)) for o, n in state["frame_offsets"]]
+    timings = dict(state["timings_s"])
 
     # ---- truth tables at STATE_HZ
+    renderer = CameraRenderer(scene, KINECT_RGB, jpeg_quality=scene.jpeg_quality)
     states, truth_aoi_cols, positions_cols = _truth_tables(scene, renderer, traj_arr, n_total)
     n_state = len(states[0])
     aoi = truth_aoi_cols["aoi_deg"]
@@ -409,37 +464,61 @@ def _simulate(req: SimRequest, progress: Callable[[int, int], None] | None, dete
     mean_aoi_speech = float(np.mean(np.abs(aoi[speech_rows]))) if np.any(speech_rows) else float("nan")
 
     # ---- pass 2: the bag
-    t2 = time.perf_counter()
-    with atomic_dir(truth, req.overwrite) as tdir, BagWriter(bag_path, req.fmt, req.overwrite) as bag:
-        n_ch = len(mics_local)
-        with open(spill_path, "rb") as spill, open(jpeg_path, "rb") as jpegs, \
+    with atomic_dir(truth, overwrite) as tdir, BagWriter(bag_path, fmt, overwrite) as bag:
+        with open(Path(images) / IMAGES_FILES["audio"], "rb") as spill, \
+                open(Path(images) / IMAGES_FILES["frames"], "rb") as jpegs, \
                 audio_writer(tdir / TRUTH_FILES["clean"], FS, 1, "PCM_24") as clean, \
                 audio_writer(tdir / TRUTH_FILES["clean_early"], FS, 1, "PCM_24") as clean_early, \
                 audio_writer(tdir / TRUTH_FILES["clean_direct"], FS, 1, "PCM_24") as clean_direct:
             clipped = _write_bag(bag, spill, jpegs, (clean, clean_early, clean_direct), frame_offsets, n_total,
-                                 scene.fps, states,
-                                 (speech_gain2, noise_gain), n_ch, ref)
+                                 scene.fps, states, (float(state["speech_gain"]), noise_gain), n_ch, ref)
         _write_refs(tdir, segments)
         write_table(tdir / TRUTH_FILES["aoi"], TABLES["truth_aoi"], truth_aoi_cols, overwrite=True)
         write_table(tdir / TRUTH_FILES["positions"], TABLES["positions"], positions_cols, overwrite=True)
         snr_check = 10 * math.log10(p_s / (noise_gain**2 * p_n)) if p_n > 0 and noise_gain > 0 else float("inf")
-        timings["bag_write"] = time.perf_counter() - t2
-        timings["total"] = time.perf_counter() - t_start
+        timings["bag_write"] = time.perf_counter() - t_start
+        timings["total"] = timings["render_total"] + timings["bag_write"]
         result = SimResult(
-            bag=bag_path, truth_dir=truth, duration_s=n_total / FS, utterances=len(speech), frames=n_frames,
-            mean_abs_aoi_deg=mean_aoi, mean_abs_aoi_speech_deg=mean_aoi_speech,
+            bag=bag_path, truth_dir=truth, duration_s=n_total / FS, utterances=len(segments),
+            frames=len(frame_offsets), mean_abs_aoi_deg=mean_aoi, mean_abs_aoi_speech_deg=mean_aoi_speech,
             head_fixed_mean_abs_aoi_deg=float(np.mean(np.abs(fixed_aoi))), snr_db=snr_check,
-            noise_gain=noise_gain, clipped_samples=clipped,
-            rir_cache_hits=sum(a.hits for a in acoustics), rir_cache_misses=sum(a.misses for a in acoustics),
-            detections=servo.state.detections if servo else 0, span_m=span, absorption=absorption,
-            timings_s=timings,
+            noise_gain=noise_gain, clipped_samples=clipped, rir_cache_hits=int(state["rir_cache_hits"]),
+            rir_cache_misses=int(state["rir_cache_misses"]), detections=int(state["detections"]),
+            span_m=float(state["span_m"]), absorption=float(state["absorption"]), timings_s=timings,
         )
-        material = _material_json(split, segments, speech, babble_ids)
+        material = _material_json(state["split"], segments, state["sentence_ids"], state["babble"])
         write_text(tdir / TRUTH_FILES["scene"],
-                   json.dumps(_scene_json(req, scene, result, material), indent=2) + "\n", overwrite=True)
+                   json.dumps(_scene_json(request, scene, result, material), indent=2) + "\n", overwrite=True)
     if clipped:
         LOG.warning("%d audio samples clipped at full scale", clipped)
     return result
+
+
+def _read_images(images: Path) -> tuple[dict[str, Any], np.ndarray]:
+    """The state and trajectory of an images directory, checked."""
+    made = "make it with: vbeam simulate --condition COND --utterances N --seed S --images DIR"
+    if not images.is_dir():
+        raise UsageError(f"--mix-from {images}: not a directory", hint=made)
+    missing = [name for name in IMAGES_FILES.values() if not (images / name).is_file()]
+    if missing:
+        raise SimulationError(f"{images}: not a vbeam images directory (no {', '.join(missing)})", hint=made)
+    try:
+        state = json.loads((images / IMAGES_FILES["state"]).read_text())
+        traj = np.load(images / IMAGES_FILES["trajectory"], allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise SimulationError(f"{images}: cannot read its state: {exc}", hint=made) from exc
+    if not isinstance(state, dict) or state.get("schema") != IMAGES_SCHEMA:
+        raise SimulationError(f"{images / IMAGES_FILES['state']}: not a vbeam images state "
+                              f"(schema {IMAGES_SCHEMA!r} expected)", hint=made)
+    if str(state.get("version", "")).split(".")[0] != IMAGES_VERSION.split(".")[0]:
+        raise SimulationError(f"{images}: images version {state.get('version')} is not {IMAGES_VERSION}", hint=made)
+    width = 3 * int(state["n_channels"]) + 2
+    size = (images / IMAGES_FILES["audio"]).stat().st_size
+    rows = int(math.ceil(int(state["n_total"]) / SUPER)) * SUPER  # written superblock by superblock
+    if size != rows * width * 4:
+        raise SimulationError(f"{images / IMAGES_FILES['audio']}: {size} bytes, expected {rows * width * 4} "
+                              f"({rows} samples x {width} float32 columns): truncated or from another run", hint=made)
+    return state, traj
 
 
 def _robot_gains(scene: Scene, rir_ref: np.ndarray, robot: RobotNoise) -> tuple[float, float]:
@@ -645,25 +724,26 @@ def _write_refs(tdir: Path, segments: list[tuple[str, str, str, float, float]]) 
 
 
 def _material_json(split: str | None, segments: list[tuple[str, str, str, float, float]],
-                   speech: list[Utterance], babble_ids: list[str]) -> dict[str, Any]:
+                   sentence_ids: list[str | None], babble_ids: list[str]) -> dict[str, Any]:
     """Which sentences were read, so that a model trained on a take can show what it heard."""
     return {
         "file": f"vbcli/{SENTENCES_FILE}" if split else None,
         "sha256": sentences_sha256() if split else None,
         "split": split,
-        "utterances": [{"utt": seg[0], "sentence": u.sentence} for seg, u in zip(segments, speech, strict=True)],
+        "utterances": [{"utt": seg[0], "sentence": sid} for seg, sid in zip(segments, sentence_ids, strict=True)],
         "babble": babble_ids,
     }
 
 
-def _scene_json(req: SimRequest, scene: Scene, result: SimResult, material: dict[str, Any]) -> dict[str, Any]:
+def _scene_json(req: dict[str, Any], scene: Scene, result: SimResult, material: dict[str, Any]) -> dict[str, Any]:
     return {
         "schema": "vbeam.scene", "version": "1.0", "vbeam_version": __version__,
-        "condition": req.condition, "seed": req.seed, "utterances": req.utterances,
-        "speech": req.speech_dir or "flite", "sentences": material,
+        "condition": req["condition"], "seed": req["seed"], "utterances": req["utterances"],
+        "speech": req["speech_dir"] or "flite", "sentences": material,
         "start_ns": START_NS, "sample_rate_hz": FS, "audio_chunk_frames": CHUNK,
         "audio_stamp": "ROS time of the chunk's first sample",
-        "scene": scene.to_dict(), "acoustics": {**asdict(req.acoustics), "energy_absorption": result.absorption}, "servo": asdict(req.servo),
+        "scene": scene.to_dict(), "acoustics": {**req["acoustics"], "energy_absorption": result.absorption},
+        "servo": req["servo"],
         "rir_update_samples": BLOCK,
         "snr_definition": "speech image vs summed noise-loudspeaker images, power at the reference microphone "
                           "over the speech-active samples (union of segments); robot noise excluded",
