@@ -63,3 +63,45 @@ def test_scores_rank_clean_above_noisy():
     assert noisy.pesq_mos < clean.pesq_mos - 1 and noisy.stoi < clean.stoi and noisy.si_sdr_db < 10
     seg = score(ref, ref, fs, segments=[(0, fs), (2 * fs, 3 * fs)])
     assert seg.si_sdr_db > 100
+
+
+def test_pesq_and_stoi_of_long_audio_are_the_length_weighted_means_of_15_s_blocks():
+    from pesq import pesq as pesq_fn
+    from pystoi import stoi as stoi_fn
+
+    from vbcli.dsp.metrics import quality_blocks
+
+    fs = 16000
+    rng = np.random.default_rng(21)
+    n = int(47.3 * fs)  # three blocks of 15.77 s
+    ref = speechlike(n, fs, rng)
+    gain = np.repeat([0.001, 0.01, 0.05], n // 3 + 1)[:n]  # a different noise level in each third
+    est = ref + gain * rng.standard_normal(n)
+    blocks = quality_blocks(n, fs)
+    assert blocks == [(0, 252267), (252267, 504533), (504533, n)]
+    assert quality_blocks(int(22.4 * fs), fs) == [(0, int(22.4 * fs))]  # one block below 1.5 x 15 s
+    got = score(est, ref, fs, max_lag_s=0.0)
+    w = [b - a for a, b in blocks]
+    want_pesq = np.average([pesq_fn(fs, ref[a:b], est[a:b], "wb") for a, b in blocks], weights=w)
+    want_stoi = np.average([stoi_fn(ref[a:b], est[a:b], fs, extended=False) for a, b in blocks], weights=w)
+    assert got.pesq_mos == pytest.approx(want_pesq, rel=1e-9)
+    assert got.stoi == pytest.approx(want_stoi, rel=1e-9)
+    # the blocks differ (the noise level changes), so a whole-signal score would not be their mean
+    per_block = [pesq_fn(fs, ref[a:b], est[a:b], "wb") for a, b in blocks]
+    assert max(per_block) - min(per_block) > 0.3
+
+
+def test_lag_correlation_in_blocks_is_the_full_cross_correlation(monkeypatch):
+    import scipy.signal
+
+    from vbcli.dsp import metrics
+
+    monkeypatch.setattr(metrics, "LAG_BLOCK", 1000)  # several blocks, a short last one
+    rng = np.random.default_rng(3)
+    e, r = rng.standard_normal(4321), rng.standard_normal(4321)
+    full = scipy.signal.correlate(e, r, mode="full", method="direct")
+    mid = len(r) - 1
+    got = metrics.lag_correlation(e, r, 37)
+    np.testing.assert_allclose(got, full[mid - 37:mid + 38], rtol=1e-10, atol=1e-9)
+    late = np.concatenate([np.zeros(7), r[:-7]])
+    assert metrics.best_lag(late, r, 20) == 7.0

@@ -7,6 +7,11 @@
   (other rates are resampled).
 * STOI (Taal et al. 2011, the ``pystoi`` package), 0..1.
 
+PESQ and STOI are computed over blocks of about ``QUALITY_BLOCK_S`` (15 s) of the scored audio
+and averaged weighted by the blocks' lengths (one block below 1.5 x that): PESQ was designed for
+samples of a few seconds, and the ``pesq`` package's memory grows with the signal (about 0.5 GB for
+the 3.5 min of speech of a 60-utterance take; per block it stays under 0.2 GB).
+
 Beams may carry a constant delay (filters, frame alignment): ``align``
 finds the lag within ``+-max_lag`` samples that maximises the
 cross-correlation and shifts the beam onto the reference first.
@@ -22,6 +27,14 @@ from vbcli.audio import resample
 from vbcli.errors import BeamformError
 
 PESQ_RATE = 16000
+QUALITY_BLOCK_S = 15.0
+
+
+def quality_blocks(n: int, sample_rate: int) -> list[tuple[int, int]]:
+    """``[a, b)`` ranges splitting ``n`` samples into equal blocks of about ``QUALITY_BLOCK_S``."""
+    count = max(1, int(round(n / (QUALITY_BLOCK_S * sample_rate))))
+    edges = np.linspace(0, n, count + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def si_sdr(estimate: np.ndarray, reference: np.ndarray) -> float:
@@ -40,6 +53,23 @@ def si_sdr(estimate: np.ndarray, reference: np.ndarray) -> float:
     return float(10 * np.log10(max(float(target @ target), 1e-30) / max(float(noise @ noise), 1e-30)))
 
 
+LAG_BLOCK = 1 << 18  # samples of the reference per block of lag_correlation (16.4 s at 16 kHz)
+
+
+def lag_correlation(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> np.ndarray:
+    """``c[L + max_lag] = sum_n e(n + L) r(n)`` for ``|L| <= max_lag`` (``e`` zero outside its samples),
+    summed over blocks of ``LAG_BLOCK`` reference samples: memory of one block, not of the signals."""
+    import scipy.signal
+
+    e = np.concatenate([np.zeros(max_lag), np.asarray(estimate, float), np.zeros(max_lag)])
+    r = np.asarray(reference, float)
+    corr = np.zeros(2 * max_lag + 1)
+    for a in range(0, len(r), LAG_BLOCK):
+        b = min(a + LAG_BLOCK, len(r))
+        corr += scipy.signal.correlate(e[a:b + 2 * max_lag], r[a:b], mode="valid", method="auto")
+    return corr
+
+
 def best_lag(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> float:
     """Lag ``L`` (samples, |L| <= max_lag) maximising ``sum_n e(n + L) r(n)``: the beam lags by ``L``.
 
@@ -47,12 +77,10 @@ def best_lag(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> float
     sample by a parabola through it and its neighbours (beams aligned on
     another microphone, like BeamformIt's, are off by fractional delays).
     """
-    import scipy.signal
-
     n = min(len(estimate), len(reference))
-    corr = scipy.signal.correlate(estimate[:n], reference[:n], mode="full", method="fft")
-    mid = n - 1
-    lo, hi = max(0, mid - max_lag), min(len(corr), mid + max_lag + 1)
+    corr = lag_correlation(estimate[:n], reference[:n], max_lag)
+    mid = max_lag
+    lo, hi = max(0, mid - (n - 1)), min(len(corr), mid + n)
     k = int(np.argmax(corr[lo:hi]) + lo)
     frac = 0.0
     if lo < k < hi - 1:
@@ -118,10 +146,16 @@ def score(
     if len(ref) < sample_rate // 4:
         raise BeamformError(f"too little speech to score ({len(ref)} samples at {sample_rate} Hz)")
     sdr = si_sdr(est, ref)
-    est16, ref16 = resample(est, sample_rate, PESQ_RATE), resample(ref, sample_rate, PESQ_RATE)
-    try:
-        mos = float(pesq_fn(PESQ_RATE, ref16, est16, "wb"))
-    except Exception as exc:  # the pesq package raises its own error types
-        raise BeamformError(f"PESQ failed: {exc}") from exc
-    intel = float(stoi_fn(ref, est, sample_rate, extended=False))
-    return Scores(sdr, mos, intel, lag)
+    blocks = quality_blocks(len(ref), sample_rate)
+    mos, intel = [], []
+    for a, b in blocks:
+        est16, ref16 = resample(est[a:b], sample_rate, PESQ_RATE), resample(ref[a:b], sample_rate, PESQ_RATE)
+        try:
+            mos.append(float(pesq_fn(PESQ_RATE, ref16, est16, "wb")))
+        except Exception as exc:  # the pesq package raises its own error types
+            raise BeamformError(f"PESQ failed on samples {a}-{b} of the scored audio: {exc}") from exc
+        intel.append(float(stoi_fn(ref[a:b], est[a:b], sample_rate, extended=False)))
+    if len(blocks) == 1:
+        return Scores(sdr, mos[0], intel[0], lag)
+    weights = [b - a for a, b in blocks]
+    return Scores(sdr, float(np.average(mos, weights=weights)), float(np.average(intel, weights=weights)), lag)
