@@ -138,7 +138,7 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
     if take is not None:
         params = {"decoder": spec.describe(), "collar_s": collar, "spell_numbers": spell_numbers,
                   "segmentation": ev.segmentation, "resamples": resamples, "seed": seed}
-        inputs_hashed = [p for p in [audio_meta.get("path"), hyp, *ref_paths.values()] if p]
+        inputs_hashed = [str(p) for p in [audio_meta.get("path"), hyp, *ref_paths.values()] if p]
         where = store_score(take, name, doc, overwrite, params, inputs_hashed)
         LOG.info("stored %s", where)
     if output is not None:

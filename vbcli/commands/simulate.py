@@ -123,7 +123,7 @@ def command(condition: str | None, utterances: int | None, seed: int, output: Pa
         raise UsageError("missing --condition", hint=f"use one of {', '.join(CONDITIONS)} or --preset sample")
     if output is None and images is None:
         raise UsageError("missing -o/--output", hint="e.g. -o run/NST-1.bag")
-    guard_outputs([speech_dir], [images] if images is not None else [output, truth_dir_for(output)])
+    guard_outputs([speech_dir], [images] if output is None else [output, truth_dir_for(output)])
     changes: dict[str, object] = {"target_marker": target}
     for key, value in (("snr_db", snr), ("rt60_s", rt60), ("fps", fps), ("pause_s", pause)):
         if value is not None:
