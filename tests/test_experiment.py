@@ -103,16 +103,13 @@ def test_cli_aoi_curves_summary(full_take: Path, tmp_path: Path) -> None:
     head = "test,kind,baseline,system,cells,strata,utterances,words,wer_a_percent,wer_b_percent,rel_change_percent,"
     pooled.write_text(head + "prob_b_better,p_bootstrap,p_mapsswe\n"
                       "ds-aoi vs beamformit,method,beamformit,ds-aoi,16,x,960,8123,80,70,-12.5,0.999,0.002,0.0004\n")
-    (rep.parent / "pooled.csv").write_text(head + "prob_b_better,p_bootstrap,p_mapsswe\n"
-                                           "ds-aoi vs beamformit,method,beamformit,ds-aoi,4,x,240,2000,80,78,-2.5,"
-                                           "0.7,0.6,0.5\n")
     result = runner.invoke(cli, ["experiment", "summary", str(rep), "--pooled", str(pooled)])
     assert result.exit_code == 0, result.output
     out = result.output
     assert out.index("## Verdicts: pooled over conditions and SNRs") < out.index("## WER, SNR 5 dB")
     assert "| `ds-aoi` vs `beamformit` | 16 | 8123 | 80.0 | 70.0 | -12.5 |" in out
-    assert "agrees: B better, significant (p 0.0004)" in out
-    assert "Pooled over the conditions at SNR 5 dB" in out and "same direction, not significant" in out
+    assert "| 0.999 | 0.002 | 0.0004 | D&S+AOI better than BeamformIt (8.0-15.7 % lower WER at 5 dB) | agrees " \
+        "(significant) |" in out
 
 
 def test_plot_aoi_from_the_timeline(full_take: Path, tmp_path: Path) -> None:

@@ -436,18 +436,18 @@ def eval_means(eval_rows: Sequence[Mapping[str, str]]) -> str:
 
 
 def verdict(row: Mapping[str, str]) -> tuple[str, str]:
-    """(what the paper found, whether this pooled test agrees) for one row of ``pooled.csv``."""
+    """(what the paper found, what this pooled test says of it) for one row of ``pooled.csv``
+    (significance: MAPSSWE p < 0.05)."""
     kind = row["kind"]
     paper = PAPER_VERDICTS.get((kind,) if kind == "servo" else (kind, row["baseline"], row["system"]))
     rel, p = _num(row["rel_change_percent"]), _num(row["p_mapsswe"])
-    better, significant = rel < 0, p < SIGNIFICANCE
-    found = ("B better" if better else "B worse" if rel > 0 else "no change") + \
-        (f", significant (p {p:.2g})" if significant else f", not significant (p {p:.2g})")
+    significant = p < SIGNIFICANCE
     if paper is None:
-        return "not in the paper", found
-    if better:
-        return paper, ("agrees: " if significant else "same direction, not significant: ") + found
-    return paper, ("disagrees: " if significant else "does not agree: ") + found
+        side = "B better" if rel < 0 else "B worse" if rel > 0 else "no difference"
+        return "not in the paper", f"{side}, {'significant' if significant else 'not significant'}"
+    if rel < 0:
+        return paper, "agrees (significant)" if significant else "same direction, not significant"
+    return paper, "disagrees (significant)" if significant else "does not agree (not better, not significant)"
 
 
 def pooled_summary(rows: Sequence[Mapping[str, str]], scope: str) -> str:
@@ -480,8 +480,8 @@ def summary_markdown(
     pooled: str | os.PathLike[str] | None = None,
 ) -> str:
     """The whole run on one page: the pooled verdicts (``pooled``: the ``pooled.csv`` of a report over
-    every take of the run), per report the WER table, its pooled tests (the ``pooled.csv`` beside its
-    ``report.csv``) and the paper side by side, AOI, eval."""
+    every take of the run), per report the WER table with its pooled tests (its report.md) and the
+    paper side by side, AOI, eval."""
     parts = ["# vbeam reproduction: results\n"]
     if pooled is not None:
         parts.append("## Verdicts: pooled over conditions and SNRs\n")
@@ -492,10 +492,6 @@ def summary_markdown(
         parts.append(f"## WER, {label}\n")
         if report_md.is_file():
             parts.append(read_text(report_md, "a vbeam report.md"))
-        pooled_csv = Path(path).with_name("pooled.csv")
-        rows = read_csv_rows(pooled_csv, POOLED_INPUT, "a vbeam pooled.csv") if pooled_csv.is_file() else []
-        if rows:
-            parts.append("\n" + pooled_summary(rows, f"the conditions at {label}"))
         if baseline == "beamformit":
             parts.append("\n" + paper_comparison(read_csv_rows(path, REPORT_INPUT, "a vbeam report.csv"), label))
     if curves is not None:

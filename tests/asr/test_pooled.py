@@ -10,7 +10,7 @@ from vbcli.asr.pooled import Stratum, pooled_test, pooled_tests
 from vbcli.asr.report import build_report, pooled_csv
 from vbcli.asr.stats import mapsswe, paired_bootstrap
 from vbcli.errors import ScoreError
-from vbcli.experiment import pooled_summary, verdict
+from vbcli.experiment import PAPER_VERDICTS, pooled_summary, verdict
 
 
 def score(path, system, condition, ids, errors, n):
@@ -132,9 +132,13 @@ def test_verdicts_say_whether_the_paper_agrees():
            "words": "8000", "wer_a_percent": "50", "wer_b_percent": "45", "rel_change_percent": "-10",
            "prob_b_better": "0.999", "p_bootstrap": "0.002", "p_mapsswe": "0.001"}
     paper, found = verdict(row)
-    assert paper.startswith("D&S+AOI better") and found.startswith("agrees: B better, significant")
-    assert verdict({**row, "p_mapsswe": "0.2"})[1].startswith("same direction, not significant")
-    assert verdict({**row, "rel_change_percent": "+4", "p_mapsswe": "0.01"})[1].startswith("disagrees")
-    assert verdict({**row, "baseline": "ds-aoi", "system": "mvdr-aoi"})[0] == "not in the paper"
+    assert paper.startswith("D&S+AOI better") and found == "agrees (significant)"
+    assert verdict({**row, "p_mapsswe": "0.2"})[1] == "same direction, not significant"
+    assert verdict({**row, "rel_change_percent": "+4", "p_mapsswe": "0.01"})[1] == "disagrees (significant)"
+    assert verdict({**row, "rel_change_percent": "+4", "p_mapsswe": "0.3"})[1] == "does not agree (not better, not significant)"
+    assert verdict({**row, "baseline": "ds-aoi", "system": "mvdr-aoi"}) == ("not in the paper",
+                                                                            "B better, significant")
+    assert verdict({**row, "kind": "servo", "baseline": "NST fixed head (ref)", "system": "VbST servo (ref)",
+                    "p_mapsswe": "0.3"}) == (PAPER_VERDICTS[("servo",)], "same direction, not significant")
     md = pooled_summary([row], "every condition and SNR")
     assert "| `ds-aoi` vs `beamformit` | 16 | 8000 | 50.0 | 45.0 | -10.0 |" in md

@@ -164,12 +164,12 @@ def table(table: str) -> None:
 def summary(reports: tuple[str, ...], curves: str | None, eval_csv: str | None, tracking: str | None,
             pooled: str | None, baseline: str, output: str | None, overwrite: bool) -> None:
     """One Markdown page: the pooled verdicts (--pooled), WER tables (labelled by their directory, e.g.
-    snr5) with the pooled tests beside each report.csv (pooled.csv), the paper side by side, mean |AOI|
-    and tracking error, signal quality."""
+    snr5) with their pooled tests, the paper side by side, mean |AOI| and tracking error, signal
+    quality."""
     from vbcli import experiment as ex
 
-    siblings = [p for r in reports for p in (Path(r).with_suffix(".md"), Path(r).with_name("pooled.csv"))]
-    guard_outputs([*reports, *siblings, curves, eval_csv, tracking, pooled], [output])
+    guard_outputs([*reports, *(Path(r).with_suffix(".md") for r in reports), curves, eval_csv, tracking, pooled],
+                  [output])
     labelled = {_label(r): r for r in reports}
     _emit(ex.summary_markdown(labelled, curves, eval_csv, tracking, baseline, pooled), output, overwrite)
 
