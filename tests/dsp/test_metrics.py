@@ -105,3 +105,24 @@ def test_lag_correlation_in_blocks_is_the_full_cross_correlation(monkeypatch):
     np.testing.assert_allclose(got, full[mid - 37:mid + 38], rtol=1e-10, atol=1e-9)
     late = np.concatenate([np.zeros(7), r[:-7]])
     assert metrics.best_lag(late, r, 20) == 7.0
+
+
+@pytest.mark.parametrize("lag", [7.0, -3.0, 2.37, -1.6])
+def test_segment_alignment_is_the_whole_signal_alignment_on_the_segments(lag):
+    from vbcli.dsp.delay import shift
+    from vbcli.dsp.metrics import align, align_segments
+
+    fs = 16000
+    rng = np.random.default_rng(5)
+    ref = speechlike(4 * fs, fs, rng)
+    est = shift(ref[None], np.array([lag]))[0] + 1e-3 * rng.standard_normal(len(ref))  # est lags ref by lag
+    segments = [(-20, 3000), (9000, 21000), (40000, 4 * fs + 50), (50, 50)]
+    whole, lag_w = align(est, ref, 20)
+    want = np.concatenate([whole[max(a, 0):min(b, len(ref))] for a, b in segments])
+    got, lag_s = align_segments(est, ref, 20, segments)
+    assert lag_s == lag_w and abs(lag_w - lag) < 0.05
+    assert got.shape == want.shape
+    if lag == int(lag):
+        np.testing.assert_array_equal(got, want)
+    else:
+        assert np.max(np.abs(got - want)) < 1e-4 * np.max(np.abs(want))

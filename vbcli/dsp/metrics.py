@@ -111,6 +111,43 @@ def align(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> tuple[np
     return shift(est[None], np.array([-lag]))[0], lag
 
 
+SHIFT_MARGIN = 4096  # samples either side of a segment shifted on its own (align_segments)
+
+
+def align_segments(estimate: np.ndarray, reference: np.ndarray, max_lag: int,
+                   segments: list[tuple[int, int]]) -> tuple[np.ndarray, float]:
+    """The samples of ``segments`` (clipped to the reference, concatenated) of ``estimate`` advanced by
+    its best lag over the whole signals.  A fractional lag is applied to each segment with
+    ``SHIFT_MARGIN`` samples of context either side (memory of one segment, not of the signal; the
+    band-limited shift's tails beyond the margin, below 1e-4 of a sample's value, are dropped);
+    whole-sample lags are exact."""
+    from vbcli.dsp.delay import shift
+
+    lag = best_lag(estimate, reference, max_lag)
+    n = len(reference)
+    est = np.zeros(n + 2 * SHIFT_MARGIN)
+    m = min(n, len(estimate))
+    est[SHIFT_MARGIN:SHIFT_MARGIN + m] = estimate[:m]
+    whole = int(np.floor(lag))
+    frac = lag - whole
+    parts = []
+    for a, b in segments:
+        a, b = max(a, 0), min(b, n)
+        if b <= a:
+            continue
+        if frac == 0.0:
+            lo = SHIFT_MARGIN + a + whole
+            parts.append(est[max(lo, 0):max(lo + b - a, 0)] if lo >= 0 else
+                         np.concatenate([np.zeros(-lo), est[:lo + b - a]]))
+            continue
+        lo = a + whole  # est index (unpadded) of the segment's first sample, before the fraction
+        piece = est[max(lo, 0):lo + b - a + 2 * SHIFT_MARGIN]
+        if lo < 0:
+            piece = np.concatenate([np.zeros(-lo), piece])
+        parts.append(shift(piece[None], np.array([-frac]))[0][SHIFT_MARGIN:SHIFT_MARGIN + b - a])
+    return (np.concatenate(parts) if parts else np.zeros(0)), lag
+
+
 @dataclass(frozen=True)
 class Scores:
     si_sdr_db: float
@@ -138,11 +175,12 @@ def score(
     if min(len(estimate), len(reference)) < sample_rate // 4:
         raise BeamformError(f"too little audio to score ({min(len(estimate), len(reference))} samples at "
                             f"{sample_rate} Hz)")
-    est, lag = align(np.asarray(estimate, float), np.asarray(reference, float), int(max_lag_s * sample_rate))
     ref = np.asarray(reference, float)
     if segments:
-        idx = np.concatenate([np.arange(max(a, 0), min(b, len(ref))) for a, b in segments])
-        est, ref = est[idx], ref[idx]
+        est, lag = align_segments(np.asarray(estimate, float), ref, int(max_lag_s * sample_rate), segments)
+        ref = np.concatenate([ref[max(a, 0):min(b, len(ref))] for a, b in segments])
+    else:
+        est, lag = align(np.asarray(estimate, float), ref, int(max_lag_s * sample_rate))
     if len(ref) < sample_rate // 4:
         raise BeamformError(f"too little speech to score ({len(ref)} samples at {sample_rate} Hz)")
     sdr = si_sdr(est, ref)

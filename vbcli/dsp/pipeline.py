@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from vbcli.audio import read_audio
+from vbcli.audio import iter_blocks, read_audio
 from vbcli.dsp.aoi import AOI_INPUT, AoiTrack, LostPolicy
 from vbcli.dsp.beamformers import (
     BEAMFORMERS,
@@ -300,10 +300,9 @@ def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bo
     inputs = eval_inputs(take, which)
     rows = []
     for label, path in signals:
-        sig, srate = read_audio(path)
+        channel, srate = _one_channel(path, take.geometry.reference if label.startswith("(input") else 0)
         if srate != inputs.rate:
             raise BeamformError(f"{path}: {srate} Hz, the clean reference is {inputs.rate} Hz")
-        channel = sig[take.geometry.reference] if label.startswith("(input") else sig[0]
         for key in which:
             try:
                 scores = score(channel, inputs.cleans[key], inputs.rate, inputs.segments)
@@ -311,6 +310,13 @@ def evaluate_take(take_path: str, beams: list[str] | None = None, with_input: bo
                 raise BeamformError(f"{path} against {inputs.paths[key]}: {exc.message}", hint=exc.hint) from exc
             rows.append(EvalRow(str(take.path), label, scores, key))
     return rows
+
+
+def _one_channel(path: Path, channel: int) -> tuple[np.ndarray, int]:
+    """Channel ``channel`` of the audio file ``path``, read block by block (not all its channels)."""
+    _, rate = read_audio(path, 0, 1)  # the rate (and a clear error for an unreadable file)
+    parts = [block[channel].copy() for block in iter_blocks(path, 1 << 18)]
+    return (np.concatenate(parts) if parts else np.zeros(0)), rate
 
 
 def format_eval(rows: list[EvalRow]) -> str:
