@@ -53,7 +53,7 @@ LOG = logging.getLogger("vbcli.commands.score")
 @click.option("--compare", "do_compare", is_flag=True, help="Compare score JSONs (the first is the baseline), "
               "as vbeam compare.")
 @click.option("--report", "do_report", is_flag=True, help="Report on score JSONs or takes, as vbeam report "
-              "(Markdown on stdout, or -o DIR for report.md, report.csv, wer.png).")
+              "(Markdown on stdout, or -o DIR for report.md, report.csv, wer.png, pooled.csv).")
 @click.option("--baseline", default="beamformit", show_default=True, help="--report: the baseline method.")
 @overwrite_option
 @jobs_option(0)
@@ -138,7 +138,7 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
     if take is not None:
         params = {"decoder": spec.describe(), "collar_s": collar, "spell_numbers": spell_numbers,
                   "segmentation": ev.segmentation, "resamples": resamples, "seed": seed}
-        inputs_hashed = [p for p in [audio_meta.get("path"), hyp, *ref_paths.values()] if p]
+        inputs_hashed = [str(p) for p in [audio_meta.get("path"), hyp, *ref_paths.values()] if p]
         where = store_score(take, name, doc, overwrite, params, inputs_hashed)
         LOG.info("stored %s", where)
     if output is not None:
