@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vbcli.dsp.delay import steering_phase
-from vbcli.dsp.ola import Framing, Reader, process
+from vbcli.dsp.ola import BatchFn, Framing, Reader, process
 
 SteeringFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 """``window start samples (B,) -> (delays (B, C) samples, weights (B, C))``."""
@@ -67,7 +67,14 @@ def delay_and_sum(
     ``record``, when given, receives the steering of every window.
     """
     framing = framing_for(hop, max_delay, crossfade)
-    nfft = framing.nfft
+    fn = das_fn(hop, framing.nfft, steering, aligned, record)
+    # with the aligned channels every block is C + 1 times larger: smaller batches keep memory low
+    return process(reader, framing, fn, batch=64 if aligned else 256, progress=progress)
+
+
+def das_fn(hop: int, nfft: int, steering: SteeringFn, aligned: bool = False,
+           record: list[DasSteering] | None = None) -> BatchFn:
+    """The frame function of ``delay_and_sum`` (for ``process`` or a ``FrameStream``)."""
 
     def fn(spec: np.ndarray, frames: np.ndarray) -> np.ndarray:
         delays, weights = steering(frames * hop)
@@ -79,8 +86,7 @@ def delay_and_sum(
         beam = chans.sum(axis=0, keepdims=True)
         return np.concatenate([beam, chans]) if aligned else beam
 
-    # with the aligned channels every block is C + 1 times larger: smaller batches keep memory low
-    return process(reader, framing, fn, batch=64 if aligned else 256, progress=progress)
+    return fn
 
 
 def merge_steering(parts: list[DasSteering]) -> DasSteering:

@@ -31,9 +31,16 @@ from vbcli.dsp.beamformers import BEAMFORMERS, BeamformerEntry
 from vbcli.dsp.beamformit import BeamformItConfig, write_tool_files
 from vbcli.dsp.beamformit import beamformit as run_beamformit
 from vbcli.dsp.beamformit import output_subtype as tool_subtype
-from vbcli.dsp.das import DasSteering, delay_and_sum, merge_steering
-from vbcli.dsp.mvdr import MvdrConfig, mvdr
-from vbcli.dsp.ola import FileReader, Reader
+from vbcli.dsp.das import (
+    DasSteering,
+    SteeringFn,
+    das_fn,
+    delay_and_sum,
+    framing_for,
+    merge_steering,
+)
+from vbcli.dsp.mvdr import MvdrConfig, mvdr, mvdr_fn
+from vbcli.dsp.ola import FileReader, FrameStream, Reader
 from vbcli.dsp.postfilter import PostfilterConfig, postfilter
 from vbcli.errors import BeamformError, UsageError
 from vbcli.fsio import atomic_open, atomic_path
@@ -195,12 +202,27 @@ def _max_delay(geometry: ArrayGeometry, c: float, rate: int) -> float:
 
 def _delays_fn(job: BeamJob, rate: int, fixed_deg: float | None) -> Callable[[np.ndarray], np.ndarray]:
     if fixed_deg is not None:
-        tau = planar_delays(job.geometry, fixed_deg, job.params.c) * rate
-        return lambda s: np.broadcast_to(tau, (len(s), len(tau))).copy()
+        return fixed_delays(job.geometry, fixed_deg, job.params.c, rate)
     if job.aoi is None:
         raise BeamformError("this method needs an AOI timeline",
                             hint="run `vbeam track TAKE` first, or pass --aoi FILE or --angle DEG")
     return job.aoi.delays_fn(job.geometry, job.params.c)
+
+
+def fixed_delays(geometry: ArrayGeometry, angle_deg: float, c: float, rate: int) -> Callable[[np.ndarray], np.ndarray]:
+    """``samples (B,) -> (B, C)``: the delays in samples toward one fixed angle."""
+    tau = planar_delays(geometry, angle_deg, c) * rate
+    return lambda s: np.broadcast_to(tau, (len(s), len(tau))).copy()
+
+
+def uniform_steering(delays_of: Callable[[np.ndarray], np.ndarray], n_ch: int) -> SteeringFn:
+    """Delay-and-sum's steering: the delays of ``delays_of`` and the weights ``1 / C``."""
+    uniform = np.full(n_ch, 1.0 / n_ch)
+
+    def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return delays_of(s), np.tile(uniform, (len(s), 1))
+
+    return steer
 
 
 def _angles(job: BeamJob, samples: np.ndarray, fixed_deg: float | None) -> np.ndarray:
@@ -314,12 +336,7 @@ class DelayAndSum(BeamMethod):
         with FileReader(job.audio) as reader:
             rate, n_ch = reader.sample_rate, reader.channels
             hop = self.windows.hop(rate)
-            delays_of = _delays_fn(job, rate, fixed)
-            uniform = np.full(n_ch, 1.0 / n_ch)
-
-            def steer(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                return delays_of(s), np.tile(uniform, (len(s), 1))
-
+            steer = uniform_steering(_delays_fn(job, rate, fixed), n_ch)
             record: list[DasSteering] = []
             blocks = delay_and_sum(reader, hop, steer, _max_delay(job.geometry, job.params.c, rate),
                                    self.windows.crossfade(rate, hop), aligned=job.params.postfilter,
@@ -444,6 +461,33 @@ def _postfilter_bfit(job: BeamJob, raw: Path, result: Any, wav: Path, subtype: s
                 yield block
 
         write_beam(with_beam(), job, reader, wav, subtype)
+
+
+# --------------------------------------------------------------------------- block by block
+
+
+def stream_beam(method: Beamformer, geometry: ArrayGeometry, params: BeamParams, channels: int, rate: int,
+                delays_of: Callable[[np.ndarray], np.ndarray] | None) -> tuple[FrameStream, int]:
+    """``method`` on a ``FrameStream`` (fed block by block, it gives the beam ``run`` writes) and the
+    hop of its steering (frame ``t`` is steered at sample ``t * hop``).  ``delays_of``: the AOI's
+    delays (``samples (B,) -> (B, C)``); unused by a method with a fixed angle."""
+    if isinstance(method, DelayAndSum):
+        hop = method.windows.hop(rate)
+        if method.angle_deg is not None:
+            delays_of = fixed_delays(geometry, method.angle_deg, params.c, rate)
+        if delays_of is None:
+            raise BeamformError(f"method {method.name} needs an AOI")
+        framing = framing_for(hop, _max_delay(geometry, params.c, rate), method.windows.crossfade(rate, hop))
+        fn = das_fn(hop, framing.nfft, uniform_steering(delays_of, channels))
+        return FrameStream(channels, framing, fn, batch=256), hop
+    if isinstance(method, MvdrAoi) and delays_of is not None:
+        framing, fn = mvdr_fn(channels, rate, delays_of, method.config)
+        return FrameStream(channels, framing, fn, batch=128), framing.hop
+    raise BeamformError(
+        f"method {method.name} cannot run block by block",
+        hint="it needs the whole recording (BeamformIt picks its reference channel, output scale and delay "
+        "path over all of it); live, use ds-aoi, mvdr-aoi or ds, and beamform the recorded take with "
+        f"`vbeam beamform --method {method.name}` afterwards")
 
 
 # --------------------------------------------------------------------------- the factories

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vbcli.dsp.delay import steering_phase
-from vbcli.dsp.ola import Framing, Reader, process
+from vbcli.dsp.ola import BatchFn, Framing, Reader, process
 from vbcli.dsp.vad import EnergyVad, VadConfig
 
 
@@ -50,11 +50,21 @@ def mvdr(
     ``delays_fn``: sample indices (B,) -> (B, C) arrival delays in samples.
     ``noise_mask``, when given, receives the per-frame "noise" decisions.
     """
+    framing, fn = mvdr_fn(reader.channels, reader.sample_rate, delays_fn, config, aligned, noise_mask)
+    return process(reader, framing, fn, batch=128, progress=progress)
+
+
+def mvdr_fn(
+    n_ch: int, sample_rate: int, delays_fn: Callable[[np.ndarray], np.ndarray], config: MvdrConfig | None = None,
+    aligned: bool = False, noise_mask: list[np.ndarray] | None = None,
+) -> tuple[Framing, BatchFn]:
+    """The framing and the frame function of ``mvdr`` (for ``process`` or a ``FrameStream``): the noise
+    covariance and the VAD are state carried from frame to frame, so frames must come in order."""
     cfg = config or MvdrConfig()
     hop = cfg.frame_len // 2
     framing = Framing(hop=hop, frame_len=cfg.frame_len, pad=0, analysis="sqrt-hann")
-    nfft, n_ch = framing.nfft, reader.channels
-    frame_rate = reader.sample_rate / hop
+    nfft = framing.nfft
+    frame_rate = sample_rate / hop
     alpha = float(np.exp(-1.0 / (cfg.forget_s * frame_rate)))
     vad = EnergyVad(frame_rate, cfg.vad)
     eye = np.eye(n_ch)
@@ -85,4 +95,4 @@ def mvdr(
             out = np.concatenate([out, (x * d.conj()).transpose(2, 0, 1) / n_ch])
         return out
 
-    return process(reader, framing, fn, batch=128, progress=progress)
+    return framing, fn

@@ -164,6 +164,118 @@ BatchFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """``(spectra (C, B, F), frame indices (B,)) -> output spectra (K, B, F)``."""
 
 
+class FrameStream:
+    """The frame engine fed block by block: frames -> ``fn`` -> overlap-add, with its state kept.
+
+    ``feed`` appends ``(C, n)`` input samples; ``run`` processes every frame
+    whose input is complete (up to ``limit`` frames: a steering that is not
+    known yet holds them back) and returns the output samples that no later
+    frame changes; ``finish`` processes the last frames (zeros after the
+    input, as ``process`` reads them) and returns the rest, so the output has
+    the input's length.  Frames are added into the output one at a time in
+    frame order, so the output does not depend on how the input was cut into
+    blocks (``process`` is this class fed from a ``Reader``).  Memory is
+    bounded by ``batch`` frames and one block.
+    """
+
+    def __init__(self, channels: int, framing: Framing, fn: BatchFn, batch: int = 256) -> None:
+        self.channels = int(channels)
+        self.framing = framing
+        self.fn = fn
+        self.batch = max(1, int(batch))
+        self.hop, self.length = framing.hop, framing.frame_len
+        self.half = self.length // 2
+        self.ana, self.synth = framing.windows()
+        self.origin0 = -self.half - framing.offset  # output position of frame 0's first FFT sample
+        self._in = np.zeros((self.channels, self.half), dtype=framing.dtype)  # input from sample -half
+        self._in_start = -self.half
+        self._acc: np.ndarray | None = None  # output accumulator from sample self._acc_start
+        self._acc_start = self.origin0
+        self._frames_buf = np.zeros((self.channels, self.batch, framing.nfft), dtype=framing.dtype)
+        self.fed = 0  # input samples fed
+        self.next_frame = 0  # the first frame not processed yet
+        self.emitted = 0  # output samples returned
+        self.finished = False
+
+    def feed(self, block: np.ndarray) -> None:
+        """Append ``(C, n)`` input samples."""
+        if self.finished:
+            raise ValueError("the stream is finished")
+        block = np.asarray(block)
+        if block.ndim != 2 or block.shape[0] != self.channels:
+            raise ValueError(f"expected ({self.channels}, n) samples, got {block.shape}")
+        if self.fed == 0 and self._in.dtype != block.dtype and block.dtype.kind == "f":
+            self._in = self._in.astype(block.dtype)  # frames are windowed from the input's own precision
+        self._in = np.concatenate([self._in, block.astype(self._in.dtype, copy=False)], axis=1)
+        self.fed += block.shape[1]
+
+    def complete_frames(self) -> int:
+        """How many frames (from frame 0) have all their input."""
+        return max(0, (self.fed + self.half - self.length) // self.hop + 1)
+
+    def run(self, limit: int | None = None) -> np.ndarray:
+        """Process the frames that have their input (below frame ``limit``); the output now final."""
+        stop = self.complete_frames() if limit is None else min(limit, self.complete_frames())
+        self._process(stop)
+        return self._emit(min(self.fed, self.next_frame * self.hop + self.origin0))
+
+    def finish(self) -> np.ndarray:
+        """Process every remaining frame (zeros after the input); the rest of the output."""
+        total = self.framing.n_frames(self.fed)
+        need = (total - 1) * self.hop - self.half + self.length  # the last frame's end
+        if need > self._in_start + self._in.shape[1]:
+            extra = need - (self._in_start + self._in.shape[1])
+            self._in = np.concatenate([self._in, np.zeros((self.channels, extra), self._in.dtype)], axis=1)
+        self._process(total)
+        self.finished = True
+        return self._emit(self.fed)
+
+    def _process(self, stop: int) -> None:
+        hop, length, nfft, pad = self.hop, self.length, self.framing.nfft, self.framing.offset
+        while self.next_frame < stop:
+            t0 = self.next_frame
+            t1 = min(stop, t0 + self.batch)
+            b = t1 - t0
+            a = t0 * hop - self.half - self._in_start
+            chunk = self._in[:, a : a + (b - 1) * hop + length]
+            segs = np.lib.stride_tricks.sliding_window_view(chunk, length, axis=1)[:, ::hop][:, :b]
+            frames = self._frames_buf[:, :b]
+            np.multiply(segs, self.ana, out=frames[:, :, pad : pad + length], casting="same_kind")
+            spec = scipy.fft.rfft(frames, axis=-1, workers=1)
+            out = scipy.fft.irfft(self.fn(spec, np.arange(t0, t1)), n=nfft, axis=-1, workers=1)
+            if self.synth is not None:
+                out *= self.synth
+            first = t0 * hop + self.origin0
+            end = (t1 - 1) * hop + self.origin0 + nfft
+            if self._acc is None:
+                self._acc = np.zeros((out.shape[0], 0), dtype=out.dtype)
+                self._acc_start = first
+            have = self._acc_start + self._acc.shape[1]
+            if end > have:
+                self._acc = np.concatenate([self._acc, np.zeros((out.shape[0], end - have), self._acc.dtype)], axis=1)
+            for i in range(b):
+                p = first + i * hop - self._acc_start
+                self._acc[:, p : p + nfft] += out[:, i]
+            self.next_frame = t1
+            # input no later frame reads: drop it
+            keep = t1 * hop - self.half - self._in_start
+            if keep > 0:
+                self._in = self._in[:, keep:]
+                self._in_start += keep
+
+    def _emit(self, upto: int) -> np.ndarray:
+        k = 1 if self._acc is None else self._acc.shape[0]
+        a = max(self.emitted, 0)
+        if self._acc is None or upto <= a:
+            return np.zeros((k, 0), dtype=np.float32 if self._acc is None else self._acc.dtype)
+        lo, hi = a - self._acc_start, upto - self._acc_start
+        block = self._acc[:, lo:hi].copy()
+        self._acc = self._acc[:, hi:]
+        self._acc_start = upto
+        self.emitted = upto
+        return block
+
+
 def process(
     reader: Reader,
     framing: Framing,
@@ -174,52 +286,24 @@ def process(
     """Run ``fn`` over every frame of ``reader``; yield ``(K, n)`` output blocks covering ``[0, N)``.
 
     The frames' windows overlap-add to unity, so an ``fn`` that passes one
-    channel through returns the input unchanged.
+    channel through returns the input unchanged.  ``FrameStream`` fed with
+    the reader's samples, ``batch`` frames' worth at a time.
     """
     n = reader.n_samples
-    hop, length, pad, nfft = framing.hop, framing.frame_len, framing.offset, framing.nfft
-    half = length // 2
-    ana, synth = framing.windows()
-    total = framing.n_frames(n)
-    carry: np.ndarray | None = None
-    emitted = 0  # next output sample index to emit
-    origin0 = -half - pad  # output position of frame 0's first FFT sample
-    frames_buf = np.zeros((reader.channels, batch, nfft), dtype=framing.dtype)  # padding stays zero
-    for t0 in range(0, total, batch):
-        t1 = min(total, t0 + batch)
-        b = t1 - t0
-        chunk = reader.read(t0 * hop - half, (t1 - 1) * hop + half)
-        segs = np.lib.stride_tricks.sliding_window_view(chunk, length, axis=1)[:, ::hop][:, :b]
-        frames = frames_buf[:, :b]
-        np.multiply(segs, ana, out=frames[:, :, pad : pad + length], casting="same_kind")
-        spec = scipy.fft.rfft(frames, axis=-1, workers=1)
-        out_spec = fn(spec, np.arange(t0, t1))
-        out = scipy.fft.irfft(out_spec, n=nfft, axis=-1, workers=1)
-        if synth is not None:
-            out *= synth
-        k = out.shape[0]
-        buf = np.zeros((k, (b - 1) * hop + nfft), dtype=out.dtype)
-        for i in range(b):
-            buf[:, i * hop : i * hop + nfft] += out[:, i]
-        if carry is not None:
-            buf[:, : carry.shape[1]] += carry
-        start = t0 * hop + origin0
-        final = b * hop
-        carry = buf[:, final:]
-        block_start, block = start, buf[:, :final]
-        yield from _clip(block, block_start, emitted, n)
-        emitted = max(emitted, min(n, block_start + final))
+    stream = FrameStream(reader.channels, framing, fn, batch)
+    step = batch * framing.hop
+    for a in range(0, n, step):
+        stream.feed(reader.read(a, min(n, a + step)))
+        block = stream.run()
+        if block.shape[1]:
+            yield block
         if progress is not None:
-            progress(min(n, emitted), n)
-    if carry is not None:
-        yield from _clip(carry, total * hop + origin0, emitted, n)
-
-
-def _clip(block: np.ndarray, start: int, emitted: int, n: int) -> Iterator[np.ndarray]:
-    a = max(start, emitted, 0)
-    b = min(start + block.shape[1], n)
-    if b > a:
-        yield block[:, a - start : b - start]
+            progress(stream.emitted, n)
+    block = stream.finish()
+    if block.shape[1]:
+        yield block
+    if progress is not None:
+        progress(n, n)
 
 
 def collect(blocks: Iterator[np.ndarray]) -> np.ndarray:
