@@ -469,7 +469,8 @@ def _yaw(q: Any) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-def _intrinsics(msg: Any) -> dict[str, Any]:
+def camera_info_intrinsics(msg: Any) -> dict[str, Any]:
+    """A ``sensor_msgs/CameraInfo`` (ROS 1 or 2 field names) -> camera.json's fields."""
     k = getattr(msg, "k", None)
     if k is None:
         k = msg.K
@@ -993,7 +994,7 @@ def _run_pass(src: BagSource, take: Path, opts: ExtractOptions, fmt: AudioFormat
                 watch.see(t, src.deserialize(raw, AUDIO_INFO))
             elif role == "caminfo":
                 if camera is None:
-                    camera = _intrinsics(src.deserialize(raw, CAMERA_INFO))
+                    camera = camera_info_intrinsics(src.deserialize(raw, CAMERA_INFO))
             elif role == "joint":
                 stamp, names, pos = decode[key](raw)
                 if joints_table is None:

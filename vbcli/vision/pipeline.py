@@ -104,13 +104,18 @@ class CameraModels:
     camera model of another image.
     """
 
-    def __init__(self, take: Take) -> None:
-        intr = take.intrinsics()
-        self.where = str(take.file(take.manifest.streams.camera.file.path)) if take.manifest.streams.camera else ""
+    def __init__(self, intr: CameraIntrinsics | None, where: str = "camera.json") -> None:
+        self.where = where
         self.base = check_intrinsics(intr, self.where) if intr is not None else None
         if intr is None:
-            LOG.info("no camera.json in the take: using the Kinect RGB defaults (fx = 525 px at 640 px wide)")
+            LOG.info("no %s: using the Kinect RGB defaults (fx = 525 px at 640 px wide)", where)
         self._sizes: dict[tuple[int, int], CameraIntrinsics] = {}
+
+    @classmethod
+    def of_take(cls, take: Take) -> CameraModels:
+        """The take's camera.json (or the defaults when it has none)."""
+        cam = take.manifest.streams.camera
+        return cls(take.intrinsics(), str(take.file(cam.file.path)) if cam else "camera.json in the take")
 
     def for_frame(self, width: int, height: int, path: Path) -> CameraIntrinsics:
         size = (width, height)
@@ -218,6 +223,16 @@ class Timeline:
         return len(self.columns["stamp_ns"])
 
 
+def bearings(dets: Sequence[Detection], camera: CameraIntrinsics,
+             mount: CameraMount | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One frame's detections -> the tracker's candidates: (AOI deg, score) of each."""
+    if not dets:
+        return np.zeros(0), np.zeros(0)
+    u = np.array([d.center[0] for d in dets])
+    v = np.array([d.center[1] for d in dets])
+    return pixels_to_aoi(u, v, camera, mount), np.array([d.score for d in dets])
+
+
 def timeline_from_detections(
     stamps_ns: np.ndarray, detections: Sequence[Sequence[Detection]],
     intr: CameraIntrinsics | Sequence[CameraIntrinsics], mount: CameraMount | None = None,
@@ -226,14 +241,7 @@ def timeline_from_detections(
     """Bearings of every detection (``intr``: one camera model, or each frame's), then the tracker
     (``smooth``: and RTS smoother); one row per frame."""
     cameras = [intr] * len(detections) if isinstance(intr, CameraIntrinsics) else list(intr)
-    candidates = []
-    for dets, camera in zip(detections, cameras, strict=True):
-        if dets:
-            u = np.array([d.center[0] for d in dets])
-            v = np.array([d.center[1] for d in dets])
-            candidates.append((pixels_to_aoi(u, v, camera, mount), np.array([d.score for d in dets])))
-        else:
-            candidates.append((np.zeros(0), np.zeros(0)))
+    candidates = [bearings(dets, camera, mount) for dets, camera in zip(detections, cameras, strict=True)]
     samples = track_bearings(stamps_ns, candidates, config, smooth=smooth)
     nan = math.nan
     boxes = [
@@ -282,7 +290,7 @@ def track_take(
 ) -> Timeline:
     """The whole step: the take's frames -> AOI timeline (nothing is written)."""
     frames = take_frames(take)
-    models = CameraModels(take)
+    models = CameraModels.of_take(take)
     seen = detect_frames(frames.paths, detector, options or {}, jobs, progress)
     cameras = [models.for_frame(s.width, s.height, p) for s, p in zip(seen, frames.paths, strict=True)]
     timeline = timeline_from_detections(frames.stamps_ns, [s.detections for s in seen], cameras,

@@ -79,12 +79,17 @@ class HeadServo:
     def on_frame(self, t_s: float, image_bgr: np.ndarray) -> float | None:
         """Feed the frame captured at ``t_s``; its result is used from ``t_s + latency``."""
         bearing = self.bearing_deg(image_bgr)
-        self.state.frames += 1
-        self._pending.append((t_s + self.params.latency_s, bearing, self.state.pan_rad))
+        self.observe(t_s, bearing, self.state.pan_rad, self.params.latency_s)
         return bearing
 
-    def step(self, t_s: float, dt_s: float) -> ServoState:
-        """Advance the head by ``dt_s`` at time ``t_s`` (apply detections that became available)."""
+    def observe(self, t_s: float, bearing_deg: float | None, pan_at_capture_rad: float, latency_s: float = 0.0) -> None:
+        """A frame captured at ``t_s`` saw the target at ``bearing_deg`` (None: not seen) with the head at
+        ``pan_at_capture_rad``; it is used from ``t_s + latency_s`` (a robot's frames come already late)."""
+        self.state.frames += 1
+        self._pending.append((t_s + latency_s, bearing_deg, pan_at_capture_rad))
+
+    def update_setpoint(self, t_s: float) -> float:
+        """Apply the observations available at ``t_s`` (deadband, pan limits); the pan set-point (rad)."""
         p = self.params
         st = self.state
         while self._pending and self._pending[0][0] <= t_s:
@@ -95,6 +100,13 @@ class HeadServo:
             if abs(bearing) > p.deadband_deg:
                 st.setpoint_rad = float(np.clip(pan_at_capture + math.radians(bearing), -p.pan_limit_rad,
                                                 p.pan_limit_rad))
+        return st.setpoint_rad
+
+    def step(self, t_s: float, dt_s: float) -> ServoState:
+        """Advance the head by ``dt_s`` at time ``t_s`` (apply detections that became available)."""
+        p = self.params
+        st = self.state
+        self.update_setpoint(t_s)
         err = st.setpoint_rad - st.pan_rad
         st.integral += err * dt_s
         want = p.kp_per_s * err + p.ki_per_s2 * st.integral

@@ -1,0 +1,100 @@
+"""The live session without ROS: the sample bag's messages through it give the offline AOI and beam."""
+
+import numpy as np
+import pytest
+
+from tests.live.replay import messages
+from vbcli.audio import read_audio
+from vbcli.bag.audio import AudioFormat
+from vbcli.errors import AudioFormatError, BeamformError
+from vbcli.live import messages as m
+from vbcli.live.node import Dispatcher, Topics
+from vbcli.live.session import LiveConfig, LiveSession
+from vbcli.take import TABLES, read_table
+
+
+class Collect:
+    def __init__(self):
+        self.rows, self.blocks, self.stamps, self.heads = [], [], [], []
+
+    def aoi(self, row):
+        self.rows.append(row)
+
+    def beam(self, stamp_ns, samples):
+        self.stamps.append((stamp_ns, samples.size))
+        self.blocks.append(samples)
+
+    def head(self, stamp_ns, position_rad, duration_s):
+        self.heads.append((stamp_ns, position_rad, duration_s))
+
+
+def replay(bag, config):
+    out = Collect()
+    dispatcher = Dispatcher(LiveSession(config, out), Topics())
+    for topic, msgtype, t, raw in messages(bag):
+        dispatcher.handle(topic, msgtype, t, raw)
+    counters = dispatcher.close()
+    return out, counters
+
+
+@pytest.mark.parametrize("method", ["ds-aoi", "mvdr-aoi", "ds"])
+def test_replaying_the_bag_gives_the_offline_track_and_beam(sample, method):
+    bag, take = sample
+    out, counters = replay(bag, LiveConfig(method=method))
+    offline = read_table(take / "aoi.csv", TABLES["aoi"])
+    assert len(out.rows) == len(offline["stamp_ns"]) == counters.frames
+    assert [r.stamp_ns for r in out.rows] == list(offline["stamp_ns"])
+    assert [r.state for r in out.rows] == list(offline["state"])
+    np.testing.assert_array_equal([r.degrees for r in out.rows], offline["aoi_deg"])
+    np.testing.assert_array_equal([r.confidence for r in out.rows], offline["confidence"])
+    want, rate = read_audio(take / "beams" / f"{method}.wav")
+    want = want.reshape(-1)
+    got = np.concatenate(out.blocks)
+    assert got.size == want.size == counters.samples_in == counters.samples_out
+    assert np.array_equal(got.astype(np.float32), want.astype(np.float32))
+    # each block is stamped with the ROS time of its first sample (sample 0 = the first chunk's receive time)
+    first = next(t for topic, _, t, _ in messages(bag) if topic == "/kinect/audio")
+    starts = np.cumsum([0] + [n for _, n in out.stamps[:-1]])
+    assert [s for s, _ in out.stamps] == [first + round(k * 1e9 / rate) for k in starts]
+    assert counters.gaps == counters.overlaps == counters.forced_frames == 0
+
+
+def test_an_audio_info_that_disagrees_with_the_options_is_refused(sample):
+    bag, _ = sample
+    config = LiveConfig(audio_format=AudioFormat(4, 48000, "S16LE", origin="--rate 48000"))
+    with pytest.raises(AudioFormatError, match="the audio is S16LE, 4 ch, 16000 Hz, the options say S16LE, 4 ch, 48000"):
+        replay(bag, config)
+
+
+def test_a_payload_that_is_not_whole_frames_is_refused():
+    session = LiveSession(LiveConfig(), Collect())
+    with pytest.raises(AudioFormatError, match="/a message 1: payload of 7 bytes is not a whole number of frames"):
+        session.audio(10**18, bytes(7), "/a")
+
+
+def test_beamformit_is_refused_at_start():
+    with pytest.raises(BeamformError, match="beamformit-aoi cannot run block by block"):
+        LiveSession(LiveConfig(method="beamformit-aoi"), Collect())
+
+
+def test_a_gap_in_the_audio_is_zero_filled_and_counted():
+    out = Collect()
+    session = LiveSession(LiveConfig(method="ds"), out)
+    chunk = np.arange(4 * 1024, dtype=np.int16).tobytes()
+    t0, dt = 10**18, 64_000_000  # 1024 samples at 16 kHz
+    for k in (0, 1, 2, 5, 6):  # messages 3 and 4 lost: 2048 samples missing
+        session.audio(t0 + k * dt, chunk, "/a")
+    c = session.close()
+    assert (c.gaps, c.gap_samples, c.samples_in) == (1, 2048, 5 * 1024)
+    assert c.samples_out == 7 * 1024 == sum(b.size for b in out.blocks)
+
+
+def test_message_definitions_are_those_of_audio_common_msgs():
+    # the MD5s real audio_capture publishers and rosbag announce
+    assert m.definition(m.AUDIO_DATA)[1] == "f43a8e1b362b75baa741461b46adc7e0"
+    assert m.definition(m.AUDIO_INFO)[1] == "9413d9b7029680d3b1db6ed0ae535f88"
+    assert m.definition(m.AUDIO_DATA_STAMPED)[1] == "3cdd84a06846af0dca4d0434908f9d96"
+    text, md5 = m.definition(m.AOI_TYPE)
+    assert "float64 degrees" in text and "MSG: std_msgs/Header" in text and len(md5) == 32
+    row = m.AoiRow(1_700_000_000_125_000_000, -12.5, 0.75, "coasting")
+    assert m.aoi_row(m.aoi_bytes(row, "kinect")) == row
