@@ -119,6 +119,10 @@ class SimulationError(VbeamError):
     """The simulator cannot build the requested scene."""
 
 
+class LiveError(VbeamError):
+    """``vbeam live``: no ROS master, a topic that never appears, a node that cannot run."""
+
+
 class MissingToolError(VbeamError):
     """An external program (flite, sclite...) is not installed."""
 

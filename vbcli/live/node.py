@@ -79,9 +79,9 @@ class Dispatcher:
         msg = m.deserialize(raw, msgtype)
         with self.lock:
             if topic == self.topics.audio:
-                stamp = m.stamp_of(msg) if (msgtype == m.AUDIO_DATA_STAMPED and self.session.config.header_stamps) \
-                    else receive_ns
-                self.session.audio(stamp, m.audio_payload(msg, msgtype), topic)
+                header = msgtype == m.AUDIO_DATA_STAMPED and self.session.config.header_stamps
+                self.session.audio(m.stamp_of(msg) if header else receive_ns, m.audio_payload(msg, msgtype), topic,
+                                   header)
             elif topic == self.topics.audio_info:
                 self.session.audio_info(msg, topic)
             elif topic == self.topics.camera_info:

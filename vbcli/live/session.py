@@ -37,11 +37,11 @@ from vbcli.dsp.aoi import LostPolicy
 from vbcli.dsp.beamformers import BEAMFORMERS
 from vbcli.dsp.methods import BeamParams, stream_beam
 from vbcli.dsp.streaming import AoiFeed, SteeredStream, aoi_delays
-from vbcli.errors import AudioFormatError
+from vbcli.errors import AudioFormatError, UsageError
 from vbcli.geometry import KINECT, ArrayGeometry, CameraIntrinsics
 from vbcli.live.messages import AoiRow
 from vbcli.vision.detection import Detection
-from vbcli.vision.pipeline import CameraModels, bearings, build_detector
+from vbcli.vision.pipeline import CameraModels, bearings, build_detector, check_options
 from vbcli.vision.servo import HeadServo, ServoParams
 from vbcli.vision.tracker import BearingTracker, TrackerConfig
 
@@ -63,7 +63,7 @@ class LiveConfig:
     geometry: ArrayGeometry = KINECT
     audio_format: AudioFormat | None = None  # from the options: an AudioInfo must agree with it
     header_stamps: bool = False  # audio placed by header stamps (AudioDataStamped), else by receive times
-    clock: Clock = "stamps"
+    clock: str = "auto"  # stamps, samples, or auto: stamps for header stamps, samples for receive times
     max_wait_s: float = 1.0  # the beam waits at most this long for a final steering (then steers with the last)
     servo: ServoParams | None = None
     joint: str = HEAD_PAN_JOINT
@@ -123,6 +123,8 @@ class LiveSession:
         self.fmt: AudioFormat | None = config.audio_format
         self._info_seen: dict[str, Any] | None = None
         self.clock: SampleClock | None = None
+        self._pending: tuple[int, int] | None = None  # the last chunk's (stamp, samples): placed by the next
+        self._trim = 0  # samples still to drop for a confirmed overlap
         self.time_base_ns: int | None = None
         self.feed: AoiFeed | None = None
         self.beam: SteeredStream | None = None
@@ -165,7 +167,7 @@ class LiveSession:
         if self.clock is None:
             self.fmt = fmt
 
-    def _start_audio(self, first_sample_ns: int, where: str) -> None:
+    def _start_audio(self, first_sample_ns: int, where: str, header: bool) -> None:
         if self.fmt is None:
             g = self.config.geometry
             self.fmt = AudioFormat(g.n_mics, 16000, "S16LE", origin="the defaults (no AudioInfo, no --rate)")
@@ -177,9 +179,10 @@ class LiveSession:
                 f"{where}: {fmt.channels} audio channels ({fmt.origin}) but geometry {self.config.geometry.name!r} "
                 f"has {self.config.geometry.n_mics} microphones", hint="pass --geometry FILE with one microphone "
                 "per channel")
-        floor = 0 if self.config.header_stamps else round(RECEIVE_TOLERANCE_S * fmt.rate)
+        floor = 0 if header else round(RECEIVE_TOLERANCE_S * fmt.rate)
         self.time_base_ns = first_sample_ns
-        self.clock = SampleClock(fmt.rate, first_sample_ns, None, "first", where, floor, clock=self.config.clock)
+        self.clock = SampleClock(fmt.rate, first_sample_ns, None, "first", where, floor,
+                                 clock=_clock(self.config.clock, header))
         self.feed = AoiFeed(first_sample_ns, fmt.rate, self.config.lost, source="the live AOI")
         delays = aoi_delays(self.feed, self.config.geometry, self.params.c) if self.entry.needs_aoi else None
         frames, hop = stream_beam(self.method, self.config.geometry, self.params, fmt.channels, fmt.rate, delays)
@@ -190,16 +193,16 @@ class LiveSession:
         self._early_rows = []
         LOG.info("audio: %s, sample 0 at %d ns", fmt.describe(), first_sample_ns)
 
-    def audio(self, stamp_ns: int, payload: np.ndarray | bytes, where: str) -> None:
-        """One chunk: ``stamp_ns`` is its header stamp (first sample) or its receive time."""
+    def audio(self, stamp_ns: int, payload: np.ndarray | bytes, where: str, header: bool = True) -> None:
+        """One chunk: ``stamp_ns`` is its header stamp (first sample; ``header``) or its receive time."""
         if self.clock is None:
-            self._start_audio(stamp_ns, where)
+            self._start_audio(stamp_ns, where, header)
         assert self.fmt is not None and self.clock is not None and self.beam is not None
         self.counters.audio_messages += 1
         samples = self.fmt.decode(payload, f"{where} message {self.counters.audio_messages}")
         check_finite(samples, where, self.fmt)
-        zeros, trim = self.clock.place(stamp_ns, len(samples))
         c = self.counters
+        zeros, trim = self._place(stamp_ns, len(samples))
         if zeros:
             c.gaps += 1
             c.gap_samples += zeros
@@ -209,9 +212,23 @@ class LiveSession:
         if trim:
             c.overlaps += 1
             c.trimmed_samples += trim
-            LOG.warning("%s: message %d repeats %d samples already received: trimmed", where, c.audio_messages, trim)
+            LOG.warning("%s: %d samples before message %d repeat audio already received: trimmed", where, trim,
+                        c.audio_messages)
+            self._trim += trim
         c.samples_in += len(samples)
-        self._push(to_float(samples[trim:], self.fmt).T)
+        drop = min(self._trim, len(samples))
+        self._trim -= drop
+        self._push(to_float(samples[drop:], self.fmt).T)
+
+    def _place(self, stamp_ns: int, n: int) -> tuple[int, int]:
+        """(zeros, samples to trim) before the chunk now arriving: the previous chunk placed as ``extract``
+        places it, confirmed by this one (a lone late or early stamp is jitter), its edit applied here,
+        before this chunk, as its samples went out already."""
+        assert self.clock is not None
+        pending, self._pending = self._pending, (stamp_ns, n)
+        if pending is None:
+            return 0, 0
+        return self.clock.place(*pending, confirm=self.clock.offset(stamp_ns, n) - pending[1])
 
     def _push(self, block: np.ndarray) -> None:
         assert self.beam is not None
@@ -291,6 +308,11 @@ class LiveSession:
     def close(self) -> Counters:
         """The end of the input: the rest of the beam (the last angle held, as offline)."""
         if self.beam is not None:
+            if self._pending is not None and self.clock is not None:  # the last chunk, as extract ends
+                zeros, trim = self.clock.place(*self._pending)
+                if zeros or trim:
+                    LOG.warning("the last audio message's stamp is %d samples off its place: not applied (the "
+                                "audio ends there)", zeros or -trim)
             self._emit(self.beam.finish())
             self.counters.forced_frames = self.beam.stats.forced_frames
         return self.counters
@@ -303,3 +325,37 @@ def to_float(samples: np.ndarray, fmt: AudioFormat) -> np.ndarray:
     scale = {2: 32768.0, 3: 2.0**31, 4: 2.0**31}[fmt.sample_bytes]  # 24-bit comes left-aligned in int32
     return samples.astype(np.float32) * np.float32(1.0 / scale)
 
+
+
+def live_config(method: str, method_options: Mapping[str, Any], detector: str, detector_options: Mapping[str, Any],
+                lost_after_s: float, lost: str, lost_timeout_s: float, audio_format: str | None, channels: int | None,
+                rate: int | None, header_stamps: bool, clock: str, max_wait_s: float, servo: bool,
+                geometry: ArrayGeometry = KINECT) -> LiveConfig:
+    """The session's configuration from the command's options (a bad option: ``UsageError`` now)."""
+    check_options(detector, dict(detector_options))
+    entry = BEAMFORMERS.entry(method)
+    own = {o.name: o for o in entry.options}
+    for name in method_options:
+        if name not in own:
+            flag = {"angle_deg": "--angle", "window_ms": "--window-ms"}.get(name, name)
+            raise UsageError(f"{flag} does not apply to --method {method}",
+                             hint="--angle is for ds (a fixed direction); --window-ms for ds and ds-aoi")
+    entry.resolve(dict(method_options))
+    fmt = None
+    if audio_format or channels or rate:
+        fmt = AudioFormat(channels or geometry.n_mics, rate or 16000, (audio_format or "S16LE").upper(),
+                          origin="--audio-format/--channels/--rate")
+    policy = LostPolicy("blend" if lost == "blend" else "hold", timeout_s=lost_timeout_s)
+    return LiveConfig(method=method, method_options=dict(method_options), detector=detector,
+                      detector_options=dict(detector_options), tracker=TrackerConfig(lost_after_s=lost_after_s),
+                      lost=policy, geometry=geometry, audio_format=fmt, header_stamps=header_stamps,
+                      clock=clock, max_wait_s=max_wait_s,
+                      servo=ServoParams() if servo else None)
+
+
+def _clock(clock: str, header: bool) -> Clock:
+    """``auto``: header stamps place the chunks; receive times do not (live, they measure the network and the
+    node's own delays, not the capture): the sample count does, the first receive time is sample 0."""
+    if clock == "auto":
+        return "stamps" if header else "samples"
+    return "samples" if clock == "samples" else "stamps"
