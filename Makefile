@@ -5,12 +5,24 @@ VENV ?= .venv
 SYSTEM_PYTHON ?= python3
 PYTHON ?= $(VENV)/bin/python
 PIP ?= $(PYTHON) -m pip
-APT_PACKAGES = flite sctk python3-venv sphinxtrain sphinxbase-utils pocketsphinx
+APT_PACKAGES = flite sctk python3-venv sphinxtrain sphinxbase-utils pocketsphinx \
+  ros-core python3-rospy python3-rosbag python3-rostopic python3-genpy python3-sensor-msgs python3-std-msgs \
+  python3-trajectory-msgs
+# vbeam live: Debian's ROS 1 Python packages live in the system dist-packages; a .pth file appended after
+# the venv's site-packages lets the venv import them (pip's numpy & co. still come first).
+ROS_PYTHONPATH ?= /usr/lib/python3/dist-packages
 
 .PHONY: install venv test lint typecheck unit bench
 
 install: venv
 	$(PIP) install -q -e '.[dev]'
+	@if [ -d $(ROS_PYTHONPATH)/rospy ]; then \
+	  site=$$($(PYTHON) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])'); \
+	  echo $(ROS_PYTHONPATH) > "$$site/zz-debian-ros.pth"; \
+	  $(PYTHON) -c 'import rospy, numpy' || { echo "error: rospy is not importable from $(PYTHON)" >&2; exit 1; }; \
+	else \
+	  echo "note: ROS 1 (python3-rospy) is not installed: vbeam live and its tests are unavailable"; \
+	fi
 
 venv:
 	@if command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
