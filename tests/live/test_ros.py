@@ -8,6 +8,7 @@ import numpy as np
 
 from tests.live.replay import messages
 from tests.live.rosenv import (
+    ROOT,
     needs_ros,
     ros_env,
     roscore,
@@ -123,3 +124,28 @@ def test_a_topic_that_never_appears_and_sigterm(tmp_path):
         assert "Traceback" not in (tmp_path / "term.log").read_text()
 
 
+
+
+def test_the_servo_turns_the_head_to_an_off_axis_target(tmp_path):
+    """The node's head commands, fed back by a simulated head joint (tests/live/fake_head.py), centre a fixed
+    target seen 20 deg off axis: its AOI falls below 5 deg."""
+    import json
+
+    with roscore(tmp_path) as env:
+        live = vbeam_live(["-v", "--servo", "--camera-info-topic", "none", "--audio-info-topic", "none",
+                           "--idle-exit", "2", "--timeout", "60"], env, tmp_path / "live.log")
+        try:
+            subscribed(env, "/kinect/audio", "/vbeam_live")
+            head = subprocess.run([sys.executable, str(ROOT / "tests" / "live" / "fake_head.py"), "--target-deg",
+                                   "20", "--seconds", "6", "--out", str(tmp_path / "head.json")], env=env,
+                                  capture_output=True, text=True, timeout=120)
+            assert head.returncode == 0, head.stderr
+            assert live.wait(60) == 0, (tmp_path / "live.log").read_text()
+        finally:
+            stop(live)
+    got = json.loads((tmp_path / "head.json").read_text())
+    aoi = [s["aoi"] for s in got["seen"] if s["state"] == "tracked"]
+    assert len(aoi) > 30 and got["commands"] >= 1
+    assert abs(aoi[0]) > 15.0  # off axis before the head moves
+    assert max(abs(a) for a in aoi[-15:]) < 5.0  # the last second: centred
+    assert abs(np.degrees(got["pan"]) - 20.0) < 5.0

@@ -25,6 +25,7 @@ Not thread-safe: the ROS side calls it under one lock (``detect`` needs none).
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -298,7 +299,9 @@ class LiveSession:
         self.servo.state.pan_rad = pan
         self.servo.observe(stamp_ns * 1e-9, bearing, pan)
         target = self.servo.update_setpoint(stamp_ns * 1e-9)
-        if self._last_command is None or target != self._last_command:
+        # a new set-point, or the head not there yet (a command lost or overridden): (re)send it
+        if self._last_command is None or target != self._last_command or \
+                abs(math.degrees(target - pan)) > p.deadband_deg:
             self._last_command = target
             self.counters.head_commands += 1
             self.outputs.head(stamp_ns, target, max(abs(target - pan) / p.vmax_rad_s, 0.1))
