@@ -43,7 +43,7 @@ def test_every_module_of_vbcli_is_in_a_layer():
 def test_the_contracts_hold():
     proc = lint(ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "4 kept, 0 broken" in proc.stdout
+    assert "5 kept, 0 broken" in proc.stdout
 
 
 @pytest.mark.parametrize(("module", "line", "broken"), [
@@ -51,6 +51,8 @@ def test_the_contracts_hold():
     ("vbcli/dsp/pipeline.py", "import click", "click only in vbcli.cli and vbcli.commands"),
     ("vbcli/dsp/aoi.py", "import vbcli.dsp.pipeline", "no import cycle between the modules of a package"),
     ("vbcli/commands/score.py", "import vbcli.commands.report", "no command imports another command"),
+    ("vbcli/live/session.py", "import rospy", "rospy only in vbcli.live.ros"),
+    ("vbcli/live/session.py", "import vbcli.commands.live", "vbcli is layered: no import points up"),
 ])
 def test_a_wrong_import_breaks_a_contract(tmp_path, module, line, broken):
     shutil.copytree(ROOT / "vbcli", tmp_path / "vbcli", ignore=shutil.ignore_patterns("__pycache__"))

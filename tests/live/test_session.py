@@ -98,3 +98,15 @@ def test_message_definitions_are_those_of_audio_common_msgs():
     assert "float64 degrees" in text and "MSG: std_msgs/Header" in text and len(md5) == 32
     row = m.AoiRow(1_700_000_000_125_000_000, -12.5, 0.75, "coasting")
     assert m.aoi_row(m.aoi_bytes(row, "kinect")) == row
+
+
+def test_without_waiting_for_the_aoi_the_beam_stays_close_to_the_offline_one(sample):
+    """--max-wait 0 (the low-latency mode): frames steered with the last AOI at once, not the offline beam
+    but within 30 dB of it on the sample bag (measured 33.7 dB)."""
+    bag, take = sample
+    out, counters = replay(bag, LiveConfig(method="ds-aoi", max_wait_s=0.0))
+    got = np.concatenate(out.blocks)
+    want = read_audio(take / "beams" / "ds-aoi.wav")[0].reshape(-1)
+    snr = 10 * np.log10(np.sum(want**2) / np.sum((want - got) ** 2))
+    assert counters.forced_frames > 100 and not np.array_equal(got, want)
+    assert snr >= 30.0
