@@ -207,8 +207,10 @@ def run_node(session: LiveSession, options: RosOptions, servo: bool, recorder: A
             stop.set()
 
     # subscribed before the topics exist: nothing a publisher sends once connected is missed
-    subs = [rospy.Subscriber(t, rospy.AnyMsg, callback, callback_args=t, queue_size=1000, buff_size=1 << 24)
-            for t in topics.inputs()]
+    # frames: a queue of 2 s at 15 fps (a detector slower than the camera drops the oldest, rospy's rule);
+    # audio and the small topics: long queues, nothing dropped
+    subs = [rospy.Subscriber(t, rospy.AnyMsg, callback, callback_args=t, queue_size=30 if t == topics.image else 1000,
+                             buff_size=1 << 24) for t in topics.inputs()]
     LOG.info("vbeam_live on %s: %s -> %s/aoi, %s/audio", uri, ", ".join(topics.inputs()), rospy.get_name(),
              rospy.get_name())
     if on_start is not None:

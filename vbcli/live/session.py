@@ -120,7 +120,8 @@ class LiveSession:
                     lambda s: np.zeros((len(s), config.geometry.n_mics)))
         self.detector = build_detector(config.detector, dict(config.detector_options))
         self.tracker = BearingTracker(config.tracker)
-        self.models = CameraModels(None, "the camera info topic (none yet)")
+        self.models = CameraModels(None, "CameraInfo yet")
+        self._intr: CameraIntrinsics | None = None
         self.fmt: AudioFormat | None = config.audio_format
         self._info_seen: dict[str, Any] | None = None
         self.clock: SampleClock | None = None
@@ -244,7 +245,8 @@ class LiveSession:
     # ----------------------------------------------------------------- camera and joints
 
     def camera_info(self, intr: CameraIntrinsics, where: str) -> None:
-        if self.models.base is None or self.models.base != intr:
+        if intr != self._intr:  # a new calibration (CameraInfo repeats the same one with every frame)
+            self._intr = intr
             self.models = CameraModels(intr, where)
 
     def detect(self, image_bgr: np.ndarray) -> list[Detection]:
