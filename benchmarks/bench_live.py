@@ -144,6 +144,9 @@ def main() -> int:
             print(log, file=sys.stderr)
             return 1
         lat = probe.latencies_ms()[:-1]  # the last message's samples wait for the end of the stream (--idle-exit)
+        inner = lat[: max(1, lat.size - int(RATE / CHUNK))]  # more than 1 s before the end
+        print(f"latency p99 {np.percentile(lat, 99):.1f} ms; over the messages more than 1 s before the end: "
+              f"max {inner.max():.1f} ms", flush=True)
         summary = next(line for line in log.splitlines() if line.startswith("vbeam_live:"))
         print(f"live {args.method}: {samples / RATE:.0f} s replayed; latency median {np.median(lat):.1f} ms, "
               f"p95 {np.percentile(lat, 95):.1f} ms, max {lat.max():.1f} ms (message {int(np.argmax(lat)) + 1}) over "
