@@ -110,3 +110,26 @@ def test_without_waiting_for_the_aoi_the_beam_stays_close_to_the_offline_one(sam
     snr = 10 * np.log10(np.sum(want**2) / np.sum((want - got) ** 2))
     assert counters.forced_frames > 100 and not np.array_equal(got, want)
     assert snr >= 30.0
+
+
+def test_stamped_audio_and_raw_images_through_the_dispatcher():
+    """AudioDataStamped chunks placed by their header stamps (a lost chunk zero-filled); an rgb8 Image is
+    read as the BGR picture track reads."""
+    from vbcli.bag.types import Messages, typestore_for
+    from vbcli.live.node import bgr_image
+
+    out = Collect()
+    dispatcher = Dispatcher(LiveSession(LiveConfig(method="ds", header_stamps=True), out), Topics())
+    t0, dt = 10**18, 64_000_000
+    chunk = np.ones((1024, 4), "<i2").tobytes()
+    for k in (0, 1, 2, 4, 5):  # chunk 3 lost; receive times all equal: only the headers tell
+        dispatcher.handle("/kinect/audio", m.AUDIO_DATA_STAMPED, 5 * 10**18,
+                          m.audio_bytes(chunk, True, t0 + k * dt, "kinect", k))
+    c = dispatcher.close()
+    assert (c.gaps, c.gap_samples, c.samples_out) == (1, 1024, 6 * 1024)
+    rgb = np.zeros((4, 6, 3), np.uint8)
+    rgb[..., 0] = 200  # red in RGB order
+    store = typestore_for("ros1")
+    msg = Messages(store, "ros1").image(t0, "cam", rgb, "rgb8")
+    bgr = bgr_image(m.IMAGE, m.deserialize(store.serialize_ros1(msg, "sensor_msgs/msg/Image"), m.IMAGE), "x")
+    assert bgr.shape == (4, 6, 3) and (bgr[..., 2] == 200).all() and (bgr[..., 0] == 0).all()
