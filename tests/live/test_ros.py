@@ -122,6 +122,11 @@ def test_a_topic_that_never_appears_and_sigterm(tmp_path):
         subscribed(env, "/kinect/audio", "/vbeam_live")
         assert stop(live, signal.SIGTERM) == 143
         assert "Traceback" not in (tmp_path / "term.log").read_text()
+        live = vbeam_live(["--timeout", "60"], env, tmp_path / "int.log")
+        subscribed(env, "/kinect/audio", "/vbeam_live")
+        assert stop(live, signal.SIGINT) == 0  # Ctrl-C: the normal end of a live node
+        text = (tmp_path / "int.log").read_text()
+        assert "Traceback" not in text and "vbeam_live: 0 audio messages" in text
 
 
 
