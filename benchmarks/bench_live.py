@@ -108,6 +108,13 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return math.nan
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=10.0)
@@ -134,7 +141,10 @@ def main() -> int:
                 subscribed(env, "/vbeam_live/audio", "/bench_probe")
                 cpu0, wall0 = cpu_s(live.pid), time.monotonic()
                 play = start(["rosbag", "play", "-q", "--clock", "-d", "1", str(tmp / "bench.bag")], env, tmp / "play.log")
-                play.wait()
+                rss: list[tuple[float, float]] = []  # (s since the replay started, MB): memory over the replay
+                while play.poll() is None:
+                    rss.append((time.monotonic() - wall0, rss_mb(live.pid)))
+                    time.sleep(5.0)
                 cpu1, wall1 = cpu_s(live.pid), time.monotonic()
                 rc = live.wait(120)
             finally:
@@ -154,6 +164,9 @@ def main() -> int:
               f"CPU {100 * (cpu1 - cpu0) / (wall1 - wall0):.1f} % of one core; probe: {probe._in} samples in, "
               f"{probe._out} out", flush=True)
         print(summary)
+        early = next((mb for t, mb in rss if t >= 30), rss[-1][1])
+        print(f"node memory (resident): {early:.0f} MB 30 s into the replay, {rss[-1][1]:.0f} MB at its end, "
+              f"max {max(mb for _, mb in rss):.0f} MB")
     return 0
 
 
