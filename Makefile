@@ -223,8 +223,27 @@ TRACKING = $(foreach c,$(USER_CONDS),$(USER_DIR)/tracking/$(c).csv)
 CURVES =
 endif
 
+# make reproduce SCHEDULER=tcp://host:8786: the same graph (the same commands and files) on a
+# Dask cluster, through vbeam batch --reproduce (docs/cluster.md); BATCH_WORKERS=N instead runs it
+# on a local Dask cluster of N workers.
+SCHEDULER ?=
+BATCH_WORKERS ?=
+BATCH_ARGS = --reproduce -o $(RESULTS) --utterances $(UTTS) $(foreach s,$(SNRS),--snr $(s)) \
+  $(foreach c,$(CONDITIONS),--condition $(c)) $(foreach m,$(REPRO_METHODS),--method $(m)) --seed $(SEED) \
+  --baseline $(BASELINE) --score-jobs $(SCORE_JOBS) --overwrite \
+  $(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH_WORKERS),--workers $(BATCH_WORKERS))
+
+ifeq ($(strip $(SCHEDULER)$(BATCH_WORKERS)),)
 reproduce: $(RESULTS)/summary.md
 	@cat $<
+else
+ifneq ($(strip $(BAGS)),)
+$(error SCHEDULER/BATCH_WORKERS run the simulated reproduction; for your own bags run vbeam batch BAGS --refs ... directly)
+endif
+reproduce:
+	$(VBEAM) batch $(BATCH_ARGS)
+	@cat $(RESULTS)/summary.md
+endif
 
 $(RESULTS)/wer_vs_snr.csv: $(REPORTS)
 	$(VBEAM) experiment curves $(foreach s,$(SNRS),$(s)=$(RESULTS)/snr$(s)/report/report.csv) \

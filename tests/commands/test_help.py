@@ -22,7 +22,7 @@ from vbcli.vision.detectors import DETECTORS
 ROOT = Path(__file__).resolve().parents[2]
 #: What a command's --help must not load (each costs from tens of ms to a second and more).
 HEAVY = {"scipy", "pyroomacoustics", "cv2", "matplotlib", "pocketsphinx", "rosbags", "soundfile", "jiwer",
-         "pesq", "pystoi"}
+         "pesq", "pystoi", "dask", "distributed"}
 COMMANDS = sorted(m.name for m in pkgutil.iter_modules(commands.__path__)
                   if not m.name.startswith("_") and m.name != "options")
 
