@@ -71,8 +71,6 @@ def test_every_file_a_step_reads_is_made_by_a_step_it_waits_for(graph):
         ancestors = _ancestors(steps, step.key, by_key)
         for name in step.inputs:
             made = maker.get(name) or next((k for out, k in maker.items() if name.startswith(out + "/")), None)
-            if made is None and step.take and name.startswith(step.take + "/"):
-                made = maker[f"{step.take}/take.json"] if name.endswith("audio.wav") else None
             if made is not None:
                 assert made in ancestors, (step.key, name)
                 checked += 1

@@ -44,7 +44,8 @@ class Kind:
     ``argv``, ``stdout``, ``inputs``, ``outputs`` and ``mkdirs`` are templates over the step's
     fields.  ``manifest``: the take's manifest entries the step makes, as ``(stream, key)``
     (``key`` a template or ``None`` for the whole stream); ``made_by``: with ``stream`` ``"*"``,
-    every stream the named command made (extract).
+    every stream the named command made (extract).  A take's ``take.json`` is never an output: every
+    step on the take rewrites it, so its hash would make every earlier step look stale.
     """
 
     name: str
@@ -64,11 +65,11 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          outputs=("{bag}", "{truth}"), stdout="{dir}/bags/{cond}.txt", mkdirs=("{dir}/bags",)),
     Kind("extract",
          ("extract", "{q}", "{bag}", "-o", "{take}", "--overwrite"),
-         inputs=("{bag}",), outputs=("{take}/take.json",), stdout="{dir}/bags/{cond}.extract.txt",
+         inputs=("{bag}",), outputs=("{take}/audio.wav",), stdout="{dir}/bags/{cond}.extract.txt",
          manifest=(("*", None),), made_by="extract"),
     Kind("extract-bag",  # a lab's own bag, with its references (and optionally ground truth)
          ("extract", "{q}", "{bag}", "--refs", "{refs}", "{truth_opt*}", "-o", "{take}", "--overwrite"),
-         inputs=("{bag}", "{refs}"), outputs=("{take}/take.json",),
+         inputs=("{bag}", "{refs}"), outputs=("{take}/audio.wav",),
          manifest=(("*", None),), made_by="extract"),
     Kind("track",
          ("track", "{q}", "{take}", "--overwrite"),

@@ -1,0 +1,198 @@
+"""``vbeam batch`` with real Dask processes against ``make reproduce`` on a reduced run.
+
+The reduced run is the sample preset's scene: condition NST-1, 2 utterances, 15 dB, three methods
+(16 steps).  ``make reproduce`` runs once into ``run/results``; the
+folder is then renamed and each test runs ``vbeam batch`` into the same path ``run/results`` (the
+score files and the manifests record absolute paths, so the same path is what makes the bytes
+comparable) and compares every file (tests/batch/compare.py says what legitimately differs).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import psutil
+import pytest
+
+from tests.batch.compare import differences
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+METHODS = ("beamformit", "ds-aoi", "ds")  # blind, steered by the tracker, fixed: every kind of dependency
+REDUCED = {"UTTS": "2", "SNRS": "15", "CONDITIONS": "NST-1", "REPRO_METHODS": " ".join(METHODS)}
+BATCH = ["--reproduce", "-o", "results", "--utterances", "2", "--snr", "15", "--condition", "NST-1",
+         *[a for m in METHODS for a in ("--method", m)]]
+STEPS = 16  # simulate, extract, track, 3 x (beamform, score), eval, tracking, report, curves, 2 concat, summary
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(shutil.which("make") is None or shutil.which("flite") is None,
+                                 reason="needs make and flite")]
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``make`` folder: what ``make -j2 reproduce`` wrote into run/results."""
+    base = tmp_path_factory.mktemp("batch")
+    run = base / "run"
+    run.mkdir()
+    args = [f"{k}={v}" for k, v in REDUCED.items()]
+    proc = subprocess.run(["make", "-s", "-j2", "-f", str(ROOT / "Makefile"), "reproduce", "RESULTS=results",
+                           f"VBEAM={sys.executable} -m vbcli", "METHODS=ds", *args],
+                          cwd=run, env=ENV, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    run.rename(base / "make")
+    return base
+
+
+def fresh(base: Path) -> Path:
+    run = base / "run"
+    if run.exists():
+        shutil.rmtree(run)
+    run.mkdir()
+    return run
+
+
+def batch(run: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "vbcli", "batch", *args], cwd=run, env=ENV,
+                          capture_output=True, text=True, timeout=900)
+
+
+def counts(stderr: str) -> tuple[int, ...]:
+    m = re.search(r"batch: (\d+) ran, (\d+) up to date, (\d+) failed, (\d+) not run", stderr)
+    assert m, stderr
+    return tuple(int(g) for g in m.groups())
+
+
+def test_a_local_cluster_makes_the_makefiles_bytes_and_resumes_by_hash(base: Path) -> None:
+    run = fresh(base)
+    proc = batch(run, *BATCH, "--workers", "2")
+    assert proc.returncode == 0, proc.stderr
+    assert counts(proc.stderr) == (STEPS, 0, 0, 0)
+    assert differences(base / "make" / "results", run / "results") == []
+
+    again = batch(run, *BATCH, "--workers", "2")  # idempotent: nothing to do
+    assert again.returncode == 0, again.stderr
+    assert counts(again.stderr) == (0, STEPS, 0, 0)
+
+    beam = run / "results" / "snr15" / "NST-1" / "beams" / "ds.wav"
+    beam.write_bytes(beam.read_bytes()[:1000])  # damaged: only the beam reruns (its score sees the same bytes)
+    os.utime(run / "results" / "snr15" / "NST-1" / "aoi.csv")  # touched: a timestamp decides nothing
+    third = batch(run, *BATCH, "--workers", "1")
+    assert third.returncode == 0, third.stderr
+    assert counts(third.stderr) == (1, STEPS - 1, 0, 0)
+    assert differences(base / "make" / "results", run / "results") == []
+    run.rename(base / "run-local")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(port: int, proc: subprocess.Popen[bytes], timeout: float = 60) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        assert proc.poll() is None, "the scheduler exited"
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.2)
+    raise AssertionError(f"nothing listens on port {port}")
+
+
+@pytest.fixture
+def cluster(tmp_path: Path) -> Iterator[tuple[str, list[subprocess.Popen[bytes]]]]:
+    """A ``dask scheduler`` and two ``dask worker`` processes (no nanny: a killed worker stays dead)."""
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    log = open(tmp_path / "dask.log", "wb")  # noqa: SIM115
+    procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port",
+                               str(port), "--no-dashboard"], env=ENV, stdout=log, stderr=log, cwd=tmp_path)]
+    workers: list[subprocess.Popen[bytes]] = []
+    try:
+        wait_port(port, procs[0])
+        for i in range(2):
+            workers.append(subprocess.Popen(
+                [sys.executable, "-m", "dask", "worker", address, "--nthreads", "1", "--no-nanny",
+                 "--no-dashboard", "--name", f"w{i}", "--local-directory", str(tmp_path / f"w{i}")],
+                env=ENV, stdout=log, stderr=log, cwd=tmp_path))
+        procs += workers
+        from distributed import Client
+
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address, workers
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        log.close()
+
+
+def scoring_children(worker: subprocess.Popen[bytes]) -> list[psutil.Process]:
+    try:
+        children = psutil.Process(worker.pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+    found = []
+    for child in children:
+        try:
+            if "score" in child.cmdline():
+                found.append(child)
+        except psutil.Error:
+            pass
+    return found
+
+
+def test_a_worker_killed_mid_run_loses_nothing(base: Path, cluster) -> None:
+    address, workers = cluster
+    run = fresh(base)
+    proc = subprocess.Popen([sys.executable, "-m", "vbcli", "batch", *BATCH, "--scheduler", address], cwd=run,
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 600
+    victims: list[psutil.Process] = []
+    while not victims and time.monotonic() < end and proc.poll() is None:
+        victims = scoring_children(workers[0])
+        time.sleep(0.1)
+    assert victims, "worker w0 never ran a score step"
+    workers[0].send_signal(signal.SIGKILL)
+    out, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err
+    assert counts(err) == (STEPS, 0, 0, 0)
+    for victim in victims:  # the step's own process died with its worker: no orphan races the rerun
+        assert not victim.is_running() or victim.status() == psutil.STATUS_ZOMBIE
+    assert differences(base / "make" / "results", run / "results") == []
+    run.rename(base / "run-tcp")
+
+
+def test_a_bag_that_fails_is_reported_once_and_the_others_go_on(base: Path, tmp_path: Path) -> None:
+    bags = base / "make" / "results" / "snr15" / "bags"
+    broken = tmp_path / "broken.bag"
+    broken.write_bytes(b"#ROSBAG V2.0\n" + bytes(200))
+    proc = batch(tmp_path, str(bags / "NST-1.bag"), str(broken), "--refs", str(bags / "NST-1.truth"),
+                 "--refs", str(bags / "NST-1.truth"), "--method", "ds", "--baseline", "ds", "-o", "archive",
+                 "--workers", "2")
+    assert proc.returncode == 1, proc.stderr
+    assert counts(proc.stderr) == (4, 0, 1, 4)  # NST-1's 4 steps ran; broken's extract failed; the rest waits
+    assert proc.stderr.count("failed: extract broken (take archive/broken)") == 1
+    assert "1 step(s) failed:\n  extract broken: exit 1" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    ours = json.loads((tmp_path / "archive" / "NST-1" / "scores" / "ds.json").read_text())
+    made = json.loads((base / "make" / "results" / "snr15" / "NST-1" / "scores" / "ds.json").read_text())
+    assert ours["totals"] == made["totals"] and ours["audio"]["sha256"] == made["audio"]["sha256"]
+    assert not (tmp_path / "archive" / "report").exists()
