@@ -9,16 +9,18 @@ comparable) and compares every file (tests/batch/compare.py says what legitimate
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
+import shlex
 import shutil
 import signal
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import psutil
@@ -110,9 +112,11 @@ def wait_port(port: int, proc: subprocess.Popen[bytes], timeout: float = 60) -> 
     raise AssertionError(f"nothing listens on port {port}")
 
 
-@pytest.fixture
-def cluster(tmp_path: Path) -> Iterator[tuple[str, list[subprocess.Popen[bytes]]]]:
-    """A ``dask scheduler`` and two ``dask worker`` processes (no nanny: a killed worker stays dead)."""
+@contextlib.contextmanager
+def dask_cluster(tmp_path: Path, *wrappers: Callable[[list[str]], list[str]]
+                 ) -> Iterator[tuple[str, list[subprocess.Popen[bytes]]]]:
+    """A ``dask scheduler`` and a ``dask worker`` per wrapper (which turns the worker's command line
+    into the one to run; no nanny: a killed worker stays dead)."""
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     log = open(tmp_path / "dask.log", "wb")  # noqa: SIM115
@@ -121,16 +125,15 @@ def cluster(tmp_path: Path) -> Iterator[tuple[str, list[subprocess.Popen[bytes]]
     workers: list[subprocess.Popen[bytes]] = []
     try:
         wait_port(port, procs[0])
-        for i in range(2):
-            workers.append(subprocess.Popen(
-                [sys.executable, "-m", "dask", "worker", address, "--nthreads", "1", "--no-nanny",
-                 "--no-dashboard", "--name", f"w{i}", "--local-directory", str(tmp_path / f"w{i}")],
-                env=ENV, stdout=log, stderr=log, cwd=tmp_path))
+        for i, wrap in enumerate(wrappers):
+            worker = [sys.executable, "-m", "dask", "worker", address, "--nthreads", "1", "--no-nanny",
+                      "--no-dashboard", "--name", f"w{i}", "--local-directory", f"/tmp/vbeam-test-w{port}-{i}"]
+            workers.append(subprocess.Popen(wrap(worker), env=ENV, stdout=log, stderr=log, cwd="/tmp"))
         procs += workers
         from distributed import Client
 
         with Client(address, timeout="30s") as client:
-            client.wait_for_workers(2, timeout=60)
+            client.wait_for_workers(len(wrappers), timeout=60)
         yield address, workers
     finally:
         for proc in reversed(procs):
@@ -142,6 +145,12 @@ def cluster(tmp_path: Path) -> Iterator[tuple[str, list[subprocess.Popen[bytes]]
             except subprocess.TimeoutExpired:
                 proc.kill()
         log.close()
+
+
+@pytest.fixture
+def cluster(tmp_path: Path) -> Iterator[tuple[str, list[subprocess.Popen[bytes]]]]:
+    with dask_cluster(tmp_path, list, list) as running:
+        yield running
 
 
 def scoring_children(worker: subprocess.Popen[bytes]) -> list[psutil.Process]:
@@ -196,3 +205,38 @@ def test_a_bag_that_fails_is_reported_once_and_the_others_go_on(base: Path, tmp_
     made = json.loads((base / "make" / "results" / "snr15" / "NST-1" / "scores" / "ds.json").read_text())
     assert ours["totals"] == made["totals"] and ours["audio"]["sha256"] == made["audio"]["sha256"]
     assert not (tmp_path / "archive" / "report").exists()
+
+
+def _can_unshare() -> bool:
+    return shutil.which("unshare") is not None and subprocess.run(
+        ["unshare", "-m", "true"], capture_output=True, check=False).returncode == 0
+
+
+@pytest.mark.skipif(not _can_unshare(), reason="needs unshare -m (root) for a worker with its own mounts")
+def test_a_worker_that_does_not_see_the_results_folder_stops_the_run_with_the_fix(tmp_path: Path) -> None:
+    work = tmp_path / "work"
+    work.mkdir()
+
+    def hidden(worker: list[str]) -> list[str]:  # its own mounts: an empty tmpfs over the work folder
+        return ["unshare", "-m", "--propagation", "private", "sh", "-c",
+                f"mount -t tmpfs none {shlex.quote(str(work))} && exec {shlex.join(worker)}"]
+
+    with dask_cluster(tmp_path, list, hidden) as (address, _):
+        proc = batch(work, "a.bag", "--refs", "a_refs", "--method", "ds", "--baseline", "ds", "-o", "results",
+                     "--scheduler", address)
+    assert proc.returncode == 1, proc.stderr
+    assert f"1 of 2 Dask workers do not see the results folder {work / 'results'}" in proc.stderr
+    assert "mount the same shared filesystem at the same path on every worker" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not list((work / "results" / ".vbeam-batch").glob("token-*"))  # the token is removed
+
+
+def test_an_unreachable_scheduler_is_named(tmp_path: Path) -> None:
+    env = {**ENV, "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "2s"}
+    address = f"tcp://127.0.0.1:{free_port()}"
+    proc = subprocess.run([sys.executable, "-m", "vbcli", "batch", "a.bag", "--refs", "r", "--method", "ds",
+                           "--baseline", "ds", "-o", "results", "--scheduler", address], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert f"cannot reach the Dask scheduler at {address}" in proc.stderr
+    assert "Traceback" not in proc.stderr

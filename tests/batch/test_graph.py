@@ -3,10 +3,12 @@ dependencies that cover every file a step reads, and the Makefile's defaults."""
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -123,3 +125,18 @@ def test_archive_refuses_what_cannot_work(kwargs, message):
             **kwargs}
     with pytest.raises(UsageError, match=message):
         archive(**args)
+
+
+def test_make_reproduce_with_a_scheduler_runs_the_same_graph_through_vbeam_batch():
+    args = ["RESULTS=res", "UTTS=3", "SNRS=5 20", "CONDITIONS=VbST-1 NST-2", "REPRO_METHODS=ds beamformit ds-aoi",
+            "SEED=7", "SCORE_JOBS=2"]
+    out = subprocess.run(["make", "-n", "reproduce", "VBEAM=vbeam", "METHODS=ds", "SCHEDULER=tcp://10.0.0.1:8786",
+                          *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    batch = [shlex.split(line) for line in out.splitlines() if line.startswith("vbeam batch")]
+    assert len(batch) == 1 and batch[0][-2:] == ["--scheduler", "tcp://10.0.0.1:8786"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    dry = subprocess.run([sys.executable, "-m", "vbcli", *batch[0][1:], "--dry-run"], cwd=ROOT, env=env,
+                         capture_output=True, text=True, check=True).stdout
+    prefix = len(shlex.split(shlex.join([sys.executable, "-m", "vbcli"])))
+    ours = sorted(["vbeam", *shlex.split(line)[prefix:]] for line in dry.splitlines())
+    assert ours == make_commands(*args)

@@ -25,7 +25,6 @@ from vbcli.fsio import write_text
 from vbcli.progress import Progress
 
 LOG = logging.getLogger(__name__)
-CONNECT_TIMEOUT_S = 30
 WORKERS_TIMEOUT_S = 120
 
 
@@ -53,11 +52,12 @@ class RunReport:
 def connect(scheduler: str | None, workers: int) -> Iterator[Any]:
     """A ``distributed.Client``: to ``scheduler`` when given, else to a new ``LocalCluster`` of
     ``workers`` single-threaded worker processes (their scratch space in a temporary folder)."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
         try:
-            client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
+            client = Client(scheduler, timeout=dask.config.get("distributed.comm.timeouts.connect"))
         except (OSError, TimeoutError) as exc:
             raise ClusterError(f"cannot reach the Dask scheduler at {scheduler}: {exc}",
                                hint="start one with `dask scheduler` (and workers with `dask worker "
