@@ -22,6 +22,7 @@ def run(*args: str) -> tuple[int, str]:
     (["--reproduce", "-o", "r", "--condition", "NST-9"], "unknown condition 'NST-9'"),
     (["--reproduce", "-o", "r", "--method", "ds"], "baseline 'beamformit' is not one of the methods"),
     (["a.bag", "b.bag", "--refs", "x", "-o", "r"], "one reference (--refs) per bag: 2 bags, 1 references"),
+    (["--reproduce", "-o", "r", "--scheduler", "tcp://h:1", "--workers", "2"], "give --scheduler or --workers"),
 ])
 def test_usage_errors_exit_2_naming_the_problem(args, message):
     code, out = run(*args)

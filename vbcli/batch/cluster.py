@@ -103,6 +103,10 @@ def check_shared(client: Any, results: str | os.PathLike[str]) -> int:
     write_text(path, token + "\n")
     try:
         seen = client.run(read_token, str(path), token, os.getcwd())
+    except Exception as exc:  # a worker without vbcli cannot even unpickle the call
+        raise ClusterError(f"the Dask workers cannot run vbeam's code: {type(exc).__name__}: {exc}",
+                           hint="install this vbeam (make install) on every worker, in the Python "
+                                "environment `dask worker` runs in") from exc
     finally:
         path.unlink(missing_ok=True)
     blind = {w: r["seen"] for w, r in seen.items() if r["seen"] != "ok"}

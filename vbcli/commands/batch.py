@@ -85,6 +85,9 @@ def command(bags: tuple[str, ...], output: str, refs: tuple[str, ...], truths: t
             raise UsageError("--utterances, --snr, --condition and --seed are for --reproduce")
         steps = archive(bags, refs, output, methods=methods or _all_methods(), baseline=baseline,
                         truths=truths, score_jobs=score_jobs)
+    if scheduler and workers:
+        raise UsageError("--workers sizes a local cluster: give --scheduler or --workers, not both",
+                         hint="start as many `dask worker` processes as you want on the cluster instead")
     if dry_run:
         for step in steps:
             click.echo(step.shell(vbeam_command()))

@@ -1,0 +1,118 @@
+"""``vbeam batch`` on a local Dask cluster: speed-up of 2 workers over 1, overhead per task, and the
+measured cost of every step kind (what docs/cluster.md extrapolates to the full reproduction).
+
+1. Decoding-bound graph: the sample bag (``simulate --preset sample``, 4 utterances, 19.6 s) is
+   extracted, tracked and beamformed with the Makefile's six methods (set-up, not timed), the take
+   copied ``--takes`` times; the graph is the score step of every take and method (``vbeam score -j 1``,
+   real PocketSphinx decoding).  It runs as a plain serial loop of the same command lines (what
+   ``make`` does with one job), then through ``vbeam batch``'s run_graph on a LocalCluster of 1 and
+   of 2 single-threaded workers (stamps removed before each run, so every step runs).
+   Overhead per task = (1-worker wall - serial wall) / tasks: scheduling, the stamp and the sha256
+   of inputs and outputs.
+2. ``--costs``: the reduced reproduction (``--utts`` utterances, NST-1, 15 dB, six methods) on one
+   worker; the seconds of each step from its stamp, per second of the take's audio.
+
+    python benchmarks/bench_batch.py [--takes 2] [--costs --utts 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from vbcli.batch.cluster import connect, run_graph  # noqa: E402
+from vbcli.batch.graph import REPRODUCE_DEFAULTS, make_step, reproduction  # noqa: E402
+from vbcli.batch.steps import STATE, stamp_path, vbeam_command  # noqa: E402
+
+METHODS = REPRODUCE_DEFAULTS["methods"]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+def vbeam(*args: str, cwd: Path) -> None:
+    subprocess.run([*vbeam_command(), *args], cwd=cwd, env=ENV, check=True, stdout=subprocess.DEVNULL)
+
+
+def load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load average {one:.2f} (1 min) {five:.2f} (5 min)"
+
+
+def decoding(work: Path, takes: int) -> None:
+    vbeam("simulate", "-q", "--preset", "sample", "--seed", "1", "--snr", "15", "-o", "sample.bag", cwd=work)
+    vbeam("extract", "-q", "sample.bag", "-o", "t0", cwd=work)
+    vbeam("track", "-q", "t0", cwd=work)
+    for m in METHODS:
+        vbeam("beamform", "-q", "t0", "--method", m, cwd=work)
+    for i in range(1, takes):
+        shutil.copytree(work / "t0", work / f"t{i}")
+    steps = [make_step("score", f"score:t{i}:{m}", [], f"t{i}", method=m, q="-q", score_jobs=1, dir=".",
+                       cond=f"t{i}") for i in range(takes) for m in METHODS]
+    start = time.perf_counter()
+    for step in steps:
+        subprocess.run([*vbeam_command(), *step.argv], cwd=work, env=ENV, check=True, stdout=subprocess.DEVNULL)
+    serial = time.perf_counter() - start
+    print(f"serial loop   {len(steps)} score steps  {serial:7.1f} s wall  ({load()})", flush=True)
+    walls = {}
+    os.chdir(work)
+    for n in (1, 2):
+        shutil.rmtree(work / STATE, ignore_errors=True)
+        with connect(None, n) as client:
+            start = time.perf_counter()
+            report = run_graph(steps, ".", client)
+            walls[n] = time.perf_counter() - start
+        assert report.count("ran") == len(steps), report.outcomes
+        busy = sum(o.seconds for o in report.outcomes.values())
+        print(f"{n} worker(s)   {len(steps)} score steps  {walls[n]:7.1f} s wall  {busy:7.1f} s in steps  "
+              f"({load()})", flush=True)
+    per_task = (walls[1] - serial) / len(steps)
+    step_s = serial / len(steps)
+    print(f"speed-up 2 workers over 1: {walls[1] / walls[2]:.2f}x; over the serial loop: {serial / walls[2]:.2f}x",
+          flush=True)
+    print(f"overhead per task: {per_task * 1000:.0f} ms ({100 * per_task / step_s:.1f} % of a score step's "
+          f"{step_s:.2f} s)", flush=True)
+
+
+def costs(work: Path, utts: int) -> None:
+    os.chdir(work)
+    steps = reproduction("r", utts=utts, snrs=[15], conditions=["NST-1"], methods=METHODS, seed=1,
+                         baseline="beamformit")
+    start = time.perf_counter()
+    with connect(None, 1) as client:
+        report = run_graph(steps, "r", client)
+    wall = time.perf_counter() - start
+    assert report.count("ran") == len(steps), report.outcomes
+    audio = json.loads(Path("r/snr15/NST-1/take.json").read_text())["streams"]["audio"]
+    seconds = audio["samples"] / audio["sample_rate_hz"]
+    print(f"reduced reproduction, {utts} utterances ({seconds:.1f} s of audio), 1 worker: {wall:.1f} s wall "
+          f"({load()})")
+    for step in steps:
+        took = json.loads(stamp_path("r", step.key).read_text())["seconds"]
+        print(f"  {step.key:<36} {took:7.2f} s  {took / seconds:6.3f} s per s of audio")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--takes", type=int, default=2, help="copies of the sample take to score")
+    parser.add_argument("--costs", action="store_true", help="also the per-step costs of a reduced reproduction")
+    parser.add_argument("--utts", type=int, default=4, help="utterances of the reduced reproduction")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
+        (Path(tmp) / "decode").mkdir()
+        decoding(Path(tmp) / "decode", args.takes)
+        if args.costs:
+            (Path(tmp) / "costs").mkdir()
+            costs(Path(tmp) / "costs", args.utts)
+
+
+if __name__ == "__main__":
+    main()
