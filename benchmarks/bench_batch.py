@@ -72,8 +72,9 @@ def decoding(work: Path, takes: int) -> None:
             walls[n] = time.perf_counter() - start
         assert report.count("ran") == len(steps), report.outcomes
         busy = sum(o.seconds for o in report.outcomes.values())
+        cpu = sum(o.cpu_seconds for o in report.outcomes.values())
         print(f"{n} worker(s)   {len(steps)} score steps  {walls[n]:7.1f} s wall  {busy:7.1f} s in steps  "
-              f"({load()})", flush=True)
+              f"{cpu:7.1f} s CPU in steps  ({load()})", flush=True)
     per_task = (walls[1] - serial) / len(steps)
     step_s = serial / len(steps)
     print(f"speed-up 2 workers over 1: {walls[1] / walls[2]:.2f}x; over the serial loop: {serial / walls[2]:.2f}x",
@@ -96,8 +97,9 @@ def costs(work: Path, utts: int) -> None:
     print(f"reduced reproduction, {utts} utterances ({seconds:.1f} s of audio), 1 worker: {wall:.1f} s wall "
           f"({load()})")
     for step in steps:
-        took = json.loads(stamp_path("r", step.key).read_text())["seconds"]
-        print(f"  {step.key:<36} {took:7.2f} s  {took / seconds:6.3f} s per s of audio")
+        stamp = json.loads(stamp_path("r", step.key).read_text())
+        took, cpu = stamp["seconds"], stamp["cpu_seconds"]
+        print(f"  {step.key:<36} {took:7.2f} s wall {cpu:7.2f} s CPU  {cpu / seconds:6.3f} s CPU per s of audio")
 
 
 def main() -> None:

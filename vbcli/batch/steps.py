@@ -20,6 +20,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -48,6 +49,7 @@ class Outcome:
     error: str = ""
     stdout: str = ""
     worker: str = ""
+    cpu_seconds: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -193,26 +195,43 @@ def run_step(step: Step, results: str, cwd: str, *needed: Outcome) -> Outcome:
     before = hashes(step.inputs, cwd)
     for folder in step.mkdirs:
         _at(cwd, folder).mkdir(parents=True, exist_ok=True)
-    proc = subprocess.run([*vbeam_command(), *step.argv], capture_output=True, text=False, check=False,
-                          stdin=subprocess.DEVNULL, cwd=cwd, preexec_fn=_die_with_parent)
+    code, out, err, cpu = _run([*vbeam_command(), *step.argv], cwd)
     seconds = time.perf_counter() - start
-    if proc.returncode != 0:
-        code = proc.returncode
+    if code != 0:
         how = f"exit {code}" if code > 0 else f"killed by signal {-code}"
-        error = _tail(proc.stderr.decode("utf-8", "replace")) or "(nothing on stderr)"
-        return Outcome(step.key, "failed", seconds, code, f"{how}: {error}", worker=worker)
+        error = _tail(err.decode("utf-8", "replace")) or "(nothing on stderr)"
+        return Outcome(step.key, "failed", seconds, code, f"{how}: {error}", worker=worker, cpu_seconds=cpu)
     stdout = ""
     if step.stdout == DEVNULL:
         pass
     elif step.stdout is not None:
         _at(cwd, step.stdout).parent.mkdir(parents=True, exist_ok=True)
-        write_bytes(_at(cwd, step.stdout), proc.stdout, overwrite=True)  # whole, atomically, once the step succeeded
+        write_bytes(_at(cwd, step.stdout), out, overwrite=True)  # whole, atomically, once the step succeeded
     else:
-        stdout = proc.stdout.decode("utf-8", "replace")
+        stdout = out.decode("utf-8", "replace")
     stamp = {"argv": list(step.argv), "stdout": step.stdout, "inputs": before,
-             "outputs": hashes(step.outputs, cwd), "seconds": round(seconds, 3), "vbeam_version": vbcli.__version__}
+             "outputs": hashes(step.outputs, cwd), "seconds": round(seconds, 3),
+             "cpu_seconds": round(cpu, 3), "vbeam_version": vbcli.__version__}
     write_text(stamp_path(_at(cwd, results), step.key), json.dumps(stamp, indent=1, sort_keys=True) + "\n", overwrite=True)
-    return Outcome(step.key, "ran", seconds, 0, stdout=stdout, worker=worker)
+    return Outcome(step.key, "ran", seconds, 0, stdout=stdout, worker=worker, cpu_seconds=cpu)
+
+
+def _run(argv: list[str], cwd: str) -> tuple[int, bytes, bytes, float]:
+    """Exit code (negative: the signal), stdout, stderr and CPU seconds (user + system, the
+    command's and its waited-for children's: ``wait4``) of one command."""
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err, cwd=cwd,
+                                preexec_fn=_die_with_parent)
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        return proc.returncode, out.read(), err.read(), usage.ru_utime + usage.ru_stime
 
 
 def read_token(path: str, token: str, cwd: str) -> dict[str, str]:
