@@ -26,6 +26,7 @@ from vbcli.progress import Progress
 
 LOG = logging.getLogger(__name__)
 WORKERS_TIMEOUT_S = 120
+DASHBOARD_PROBE_S = 3
 
 
 class ClusterError(VbeamError):
@@ -81,12 +82,20 @@ def _has_dashboard() -> bool:
 
 
 def dashboard_link(client: Any) -> str | None:
-    """The dashboard's address when the scheduler serves one."""
+    """The dashboard's address when the scheduler serves one (without bokeh, the scheduler serves
+    only a page saying so: that is no dashboard)."""
+    import urllib.error
+    import urllib.request
+
     try:
-        services = client.scheduler_info().get("services", {})
-    except (OSError, AttributeError):
+        if "dashboard" not in client.scheduler_info().get("services", {}):
+            return None
+        link = str(client.dashboard_link)
+        with urllib.request.urlopen(link, timeout=DASHBOARD_PROBE_S) as page:
+            text = page.read(4096).decode("utf-8", "replace")
+    except (OSError, AttributeError, ValueError, urllib.error.URLError):
         return None
-    return str(client.dashboard_link) if "dashboard" in services else None
+    return None if "needs bokeh" in text else link
 
 
 def check_shared(client: Any, results: str | os.PathLike[str]) -> int:
