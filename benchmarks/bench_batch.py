@@ -57,11 +57,6 @@ def decoding(work: Path, takes: int) -> None:
         shutil.copytree(work / "t0", work / f"t{i}")
     steps = [make_step("score", f"score:t{i}:{m}", [], f"t{i}", method=m, q="-q", score_jobs=1, dir=".",
                        cond=f"t{i}") for i in range(takes) for m in METHODS]
-    start = time.perf_counter()
-    for step in steps:
-        subprocess.run([*vbeam_command(), *step.argv], cwd=work, env=ENV, check=True, stdout=subprocess.DEVNULL)
-    serial = time.perf_counter() - start
-    print(f"serial loop   {len(steps)} score steps  {serial:7.1f} s wall  ({load()})", flush=True)
     walls = {}
     os.chdir(work)
     for n in (1, 2):
@@ -75,11 +70,11 @@ def decoding(work: Path, takes: int) -> None:
         cpu = sum(o.cpu_seconds for o in report.outcomes.values())
         print(f"{n} worker(s)   {len(steps)} score steps  {walls[n]:7.1f} s wall  {busy:7.1f} s in steps  "
               f"{cpu:7.1f} s CPU in steps  ({load()})", flush=True)
-    per_task = (walls[1] - serial) / len(steps)
-    step_s = serial / len(steps)
-    print(f"speed-up 2 workers over 1: {walls[1] / walls[2]:.2f}x; over the serial loop: {serial / walls[2]:.2f}x",
-          flush=True)
-    print(f"overhead per task: {per_task * 1000:.0f} ms ({100 * per_task / step_s:.1f} % of a score step's "
+        if n == 1:  # one worker runs the steps one after the other: the rest of the wall time is batch's
+            per_task = (walls[1] - busy) / len(steps)
+            step_s = busy / len(steps)
+    print(f"speed-up 2 workers over 1: {walls[1] / walls[2]:.2f}x", flush=True)
+    print(f"overhead per task: {per_task * 1000:.0f} ms ({100 * per_task / step_s:.2f} % of a score step's "
           f"{step_s:.2f} s)", flush=True)
 
 

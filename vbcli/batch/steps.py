@@ -40,7 +40,7 @@ PR_SET_PDEATHSIG = 1
 @dataclass(frozen=True)
 class Outcome:
     """What became of a step: ``ran``, ``up-to-date``, ``failed`` or ``skipped`` (a step it needs
-    failed)."""
+    failed); ``seconds`` and ``cpu_seconds``: wall and CPU time of its command."""
 
     key: str
     status: str
@@ -188,13 +188,13 @@ def run_step(step: Step, results: str, cwd: str, *needed: Outcome) -> Outcome:
         return Outcome(step.key, "skipped", error=f"needs {', '.join(failed)}", worker=worker)
     if up_to_date(step, results, cwd):
         return Outcome(step.key, "up-to-date", worker=worker)
-    start = time.perf_counter()
     missing = [name for name in step.inputs if not _at(cwd, name).exists()]
     if missing:
         return Outcome(step.key, "failed", error=f"missing input: {', '.join(missing)}", worker=worker)
     before = hashes(step.inputs, cwd)
     for folder in step.mkdirs:
         _at(cwd, folder).mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()  # the command's own time: what make would spend on the step
     code, out, err, cpu = _run([*vbeam_command(), *step.argv], cwd)
     seconds = time.perf_counter() - start
     if code != 0:
