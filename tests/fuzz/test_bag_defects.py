@@ -70,3 +70,11 @@ def test_a_row_cut_in_two_by_the_end_of_a_sqlite3_file_is_left_out(tmp_path: Pat
     damaged = _damaged_base(tmp_path / "again", "ros2-sqlite3", Damage(cut=cut))
     res = run("extract", damaged, "-o", tmp_path / "t", "-j", "1")
     assert res.exit_code == 1 and "runs into the part of the last page" in res.output, res.output
+
+
+def test_a_damaged_row_of_the_sqlite3_topics_table_is_left_out(tmp_path: Path) -> None:
+    """The .db3 cut where the topics table's page holds a row with NULL name (sorting the topics raised
+    TypeError); the damaged topic row is left out with a warning."""
+    bag = _damaged_base(tmp_path, "ros2-sqlite3", Damage(cut=15601))
+    res = run("extract", bag, "-o", tmp_path / "t", "-j", "1")
+    assert res.exit_code == 1 and "rows of the topics table are damaged" in res.output, res.output

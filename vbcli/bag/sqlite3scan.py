@@ -172,6 +172,12 @@ class Sqlite3Scan(BagSource):
         except sqlite3.DatabaseError as exc:
             raise BagError(f"{self.db}: the topics table cannot be read ({exc}), so no message can be assigned "
                            "to its topic", hint=recover_hint(self.db)) from exc
+        good = [r for r in rows if isinstance(r.get("id"), int) and isinstance(r.get("name"), str)
+                and isinstance(r.get("type"), str) and r["name"] and r["type"]]
+        if len(good) < len(rows):
+            LOG.warning("%s: %d rows of the topics table are damaged (no id, name or type); their messages "
+                        "cannot be assigned to a topic and are left out", self.db, len(rows) - len(good))
+        rows = good
         none = MessageDefinition(MessageDefinitionFormat.NONE, "")
         return {r["id"]: Connection(r["id"], r["name"], r["type"], defs.get(r["type"], none),
                                     r.get("type_description_hash") or "", 0,
