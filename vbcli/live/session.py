@@ -265,6 +265,7 @@ class LiveSession:
         camera = self.models.for_frame(width, height, where)  # type: ignore[arg-type]
         aois, scores = bearings(dets, camera, self.config.geometry.camera)
         sample = self.tracker.step(stamp_ns, aois, scores)
+        self.tracker.history.clear()  # kept for offline smoothing only: live, it would grow for ever
         row = AoiRow(stamp_ns, sample.aoi_deg, sample.confidence, sample.state)
         self.outputs.aoi(row)
         if self.feed is None:
