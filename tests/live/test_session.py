@@ -34,6 +34,7 @@ def replay(bag, config):
     for topic, msgtype, t, raw in messages(bag):
         dispatcher.handle(topic, msgtype, t, raw)
     counters = dispatcher.close()
+    out.session = dispatcher.session
     return out, counters
 
 
@@ -57,6 +58,9 @@ def test_replaying_the_bag_gives_the_offline_track_and_beam(sample, method):
     starts = np.cumsum([0] + [n for _, n in out.stamps[:-1]])
     assert [s for s, _ in out.stamps] == [first + round(k * 1e9 / rate) for k in starts]
     assert counters.gaps == counters.overlaps == counters.forced_frames == 0
+    # memory: what the session keeps does not grow with the recording
+    assert not out.session.tracker.history and len(out.session.feed._pos) < 4
+    assert out.session.beam.stream._in.shape[1] < 4096
 
 
 def test_an_audio_info_that_disagrees_with_the_options_is_refused(sample):
