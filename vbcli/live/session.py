@@ -268,7 +268,9 @@ class LiveSession:
         self.tracker.history.clear()  # kept for offline smoothing only: live, it would grow for ever
         row = AoiRow(stamp_ns, sample.aoi_deg, sample.confidence, sample.state)
         self.outputs.aoi(row)
-        if self.feed is None:
+        if not self.entry.needs_aoi:
+            pass  # a fixed steering: the rows are published, not kept
+        elif self.feed is None:
             self.counters.frames_before_audio += 1
             self._early_rows.append(row)
         else:
