@@ -297,7 +297,8 @@ SCHEDULER ?=
 BATCH_WORKERS ?=
 BATCH_ARGS = --reproduce -o $(RESULTS) --utterances $(UTTS) $(foreach s,$(SNRS),--snr $(s)) \
   $(foreach c,$(CONDITIONS),--condition $(c)) $(foreach m,$(REPRO_METHODS),--method $(m)) --seed $(SEED) \
-  --baseline $(BASELINE) --score-jobs $(SCORE_JOBS) --overwrite \
+  --baseline $(BASELINE) --score-jobs $(SCORE_JOBS) --recogniser $(RECOGNISER) --train-utterances $(TRAIN_UTTS) \
+  --train-seed $(TRAIN_SEED) --adapt-jobs $(ADAPT_JOBS) --overwrite \
   $(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH_WORKERS),--workers $(BATCH_WORKERS))
 
 ifeq ($(strip $(SCHEDULER)$(BATCH_WORKERS)),)

@@ -1,7 +1,8 @@
 """``vbeam batch`` with real Dask processes against ``make reproduce`` on a reduced run.
 
-The reduced run is the sample preset's scene: condition NST-1, 2 utterances, 15 dB, three methods
-(16 steps).  ``make reproduce`` runs once into ``run/results``; the
+The reduced run is the sample preset's scene: condition NST-1, 2 utterances, 15 dB, four beams (a
+blind one, one steered by the tracker, a fixed one, a post-filtered steered one) and the adapted
+recogniser trained on 4 utterances (23 steps).  ``make reproduce`` runs once into ``run/results``; the
 folder is then renamed and each test runs ``vbeam batch`` into the same path ``run/results`` (the
 score files and the manifests record absolute paths, so the same path is what makes the bytes
 comparable) and compares every file (tests/batch/compare.py says what legitimately differs).
@@ -30,11 +31,15 @@ from tests.batch.compare import differences
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-METHODS = ("beamformit", "ds-aoi", "ds")  # blind, steered by the tracker, fixed: every kind of dependency
-REDUCED = {"UTTS": "2", "SNRS": "15", "CONDITIONS": "NST-1", "REPRO_METHODS": " ".join(METHODS)}
+METHODS = ("beamformit", "ds-aoi", "ds", "ds-aoi+pf")  # blind, steered, fixed, post-filtered: every dependency
+TRAIN_UTTS = "4"  # the adapted recogniser (RECOGNISER's default) on a training take small enough to be cheap
+REDUCED = {"UTTS": "2", "SNRS": "15", "CONDITIONS": "NST-1", "REPRO_METHODS": " ".join(METHODS),
+           "TRAIN_UTTS": TRAIN_UTTS}
 BATCH = ["--reproduce", "-o", "results", "--utterances", "2", "--snr", "15", "--condition", "NST-1",
-         *[a for m in METHODS for a in ("--method", m)]]
-STEPS = 16  # simulate, extract, track, 3 x (beamform, score), eval, tracking, report, curves, 2 concat, summary
+         *[a for m in METHODS for a in ("--method", m)], "--train-utterances", TRAIN_UTTS]
+# train, adapt, lm, images, mix, extract, track, 4 x (beamform, score), eval, tracking, report, the pooled
+# report, curves, 2 concat, summary
+STEPS = 23
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(shutil.which("make") is None or shutil.which("flite") is None,
                                  reason="needs make and flite")]
@@ -195,15 +200,18 @@ def test_a_bag_that_fails_is_reported_once_and_the_others_go_on(base: Path, tmp_
     broken.write_bytes(b"#ROSBAG V2.0\n" + bytes(200))
     proc = batch(tmp_path, str(bags / "NST-1.bag"), str(broken), "--refs", str(bags / "NST-1.truth"),
                  "--refs", str(bags / "NST-1.truth"), "--method", "ds", "--baseline", "ds", "-o", "archive",
-                 "--workers", "2")
+                 "--train-utterances", TRAIN_UTTS, "--workers", "2")
     assert proc.returncode == 1, proc.stderr
-    assert counts(proc.stderr) == (4, 0, 1, 4)  # NST-1's 4 steps ran; broken's extract failed; the rest waits
+    # the recogniser's 3 steps and NST-1's 4 ran; broken's extract failed; the rest waits
+    assert counts(proc.stderr) == (7, 0, 1, 4)
     assert proc.stderr.count("failed: extract broken (take archive/broken)") == 1
     assert "1 step(s) failed:\n  extract broken: exit 1" in proc.stderr
     assert "Traceback" not in proc.stderr
     ours = json.loads((tmp_path / "archive" / "NST-1" / "scores" / "ds.json").read_text())
     made = json.loads((base / "make" / "results" / "snr15" / "NST-1" / "scores" / "ds.json").read_text())
     assert ours["totals"] == made["totals"] and ours["audio"]["sha256"] == made["audio"]["sha256"]
+    model = ("model", "map", "means")  # the archive's own recogniser is make's, trained the same way
+    assert (tmp_path / "archive").joinpath(*model).read_bytes() == (base / "make" / "results").joinpath(*model).read_bytes()
     assert not (tmp_path / "archive" / "report").exists()
 
 

@@ -23,6 +23,9 @@ def run(*args: str) -> tuple[int, str]:
     (["--reproduce", "-o", "r", "--method", "ds"], "baseline 'beamformit' is not one of the methods"),
     (["a.bag", "b.bag", "--refs", "x", "-o", "r"], "one reference (--refs) per bag: 2 bags, 1 references"),
     (["--reproduce", "-o", "r", "--scheduler", "tcp://h:1", "--workers", "2"], "give --scheduler or --workers"),
+    (["--reproduce", "-o", "r", "--method", "beamformit", "--method", "ds+wiener"], "unknown method 'ds+wiener'"),
+    (["--reproduce", "-o", "r", "--recogniser", "kaldi"], "Invalid value for '--recogniser'"),
+    (["a.bag", "--refs", "x", "-o", "r", "--method", "pf"], "unknown method 'pf'"),
 ])
 def test_usage_errors_exit_2_naming_the_problem(args, message):
     code, out = run(*args)
@@ -37,11 +40,20 @@ def test_a_folder_of_other_files_is_not_written_into_without_overwrite(tmp_path:
 
 def test_dry_run_prints_every_step_and_runs_nothing(tmp_path: Path):
     code, out = run("--reproduce", "-o", "res", "--utterances", "1", "--snr", "5", "--snr", "7.5",
-                    "--condition", "NST-1", "--method", "beamformit", "--method", "ds-aoi", "--dry-run")
+                    "--condition", "NST-1", "--method", "beamformit", "--method", "ds-aoi+pf", "--seed", "4",
+                    "--train-utterances", "9", "--dry-run")
     assert code == 0, out
-    lines = out.splitlines()
-    assert len(lines) == 2 * (2 + 1 + 2 * 2 + 2) + 1 * 2 + 1 + 2 + 1
-    assert " simulate -q --condition NST-1 --utterances 1 --snr 7.5 --seed 1 -o res/snr7.5/bags/NST-1.bag" in lines[10]
-    assert lines[-1].split(" -m vbcli ")[1].startswith("experiment summary res/snr5/report/report.csv "
-                                                      "res/snr7.5/report/report.csv --curves")
+    lines = [line.split(" -m vbcli ", 1)[1] for line in out.splitlines()]
+    # train, adapt, lm, images; per SNR mix, extract, track, 2 beams and scores, eval, tracking, its report;
+    # the pooled report, curves, 2 concats, summary
+    assert len(lines) == 4 + 2 * (3 + 2 * 2 + 2 + 1) + 1 + 1 + 2 + 1
+    assert lines[0] == "simulate -q --train --utterances 9 --seed 4 -o res/model/train --overwrite > res/model/train.txt"
+    assert "simulate -q --mix-from res/images/NST-1 --snr 7.5 -o res/snr7.5/bags/NST-1.bag --overwrite " \
+           "> res/snr7.5/bags/NST-1.txt" in lines
+    assert "beamform -q res/snr5/NST-1 --method ds-aoi --postfilter --overwrite " \
+           "> res/snr5/logs/NST-1-beamform-ds-aoi+pf.txt" in lines
+    assert lines.index("track -q res/snr5/NST-1 --overwrite") < lines.index(
+        "beamform -q res/snr5/NST-1 --method ds-aoi --postfilter --overwrite > res/snr5/logs/NST-1-beamform-ds-aoi+pf.txt")
+    assert lines[-1].startswith("experiment summary res/snr5/report/report.csv res/snr7.5/report/report.csv --curves")
+    assert "--pooled res/pooled/pooled.csv" in lines[-1]
     assert not (tmp_path / "res").exists()

@@ -13,7 +13,14 @@ from pathlib import Path
 
 import pytest
 
-from vbcli.batch.graph import KINDS, REPRODUCE_DEFAULTS, archive, check_graph, reproduction
+from vbcli.batch.graph import (
+    KINDS,
+    REPORT_FILES,
+    REPRODUCE_DEFAULTS,
+    archive,
+    check_graph,
+    reproduction,
+)
 from vbcli.errors import UsageError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -28,21 +35,37 @@ def make_commands(*args: str) -> list[list[str]]:
     return sorted(shlex.split(line) for line in lines if line.startswith("vbeam "))
 
 
-def test_the_reproduction_runs_the_makefiles_command_lines():
+@pytest.mark.parametrize(("recogniser", "model_steps"), [("adapted", 3), ("tasklm", 1), ("bundled", 0)])
+def test_the_reproduction_runs_the_makefiles_command_lines(recogniser, model_steps):
     steps = reproduction("results", utts=2, snrs=[5, 15], conditions=["NST-1", "VbST-2"],
-                         methods=REPRODUCE_DEFAULTS["methods"], seed=3, baseline="beamformit", score_jobs=2)
+                         methods=REPRODUCE_DEFAULTS["methods"], seed=3, baseline="beamformit", score_jobs=2,
+                         recogniser=recogniser, train_utts=7, train_seed=4, adapt_jobs=2)
     ours = sorted(shlex.split(s.shell(["vbeam"])) for s in steps)
     theirs = make_commands("RESULTS=results", "UTTS=2", "SNRS=5 15", "CONDITIONS=NST-1 VbST-2", "SEED=3",
-                           "SCORE_JOBS=2")
-    assert len(ours) == 2 * 2 * (2 + 1 + 2 * 6 + 2) + 2 + 1 + 2 + 1
+                           "SCORE_JOBS=2", f"RECOGNISER={recogniser}", "TRAIN_UTTS=7", "TRAIN_SEED=4",
+                           "ADAPT_JOBS=2")
+    # the model, an images step per condition, per SNR and condition mix, extract, track, 10 beams and
+    # their scores, eval, tracking; a report per SNR, the pooled report, curves, 2 concats, summary
+    assert len(ours) == model_steps + 2 + 2 * 2 * (3 + 2 * 10 + 2) + 2 + 1 + 1 + 2 + 1
     assert ours == theirs
 
 
 def test_fewer_methods_and_another_baseline_are_the_makefiles_too():
-    steps = reproduction("r", utts=1, snrs=[10], conditions=["NST-2"], methods=["ds", "ds-aoi"], seed=1,
-                         baseline="ds")
+    steps = reproduction("r", utts=1, snrs=[10], conditions=["NST-2"], methods=["ds", "ds-aoi+pf", "ds-aoi"], seed=1,
+                         baseline="ds", recogniser="bundled")
     assert sorted(shlex.split(s.shell(["vbeam"])) for s in steps) == make_commands(
-        "RESULTS=r", "UTTS=1", "SNRS=10", "CONDITIONS=NST-2", "REPRO_METHODS=ds ds-aoi", "BASELINE=ds")
+        "RESULTS=r", "UTTS=1", "SNRS=10", "CONDITIONS=NST-2", "REPRO_METHODS=ds ds-aoi+pf ds-aoi", "BASELINE=ds",
+        "RECOGNISER=bundled")
+
+
+def test_the_training_seed_is_the_simulations_unless_given():
+    steps = {s.key: s for s in reproduction("r", utts=1, snrs=[10], conditions=["NST-2"], methods=["ds"], seed=5,
+                                            baseline="ds", train_utts=3)}
+    assert steps["train"].argv == ("simulate", "-q", "--train", "--utterances", "3", "--seed", "5", "-o", "r/model/train",
+                                   "--overwrite")
+    assert [shlex.split(s.shell(["vbeam"])) for s in steps.values() if s.kind == "train"] == [
+        c for c in make_commands("RESULTS=r", "UTTS=1", "SNRS=10", "CONDITIONS=NST-2", "REPRO_METHODS=ds",
+                                 "BASELINE=ds", "SEED=5", "TRAIN_UTTS=3") if "--train" in c]
 
 
 def _ancestors(steps, key, by_key):
@@ -81,11 +104,43 @@ def test_every_file_a_step_reads_is_made_by_a_step_it_waits_for(graph):
 
 def test_aoi_methods_wait_for_the_tracker_and_the_others_do_not():
     steps = {s.key: s for s in reproduction("r", utts=1, snrs=[5], conditions=["NST-1"],
-                                            methods=["ds", "ds-aoi"], seed=1, baseline="ds")}
+                                            methods=["ds", "ds-aoi", "ds-aoi+pf", "ds+pf"], seed=1, baseline="ds")}
     assert steps["beamform:snr5/NST-1:ds-aoi"].deps == ("extract:snr5/NST-1", "track:snr5/NST-1")
+    assert steps["beamform:snr5/NST-1:ds-aoi+pf"].deps == ("extract:snr5/NST-1", "track:snr5/NST-1")
     assert steps["beamform:snr5/NST-1:ds"].deps == ("extract:snr5/NST-1",)
+    assert steps["beamform:snr5/NST-1:ds+pf"].deps == ("extract:snr5/NST-1",)
     assert steps["beamform:snr5/NST-1:ds-aoi"].inputs == ("r/snr5/NST-1/audio.wav", "r/snr5/NST-1/aoi.csv")
-    assert set(steps["report:snr5"].deps) == {"score:snr5/NST-1:ds", "score:snr5/NST-1:ds-aoi"}
+    pf = steps["beamform:snr5/NST-1:ds-aoi+pf"]
+    assert pf.argv == ("beamform", "-q", "r/snr5/NST-1", "--method", "ds-aoi", "--postfilter", "--overwrite")
+    assert pf.outputs == ("r/snr5/NST-1/beams/ds-aoi+pf.wav",) and pf.manifest == (("beams", "ds-aoi+pf"),)
+    assert set(steps["report:snr5"].deps) == {f"score:snr5/NST-1:{m}" for m in ("ds", "ds-aoi", "ds-aoi+pf", "ds+pf")}
+
+
+def test_every_score_waits_for_the_recogniser_and_the_pooled_report_for_every_score():
+    steps = {s.key: s for s in reproduction("r", utts=1, snrs=[5, 10], conditions=["NST-1", "VbST-1"],
+                                            methods=["ds", "ds-aoi"], seed=1, baseline="ds")}
+    scores = [s for s in steps.values() if s.kind == "score"]
+    assert len(scores) == 8
+    for score in scores:
+        assert score.deps[1:] == ("adapt", "lm")
+        assert score.inputs[1:] == ("r/model/map/manifest.json", "r/model/task.lm.bin")
+    assert steps["adapt"].deps == ("train",) and steps["adapt"].inputs == ("r/model/train",)
+    assert steps["mix:snr10/VbST-1"].deps == ("images:VbST-1",)
+    assert steps["mix:snr10/VbST-1"].inputs == ("r/images/VbST-1",)
+    pooled = steps["report:pooled"]
+    assert set(pooled.deps) == {s.key for s in scores}
+    assert pooled.argv[2:6] == ("r/snr5/NST-1", "r/snr5/VbST-1", "r/snr10/NST-1", "r/snr10/VbST-1")
+    assert "report:pooled" in steps["summary"].deps and "r/pooled/pooled.csv" in steps["summary"].inputs
+    tasklm = {s.key: s for s in reproduction("r", utts=1, snrs=[5], conditions=["NST-1"], methods=["ds"], seed=1,
+                                             baseline="ds", recogniser="tasklm")}
+    assert tasklm["score:snr5/NST-1:ds"].deps == ("beamform:snr5/NST-1:ds", "lm")
+    assert "train" not in tasklm and "adapt" not in tasklm
+
+
+def test_the_report_files_are_vbeam_reports():
+    from vbcli.asr.report import REPORT_FILES as WRITTEN
+
+    assert set(REPORT_FILES) == set(WRITTEN)
 
 
 def test_the_defaults_are_the_makefiles():
@@ -98,6 +153,10 @@ def test_the_defaults_are_the_makefiles():
     assert int(value["SEED"][0]) == REPRODUCE_DEFAULTS["seed"]
     assert value["BASELINE"] == [REPRODUCE_DEFAULTS["baseline"]]
     assert int(value["SCORE_JOBS"][0]) == REPRODUCE_DEFAULTS["score_jobs"]
+    assert value["RECOGNISER"] == [REPRODUCE_DEFAULTS["recogniser"]]
+    assert int(value["TRAIN_UTTS"][0]) == REPRODUCE_DEFAULTS["train_utts"]
+    assert value["TRAIN_SEED"] == ["$(SEED)"]  # reproduction(train_seed=None) is the seed
+    assert int(value["ADAPT_JOBS"][0]) == REPRODUCE_DEFAULTS["adapt_jobs"]
 
 
 def test_every_kind_is_used():
@@ -107,11 +166,26 @@ def test_every_kind_is_used():
 
 
 def test_an_archive_without_truth_has_no_tracking_steps():
-    steps = archive(["x/a.bag", "y/b.bag"], ["ra", "rb"], "o", methods=["ds"], baseline="ds")
+    steps = archive(["x/a.bag", "y/b.bag"], ["ra", "rb"], "o", methods=["ds"], baseline="ds", recogniser="bundled")
     assert [s.key for s in steps] == ["extract:a", "track:a", "beamform:a:ds", "score:a:ds", "extract:b",
                                       "track:b", "beamform:b:ds", "score:b:ds", "report"]
     assert steps[0].argv == ("extract", "-q", "x/a.bag", "--refs", "ra", "-o", "o/a", "--overwrite")
+    assert steps[3].argv == ("score", "-q", "o/a", "--beam", "ds", "--overwrite", "-j", "1")
     assert steps[-1].argv == ("report", "-q", "o/a", "o/b", "--baseline", "ds", "-o", "o/report", "--overwrite")
+
+
+def test_an_archive_scores_with_the_recogniser_it_trains_first():
+    steps = {s.key: s for s in archive(["x/a.bag"], ["ra"], "o", methods=["ds+pf"], baseline="ds+pf",
+                                       train_utts=5, train_seed=2, adapt_jobs=3)}
+    assert list(steps)[:3] == ["train", "adapt", "lm"]
+    assert steps["train"].argv == ("simulate", "-q", "--train", "--utterances", "5", "--seed", "2", "-o",
+                                   "o/model/train", "--overwrite")
+    assert steps["adapt"].argv == ("adapt", "-q", "o/model/train", "-o", "o/model/map", "--jobs", "3", "--overwrite")
+    assert steps["score:a:ds+pf"].argv == ("score", "-q", "o/a", "--beam", "ds+pf", "--hmm", "o/model/map", "--lm",
+                                          "o/model/task.lm.bin", "--overwrite", "-j", "1")
+    assert steps["score:a:ds+pf"].deps == ("beamform:a:ds+pf", "adapt", "lm")
+    assert steps["beamform:a:ds+pf"].argv == ("beamform", "-q", "o/a", "--method", "ds", "--postfilter",
+                                             "--overwrite")
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
@@ -119,6 +193,8 @@ def test_an_archive_without_truth_has_no_tracking_steps():
     ({"bags": ["a.bag", "x/a.bag"], "refs": ["r", "s"]}, "bag given twice: a"),
     ({"baseline": "mvdr-aoi"}, "baseline 'mvdr-aoi' is not one of the methods"),
     ({"truths": ["t"]}, "every bag or none"),
+    ({"bags": ["a.bag", "x/model.bag"]}, "bag named 'model' would be written over OUT/model/"),
+    ({"recogniser": "kaldi"}, "unknown recogniser 'kaldi'"),
 ])
 def test_archive_refuses_what_cannot_work(kwargs, message):
     args = {"bags": ["a.bag", "b.bag"], "refs": ["ra", "rb"], "out": "o", "methods": ["ds"], "baseline": "ds",
@@ -128,8 +204,9 @@ def test_archive_refuses_what_cannot_work(kwargs, message):
 
 
 def test_make_reproduce_with_a_scheduler_runs_the_same_graph_through_vbeam_batch():
-    args = ["RESULTS=res", "UTTS=3", "SNRS=5 20", "CONDITIONS=VbST-1 NST-2", "REPRO_METHODS=ds beamformit ds-aoi",
-            "SEED=7", "SCORE_JOBS=2"]
+    args = ["RESULTS=res", "UTTS=3", "SNRS=5 20", "CONDITIONS=VbST-1 NST-2",
+            "REPRO_METHODS=ds beamformit ds-aoi mvdr-aoi+pf", "SEED=7", "SCORE_JOBS=2", "TRAIN_UTTS=6",
+            "ADAPT_JOBS=2"]
     out = subprocess.run(["make", "-n", "reproduce", "VBEAM=vbeam", "METHODS=ds", "SCHEDULER=tcp://10.0.0.1:8786",
                           *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     batch = [shlex.split(line) for line in out.splitlines() if line.startswith("vbeam batch")]

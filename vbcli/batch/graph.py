@@ -29,12 +29,21 @@ REPRODUCE_DEFAULTS: dict[str, Any] = {
     "utts": 60,
     "snrs": (5, 10, 15, 20),
     "conditions": ("NST-1", "NST-2", "VbST-1", "VbST-2"),
-    "methods": ("beamformit", "beamformit-aoi", "ds-aoi", "ref", "ds", "mvdr-aoi"),
+    "methods": ("beamformit", "beamformit-aoi", "ds-aoi", "ref", "ds", "mvdr-aoi", "beamformit+pf",
+                "beamformit-aoi+pf", "ds-aoi+pf", "mvdr-aoi+pf"),
     "seed": 1,
     "baseline": "beamformit",
     "score_jobs": 1,
+    "recogniser": "adapted",
+    "train_utts": 800,
+    "adapt_jobs": 1,
 }
 DEVNULL = "/dev/null"
+#: What ``vbeam report -o DIR`` writes into DIR (vbcli.asr.report.REPORT_FILES; the test checks it).
+REPORT_FILES = ("report.md", "report.csv", "wer.png", "pooled.csv")
+#: RECOGNISER of the Makefile: which of the model folder's files every score step reads.
+RECOGNISERS = ("adapted", "tasklm", "bundled")
+POSTFILTER = "+pf"  # a beam METHOD+pf is vbeam beamform --method METHOD --postfilter
 
 
 @dataclass(frozen=True)
@@ -59,10 +68,24 @@ class Kind:
 
 
 KINDS: dict[str, Kind] = {k.name: k for k in (
-    Kind("simulate",
-         ("simulate", "{q}", "--condition", "{cond}", "--utterances", "{utts}", "--snr", "{snr}",
-          "--seed", "{seed}", "-o", "{bag}", "--overwrite"),
-         outputs=("{bag}", "{truth}"), stdout="{dir}/bags/{cond}.txt", mkdirs=("{dir}/bags",)),
+    Kind("images",  # one condition rendered once: every SNR is mixed from it
+         ("simulate", "{q}", "--condition", "{cond}", "--utterances", "{utts}", "--seed", "{seed}", "--images",
+          "{images}", "--overwrite"),
+         outputs=("{images}",), stdout="{root}/images/{cond}.txt", mkdirs=("{root}/images",)),
+    Kind("mix",
+         ("simulate", "{q}", "--mix-from", "{images}", "--snr", "{snr}", "-o", "{bag}", "--overwrite"),
+         inputs=("{images}",), outputs=("{bag}", "{truth}"), stdout="{dir}/bags/{cond}.txt",
+         mkdirs=("{dir}/bags",)),
+    Kind("train",  # the recogniser's training take (RECOGNISER=adapted)
+         ("simulate", "{q}", "--train", "--utterances", "{train_utts}", "--seed", "{train_seed}", "-o", "{train}",
+          "--overwrite"),
+         outputs=("{train}",), stdout="{model}/train.txt", mkdirs=("{model}",)),
+    Kind("adapt",
+         ("adapt", "{q}", "{train}", "-o", "{map}", "--jobs", "{adapt_jobs}", "--overwrite"),
+         inputs=("{train}",), outputs=("{map}",), stdout="{model}/adapt.txt"),
+    Kind("lm",  # the task trigram (RECOGNISER=adapted or tasklm)
+         ("lm", "{q}", "-o", "{lm}", "--overwrite"),
+         outputs=("{lm}",), stdout="{model}/lm.txt", mkdirs=("{model}",)),
     Kind("extract",
          ("extract", "{q}", "{bag}", "-o", "{take}", "--overwrite"),
          inputs=("{bag}",), outputs=("{take}/audio.wav",), stdout="{dir}/bags/{cond}.extract.txt",
@@ -74,14 +97,14 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("track",
          ("track", "{q}", "{take}", "--overwrite"),
          inputs=("{take}/audio.wav",), outputs=("{take}/aoi.csv",), manifest=(("aoi", None),)),
-    Kind("beamform",
-         ("beamform", "{q}", "{take}", "--method", "{method}", "--overwrite"),
+    Kind("beamform",  # {method}: the beam's name, METHOD or METHOD+pf (--postfilter)
+         ("beamform", "{q}", "{take}", "--method", "{base}", "{postfilter*}", "--overwrite"),
          inputs=("{take}/audio.wav", "{aoi*}"), outputs=("{take}/beams/{method}.wav",),
          stdout="{dir}/logs/{cond}-beamform-{method}.txt", mkdirs=("{dir}/logs",),
          manifest=(("beams", "{method}"),)),
     Kind("score",
-         ("score", "{q}", "{take}", "--beam", "{method}", "--overwrite", "-j", "{score_jobs}"),
-         inputs=("{take}/beams/{method}.wav",), outputs=("{take}/scores/{method}.json",),
+         ("score", "{q}", "{take}", "--beam", "{method}", "{score_opts*}", "--overwrite", "-j", "{score_jobs}"),
+         inputs=("{take}/beams/{method}.wav", "{score_deps*}"), outputs=("{take}/scores/{method}.json",),
          stdout="{dir}/logs/{cond}-score-{method}.txt", mkdirs=("{dir}/logs",),
          manifest=(("scores", "{method}"),)),
     Kind("eval",
@@ -90,10 +113,9 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("tracking",
          ("experiment", "aoi", "{take}", "-o", "{out}", "--overwrite"),
          inputs=("{take}/aoi.csv",), outputs=("{out}",), mkdirs=("{dir}/tracking",)),
-    Kind("report",
-         ("report", "{q}", "{takes*}", "--baseline", "{baseline}", "-o", "{dir}/report", "--overwrite"),
-         inputs=("{scores*}",), outputs=("{dir}/report/report.csv", "{dir}/report/report.md",
-                                         "{dir}/report/wer.png"), stdout=DEVNULL),
+    Kind("report",  # one SNR's takes (or a lab's), or every take of the run (pooled)
+         ("report", "{q}", "{takes*}", "--baseline", "{baseline}", "-o", "{out}", "--overwrite"),
+         inputs=("{scores*}",), outputs=tuple(f"{{out}}/{name}" for name in REPORT_FILES), stdout=DEVNULL),
     Kind("curves",
          ("experiment", "curves", "{pairs*}", "--baseline", "{baseline}", "-o", "{dir}", "--overwrite"),
          inputs=("{reports*}",), outputs=("{dir}/wer_vs_snr.csv", "{dir}/wer_vs_snr.png")),
@@ -102,7 +124,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          inputs=("{parts*}",), outputs=("{out}",)),
     Kind("summary",
          ("experiment", "summary", "{reports*}", "{curves_opt*}", "{eval_opt*}", "--tracking", "{tracking}",
-          "--baseline", "{baseline}", "-o", "{out}", "--overwrite"),
+          "{pooled_opt*}", "--baseline", "{baseline}", "-o", "{out}", "--overwrite"),
          inputs=("{reports*}", "{extra*}", "{tracking}"), outputs=("{out}",)),
 )}
 
@@ -159,15 +181,38 @@ def make_step(kind: str, key: str, deps: Iterable[str] = (), take: str | None = 
 
 @dataclass
 class _Takes:
-    """The per-take rules of the Makefile's ``take_rules`` for one results folder."""
+    """The per-take rules of the Makefile's ``take_rules`` for one results folder, and the
+    recogniser every score step uses (its options, the files they name, the steps that make them)."""
 
     methods: tuple[str, ...]
     common: dict[str, Any]
     steps: list[Step] = field(default_factory=list)
+    score_opts: tuple[str, ...] = ()
+    score_deps: tuple[str, ...] = ()
+    model_keys: tuple[str, ...] = ()
 
     def add(self, step: Step) -> Step:
         self.steps.append(step)
         return step
+
+    def recogniser(self, model: str, name: str, train_utts: int, train_seed: int, adapt_jobs: int) -> None:
+        """The Makefile's RECOGNISER: ``adapted`` trains (simulate --train -> adapt) and builds the task
+        LM into ``model``, ``tasklm`` only the LM, ``bundled`` nothing (pocketsphinx's own)."""
+        if name not in RECOGNISERS:
+            raise UsageError(f"unknown recogniser {name!r}", hint=f"use one of {', '.join(RECOGNISERS)}")
+        f = {**self.common, "model": model, "train": f"{model}/train", "map": f"{model}/map",
+             "lm": f"{model}/task.lm.bin"}
+        keys, opts, deps = [], [], []
+        if name == "adapted":
+            self.add(make_step("train", "train", [], None, train_utts=train_utts, train_seed=train_seed, **f))
+            keys.append(self.add(make_step("adapt", "adapt", ["train"], None, adapt_jobs=adapt_jobs, **f)).key)
+            opts += ["--hmm", f["map"]]
+            deps.append(f"{f['map']}/manifest.json")
+        if name in ("adapted", "tasklm"):
+            keys.append(self.add(make_step("lm", "lm", [], None, **f)).key)
+            opts += ["--lm", f["lm"]]
+            deps.append(f["lm"])
+        self.score_opts, self.score_deps, self.model_keys = tuple(opts), tuple(deps), tuple(keys)
 
     def take(self, where: str, dir_: str, cond: str, extract: str, evaluate: bool) -> tuple[list[str], str]:
         """track, beamform, score (and eval) of ``dir_/cond``; returns the score keys and the
@@ -177,11 +222,15 @@ class _Takes:
         track = self.add(make_step("track", f"track:{where}", [extract], take, **f)).key
         scores, beams = [], []
         for m in self.methods:
-            aoi = [f"{take}/aoi.csv"] if m.endswith("-aoi") else []
+            base = m.removesuffix(POSTFILTER)
+            aoi = [f"{take}/aoi.csv"] if base.endswith("-aoi") else []
             deps = [extract, track] if aoi else [extract]
-            beam = self.add(make_step("beamform", f"beamform:{where}:{m}", deps, take, method=m, aoi=aoi, **f))
+            beam = self.add(make_step("beamform", f"beamform:{where}:{m}", deps, take, method=m, base=base,
+                                      postfilter=["--postfilter"] if base != m else [], aoi=aoi, **f))
             beams.append(beam)
-            scores.append(self.add(make_step("score", f"score:{where}:{m}", [beam.key], take, method=m, **f)).key)
+            scores.append(self.add(make_step(
+                "score", f"score:{where}:{m}", [beam.key, *self.model_keys], take, method=m,
+                score_opts=self.score_opts, score_deps=self.score_deps, **f)).key)
         if evaluate:
             self.add(make_step("eval", f"eval:{where}", [b.key for b in beams], take,
                                out=f"{dir_}/eval/{cond}.csv", beams=[b.outputs[0] for b in beams], **f))
@@ -198,29 +247,42 @@ def _check_names(what: str, values: Sequence[Any]) -> None:
         raise UsageError(f"{what} given twice: {', '.join(dupes)}", hint=f"name each {what} once")
 
 
-def reproduction(results: str | os.PathLike[str], *, utts: int, snrs: Sequence[int | float],
-                 conditions: Sequence[str], methods: Sequence[str], seed: int, baseline: str,
-                 score_jobs: int = 1, quiet: bool = True) -> list[Step]:
-    """The graph of ``make reproduce``: simulate -> extract -> track -> beamform -> score ->
-    report per SNR -> curves, eval, tracking, summary (the rules of the Makefile, same files)."""
-    for what, values in (("SNR", snrs), ("condition", conditions), ("method", methods)):
-        _check_names(what, values)
+def _check_baseline(baseline: str, methods: Sequence[str]) -> None:
     if baseline not in methods:
         raise UsageError(f"the baseline {baseline!r} is not one of the methods ({', '.join(methods)})",
                          hint="add it with --method or choose another --baseline")
+
+
+def reproduction(results: str | os.PathLike[str], *, utts: int, snrs: Sequence[int | float],
+                 conditions: Sequence[str], methods: Sequence[str], seed: int, baseline: str,
+                 score_jobs: int = 1, recogniser: str = REPRODUCE_DEFAULTS["recogniser"],
+                 train_utts: int = REPRODUCE_DEFAULTS["train_utts"], train_seed: int | None = None,
+                 adapt_jobs: int = REPRODUCE_DEFAULTS["adapt_jobs"], quiet: bool = True) -> list[Step]:
+    """The graph of ``make reproduce``: the recogniser once (``recogniser``; ``train_seed`` defaults to
+    ``seed`` as TRAIN_SEED does), the images of each condition once, then per SNR mix -> extract ->
+    track -> beamform (METHOD+pf: with the post-filter) -> score -> report, the pooled report over
+    every take, curves, eval, tracking, summary (the rules of the Makefile, same files)."""
+    for what, values in (("SNR", snrs), ("condition", conditions), ("method", methods)):
+        _check_names(what, values)
+    _check_baseline(baseline, methods)
     root = str(results)
     takes = _Takes(tuple(methods), {"q": "-q" if quiet else "", "score_jobs": score_jobs,
-                                    "baseline": baseline})
-    reports, evals, trackings, report_keys, eval_keys, tracking_keys = [], [], [], [], [], []
+                                    "baseline": baseline, "root": root})
+    takes.recogniser(f"{root}/model", recogniser, train_utts, seed if train_seed is None else train_seed,
+                     adapt_jobs)
+    for cond in conditions:
+        takes.add(make_step("images", f"images:{cond}", [], None, cond=cond, utts=utts, seed=seed,
+                            images=f"{root}/images/{cond}", **takes.common))
+    reports, evals, trackings, report_keys, eval_keys, tracking_keys, all_scores = [], [], [], [], [], [], []
     for snr in snrs:
         dir_ = f"{root}/snr{_num(snr)}"
         scores = []
         for cond in conditions:
             where = f"snr{_num(snr)}/{cond}"
             f = {**takes.common, "dir": dir_, "cond": cond, "bag": f"{dir_}/bags/{cond}.bag"}
-            sim = takes.add(make_step("simulate", f"simulate:{where}", [], None, utts=utts, snr=_num(snr),
-                                      seed=seed, truth=f"{dir_}/bags/{cond}.truth", **f))
-            ext = takes.add(make_step("extract", f"extract:{where}", [sim.key], f"{dir_}/{cond}", **f))
+            mix = takes.add(make_step("mix", f"mix:{where}", [f"images:{cond}"], None, snr=_num(snr),
+                                      images=f"{root}/images/{cond}", truth=f"{dir_}/bags/{cond}.truth", **f))
+            ext = takes.add(make_step("extract", f"extract:{where}", [mix.key], f"{dir_}/{cond}", **f))
             score_keys, tracking = takes.take(where, dir_, cond, ext.key, evaluate=True)
             scores += score_keys
             tracking_keys.append(tracking)
@@ -228,49 +290,66 @@ def reproduction(results: str | os.PathLike[str], *, utts: int, snrs: Sequence[i
             evals.append(f"{dir_}/eval/{cond}.csv")
             trackings.append(f"{dir_}/tracking/{cond}.csv")
         report = takes.add(make_step(
-            "report", f"report:snr{_num(snr)}", scores, None, dir=dir_, takes=[f"{dir_}/{c}" for c in conditions],
+            "report", f"report:snr{_num(snr)}", scores, None, out=f"{dir_}/report",
+            takes=[f"{dir_}/{c}" for c in conditions],
             scores=[f"{dir_}/{c}/scores/{m}.json" for c in conditions for m in methods], **takes.common))
         report_keys.append(report.key)
         reports.append(f"{dir_}/report/report.csv")
+        all_scores += scores
+    every = [f"{root}/snr{_num(s)}/{c}" for s in snrs for c in conditions]
+    takes.add(make_step("report", "report:pooled", all_scores, None, out=f"{root}/pooled", takes=every,
+                        scores=[f"{t}/scores/{m}.json" for t in every for m in methods], **takes.common))
     pairs = [f"{_num(s)}={r}" for s, r in zip(snrs, reports, strict=True)]
     takes.add(make_step("curves", "curves", report_keys, None, dir=root, pairs=pairs, reports=reports,
                         **takes.common))
     takes.add(make_step("concat", "concat:eval", eval_keys, None, parts=evals, out=f"{root}/eval.csv"))
     takes.add(make_step("concat", "concat:tracking", tracking_keys, None, parts=trackings,
                         out=f"{root}/tracking.csv"))
+    pooled = f"{root}/pooled/pooled.csv"
     takes.add(make_step(
-        "summary", "summary", [*report_keys, "curves", "concat:eval", "concat:tracking"], None,
+        "summary", "summary", [*report_keys, "curves", "concat:eval", "concat:tracking", "report:pooled"], None,
         reports=reports, curves_opt=["--curves", f"{root}/wer_vs_snr.csv"], eval_opt=["--eval", f"{root}/eval.csv"],
-        extra=[f"{root}/wer_vs_snr.csv", f"{root}/eval.csv"], tracking=f"{root}/tracking.csv",
-        out=f"{root}/summary.md", **takes.common))
+        pooled_opt=["--pooled", pooled], tracking=f"{root}/tracking.csv", out=f"{root}/summary.md",
+        extra=[f"{root}/wer_vs_snr.csv", f"{root}/eval.csv", pooled, *(str(Path(r).with_suffix(".md")) for r in reports)],
+        **takes.common))
     return takes.steps
+
+
+#: Folders of an archive's results beside its takes: no bag may be named like one.
+ARCHIVE_FOLDERS = ("model", "report", "logs", "tracking")
 
 
 def archive(bags: Sequence[str | os.PathLike[str]], refs: Sequence[str | os.PathLike[str]],
             out: str | os.PathLike[str], *, methods: Sequence[str], baseline: str,
             truths: Sequence[str | os.PathLike[str]] = (), score_jobs: int = 1,
+            recogniser: str = REPRODUCE_DEFAULTS["recogniser"], train_utts: int = REPRODUCE_DEFAULTS["train_utts"],
+            train_seed: int = REPRODUCE_DEFAULTS["seed"], adapt_jobs: int = REPRODUCE_DEFAULTS["adapt_jobs"],
             quiet: bool = True) -> list[Step]:
-    """A lab's own bags (the Makefile's ``BAGS=... REFS=...`` rules): extract -> track -> every
-    method -> score per bag, then one report over all takes (OUT/<bag name>/, OUT/report/);
-    with ground truth for every bag also the tracking error and OUT/summary.md."""
-    _check_names("bag", [Path(b).stem for b in bags])
+    """A lab's own bags (the Makefile's ``BAGS=... REFS=...`` rules): the recogniser once (into
+    OUT/model/), extract -> track -> every method -> score per bag, then one report over all takes
+    (OUT/<bag name>/, OUT/report/); with ground truth for every bag also the tracking error and
+    OUT/summary.md."""
+    names = [Path(b).stem for b in bags]
+    _check_names("bag", names)
     _check_names("method", methods)
+    taken = sorted(set(names) & set(ARCHIVE_FOLDERS))
+    if taken:
+        raise UsageError(f"a bag named {taken[0]!r} would be written over OUT/{taken[0]}/ (batch's own folder)",
+                         hint="rename or link the bag under another name")
     if len(refs) != len(bags):
         raise UsageError(f"give one reference (--refs) per bag: {len(bags)} bags, {len(refs)} references",
                          hint="repeat --refs once per bag, in the bags' order")
     if truths and len(truths) != len(bags):
         raise UsageError(f"give ground truth (--truth) for every bag or none: {len(bags)} bags, "
                          f"{len(truths)} truths", hint="repeat --truth once per bag, in the bags' order")
-    if baseline not in methods:
-        raise UsageError(f"the baseline {baseline!r} is not one of the methods ({', '.join(methods)})",
-                         hint="add it with --method or choose another --baseline")
+    _check_baseline(baseline, methods)
     root = str(out)
     takes = _Takes(tuple(methods), {"q": "-q" if quiet else "", "score_jobs": score_jobs,
-                                    "baseline": baseline})
-    scores, trackings, tracking_keys, names = [], [], [], []
+                                    "baseline": baseline, "root": root})
+    takes.recogniser(f"{root}/model", recogniser, train_utts, train_seed, adapt_jobs)
+    scores, trackings, tracking_keys = [], [], []
     for i, bag in enumerate(bags):
-        cond = Path(bag).stem
-        names.append(cond)
+        cond = names[i]
         truth_opt = ["--truth", str(truths[i])] if truths else []
         ext = takes.add(make_step("extract-bag", f"extract:{cond}", [], f"{root}/{cond}", bag=str(bag),
                                   refs=str(refs[i]), truth_opt=truth_opt, **takes.common))
@@ -279,14 +358,15 @@ def archive(bags: Sequence[str | os.PathLike[str]], refs: Sequence[str | os.Path
         tracking_keys.append(tracking)
         trackings.append(f"{root}/tracking/{cond}.csv")
     report = takes.add(make_step(
-        "report", "report", scores, None, dir=root, takes=[f"{root}/{c}" for c in names],
+        "report", "report", scores, None, out=f"{root}/report", takes=[f"{root}/{c}" for c in names],
         scores=[f"{root}/{c}/scores/{m}.json" for c in names for m in methods], **takes.common))
     if truths:
         takes.add(make_step("concat", "concat:tracking", tracking_keys, None, parts=trackings,
                             out=f"{root}/tracking.csv"))
         takes.add(make_step("summary", "summary", [report.key, "concat:tracking"], None,
-                            reports=[f"{root}/report/report.csv"], curves_opt=[], eval_opt=[], extra=[],
-                            tracking=f"{root}/tracking.csv", out=f"{root}/summary.md", **takes.common))
+                            reports=[f"{root}/report/report.csv"], curves_opt=[], eval_opt=[], pooled_opt=[],
+                            extra=[f"{root}/report/report.md"], tracking=f"{root}/tracking.csv",
+                            out=f"{root}/summary.md", **takes.common))
     else:
         takes.steps = [s for s in takes.steps if s.kind != "tracking"]
     return takes.steps

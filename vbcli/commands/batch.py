@@ -7,6 +7,7 @@ from typing import Any
 
 import click
 
+from vbcli.batch.graph import RECOGNISERS, REPRODUCE_DEFAULTS
 from vbcli.commands.options import (
     VbeamClickException,
     common_options,
@@ -16,6 +17,8 @@ from vbcli.commands.options import (
     progress,
     status,
 )
+
+TRAIN_UTTS = REPRODUCE_DEFAULTS["train_utts"]
 
 
 @click.command("batch")
@@ -27,8 +30,8 @@ from vbcli.commands.options import (
 @click.option("--truth", "truths", multiple=True, metavar="DIR",
               help="Ground truth of each bag (for the tracking error), once per bag, or never.")
 @click.option("--method", "methods", multiple=True, metavar="NAME",
-              help="A beamforming method (repeat; default: every method, or the Makefile's REPRO_METHODS "
-                   "with --reproduce).")
+              help="A beam: a beamforming method, or METHOD+pf for it with the post-filter (repeat; default: "
+                   "every method, or the Makefile's REPRO_METHODS with --reproduce).")
 @click.option("--baseline", default="beamformit", show_default=True, help="Method the report compares with.")
 @click.option("--reproduce", is_flag=True,
               help="Run the graph of `make reproduce` (simulate first) instead of BAGS.")
@@ -41,6 +44,16 @@ from vbcli.commands.options import (
 @click.option("--seed", type=int, default=None, help="Simulation seed (--reproduce; default: 1).")
 @click.option("--score-jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Decoding processes inside each score step (-j of vbeam score).")
+@click.option("--recogniser", type=click.Choice(RECOGNISERS), default="adapted", show_default=True,
+              help="What every beam is scored with (the Makefile's RECOGNISER): adapted (the bundled model "
+                   "MAP-adapted to a simulated training take, with the task LM), tasklm (the task LM only) "
+                   "or bundled (pocketsphinx's own); the model is made once, into OUT/model/.")
+@click.option("--train-utterances", type=click.IntRange(min=1), default=TRAIN_UTTS, show_default=True,
+              help="Utterances of the training take (--recogniser adapted; TRAIN_UTTS).")
+@click.option("--train-seed", type=int, default=None,
+              help="Seed of the training take (TRAIN_SEED; default: --seed, or 1 without --reproduce).")
+@click.option("--adapt-jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Processes of the adapt step (--jobs of vbeam adapt; ADAPT_JOBS).")
 @click.option("--scheduler", envvar="DASK_SCHEDULER_ADDRESS", metavar="ADDRESS",
               help="A running Dask scheduler (tcp://host:8786; or DASK_SCHEDULER_ADDRESS); default: a "
                    "local cluster.")
@@ -52,6 +65,7 @@ from vbcli.commands.options import (
 def command(bags: tuple[str, ...], output: str, refs: tuple[str, ...], truths: tuple[str, ...],
             methods: tuple[str, ...], baseline: str, reproduce: bool, utterances: int | None,
             snrs: tuple[float, ...], conditions: tuple[str, ...], seed: int | None, score_jobs: int,
+            recogniser: str, train_utterances: int, train_seed: int | None, adapt_jobs: int,
             scheduler: str | None, workers: int | None, dry_run: bool, overwrite: bool) -> None:
     """Run the per-bag pipeline (or the reproduction) as a Dask task graph.
 
@@ -59,32 +73,39 @@ def command(bags: tuple[str, ...], output: str, refs: tuple[str, ...], truths: t
     BAGS: extract -> track -> every --method -> score, per bag, then one
     report (OUT/<bag name>/, OUT/report/; with --truth the tracking error
     and OUT/summary.md).  --reproduce: the graph of `make reproduce`, the
-    same commands and files (simulate -> extract -> ... -> OUT/summary.md).
+    same commands and files (the images of each condition, each SNR mixed
+    from them -> extract -> ... -> the reports, the pooled report,
+    OUT/summary.md).  Either way the recogniser (--recogniser) is made
+    once, into OUT/model/, before the first score.
     One task per step and take, on a local cluster (--workers) or on a
     running scheduler (--scheduler).  A rerun skips every step whose stamp
     and files (sha256) and take manifest say it is up to date; a step that
     fails is reported with its take and error, the others go on; exit 1
     at the end if any failed.
     """
-    from vbcli.batch.graph import REPRODUCE_DEFAULTS, archive, reproduction
+    from vbcli.batch.graph import archive, reproduction
     from vbcli.batch.steps import STATE, vbeam_command
     from vbcli.errors import OutputExistsError, UsageError
 
+    d = REPRODUCE_DEFAULTS
+    _check_methods(methods)
+    model: dict[str, Any] = {"recogniser": recogniser, "train_utts": train_utterances, "adapt_jobs": adapt_jobs,
+             "score_jobs": score_jobs}
     if reproduce:
         if bags or refs or truths:
             raise UsageError("--reproduce simulates its bags: give no BAGS, --refs or --truth with it")
         _check_conditions(conditions)
-        d = REPRODUCE_DEFAULTS
         steps = reproduction(output, utts=utterances or d["utts"], snrs=snrs or d["snrs"],
                              conditions=conditions or d["conditions"], methods=methods or d["methods"],
-                             seed=d["seed"] if seed is None else seed, baseline=baseline, score_jobs=score_jobs)
+                             seed=d["seed"] if seed is None else seed, baseline=baseline, train_seed=train_seed,
+                             **model)
     else:
         if not bags:
             raise UsageError("no bags given", hint="give BAGS (with --refs) or --reproduce")
         if utterances or snrs or conditions or seed is not None:
             raise UsageError("--utterances, --snr, --condition and --seed are for --reproduce")
         steps = archive(bags, refs, output, methods=methods or _all_methods(), baseline=baseline,
-                        truths=truths, score_jobs=score_jobs)
+                        truths=truths, train_seed=d["seed"] if train_seed is None else train_seed, **model)
     if scheduler and workers:
         raise UsageError("--workers sizes a local cluster: give --scheduler or --workers, not both",
                          hint="start as many `dask worker` processes as you want on the cluster instead")
@@ -105,6 +126,17 @@ def _check_conditions(conditions: tuple[str, ...]) -> None:
     unknown = [c for c in conditions if c not in CONDITIONS]
     if unknown:
         raise UsageError(f"unknown condition {unknown[0]!r}", hint=f"use one of {', '.join(CONDITIONS)}")
+
+
+def _check_methods(methods: tuple[str, ...]) -> None:
+    from vbcli.batch.graph import POSTFILTER
+    from vbcli.dsp.beamformers import BEAMFORMERS
+    from vbcli.errors import UsageError
+
+    unknown = [m for m in methods if m.removesuffix(POSTFILTER) not in BEAMFORMERS]
+    if unknown:
+        raise UsageError(f"unknown method {unknown[0]!r}",
+                         hint=f"use one of {', '.join(BEAMFORMERS)}, or METHOD{POSTFILTER} for one with the post-filter")
 
 
 def _all_methods() -> tuple[str, ...]:
