@@ -112,13 +112,13 @@ def test_manifest_and_the_score_record(map_model: tuple[Path, adapt_mod.AdaptRes
     assert doc["tools"]["sphinxtrain"]["programs"]["bw"]["path"].endswith("bw")
     assert set(doc["cpu_s"]) == set(STAGES) and doc["cpu_s_per_audio_minute"] > 0
     summary = DecoderSpec(hmm=str(model)).describe()["hmm_manifest"]
-    assert summary["manifest_sha256"] == sha256_file(model / "manifest.json")
+    assert summary["files"] == doc["files"] and "created" not in summary  # the model, not when it was made
     assert summary["method"] == "map" and summary["utterances"] == 6 and summary["files_match_manifest"]
     out = tmp_path / "score.json"
     res = CliRunner().invoke(cli, ["score", str(train), "--channel", "1", "--hmm", str(model), "-o", str(out),
                                    "-j", "1", "--bootstrap", "100"])
     assert res.exit_code == 0, res.output
-    assert json.loads(out.read_text())["decoder"]["hmm_manifest"]["manifest_sha256"] == summary["manifest_sha256"]
+    assert json.loads(out.read_text())["decoder"]["hmm_manifest"] == summary
 
 
 def test_rerun_reuses_every_stage_and_redoes_a_damaged_one(map_model: tuple[Path, adapt_mod.AdaptResult],

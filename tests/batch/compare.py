@@ -12,9 +12,10 @@ Every file must be in both folders with the same bytes, except:
   2026-12-22T01:04:19+00:00 vbeam 0.1.0 extract"), adapt's CPU time ("CPU 1.4 s for features, ...,
   6.8 s per minute of audio") and bw's speed ("utt 0.024x 2.097e", per utterance and overall): wall-clock and CPU
   figures all.
-- the adapted model's ``manifest.json`` and adapt's stage stamps (``work/stamps/*.json``): compared as
-  parsed JSON without their clock entries (``created``, ``time``, ``cpu_s``, ``wall_s``,
-  ``cpu_s_per_audio_minute``); the model's files themselves byte for byte.
+- the adapted model's ``manifest.json``, adapt's stage stamps (``work/stamps/*.json``) and a
+  condition's ``images.json`` (``vbeam simulate --images``): compared as parsed JSON without their
+  clock entries (``created``, ``time``, ``cpu_s``, ``wall_s``, ``cpu_s_per_audio_minute``,
+  ``timings_s``); the model's files and the images themselves byte for byte.
 - files that are no result: ``.take.lock`` (the manifest's lock) and batch's own ``.vbeam-batch/``.
 """
 
@@ -28,7 +29,7 @@ IGNORED = {".take.lock", ".vbeam-batch"}
 CLOCK = re.compile(rb"simulated [0-9.]+x real time|rendered in [0-9.]+ s|\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d[+-]\d\d:\d\d"
                    rb"|CPU [0-9.]+ s for .*?, [0-9.]+ s per minute of audio"
                    rb"|\b(?:utt|upd|fwd|bwd|gau|rsts|rstf|rstu)? +[0-9.]+x +[0-9.]+e\b")
-CLOCK_KEYS = {"created", "time", "cpu_s", "wall_s", "cpu_s_per_audio_minute"}
+CLOCK_KEYS = {"created", "time", "cpu_s", "wall_s", "cpu_s_per_audio_minute", "timings_s"}
 
 
 def files(root: Path) -> set[str]:
@@ -51,10 +52,11 @@ def _without_clock(value: object) -> object:
     return value
 
 
-def _adapt_json(path: Path) -> bool:
-    """The adapted model's manifest or one of adapt's stage stamps."""
+def _clocked_json(path: Path) -> bool:
+    """The adapted model's manifest, one of adapt's stage stamps, or a condition's images.json."""
     return path.suffix == ".json" and (path.name == "manifest.json" and (path.parent / "mdef").is_file()
-                                       or path.parent.name == "stamps" and path.parent.parent.name == "work")
+                                       or path.parent.name == "stamps" and path.parent.parent.name == "work"
+                                       or path.name == "images.json")
 
 
 def differences(a: Path, b: Path) -> list[str]:
@@ -65,7 +67,7 @@ def differences(a: Path, b: Path) -> list[str]:
         pa, pb = a / name, b / name
         if pa.name == "take.json":
             same = _manifest(pa) == _manifest(pb)
-        elif _adapt_json(pa):
+        elif _clocked_json(pa):
             same = _without_clock(json.loads(pa.read_bytes())) == _without_clock(json.loads(pb.read_bytes()))
         elif pa.suffix in (".txt", ".log"):
             same = CLOCK.sub(b"", pa.read_bytes()) == CLOCK.sub(b"", pb.read_bytes())

@@ -27,6 +27,9 @@ def results(root: Path, *, created: str, cpu: float, speed: str, means: bytes = 
     (root / "model" / "adapt.txt").write_text(
         f"wrote map\nCPU {cpu} s for features, statistics and re-estimation, {cpu * 5} s per minute of audio\n")
     (root / "model" / "train.txt").write_text(f"wrote the training take\nrendered in {cpu * 7} s; adapt with: ...\n")
+    (root / "images" / "NST-1").mkdir(parents=True)
+    (root / "images" / "NST-1" / "images.json").write_text(json.dumps({"n_total": int(wer * 1000),
+                                                                      "timings_s": {"audio_render": cpu * 9}}))
     (root / "snr15" / "NST-1" / "scores").mkdir(parents=True)
     (root / "snr15" / "NST-1" / "scores" / "ds.json").write_text(json.dumps({"wer": wer}))
     return root
@@ -42,7 +45,7 @@ def test_a_changed_model_log_or_score_is_found(tmp_path: Path) -> None:
     a = results(tmp_path / "a", created="t0", cpu=1.4, speed="0.024")
     b = results(tmp_path / "b", created="t1", cpu=1.5, speed="0.031", means=b"\x01\x03", loglik="-1.479115e+02",
                 wer=12.6)
-    assert differences(a, b) == ["differs: model/map/manifest.json", "differs: model/map/means",
+    assert differences(a, b) == ["differs: images/NST-1/images.json", "differs: model/map/manifest.json", "differs: model/map/means",
                                  "differs: model/map/work/logs/bw.0.log", "differs: model/map/work/stamps/bw.json",
                                  "differs: snr15/NST-1/scores/ds.json"]
     (b / "model" / "lm.txt").write_text("x")

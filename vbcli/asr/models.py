@@ -16,8 +16,10 @@ MANIFEST_SCHEMA = "vbeam.adapted-model"
 
 
 def model_summary(hmm: str | os.PathLike[str]) -> dict[str, Any] | None:
-    """What a score file records of an adapted model directory: its manifest's hash and summary,
-    and whether the model files still hash as the manifest says; None without a manifest."""
+    """What a score file records of an adapted model directory: its manifest's summary with the
+    SHA-256 of each model file, and whether the files still hash as the manifest says; None without a
+    manifest.  Not the manifest's own hash nor its creation time: they change with every run of
+    ``vbeam adapt`` (its CPU times), and the same model must give the same score file."""
     path = Path(hmm) / MANIFEST
     if not path.is_file():
         return None
@@ -29,8 +31,7 @@ def model_summary(hmm: str | os.PathLike[str]) -> dict[str, Any] | None:
         files = doc["files"]
         match = all((Path(hmm) / n).is_file() and sha256_file(Path(hmm) / n) == h for n, h in files.items())
         return {
-            "manifest": str(path), "manifest_sha256": sha256_file(path), "method": doc["method"],
-            "created": doc.get("created"), "base_model": doc["base_model"]["path"],
+            "manifest": str(path), "method": doc["method"], "files": files, "base_model": doc["base_model"]["path"],
             "takes": [t["path"] for t in training["takes"]], "utterances": training["utterances"],
             "audio_s": training["audio_s"], "speakers": training["speakers"],
             "excluded_speakers": training.get("excluded_speakers", []),

@@ -60,7 +60,7 @@ def pocketsphinx_files(hmm: str | None = None, lm: str | None = None, dictionary
 def describe_pocketsphinx(hmm: str | None = None, lm: str | None = None, dictionary: str | None = None,
                           jsgf: str | None = None) -> dict[str, Any]:
     """What a score file records: the model files (``pocketsphinx_files``); for a model made by
-    ``vbeam adapt``, ``hmm_manifest``: its manifest's hash and summary."""
+    ``vbeam adapt``, ``hmm_manifest``: its manifest's summary and the model files' hashes."""
     out: dict[str, Any] = pocketsphinx_files(hmm, lm, dictionary, jsgf)
     adapted = model_summary(str(out["hmm"]))
     if adapted is not None:
