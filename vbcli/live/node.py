@@ -18,8 +18,8 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from vbcli.bag.sinks.camera import intrinsics as camera_info_intrinsics
 from vbcli.bag.frames import image_array
+from vbcli.bag.sinks.camera import intrinsics as camera_info_intrinsics
 from vbcli.errors import BagError
 from vbcli.geometry import CameraIntrinsics
 from vbcli.live import messages as m
