@@ -78,3 +78,21 @@ def test_a_damaged_row_of_the_sqlite3_topics_table_is_left_out(tmp_path: Path) -
     bag = _damaged_base(tmp_path, "ros2-sqlite3", Damage(cut=15601))
     res = run("extract", bag, "-o", tmp_path / "t", "-j", "1")
     assert res.exit_code == 1 and "rows of the topics table are damaged" in res.output, res.output
+
+
+def test_a_damaged_stored_definition_that_still_parses_is_refused_by_name(tmp_path: Path) -> None:
+    """A changed byte in a sqlite3 bag's stored definition of AudioDataStamped renames its field
+    ``audio``: the messages decode without it (AttributeError); now refused naming the type."""
+    import sqlite3
+
+    base = build(tmp_path / "base", "ros2-sqlite3")
+    db = base.root / base.storage
+    con = sqlite3.connect(db)
+    con.execute("UPDATE message_definitions SET encoded_message_definition = "
+                "replace(encoded_message_definition, 'AudioData audio', 'AudioData audim') "
+                "WHERE topic_type = 'audio_common_msgs/msg/AudioDataStamped'")
+    con.commit()
+    con.close()
+    res = run("extract", base.root / base.bag, "-o", tmp_path / "t", "-j", "1")
+    assert res.exit_code == 1, res.output
+    assert "AudioDataStamped message lacks the fields vbeam reads" in res.output

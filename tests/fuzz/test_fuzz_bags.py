@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.bag.bagmaker import Spec, write_bag
@@ -165,7 +165,13 @@ def exercise(base: Base, damage: Damage, allow: bool, existing: bool, overwrite:
             check_flipped(base.ref, out, base.ref.touched([at for at, _ in damage.flips]))
 
 
+# an extract costs ~0.3 s (a sqlite3 bag with changed bytes more): half the profile's examples
+# per test keeps the ci profile's whole fuzz suite under 2 minutes (ci: 20 per test, thorough: 500)
+EXAMPLES = max(5, settings.default.max_examples // 2)
+
+
 def fuzz(fmt: str, kind: str):  # type: ignore[no-untyped-def]
+    @settings(max_examples=EXAMPLES)
     @given(data=st.data())
     def test(bases: Bases, data: st.DataObject) -> None:
         base = bases[fmt]

@@ -43,6 +43,7 @@ from vbcli.bag.types import (
     Raw,
     typestore_for,
 )
+from vbcli.errors import MessageError
 
 Decoded = tuple[Any, ...]
 Decoder = Callable[[Raw], Decoded]
@@ -219,12 +220,23 @@ def _nested(fielddefs: Any) -> list[str]:
     return out
 
 
+def misfit(msgtype: str, exc: Exception) -> MessageError:
+    """A decoded message without the fields vbeam reads (the bag's definition of its type is damaged
+    or not the standard one)."""
+    return MessageError(f"a {msgtype} message lacks the fields vbeam reads ({exc}): the bag's definition of "
+                        f"{msgtype} is damaged or not the standard one")
+
+
 def decoder(store: Typestore, fmt: str, msgtype: str, deserialize: Callable[[Raw, str], Any],
             slow: Callable[[Any], Decoded]) -> Decoder:
     """``raw -> tuple`` for ``msgtype``: the fast path where it applies, else ``slow(deserialize(raw))``."""
 
     def slow_path(raw: Raw) -> Decoded:
-        return slow(deserialize(raw, msgtype))
+        msg = deserialize(raw, msgtype)
+        try:
+            return slow(msg)
+        except (AttributeError, TypeError, IndexError, ValueError) as exc:
+            raise misfit(msgtype, exc) from exc
 
     fast = FAST.get(msgtype)
     if fast is None or not is_standard(store, msgtype, fmt):

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from vbcli.bag.audio import info_fields
+from vbcli.bag.raw import misfit
 from vbcli.bag.sinks import Context, Finished, Sink
 from vbcli.bag.types import AUDIO_INFO, Raw
 from vbcli.errors import AudioFormatError
@@ -25,7 +26,11 @@ class AudioInfoSink(Sink):
                 f"{key['rate']} Hz")
 
     def add(self, stamp_ns: int, raw: Raw) -> None:
-        new = info_fields(self.ctx.src.deserialize(raw, AUDIO_INFO))
+        msg = self.ctx.src.deserialize(raw, AUDIO_INFO)
+        try:
+            new = info_fields(msg)
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise misfit(AUDIO_INFO, exc) from exc
         if new == self.current:
             return
         at = (stamp_ns - self.ctx.src.start_ns) / 1e9

@@ -6,6 +6,7 @@ import json
 import math
 from typing import Any
 
+from vbcli.bag.raw import misfit
 from vbcli.bag.sinks import Context, Finished, Sink
 from vbcli.bag.types import CAMERA_INFO, Raw
 from vbcli.errors import MessageError
@@ -41,7 +42,11 @@ class CameraInfoSink(Sink):
 
     def add(self, stamp_ns: int, raw: Raw) -> None:
         if self.camera is None:
-            self.camera = intrinsics(self.ctx.src.deserialize(raw, CAMERA_INFO))
+            msg = self.ctx.src.deserialize(raw, CAMERA_INFO)
+            try:
+                self.camera = intrinsics(msg)
+            except (AttributeError, TypeError, IndexError, ValueError) as exc:
+                raise misfit(CAMERA_INFO, exc) from exc
 
     def finish(self) -> Finished:
         out = Finished()

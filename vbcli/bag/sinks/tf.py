@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from vbcli.bag.raw import misfit
 from vbcli.bag.sinks import LOG, Context, Finished, Sink, Table, header_ns
 from vbcli.bag.types import TF_MESSAGE, Raw
 from vbcli.take import BASE_POSE_FILE
@@ -25,6 +26,12 @@ class TfSink(Sink):
 
     def add(self, stamp_ns: int, raw: Raw) -> None:
         msg = self.ctx.src.deserialize(raw, TF_MESSAGE)
+        try:
+            self._add(stamp_ns, msg)
+        except (AttributeError, TypeError) as exc:
+            raise misfit(TF_MESSAGE, exc) from exc
+
+    def _add(self, stamp_ns: int, msg: Any) -> None:
         for tr in msg.transforms:
             parent = str(tr.header.frame_id).lstrip("/")
             child = str(tr.child_frame_id).lstrip("/")
