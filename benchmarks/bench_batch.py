@@ -34,7 +34,8 @@ from vbcli.batch.cluster import connect, run_graph  # noqa: E402
 from vbcli.batch.graph import REPRODUCE_DEFAULTS, make_step, reproduction  # noqa: E402
 from vbcli.batch.steps import STATE, stamp_path, vbeam_command  # noqa: E402
 
-METHODS = REPRODUCE_DEFAULTS["methods"]
+# the six plain methods (a +pf beam costs the same to decode; docs/benchmarks.md measured these six)
+METHODS = tuple(m for m in REPRODUCE_DEFAULTS["methods"] if not m.endswith("+pf"))
 ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
 
@@ -55,8 +56,8 @@ def decoding(work: Path, takes: int) -> None:
         vbeam("beamform", "-q", "t0", "--method", m, cwd=work)
     for i in range(1, takes):
         shutil.copytree(work / "t0", work / f"t{i}")
-    steps = [make_step("score", f"score:t{i}:{m}", [], f"t{i}", method=m, q="-q", score_jobs=1, dir=".",
-                       cond=f"t{i}") for i in range(takes) for m in METHODS]
+    steps = [make_step("score", f"score:t{i}:{m}", [], f"t{i}", method=m, q="-q", score_jobs=1,
+                       score_opts=[], score_deps=[], dir=".", cond=f"t{i}") for i in range(takes) for m in METHODS]
     walls = {}
     os.chdir(work)
     for n in (1, 2):
