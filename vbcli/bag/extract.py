@@ -42,7 +42,7 @@ from vbcli.bag.options import NONE, ExtractOptions
 from vbcli.bag.roles import ROLES, Topics, select_topics
 from vbcli.bag.sidecar import Window, find_references, has_truth, import_references, import_truth
 from vbcli.bag.sinks import Context, Finished, Sink, header_ns
-from vbcli.bag.sinks.audio import AudioSink, audio_payload
+from vbcli.bag.sinks.audio import HARK_SCALE, AudioSink, audio_payload
 from vbcli.bag.sinks.audioinfo import AudioInfoSink
 from vbcli.bag.source import open_bag
 from vbcli.bag.topics import AUDIO_TYPES, conns_by_topic, fields, is_hark
@@ -77,7 +77,6 @@ RECOVERED = {  # what --list says of a bag read by a recovery scan
     "ros2-sqlite3": "no metadata.yaml, a left-over write-ahead log or a damaged database: rows read by scanning",
 }
 HARK_RATE = 16000  # HarkWave does not carry its rate: HARK's default unless --rate
-HARK_SCALE = 32768.0
 
 
 @dataclass

@@ -122,8 +122,8 @@ class Ros1Scan(BagSource):
         self.path = path
         self._conns: dict[int, Connection] = {}
         records = ((item[0], item[1]) for kind, item in self._records(collect=True) if kind == "msg")
-        self._total = self._tally(records, self._conns, "ros1")
-        self._scan_stop = self._stop_info
+        self._tally(records, self._conns, "ros1")
+        self.stopped = self._stop_info
 
     def _records(self, collect: bool) -> Iterator[tuple[str, Any]]:
         """Records in file order: ("msg", (conn, time, raw)) and ("lost", (conn or None, first time or None,

@@ -89,7 +89,6 @@ def _open_ros1(items: list[Path]) -> BagSource:
             raise
         LOG.warning("%s; scanning the file sequentially", exc.message)
         scan = Ros1Scan(items[0])
-        scan.stopped = scan._scan_stop
         return _scanned(scan, exc.message)
 
 
