@@ -39,7 +39,6 @@ class RunReport:
 
     outcomes: dict[str, Outcome] = field(default_factory=dict)
     workers: int = 0
-    seconds: float = 0.0
 
     def count(self, status: str) -> int:
         return sum(1 for o in self.outcomes.values() if o.status == status)

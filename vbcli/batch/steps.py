@@ -48,7 +48,6 @@ class Outcome:
     exit_code: int | None = None
     error: str = ""
     stdout: str = ""
-    worker: str = ""
     cpu_seconds: float = 0.0
 
     @property
@@ -158,15 +157,6 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
-def _worker_name() -> str:
-    try:
-        from distributed import get_worker  # only inside a Dask worker
-
-        return str(get_worker().address)
-    except (ImportError, ValueError):
-        return ""
-
-
 def _tail(text: str) -> str:
     lines = [line for line in text.strip().splitlines() if line.strip()]
     return "\n".join(lines[-STDERR_SHOWN:])
@@ -182,15 +172,14 @@ def run_step(step: Step, results: str, cwd: str, *needed: Outcome) -> Outcome:
     retry a step that fails for its input.  A worker that dies while the step runs is another
     matter: Dask reruns the task elsewhere and this function starts over.
     """
-    worker = _worker_name()
     failed = [n.key for n in needed if not n.ok]
     if failed:
-        return Outcome(step.key, "skipped", error=f"needs {', '.join(failed)}", worker=worker)
+        return Outcome(step.key, "skipped", error=f"needs {', '.join(failed)}")
     if up_to_date(step, results, cwd):
-        return Outcome(step.key, "up-to-date", worker=worker)
+        return Outcome(step.key, "up-to-date")
     missing = [name for name in step.inputs if not _at(cwd, name).exists()]
     if missing:
-        return Outcome(step.key, "failed", error=f"missing input: {', '.join(missing)}", worker=worker)
+        return Outcome(step.key, "failed", error=f"missing input: {', '.join(missing)}")
     before = hashes(step.inputs, cwd)
     for folder in step.mkdirs:
         _at(cwd, folder).mkdir(parents=True, exist_ok=True)
@@ -200,7 +189,7 @@ def run_step(step: Step, results: str, cwd: str, *needed: Outcome) -> Outcome:
     if code != 0:
         how = f"exit {code}" if code > 0 else f"killed by signal {-code}"
         error = _tail(err.decode("utf-8", "replace")) or "(nothing on stderr)"
-        return Outcome(step.key, "failed", seconds, code, f"{how}: {error}", worker=worker, cpu_seconds=cpu)
+        return Outcome(step.key, "failed", seconds, code, f"{how}: {error}", cpu_seconds=cpu)
     stdout = ""
     if step.stdout == DEVNULL:
         pass
@@ -213,7 +202,7 @@ def run_step(step: Step, results: str, cwd: str, *needed: Outcome) -> Outcome:
              "outputs": hashes(step.outputs, cwd), "seconds": round(seconds, 3),
              "cpu_seconds": round(cpu, 3), "vbeam_version": vbcli.__version__}
     write_text(stamp_path(_at(cwd, results), step.key), json.dumps(stamp, indent=1, sort_keys=True) + "\n", overwrite=True)
-    return Outcome(step.key, "ran", seconds, 0, stdout=stdout, worker=worker, cpu_seconds=cpu)
+    return Outcome(step.key, "ran", seconds, 0, stdout=stdout, cpu_seconds=cpu)
 
 
 def _run(argv: list[str], cwd: str) -> tuple[int, bytes, bytes, float]:
@@ -243,5 +232,4 @@ def read_token(path: str, token: str, cwd: str) -> dict[str, str]:
         seen = f"{path} not readable: {exc.strerror or exc}"
     if seen == token and not Path(cwd).is_dir():
         seen = f"no folder {cwd} (the working folder the steps' paths are relative to)"
-    return {"seen": "ok" if seen == token else seen, "version": vbcli.__version__,
-            "python": sys.executable}
+    return {"seen": "ok" if seen == token else seen, "version": vbcli.__version__}
