@@ -98,12 +98,13 @@ def pooled_test(kind: str, baseline: str, system: str, strata: Sequence[Stratum]
 Cells = Mapping[tuple[str, str, str], ScoreFile]  # (group, condition, method) -> score
 
 
-def _label(group: str, condition: str) -> str:
+def cell_label(group: str, condition: str) -> str:
+    """A cell's name in a report over several folders: ``snr5/NST-1`` (just ``NST-1`` in one folder)."""
     return f"{group}/{condition}" if group else condition
 
 
 def _method_strata(cells: Cells, a: str, b: str) -> list[Stratum]:
-    return [Stratum(_label(g, c), f, cells[(g, c, b)]) for (g, c, m), f in cells.items()
+    return [Stratum(cell_label(g, c), f, cells[(g, c, b)]) for (g, c, m), f in cells.items()
             if m == a and (g, c, b) in cells]
 
 
@@ -125,7 +126,7 @@ def _servo_strata(cells: Cells, method: str) -> list[Stratum]:
         a, b = _position_ids(fixed), _position_ids(servo)
         if set(a.ids) != set(b.ids):
             continue  # not the same utterances (another seed or recording): not a paired cell
-        out.append(Stratum(_label(g, c[len(FIXED) + 1:]), a, b))
+        out.append(Stratum(cell_label(g, c[len(FIXED) + 1:]), a, b))
     return out
 
 

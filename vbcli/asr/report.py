@@ -21,10 +21,18 @@ from pathlib import Path
 
 from vbcli.asr.compare import compare_pair
 from vbcli.asr.evaluate import ScoreFile
-from vbcli.asr.pooled import POOLED_COLUMNS, PooledTest, pooled_markdown, pooled_rows, pooled_tests
+from vbcli.asr.pooled import (
+    POOLED_COLUMNS,
+    PooledTest,
+    cell_label,
+    pooled_markdown,
+    pooled_rows,
+    pooled_tests,
+)
 from vbcli.charts import method_colours, order_conditions, order_methods
 from vbcli.errors import ScoreError, UsageError
 from vbcli.fsio import atomic_path, check_writable, write_text
+from vbcli.take import SCORES_DIR
 
 SIGNIFICANCE = 0.05
 
@@ -61,7 +69,7 @@ class Report:
 def _group(f: ScoreFile) -> str:
     """The directory a score's take is in (``results/snr5/NST-1/scores/ds.json`` -> ``snr5``)."""
     path = Path(f.path)
-    return (path.parent.parent.parent if path.parent.name == "scores" else path.parent).name
+    return (path.parent.parent.parent if path.parent.name == SCORES_DIR else path.parent).name
 
 
 def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resamples: int = 1000,
@@ -82,7 +90,7 @@ def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resam
     cells3: dict[tuple[str, str, str], ScoreFile] = {}
     for f, (cond, method) in zip(files, keys, strict=True):
         group = _group(f) if qualify else ""
-        key = (f"{group}/{cond}" if group else cond, method)
+        key = (cell_label(group, cond), method)
         if key in by_key:
             where = f" in {group}/" if group else ""
             raise ScoreError(f"two scores for condition {cond!r} and method {method!r}{where}: "
