@@ -11,6 +11,7 @@ command, a ``trajectory_msgs/JointTrajectory`` from Debian's package.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import threading
@@ -41,6 +42,7 @@ def _ros() -> Any:
     return rospy, rosgraph
 
 
+@functools.cache
 def raw_class(ros1_type: str) -> type:
     """A message class publishing pre-serialised bytes as ``ros1_type`` (its definition and MD5)."""
     import genpy
