@@ -46,7 +46,6 @@ class AoiFeed:
         self._aoi: list[float] = []
         self._usable: list[bool] = []
         self.closed = False
-        self.rows = 0  # rows added over the feed's life
 
     def add(self, stamp_ns: int, aoi_deg: float, state: str) -> None:
         pos = (int(stamp_ns) - self.time_base_ns) * self.sample_rate / 1e9
@@ -57,7 +56,6 @@ class AoiFeed:
         self._pos.append(float(pos))
         self._aoi.append(float(aoi_deg) if usable else math.nan)
         self._usable.append(usable)
-        self.rows += 1
 
     def close(self) -> None:
         """No more rows: every angle is final (after the last row the last angle is held)."""

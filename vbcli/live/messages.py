@@ -12,7 +12,6 @@ announces.
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -126,6 +125,3 @@ def audio_payload(msg: Any, ros1_type: str) -> np.ndarray:
     """The chunk's bytes of an AudioData or AudioDataStamped message."""
     return np.asarray(msg.audio.data if ros1_type == AUDIO_DATA_STAMPED else msg.data, dtype=np.uint8)
 
-
-def float_degrees(value: float) -> float:
-    return float(value) if math.isfinite(value) else math.nan
