@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from vbcli.cli import cli
 from vbcli.sim.run import IMAGES_FILES, mix_images, render_images, simulate
 from vbcli.sim.scene import CONDITIONS, PRESETS, Scene
-from vbcli.take import TRUTH_FILES
+from vbcli.take import TRUTH_FILES, from_dict
 
 from .conftest import tiny_request
 from .test_sim_run import read_bag
@@ -30,8 +30,8 @@ def same_outputs(a: Path, b: Path) -> None:
 def test_scene_round_trips_through_json() -> None:
     scene = replace(CONDITIONS["VbST-2"].apply(replace(Scene(), **PRESETS["sample"].overrides)),  # type: ignore[arg-type]
                     fps=7.5, room_m=(7.0, 5.5, 2.8))
-    assert Scene.from_dict(json.loads(json.dumps(scene.to_dict()))) == scene
-    assert Scene.from_dict(json.loads(json.dumps(asdict(scene)))) == scene
+    assert from_dict(Scene, json.loads(json.dumps(scene.to_dict()))) == scene
+    assert from_dict(Scene, json.loads(json.dumps(asdict(scene)))) == scene
 
 
 @pytest.mark.parametrize("condition", ["NST-2", "VbST-1"])

@@ -78,7 +78,7 @@ from vbcli.sim.speech import (
     sentences,
     sentences_sha256,
 )
-from vbcli.take import TABLES, TRUTH_FILES, truth_dir_for, write_table
+from vbcli.take import TABLES, TRUTH_FILES, from_dict, truth_dir_for, write_table
 from vbcli.vision.servo import Detector, HeadServo, ServoParams
 
 LOG = logging.getLogger("vbcli.sim")
@@ -441,7 +441,7 @@ def mix_images(images: str | os.PathLike[str], snr_db: float, output: str | os.P
     check_writable(truth, overwrite)
     bag_path.parent.mkdir(parents=True, exist_ok=True)
     request = state["request"]
-    scene = replace(Scene.from_dict(state["scene"]), snr_db=snr_db)
+    scene = replace(from_dict(Scene, state["scene"]), snr_db=snr_db)
     p_s, p_n = float(state["speech_power"]), float(state["noise_power"])
     noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
     n_total, n_ch, ref = int(state["n_total"]), int(state["n_channels"]), int(state["reference"])

@@ -200,12 +200,6 @@ class Scene:
         }
         return data
 
-    @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Scene:
-        """The scene ``to_dict`` (or ``asdict``, e.g. read back from JSON) described; ``derived`` ignored."""
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "derived"}
-        values["motion"] = Motion(**values["motion"])  # type: ignore[arg-type]
-        return cls(**values)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
