@@ -211,15 +211,18 @@ def run_node(session: LiveSession, options: RosOptions, servo: bool, recorder: A
     # subscribed before the topics exist: nothing a publisher sends once connected is missed
     # frames: a queue of 2 s at 15 fps (a detector slower than the camera drops the oldest, rospy's rule);
     # audio and the small topics: long queues, nothing dropped
-    subs = [rospy.Subscriber(t, rospy.AnyMsg, callback, callback_args=t, queue_size=30 if t == topics.image else 1000,
-                             buff_size=1 << 24) for t in topics.inputs()]
-    LOG.info("vbeam_live on %s: %s -> %s/aoi, %s/audio", uri, ", ".join(topics.inputs()), rospy.get_name(),
-             rospy.get_name())
-    if on_start is not None:
-        on_start()
-    start = time.monotonic()
+    # (inside the try: a Ctrl-C as soon as the master lists the subscriptions is the normal end too)
+    subs: list[Any] = []
     terminated: BaseException | None = None
     try:
+        for t in topics.inputs():
+            subs.append(rospy.Subscriber(t, rospy.AnyMsg, callback, callback_args=t,
+                                         queue_size=30 if t == topics.image else 1000, buff_size=1 << 24))
+        LOG.info("vbeam_live on %s: %s -> %s/aoi, %s/audio", uri, ", ".join(topics.inputs()), rospy.get_name(),
+                 rospy.get_name())
+        if on_start is not None:
+            on_start()
+        start = time.monotonic()
         _wait_for_topic(rosgraph, topics.audio, options.timeout_s, stop.is_set)
         while not stop.is_set() and not rospy.is_shutdown():
             time.sleep(0.05)
