@@ -156,13 +156,30 @@ docs/img/wer.png: $(DEMO)/report/report.md
 	cp $(DEMO)/report/wer.png $@
 
 # --- make reproduce: the paper's experiment in simulation ------------------
+# Your own recordings instead of the simulation: BAGS="a.bag b.bag" REFS="a_refs b_refs"
+# (a Kaldi dir or an STM file per bag, same order; the condition is the bag's name);
+# optionally TRUTHS="a.truth b.truth" (ground-truth folders, for the tracking error).
+BAGS ?=
+REFS ?=
+TRUTHS ?=
+# Everything of a run goes into RESULTS; your bags' run defaults to its own folder, results/user,
+# so that it never replaces a simulated run's summary.md and tracking.csv.
+ifeq ($(strip $(BAGS)),)
 RESULTS ?= results
+else
+RESULTS ?= results/user
+endif
 UTTS ?= 60
 SNRS ?= 5 10 15 20
 CONDITIONS ?= NST-1 NST-2 VbST-1 VbST-2
 # Beam names: a method of the registry, or METHOD+pf for that method with the post-filter
 # (vbeam beamform --method METHOD --postfilter, which names its beam METHOD+pf).
 REPRO_METHODS ?= beamformit beamformit-aoi ds-aoi ref ds mvdr-aoi beamformit+pf beamformit-aoi+pf ds-aoi+pf mvdr-aoi+pf
+ifneq ($(filter reproduce reproduce-figures,$(MAKECMDGOALS)),)
+ifeq ($(filter $(BASELINE),$(REPRO_METHODS)),)
+$(error BASELINE=$(BASELINE) is not one of REPRO_METHODS ($(REPRO_METHODS)): add it to REPRO_METHODS or choose another BASELINE)
+endif
+endif
 SEED ?= 1
 # The recogniser every beam is scored with: adapted (the bundled en-us model MAP-adapted to
 # simulated EbT-like training data, vbeam simulate --train + vbeam adapt, with the task trigram of
@@ -188,13 +205,6 @@ SCORE_DEPS =
 else
 $(error RECOGNISER=$(RECOGNISER): use adapted, tasklm or bundled)
 endif
-# Your own recordings instead of the simulation: BAGS="a.bag b.bag" REFS="a_refs b_refs"
-# (a Kaldi dir or an STM file per bag, same order; the condition is the bag's name);
-# optionally TRUTHS="a.truth b.truth" (ground-truth folders, for the tracking error).
-BAGS ?=
-REFS ?=
-TRUTHS ?=
-
 # The recogniser, trained once: EbT-like training take (train split only) -> MAP model; task LM.
 $(TRAIN_TAKE)/audio.wav:
 	@mkdir -p $(MODEL_DIR)
@@ -273,41 +283,56 @@ else
 ifneq ($(words $(BAGS)),$(words $(REFS)))
 $(error give one reference (REFS=...) per bag (BAGS=...): $(words $(BAGS)) bags, $(words $(REFS)) references)
 endif
-USER_DIR = $(RESULTS)/user
+ifneq ($(strip $(TRUTHS)),)
+ifneq ($(words $(BAGS)),$(words $(TRUTHS)))
+$(error give ground truth (TRUTHS=...) for every bag or none: $(words $(BAGS)) bags, $(words $(TRUTHS)) truths)
+endif
+endif
+# Your bags' run has vbeam batch's layout (BAGS --refs ... -o RESULTS): the takes RESULTS/<bag name>/
+# beside RESULTS/model/, report/, logs/, tracking/, tracking.csv and summary.md.
 USER_CONDS = $(foreach b,$(BAGS),$(basename $(notdir $(b))))
+USER_TWICE = $(foreach c,$(sort $(USER_CONDS)),$(if $(word 2,$(filter $(c),$(USER_CONDS))),$(c)))
+ifneq ($(strip $(USER_TWICE)),)
+$(error BAGS: two bags are named '$(firstword $(USER_TWICE))' (a take is named after its bag): rename or link one under another name)
+endif
+USER_TAKEN = $(filter model report logs tracking tracking.csv summary.md,$(USER_CONDS))
+ifneq ($(strip $(USER_TAKEN)),)
+$(error BAGS: a bag named '$(firstword $(USER_TAKEN))' would be written over $(RESULTS)/$(firstword $(USER_TAKEN)) (the run's own output): rename or link the bag under another name)
+endif
 define user_rules
-$(USER_DIR)/$(basename $(notdir $(1)))/audio.wav: $(1)
-	$$(VBEAM) extract $$(Q) $(1) --refs $(2) $(if $(3),--truth $(3)) -o $(USER_DIR)/$(basename $(notdir $(1))) --overwrite
-$(call take_rules,$(USER_DIR),$(basename $(notdir $(1))))
+$(RESULTS)/$(basename $(notdir $(1)))/audio.wav: $(1)
+	$$(VBEAM) extract $$(Q) $(1) --refs $(2) $(if $(3),--truth $(3)) -o $(RESULTS)/$(basename $(notdir $(1))) --overwrite
+$(call take_rules,$(RESULTS),$(basename $(notdir $(1))))
 endef
 $(foreach i,$(shell seq 1 $(words $(BAGS))),$(eval $(call user_rules,$(word $(i),$(BAGS)),$(word $(i),$(REFS)),$(word $(i),$(TRUTHS)))))
-$(eval $(call report_rules,$(USER_DIR),$(USER_CONDS)))
-SNR_DIRS = $(USER_DIR)
-REPORTS = $(USER_DIR)/report/report.csv
+$(eval $(call report_rules,$(RESULTS),$(USER_CONDS)))
+SNR_DIRS = $(RESULTS)
+REPORTS = $(RESULTS)/report/report.csv
 EVALS =
-TRACKING = $(foreach c,$(USER_CONDS),$(USER_DIR)/tracking/$(c).csv)
+TRACKING = $(foreach c,$(USER_CONDS),$(RESULTS)/tracking/$(c).csv)
 CURVES =
 POOLED =
 endif
 
 # make reproduce SCHEDULER=tcp://host:8786: the same graph (the same commands and files) on a
-# Dask cluster, through vbeam batch --reproduce (docs/cluster.md); BATCH_WORKERS=N instead runs it
-# on a local Dask cluster of N workers.
+# Dask cluster, through vbeam batch (--reproduce, or your BAGS with --refs; docs/cluster.md);
+# BATCH_WORKERS=N instead runs it on a local Dask cluster of N workers.
 SCHEDULER ?=
 BATCH_WORKERS ?=
+BATCH_COMMON = $(foreach m,$(REPRO_METHODS),--method $(m)) --baseline $(BASELINE) --score-jobs $(SCORE_JOBS) \
+  --recogniser $(RECOGNISER) --train-utterances $(TRAIN_UTTS) --train-seed $(TRAIN_SEED) --adapt-jobs $(ADAPT_JOBS) \
+  --overwrite $(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH_WORKERS),--workers $(BATCH_WORKERS))
+ifeq ($(strip $(BAGS)),)
 BATCH_ARGS = --reproduce -o $(RESULTS) --utterances $(UTTS) $(foreach s,$(SNRS),--snr $(s)) \
-  $(foreach c,$(CONDITIONS),--condition $(c)) $(foreach m,$(REPRO_METHODS),--method $(m)) --seed $(SEED) \
-  --baseline $(BASELINE) --score-jobs $(SCORE_JOBS) --recogniser $(RECOGNISER) --train-utterances $(TRAIN_UTTS) \
-  --train-seed $(TRAIN_SEED) --adapt-jobs $(ADAPT_JOBS) --overwrite \
-  $(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH_WORKERS),--workers $(BATCH_WORKERS))
+  $(foreach c,$(CONDITIONS),--condition $(c)) --seed $(SEED) $(BATCH_COMMON)
+else
+BATCH_ARGS = $(BAGS) $(foreach r,$(REFS),--refs $(r)) $(foreach t,$(TRUTHS),--truth $(t)) -o $(RESULTS) $(BATCH_COMMON)
+endif
 
 ifeq ($(strip $(SCHEDULER)$(BATCH_WORKERS)),)
 reproduce: $(RESULTS)/summary.md
 	@cat $<
 else
-ifneq ($(strip $(BAGS)),)
-$(error SCHEDULER/BATCH_WORKERS run the simulated reproduction; for your own bags run vbeam batch BAGS --refs ... directly)
-endif
 reproduce:
 	$(VBEAM) batch $(BATCH_ARGS)
 	@cat $(RESULTS)/summary.md

@@ -202,8 +202,9 @@ def test_a_bag_that_fails_is_reported_once_and_the_others_go_on(base: Path, tmp_
                  "--refs", str(bags / "NST-1.truth"), "--method", "ds", "--baseline", "ds", "-o", "archive",
                  "--train-utterances", TRAIN_UTTS, "--workers", "2")
     assert proc.returncode == 1, proc.stderr
-    # the recogniser's 3 steps and NST-1's 4 ran; broken's extract failed; the rest waits
-    assert counts(proc.stderr) == (7, 0, 1, 4)
+    # the recogniser's 3 steps and NST-1's 5 (its tracking row too) ran; broken's extract failed; its 4
+    # steps, the report, the tracking concat and the summary wait
+    assert counts(proc.stderr) == (8, 0, 1, 7)
     assert proc.stderr.count("failed: extract broken (take archive/broken)") == 1
     assert "1 step(s) failed:\n  extract broken: exit 1" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -212,7 +213,8 @@ def test_a_bag_that_fails_is_reported_once_and_the_others_go_on(base: Path, tmp_
     assert ours["totals"] == made["totals"] and ours["audio"]["sha256"] == made["audio"]["sha256"]
     model = ("model", "map", "means")  # the archive's own recogniser is make's, trained the same way
     assert (tmp_path / "archive").joinpath(*model).read_bytes() == (base / "make" / "results").joinpath(*model).read_bytes()
-    assert not (tmp_path / "archive" / "report").exists()
+    assert (tmp_path / "archive" / "tracking" / "NST-1.csv").is_file()
+    assert not (tmp_path / "archive" / "report").exists() and not (tmp_path / "archive" / "summary.md").exists()
 
 
 def _can_unshare() -> bool:

@@ -78,14 +78,14 @@ def _ancestors(steps, key, by_key):
     return seen
 
 
-@pytest.mark.parametrize("graph", ["reproduction", "archive"])
+@pytest.mark.parametrize("graph", ["reproduction", "archive", "archive without truth"])
 def test_every_file_a_step_reads_is_made_by_a_step_it_waits_for(graph):
     if graph == "reproduction":
         steps = reproduction("res", utts=2, snrs=[5, 20], conditions=["NST-1", "VbST-1"],
                              methods=REPRODUCE_DEFAULTS["methods"], seed=1, baseline="beamformit")
     else:
         steps = archive(["in/a.bag", "in/b.bag"], ["in/a_refs", "in/b_refs"], "out", methods=["ds", "ds-aoi"],
-                        baseline="ds", truths=["in/a.truth", "in/b.truth"])
+                        baseline="ds", truths=["in/a.truth", "in/b.truth"] if graph == "archive" else [])
     check_graph(steps)
     by_key = {s.key: s for s in steps}
     maker = {out: s.key for s in steps for out in s.outputs}
@@ -165,13 +165,20 @@ def test_every_kind_is_used():
     assert {s.kind for s in steps} == set(KINDS)
 
 
-def test_an_archive_without_truth_has_no_tracking_steps():
+def test_an_archive_without_truth_still_tracks_and_summarises():
     steps = archive(["x/a.bag", "y/b.bag"], ["ra", "rb"], "o", methods=["ds"], baseline="ds", recogniser="bundled")
-    assert [s.key for s in steps] == ["extract:a", "track:a", "beamform:a:ds", "score:a:ds", "extract:b",
-                                      "track:b", "beamform:b:ds", "score:b:ds", "report"]
-    assert steps[0].argv == ("extract", "-q", "x/a.bag", "--refs", "ra", "-o", "o/a", "--overwrite")
-    assert steps[3].argv == ("score", "-q", "o/a", "--beam", "ds", "--overwrite", "-j", "1")
-    assert steps[-1].argv == ("report", "-q", "o/a", "o/b", "--baseline", "ds", "-o", "o/report", "--overwrite")
+    assert [s.key for s in steps] == ["extract:a", "track:a", "beamform:a:ds", "score:a:ds", "tracking:a",
+                                      "extract:b", "track:b", "beamform:b:ds", "score:b:ds", "tracking:b", "report",
+                                      "concat:tracking", "summary"]
+    by_key = {s.key: s for s in steps}
+    assert by_key["extract:a"].argv == ("extract", "-q", "x/a.bag", "--refs", "ra", "-o", "o/a", "--overwrite")
+    assert by_key["score:a:ds"].argv == ("score", "-q", "o/a", "--beam", "ds", "--overwrite", "-j", "1")
+    assert by_key["report"].argv == ("report", "-q", "o/a", "o/b", "--baseline", "ds", "-o", "o/report", "--overwrite")
+    # the tracked |AOI| is a result without truth too (vbeam experiment aoi leaves the truth's columns n/a)
+    assert by_key["tracking:b"].argv == ("experiment", "aoi", "o/b", "-o", "o/tracking/b.csv", "--overwrite")
+    assert by_key["summary"].argv == ("experiment", "summary", "o/report/report.csv", "--tracking", "o/tracking.csv",
+                                      "--baseline", "ds", "-o", "o/summary.md", "--overwrite")
+    assert set(by_key["summary"].deps) == {"report", "concat:tracking"}
 
 
 def test_an_archive_scores_with_the_recogniser_it_trains_first():
@@ -193,7 +200,8 @@ def test_an_archive_scores_with_the_recogniser_it_trains_first():
     ({"bags": ["a.bag", "x/a.bag"], "refs": ["r", "s"]}, "bag given twice: a"),
     ({"baseline": "mvdr-aoi"}, "baseline 'mvdr-aoi' is not one of the methods"),
     ({"truths": ["t"]}, "every bag or none"),
-    ({"bags": ["a.bag", "x/model.bag"]}, "bag named 'model' would be written over OUT/model/"),
+    ({"bags": ["a.bag", "x/model.bag"]}, "bag named 'model' would be written over OUT/model"),
+    ({"bags": ["a.bag", "summary.md.bag"]}, "bag named 'summary.md' would be written over OUT/summary.md"),
     ({"recogniser": "kaldi"}, "unknown recogniser 'kaldi'"),
 ])
 def test_archive_refuses_what_cannot_work(kwargs, message):
@@ -203,17 +211,99 @@ def test_archive_refuses_what_cannot_work(kwargs, message):
         archive(**args)
 
 
+def batch_line(*args: str) -> list[str]:
+    """The one ``vbeam batch`` command line ``make -n reproduce ARGS`` runs (with SCHEDULER or BATCH_WORKERS)."""
+    out = subprocess.run(["make", "-n", "reproduce", "VBEAM=vbeam", "METHODS=ds", *args], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout
+    batch = [shlex.split(line) for line in out.splitlines() if line.startswith("vbeam batch")]
+    assert len(batch) == 1, out
+    return batch[0]
+
+
+def dry_run(batch: list[str]) -> list[list[str]]:
+    """What ``vbeam batch ... --dry-run`` prints, as sorted token lists starting with ``vbeam``."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    dry = subprocess.run([sys.executable, "-m", "vbcli", *batch[1:], "--dry-run"], cwd=ROOT, env=env,
+                         capture_output=True, text=True, check=True).stdout
+    prefix = len(shlex.split(shlex.join([sys.executable, "-m", "vbcli"])))
+    return sorted(["vbeam", *shlex.split(line)[prefix:]] for line in dry.splitlines())
+
+
 def test_make_reproduce_with_a_scheduler_runs_the_same_graph_through_vbeam_batch():
     args = ["RESULTS=res", "UTTS=3", "SNRS=5 20", "CONDITIONS=VbST-1 NST-2",
             "REPRO_METHODS=ds beamformit ds-aoi mvdr-aoi+pf", "SEED=7", "SCORE_JOBS=2", "TRAIN_UTTS=6",
             "ADAPT_JOBS=2"]
-    out = subprocess.run(["make", "-n", "reproduce", "VBEAM=vbeam", "METHODS=ds", "SCHEDULER=tcp://10.0.0.1:8786",
-                          *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout
-    batch = [shlex.split(line) for line in out.splitlines() if line.startswith("vbeam batch")]
-    assert len(batch) == 1 and batch[0][-2:] == ["--scheduler", "tcp://10.0.0.1:8786"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    dry = subprocess.run([sys.executable, "-m", "vbcli", *batch[0][1:], "--dry-run"], cwd=ROOT, env=env,
-                         capture_output=True, text=True, check=True).stdout
-    prefix = len(shlex.split(shlex.join([sys.executable, "-m", "vbcli"])))
-    ours = sorted(["vbeam", *shlex.split(line)[prefix:]] for line in dry.splitlines())
-    assert ours == make_commands(*args)
+    batch = batch_line("SCHEDULER=tcp://10.0.0.1:8786", *args)
+    assert batch[-2:] == ["--scheduler", "tcp://10.0.0.1:8786"]
+    assert dry_run(batch) == make_commands(*args)
+
+
+@pytest.fixture
+def bags(tmp_path: Path) -> list[str]:
+    """Two bags in different folders (make -n needs the files: they are the takes' prerequisites)."""
+    paths = [tmp_path / "x" / "a.bag", tmp_path / "y" / "b.bag"]
+    for path in paths:
+        path.parent.mkdir()
+        path.touch()
+    return [str(p) for p in paths]
+
+
+BAG_METHODS = ["ds", "ds-aoi", "mvdr-aoi+pf", "beamformit+pf"]
+
+
+@pytest.mark.parametrize("truths", [[], ["t/a.truth", "t/b.truth"]])
+@pytest.mark.parametrize(("recogniser", "model_steps"), [("adapted", 3), ("tasklm", 1), ("bundled", 0)])
+def test_an_archive_runs_the_makefiles_bags_command_lines(bags, truths, recogniser, model_steps):
+    steps = archive(bags, ["ra", "rb.stm"], "res", methods=BAG_METHODS, baseline="beamformit+pf", truths=truths,
+                    score_jobs=2, recogniser=recogniser, train_utts=5, train_seed=3, adapt_jobs=2)
+    ours = sorted(shlex.split(s.shell(["vbeam"])) for s in steps)
+    theirs = make_commands("RESULTS=res", f"BAGS={' '.join(bags)}", "REFS=ra rb.stm", f"TRUTHS={' '.join(truths)}",
+                           f"REPRO_METHODS={' '.join(BAG_METHODS)}", "BASELINE=beamformit+pf", "SCORE_JOBS=2",
+                           f"RECOGNISER={recogniser}", "TRAIN_UTTS=5", "TRAIN_SEED=3", "ADAPT_JOBS=2")
+    # the model; per bag extract, track, 4 beams and their scores, tracking; the report, concat, summary
+    assert len(ours) == model_steps + 2 * (2 + 2 * 4 + 1) + 3
+    assert ours == theirs
+    extracts = [c for c in ours if c[1] == "extract"]
+    assert extracts[1] == ["vbeam", "extract", "-q", bags[1], "--refs", "rb.stm",
+                           *(["--truth", truths[1]] if truths else []), "-o", "res/b", "--overwrite"]
+    assert ["vbeam", "experiment", "aoi", "res/a", "-o", "res/tracking/a.csv", "--overwrite"] in ours
+
+
+@pytest.mark.parametrize("workers", [["SCHEDULER=tcp://10.0.0.1:8786"], ["BATCH_WORKERS=3"]])
+@pytest.mark.parametrize("truths", [[], ["t/a.truth", "t/b.truth"]])
+def test_make_reproduce_of_bags_on_dask_runs_the_same_graph_through_vbeam_batch(bags, truths, workers):
+    args = ["RESULTS=res", f"BAGS={' '.join(bags)}", "REFS=ra rb", f"TRUTHS={' '.join(truths)}",
+            "REPRO_METHODS=ds ds-aoi+pf", "BASELINE=ds", "SCORE_JOBS=2", "RECOGNISER=tasklm", "TRAIN_UTTS=6",
+            "TRAIN_SEED=2", "ADAPT_JOBS=2"]
+    batch = batch_line(*workers, *args)
+    assert batch[:5] == ["vbeam", "batch", *bags, "--refs"]
+    assert batch[-2:] == (["--scheduler", "tcp://10.0.0.1:8786"] if "SCHEDULER" in workers[0] else ["--workers", "3"])
+    assert dry_run(batch) == make_commands(*args)
+
+
+def test_a_bags_run_defaults_to_its_own_results_folder(bags):
+    batch = batch_line("BATCH_WORKERS=1", f"BAGS={' '.join(bags)}", "REFS=ra rb", "REPRO_METHODS=ds", "BASELINE=ds")
+    assert batch[batch.index("-o") + 1] == "results/user"  # a simulated run's summary.md is never replaced
+    assert batch_line("BATCH_WORKERS=1", "REPRO_METHODS=ds", "BASELINE=ds")[3:5] == ["-o", "results"]
+
+
+@pytest.mark.parametrize(("names", "extra", "message"), [
+    (["x/a", "model"], {}, "a bag named 'model' would be written over res/model (the run's own output)"),
+    (["report", "x/a"], {}, "a bag named 'report' would be written over res/report"),
+    (["x/a", "logs"], {}, "a bag named 'logs' would be written over res/logs"),
+    (["tracking", "x/a"], {}, "a bag named 'tracking' would be written over res/tracking"),
+    (["x/a", "tracking.csv"], {}, "a bag named 'tracking.csv' would be written over res/tracking.csv"),
+    (["x/a", "a"], {}, "two bags are named 'a' (a take is named after its bag)"),
+    (["x/a", "y/b"], {"TRUTHS": "ta"}, "ground truth (TRUTHS=...) for every bag or none: 2 bags, 1 truths"),
+    (["x/a", "y/b"], {"BASELINE": "beamformit"}, "BASELINE=beamformit is not one of REPRO_METHODS (ds)"),
+    ([], {"BASELINE": "mvdr-aoi"}, "BASELINE=mvdr-aoi is not one of REPRO_METHODS (ds)"),  # simulated too
+])
+def test_make_reproduce_refuses_what_vbeam_batch_refuses(tmp_path, names, extra, message):
+    variables = {"RESULTS": "res", "REPRO_METHODS": "ds", "BASELINE": "ds",
+                 "BAGS": " ".join(f"{tmp_path}/{n}.bag" for n in names),
+                 "REFS": " ".join(f"r{i}" for i in range(len(names))), **extra}
+    proc = subprocess.run(["make", "-n", "reproduce", "VBEAM=vbeam", "METHODS=ds",
+                           *(f"{k}={v}" for k, v in variables.items())], cwd=ROOT, capture_output=True, text=True,
+                          check=False)
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert "vbeam" not in proc.stdout  # refused before any rule runs

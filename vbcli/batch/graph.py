@@ -315,8 +315,9 @@ def reproduction(results: str | os.PathLike[str], *, utts: int, snrs: Sequence[i
     return takes.steps
 
 
-#: Folders of an archive's results beside its takes: no bag may be named like one.
-ARCHIVE_FOLDERS = ("model", "report", "logs", "tracking")
+#: What an archive's run writes beside its takes (folders and files): no bag may be named like one
+#: (the Makefile's BAGS rules refuse the same names).
+ARCHIVE_FOLDERS = ("model", "report", "logs", "tracking", "tracking.csv", "summary.md")
 
 
 def archive(bags: Sequence[str | os.PathLike[str]], refs: Sequence[str | os.PathLike[str]],
@@ -325,16 +326,17 @@ def archive(bags: Sequence[str | os.PathLike[str]], refs: Sequence[str | os.Path
             recogniser: str = REPRODUCE_DEFAULTS["recogniser"], train_utts: int = REPRODUCE_DEFAULTS["train_utts"],
             train_seed: int = REPRODUCE_DEFAULTS["seed"], adapt_jobs: int = REPRODUCE_DEFAULTS["adapt_jobs"],
             quiet: bool = True) -> list[Step]:
-    """A lab's own bags (the Makefile's ``BAGS=... REFS=...`` rules): the recogniser once (into
-    OUT/model/), extract -> track -> every method -> score per bag, then one report over all takes
-    (OUT/<bag name>/, OUT/report/); with ground truth for every bag also the tracking error and
-    OUT/summary.md."""
+    """A lab's own bags (the Makefile's ``BAGS=... REFS=... [TRUTHS=...]`` rules with ``RESULTS=OUT``):
+    the recogniser once (into OUT/model/), extract -> track -> every method -> score and the tracking
+    row per bag, then one report over all takes (OUT/<bag name>/, OUT/report/), OUT/tracking.csv and
+    OUT/summary.md.  Tracking and summary run with or without ground truth: without it the tracked
+    |AOI| and the tracked fraction are still results (the truth's columns are n/a)."""
     names = [Path(b).stem for b in bags]
     _check_names("bag", names)
     _check_names("method", methods)
     taken = sorted(set(names) & set(ARCHIVE_FOLDERS))
     if taken:
-        raise UsageError(f"a bag named {taken[0]!r} would be written over OUT/{taken[0]}/ (batch's own folder)",
+        raise UsageError(f"a bag named {taken[0]!r} would be written over OUT/{taken[0]} (the run's own output)",
                          hint="rename or link the bag under another name")
     if len(refs) != len(bags):
         raise UsageError(f"give one reference (--refs) per bag: {len(bags)} bags, {len(refs)} references",
@@ -360,15 +362,12 @@ def archive(bags: Sequence[str | os.PathLike[str]], refs: Sequence[str | os.Path
     report = takes.add(make_step(
         "report", "report", scores, None, out=f"{root}/report", takes=[f"{root}/{c}" for c in names],
         scores=[f"{root}/{c}/scores/{m}.json" for c in names for m in methods], **takes.common))
-    if truths:
-        takes.add(make_step("concat", "concat:tracking", tracking_keys, None, parts=trackings,
-                            out=f"{root}/tracking.csv"))
-        takes.add(make_step("summary", "summary", [report.key, "concat:tracking"], None,
-                            reports=[f"{root}/report/report.csv"], curves_opt=[], eval_opt=[], pooled_opt=[],
-                            extra=[f"{root}/report/report.md"], tracking=f"{root}/tracking.csv",
-                            out=f"{root}/summary.md", **takes.common))
-    else:
-        takes.steps = [s for s in takes.steps if s.kind != "tracking"]
+    takes.add(make_step("concat", "concat:tracking", tracking_keys, None, parts=trackings,
+                        out=f"{root}/tracking.csv"))
+    takes.add(make_step("summary", "summary", [report.key, "concat:tracking"], None,
+                        reports=[f"{root}/report/report.csv"], curves_opt=[], eval_opt=[], pooled_opt=[],
+                        extra=[f"{root}/report/report.md"], tracking=f"{root}/tracking.csv",
+                        out=f"{root}/summary.md", **takes.common))
     return takes.steps
 
 

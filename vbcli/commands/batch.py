@@ -70,13 +70,15 @@ def command(bags: tuple[str, ...], output: str, refs: tuple[str, ...], truths: t
     """Run the per-bag pipeline (or the reproduction) as a Dask task graph.
 
     \b
-    BAGS: extract -> track -> every --method -> score, per bag, then one
-    report (OUT/<bag name>/, OUT/report/; with --truth the tracking error
-    and OUT/summary.md).  --reproduce: the graph of `make reproduce`, the
-    same commands and files (the images of each condition, each SNR mixed
-    from them -> extract -> ... -> the reports, the pooled report,
-    OUT/summary.md).  Either way the recogniser (--recogniser) is made
-    once, into OUT/model/, before the first score.
+    BAGS: extract -> track -> every --method -> score and the tracking
+    row, per bag, then one report, OUT/tracking.csv and OUT/summary.md
+    (OUT/<bag name>/, OUT/report/; with --truth also the tracking error):
+    the graph of `make reproduce BAGS=... RESULTS=OUT`.  --reproduce: the
+    graph of `make reproduce`, the same commands and files (the images of
+    each condition, each SNR mixed from them -> extract -> ... -> the
+    reports, the pooled report, OUT/summary.md).  Either way the
+    recogniser (--recogniser) is made once, into OUT/model/, before the
+    first score.
     One task per step and take, on a local cluster (--workers) or on a
     running scheduler (--scheduler).  A rerun skips every step whose stamp
     and files (sha256) and take manifest say it is up to date; a step that
