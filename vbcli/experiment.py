@@ -388,7 +388,8 @@ def aoi_comparison(tracking_rows: Sequence[Mapping[str, str]]) -> str:
     """Markdown: mean |AOI| per condition (truth and tracked) and the tracking error, next to the paper."""
     lines = [
         "Mean |AOI| (deg, AOI + = target left of the MRA) over the run; tracking error = vbeam track "
-        "against the simulator's truth over frames with the target in view.",
+        "against the take's ground truth (the simulator's, or extract --truth) over frames with the target in "
+        "view; n/a without one.",
         "",
         "| condition | SNR (dB) | paper mean abs AOI | true mean abs AOI | tracked mean abs AOI | "
         "error mean abs (deg) | error RMS (deg) | error p95 (deg) | detection rate |",
