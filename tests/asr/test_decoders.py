@@ -1,5 +1,6 @@
 import importlib.util
 import sys
+import tempfile
 
 import numpy as np
 import pytest
@@ -60,6 +61,25 @@ def test_command_decoder_gets_the_cut_at_16k(tmp_path):
     failing = DecoderSpec("command", command=f"{sys.executable} -c \"import sys; sys.exit('boom')\" {{wav}}")
     with pytest.raises(DecoderError, match="exited with status 1: boom"):
         load_decoder(failing).decode(np.zeros(160, np.int16))
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_command_decoder_leaves_no_temporary_folder(tmp_path, monkeypatch, jobs):
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(temp))  # the workers of jobs=2 (forked or spawned) look here too
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    wav = tmp_path / "a.wav"
+    sf.write(str(wav), np.zeros(16000), 16000, subtype="PCM_16")
+    # the program also leaves a file beside the WAV: the folder goes all the same
+    spec = DecoderSpec("command", command="sh -c 'touch \"$0.txt\"; ls \"$(dirname \"$0\")\"' {wav}")
+    out = decode_cuts(spec, AudioSource(wav), [Cut("u", 0, 8000), Cut("v", 8000, 16000)], jobs=jobs)
+    assert out == ["utt.wav utt.wav.txt"] * 2
+    assert list(temp.iterdir()) == []
+    failing = DecoderSpec("command", command="sh -c 'exit 3' {wav}")
+    with pytest.raises(DecoderError, match="exited with status 3"):
+        decode_cuts(failing, AudioSource(wav), [Cut("u", 0, 8000)], jobs=1)
+    assert list(temp.iterdir()) == []
 
 
 def test_pocketsphinx_decodes_flite_speech(corpus_wav):

@@ -19,7 +19,6 @@ the model files a score file records.
 
 from __future__ import annotations
 
-import contextlib
 import importlib
 import importlib.util
 import json
@@ -182,21 +181,22 @@ def check_command(command: str | None = None) -> None:
 
 
 class CommandDecoder:
+    """Each utterance is written to a WAV file in a temporary folder of its own, removed (with
+    anything the program left beside the WAV) as soon as the program has run: no folder outlives a
+    decode, whichever process (the command's or a ``--jobs`` worker) made the decoder."""
+
     def __init__(self, command: str | None = None) -> None:
         self.template = str(command)
-        self._tmp = tempfile.mkdtemp(prefix="vbeam-decode-")
 
     def decode(self, pcm: np.ndarray) -> str:
-        wav = os.path.join(self._tmp, "utt.wav")
-        sf.write(wav, pcm, DECODER_RATE_HZ, subtype="PCM_16")
-        argv = shlex.split(self.template.replace("{wav}", shlex.quote(wav)))
-        try:
-            proc = subprocess.run(argv, capture_output=True, text=True, check=False)
-        except FileNotFoundError as exc:
-            raise DecoderError(f"--command: program {argv[0]!r} not found") from exc
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(wav)
+        with tempfile.TemporaryDirectory(prefix="vbeam-decode-") as tmp:
+            wav = os.path.join(tmp, "utt.wav")
+            sf.write(wav, pcm, DECODER_RATE_HZ, subtype="PCM_16")
+            argv = shlex.split(self.template.replace("{wav}", shlex.quote(wav)))
+            try:
+                proc = subprocess.run(argv, capture_output=True, text=True, check=False)
+            except FileNotFoundError as exc:
+                raise DecoderError(f"--command: program {argv[0]!r} not found") from exc
         if proc.returncode != 0:
             tail = " | ".join(proc.stderr.strip().splitlines()[-3:])
             raise DecoderError(f"--command {self.template!r} exited with status {proc.returncode}: {tail}")
