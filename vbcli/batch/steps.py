@@ -6,7 +6,9 @@ step succeeded) names the same command line, every file it read and wrote still 
 it recorded, and, for a step that adds to a take, every file of the take's manifest entries the
 step made (``take.json``: ``aoi``, ``beams/<method>``, ...) is present with the size and sha256
 the manifest gives.  Timestamps play no part: a file touched but unchanged is up to date, a file
-rewritten with other bytes (or truncated) is not.
+rewritten with other bytes (or truncated) is not.  Within one step each file is read for its sha256
+once (:class:`Digests`), though the stamp, the manifest and the inputs recorded before the command
+all name it.
 
 Nothing here imports Dask; the functions are plain and run on a worker as on the client.
 """
@@ -77,9 +79,30 @@ def _files(path: Path) -> Iterator[Path]:
         yield path
 
 
-def hashes(paths: Sequence[str], cwd: str) -> dict[str, str | None]:
+class Digests:
+    """sha256 of files, each read once while it stays the same file with the same size and times
+    (device, inode, size, mtime and ctime in ns): one per step run, so that a file the stamp, the
+    manifest and the step's inputs all name is read once.  ``forget`` after the command ran."""
+
+    def __init__(self) -> None:
+        self._known: dict[tuple[int, ...], str] = {}
+
+    def __call__(self, path: Path) -> str:
+        st = path.stat()
+        key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+        digest = self._known.get(key)
+        if digest is None:
+            digest = self._known[key] = sha256_file(path)
+        return digest
+
+    def forget(self) -> None:
+        self._known.clear()
+
+
+def hashes(paths: Sequence[str], cwd: str, digest: Digests | None = None) -> dict[str, str | None]:
     """sha256 of each file (of every file of a directory, named inside it), ``None`` for a path that
     does not exist."""
+    digest = digest or Digests()
     out: dict[str, str | None] = {}
     for name in paths:
         path = _at(cwd, name)
@@ -87,7 +110,7 @@ def hashes(paths: Sequence[str], cwd: str) -> dict[str, str | None]:
         if not found:
             out[name] = None
         for file in found:
-            out[name if file == path else str(Path(name) / file.relative_to(path))] = sha256_file(file)
+            out[name if file == path else str(Path(name) / file.relative_to(path))] = digest(file)
     return out
 
 
@@ -103,8 +126,9 @@ def _refs(entry: Any) -> Iterator[dict[str, Any]]:
             yield from _refs(value)
 
 
-def manifest_problems(step: Step, cwd: str) -> list[str]:
+def manifest_problems(step: Step, cwd: str, digest: Digests | None = None) -> list[str]:
     """How the take's manifest disagrees with what the step should have made (empty: it agrees)."""
+    digest = digest or Digests()
     if step.take is None or not step.manifest:
         return []
     take = _at(cwd, step.take)
@@ -129,13 +153,14 @@ def manifest_problems(step: Step, cwd: str) -> list[str]:
             path = take / ref["path"]
             if not path.is_file() or path.stat().st_size != ref["bytes"]:
                 problems.append(f"{path}: missing or not the size take.json gives")
-            elif ref["sha256"] is not None and sha256_file(path) != ref["sha256"]:
+            elif ref["sha256"] is not None and digest(path) != ref["sha256"]:
                 problems.append(f"{path}: sha256 differs from take.json")
     return problems
 
 
-def up_to_date(step: Step, results: str, cwd: str) -> bool:
+def up_to_date(step: Step, results: str, cwd: str, digest: Digests | None = None) -> bool:
     """Whether the step's outputs exist and are what its last successful run made of its inputs."""
+    digest = digest or Digests()
     try:
         stamp = json.loads(stamp_path(_at(cwd, results), step.key).read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -145,9 +170,9 @@ def up_to_date(step: Step, results: str, cwd: str) -> bool:
     recorded = {**stamp.get("inputs", {}), **stamp.get("outputs", {})}
     if any(v is None for v in stamp.get("outputs", {}).values()):
         return False
-    if not recorded or hashes(list(recorded), cwd) != recorded:
+    if not recorded or hashes(list(recorded), cwd, digest) != recorded:
         return False
-    return not manifest_problems(step, cwd)
+    return not manifest_problems(step, cwd, digest)
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
@@ -175,12 +200,13 @@ def run_step(step: Step, results: str, cwd: str, *needed: Outcome) -> Outcome:
     failed = [n.key for n in needed if not n.ok]
     if failed:
         return Outcome(step.key, "skipped", error=f"needs {', '.join(failed)}")
-    if up_to_date(step, results, cwd):
+    digest = Digests()
+    if up_to_date(step, results, cwd, digest):
         return Outcome(step.key, "up-to-date")
     missing = [name for name in step.inputs if not _at(cwd, name).exists()]
     if missing:
         return Outcome(step.key, "failed", error=f"missing input: {', '.join(missing)}")
-    before = hashes(step.inputs, cwd)
+    before = hashes(step.inputs, cwd, digest)
     for folder in step.mkdirs:
         _at(cwd, folder).mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()  # the command's own time: what make would spend on the step
@@ -190,6 +216,7 @@ def run_step(step: Step, results: str, cwd: str, *needed: Outcome) -> Outcome:
         how = f"exit {code}" if code > 0 else f"killed by signal {-code}"
         error = _tail(err.decode("utf-8", "replace")) or "(nothing on stderr)"
         return Outcome(step.key, "failed", seconds, code, f"{how}: {error}", cpu_seconds=cpu)
+    digest.forget()  # the command rewrote its outputs: read them afresh
     stdout = ""
     if step.stdout == DEVNULL:
         pass
@@ -199,7 +226,7 @@ def run_step(step: Step, results: str, cwd: str, *needed: Outcome) -> Outcome:
     else:
         stdout = out.decode("utf-8", "replace")
     stamp = {"argv": list(step.argv), "stdout": step.stdout, "inputs": before,
-             "outputs": hashes(step.outputs, cwd), "seconds": round(seconds, 3),
+             "outputs": hashes(step.outputs, cwd, digest), "seconds": round(seconds, 3),
              "cpu_seconds": round(cpu, 3), "vbeam_version": vbcli.__version__}
     write_text(stamp_path(_at(cwd, results), step.key), json.dumps(stamp, indent=1, sort_keys=True) + "\n", overwrite=True)
     return Outcome(step.key, "ran", seconds, 0, stdout=stdout, cpu_seconds=cpu)
