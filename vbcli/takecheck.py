@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -269,22 +270,23 @@ class _Checker:
             self.ref(refs.utt2spk)
 
 
+def file_refs(node: Any) -> Iterator[dict[str, Any]]:
+    """The file references (a ``FileRef`` as JSON: ``{"path", "sha256", "bytes"}``) anywhere inside
+    ``node`` (a manifest's streams, or one entry of them, as ``to_dict`` or ``json`` gives it)."""
+    if isinstance(node, dict):
+        if set(node) == {"path", "sha256", "bytes"} and isinstance(node["path"], str):
+            yield node
+        for value in node.values():
+            yield from file_refs(value)
+    elif isinstance(node, list | tuple):
+        for value in node:
+            yield from file_refs(value)
+
+
 def own_files(take: Take) -> tuple[list[str], list[str]]:
     """The take's own files and directories, relative to it: ``take.json`` and every file its
     streams list; and the frames directory."""
-    files = [MANIFEST]
-
-    def walk(node: Any) -> None:
-        if isinstance(node, dict):
-            if set(node) == {"path", "sha256", "bytes"}:
-                files.append(str(node["path"]))
-            for value in node.values():
-                walk(value)
-        elif isinstance(node, list | tuple):
-            for value in node:
-                walk(value)
-
-    walk(to_dict(take.manifest.streams))
+    files = [MANIFEST, *(ref["path"] for ref in file_refs(to_dict(take.manifest.streams)))]
     frames = take.manifest.streams.frames
     return files, [frames.directory] if frames is not None else []
 

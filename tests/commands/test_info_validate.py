@@ -234,3 +234,19 @@ def test_validate_reports_stray_partial_outputs(full_take: Path) -> None:
         shutil.rmtree(path) if path.is_dir() else path.unlink()
     assert run("validate", str(full_take)).output == f"{full_take}: ok\n"
     assert run("validate", "-q", str(full_take)).output == ""
+
+
+def test_file_refs_are_the_manifests_files_wherever_they_sit(full_take: Path) -> None:
+    from vbcli.take import Take, to_dict
+    from vbcli.takecheck import file_refs, own_files
+
+    streams = json.loads((full_take / "take.json").read_text())["streams"]
+    found = sorted(ref["path"] for ref in file_refs(streams))
+    assert found == sorted(p.relative_to(full_take).as_posix() for p in full_take.rglob("*")
+                           if p.is_file() and p.name != "take.json" and p.parent.name != "frames")
+    assert found == sorted(r["path"] for r in file_refs(to_dict(Take.open(full_take).manifest.streams)))
+    assert own_files(Take.open(full_take))[0] == ["take.json", *(r["path"] for r in file_refs(streams))]
+    nested = {"a": [{"path": "x", "sha256": None, "bytes": 1}, ({"b": {"path": "y", "sha256": "s", "bytes": 2}},)],
+              "more": {"path": "z", "sha256": "s", "bytes": 3, "fingerprint": "f"},  # a SourceFile: not the take's
+              "odd": {"path": 1, "sha256": "s", "bytes": 0}}
+    assert [r["path"] for r in file_refs(nested)] == ["x", "y"]

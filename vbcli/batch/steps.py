@@ -33,6 +33,7 @@ import vbcli
 from vbcli.batch.graph import DEVNULL, Step
 from vbcli.fsio import sha256_file, write_bytes, write_text
 from vbcli.take import MANIFEST
+from vbcli.takecheck import file_refs
 
 STATE = ".vbeam-batch"  # batch's own folder inside the results folder (stamps, the shared-filesystem token)
 STDERR_SHOWN = 12  # lines of a failed step's stderr kept in its report
@@ -114,18 +115,6 @@ def hashes(paths: Sequence[str], cwd: str, digest: Digests | None = None) -> dic
     return out
 
 
-def _refs(entry: Any) -> Iterator[dict[str, Any]]:
-    """The file references (``{"path", "sha256", "bytes"}``) anywhere inside a manifest entry."""
-    if isinstance(entry, dict):
-        if isinstance(entry.get("path"), str) and "sha256" in entry and "bytes" in entry:
-            yield entry
-        for value in entry.values():
-            yield from _refs(value)
-    elif isinstance(entry, list):
-        for value in entry:
-            yield from _refs(value)
-
-
 def manifest_problems(step: Step, cwd: str, digest: Digests | None = None) -> list[str]:
     """How the take's manifest disagrees with what the step should have made (empty: it agrees)."""
     digest = digest or Digests()
@@ -149,7 +138,7 @@ def manifest_problems(step: Step, cwd: str, digest: Digests | None = None) -> li
         entries.append(entry)
     problems = []
     for entry in entries:
-        for ref in _refs(entry):
+        for ref in file_refs(entry):
             path = take / ref["path"]
             if not path.is_file() or path.stat().st_size != ref["bytes"]:
                 problems.append(f"{path}: missing or not the size take.json gives")
