@@ -214,9 +214,10 @@ class _Takes:
             deps.append(f["lm"])
         self.score_opts, self.score_deps, self.model_keys = tuple(opts), tuple(deps), tuple(keys)
 
-    def take(self, where: str, dir_: str, cond: str, extract: str, evaluate: bool) -> tuple[list[str], str]:
-        """track, beamform, score (and eval) of ``dir_/cond``; returns the score keys and the
-        tracking key."""
+    def take(self, where: str, dir_: str, cond: str, extract: str, evaluate: bool,
+             tracking: bool) -> tuple[list[str], str | None]:
+        """track, beamform, score (and eval, and the tracking error) of ``dir_/cond``; returns the
+        score keys and the tracking key (``None`` without ``tracking``)."""
         take = f"{dir_}/{cond}"
         f = {**self.common, "dir": dir_, "cond": cond}
         track = self.add(make_step("track", f"track:{where}", [extract], take, **f)).key
@@ -234,9 +235,16 @@ class _Takes:
         if evaluate:
             self.add(make_step("eval", f"eval:{where}", [b.key for b in beams], take,
                                out=f"{dir_}/eval/{cond}.csv", beams=[b.outputs[0] for b in beams], **f))
-        tracking = self.add(make_step("tracking", f"tracking:{where}", [track], take,
-                                      out=f"{dir_}/tracking/{cond}.csv", **f)).key
-        return scores, tracking
+        if not tracking:
+            return scores, None
+        return scores, self.add(make_step("tracking", f"tracking:{where}", [track], take,
+                                          out=f"{dir_}/tracking/{cond}.csv", **f)).key
+
+    def report(self, key: str, deps: Sequence[str], take_dirs: Sequence[str], out: str) -> Step:
+        """``vbeam report`` of the takes ``take_dirs`` (every method's score of each) into ``out``."""
+        return self.add(make_step("report", key, deps, None, out=out, takes=list(take_dirs),
+                                  scores=[f"{t}/scores/{m}.json" for t in take_dirs for m in self.methods],
+                                  **self.common))
 
 
 def _check_names(what: str, values: Sequence[Any]) -> None:
@@ -283,22 +291,18 @@ def reproduction(results: str | os.PathLike[str], *, utts: int, snrs: Sequence[i
             mix = takes.add(make_step("mix", f"mix:{where}", [f"images:{cond}"], None, snr=_num(snr),
                                       images=f"{root}/images/{cond}", truth=f"{dir_}/bags/{cond}.truth", **f))
             ext = takes.add(make_step("extract", f"extract:{where}", [mix.key], f"{dir_}/{cond}", **f))
-            score_keys, tracking = takes.take(where, dir_, cond, ext.key, evaluate=True)
-            scores += score_keys
-            tracking_keys.append(tracking)
+            scores += takes.take(where, dir_, cond, ext.key, evaluate=True, tracking=True)[0]
+            tracking_keys.append(f"tracking:{where}")
             eval_keys.append(f"eval:{where}")
             evals.append(f"{dir_}/eval/{cond}.csv")
             trackings.append(f"{dir_}/tracking/{cond}.csv")
-        report = takes.add(make_step(
-            "report", f"report:snr{_num(snr)}", scores, None, out=f"{dir_}/report",
-            takes=[f"{dir_}/{c}" for c in conditions],
-            scores=[f"{dir_}/{c}/scores/{m}.json" for c in conditions for m in methods], **takes.common))
+        report = takes.report(f"report:snr{_num(snr)}", scores, [f"{dir_}/{c}" for c in conditions],
+                              f"{dir_}/report")
         report_keys.append(report.key)
         reports.append(f"{dir_}/report/report.csv")
         all_scores += scores
-    every = [f"{root}/snr{_num(s)}/{c}" for s in snrs for c in conditions]
-    takes.add(make_step("report", "report:pooled", all_scores, None, out=f"{root}/pooled", takes=every,
-                        scores=[f"{t}/scores/{m}.json" for t in every for m in methods], **takes.common))
+    takes.report("report:pooled", all_scores, [f"{root}/snr{_num(s)}/{c}" for s in snrs for c in conditions],
+                 f"{root}/pooled")
     pairs = [f"{_num(s)}={r}" for s, r in zip(snrs, reports, strict=True)]
     takes.add(make_step("curves", "curves", report_keys, None, dir=root, pairs=pairs, reports=reports,
                         **takes.common))
@@ -353,13 +357,12 @@ def archive(bags: Sequence[str | os.PathLike[str]], refs: Sequence[str | os.Path
         truth_opt = ["--truth", str(truths[i])] if truths else []
         ext = takes.add(make_step("extract-bag", f"extract:{cond}", [], f"{root}/{cond}", bag=str(bag),
                                   refs=str(refs[i]), truth_opt=truth_opt, **takes.common))
-        score_keys, tracking = takes.take(cond, root, cond, ext.key, evaluate=False)
+        score_keys, tracking = takes.take(cond, root, cond, ext.key, evaluate=False, tracking=bool(truths))
         scores += score_keys
-        tracking_keys.append(tracking)
-        trackings.append(f"{root}/tracking/{cond}.csv")
-    report = takes.add(make_step(
-        "report", "report", scores, None, out=f"{root}/report", takes=[f"{root}/{c}" for c in names],
-        scores=[f"{root}/{c}/scores/{m}.json" for c in names for m in methods], **takes.common))
+        if tracking is not None:
+            tracking_keys.append(tracking)
+            trackings.append(f"{root}/tracking/{cond}.csv")
+    report = takes.report("report", scores, [f"{root}/{c}" for c in names], f"{root}/report")
     if truths:
         takes.add(make_step("concat", "concat:tracking", tracking_keys, None, parts=trackings,
                             out=f"{root}/tracking.csv"))
@@ -367,8 +370,6 @@ def archive(bags: Sequence[str | os.PathLike[str]], refs: Sequence[str | os.Path
                             reports=[f"{root}/report/report.csv"], curves_opt=[], eval_opt=[], pooled_opt=[],
                             extra=[f"{root}/report/report.md"], tracking=f"{root}/tracking.csv",
                             out=f"{root}/summary.md", **takes.common))
-    else:
-        takes.steps = [s for s in takes.steps if s.kind != "tracking"]
     return takes.steps
 
 
