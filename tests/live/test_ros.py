@@ -96,6 +96,8 @@ def test_live_on_the_replayed_bag_matches_the_offline_pipeline(tmp_path, sample)
     assert set(rec.manifest.streams.beams) == {"live-ds-aoi"}
     live_wav, _ = read_audio(tmp_path / "rec" / "beams" / "live-ds-aoi.wav")
     assert live_wav.size == want.size and aligned_snr_db(want, live_wav.reshape(-1)) >= 30.0
+    assert np.array_equal(live_wav.reshape(-1), beam)  # what was published, sample for sample
+    assert rec.manifest.streams.beams["live-ds-aoi"].sample_rate_hz == int(info[0].sample_rate) == rate
     assert (tmp_path / "rec.bag").is_file()
     check = subprocess.run([sys.executable, "-m", "vbcli", "validate", str(tmp_path / "rec")], env=env,
                            capture_output=True, text=True)

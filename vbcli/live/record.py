@@ -67,6 +67,7 @@ class Recorder:
         self._wav: sf.SoundFile | None = None
         self.rows: list[m.AoiRow] = []
         self.beam_samples = 0
+        self.beam_rate: int | None = None
         self.beam_start_ns: int | None = None
 
     def message(self, topic: str, msgtype: str, receive_ns: int, raw: bytes) -> None:
@@ -79,15 +80,14 @@ class Recorder:
     def aoi(self, row: m.AoiRow) -> None:
         self.rows.append(row)
 
-    def beam(self, stamp_ns: int, samples: np.ndarray) -> None:
+    def beam(self, stamp_ns: int, pcm: np.ndarray, rate: int) -> None:
+        """A block of the beam as published: 16-bit mono ``pcm`` at ``rate`` Hz from ``stamp_ns``."""
         if self._wav is None:
-            rate = self.session.fmt.rate if self.session.fmt is not None else 16000
             self._wav = sf.SoundFile(str(self.tmp / "beam.wav"), "w", samplerate=rate, channels=1,
                                      subtype="PCM_16")
-            self.beam_start_ns = stamp_ns
-        pcm = np.clip(np.rint(samples * 32768.0), -32768, 32767).astype(np.int16)
+            self.beam_rate, self.beam_start_ns = rate, stamp_ns
         self._wav.write(pcm)
-        self.beam_samples += samples.size
+        self.beam_samples += pcm.size
 
     def abandon(self) -> None:
         try:
@@ -139,13 +139,13 @@ class Recorder:
         take.update(lambda mf: mf.with_streams(aoi=stream), provenance("live", params))
 
     def _add_beam(self, take: Take, counters: Counters) -> None:
-        if self._wav is None:
+        if self._wav is None or self.beam_rate is None:
             return
         name = f"live-{self.config.method}"
         rel_wav, rel_json = f"{BEAMS_DIR}/{name}.wav", f"{BEAMS_DIR}/{name}.json"
         (take.path / BEAMS_DIR).mkdir(exist_ok=True)
         os.replace(self.tmp / "beam.wav", take.file(rel_wav))
-        rate = sf.info(str(take.file(rel_wav))).samplerate
+        rate = self.beam_rate
         n_ch = self.config.geometry.n_mics
         params = {"method": self.config.method, **dict(self.config.method_options),
                   "lost": {"fallback": self.config.lost.fallback, "timeout_s": self.config.lost.timeout_s},

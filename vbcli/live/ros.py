@@ -107,7 +107,7 @@ class RosOutputs:
         self.head_pub: Any = None
         self._aoi_class, self._audio_class = raw_class(m.AOI_TYPE), raw_class(audio_type)
         self._seq = 0
-        self._info_sent = False
+        self._rate: int | None = None  # the beam's rate, known (and announced on ~audio_info) at its first block
 
     def enable_head(self) -> None:
         from trajectory_msgs.msg import JointTrajectory
@@ -121,13 +121,14 @@ class RosOutputs:
             self.extra.aoi(row)
 
     def beam(self, stamp_ns: int, samples: np.ndarray) -> None:
-        if not self._info_sent:
-            self.info_pub.publish(raw_class(m.AUDIO_INFO)(m.audio_info_bytes(1, self.rate_of())))
-            self._info_sent = True
-        pcm = np.clip(np.rint(samples * 32768.0), -32768, 32767).astype("<i2").tobytes()
-        self.audio_pub.publish(self._audio_class(m.audio_bytes(pcm, self.stamped, stamp_ns, self.options.frame_id)))
+        if self._rate is None:
+            self._rate = self.rate_of()
+            self.info_pub.publish(raw_class(m.AUDIO_INFO)(m.audio_info_bytes(1, self._rate)))
+        pcm = np.clip(np.rint(samples * 32768.0), -32768, 32767).astype("<i2")
+        self.audio_pub.publish(self._audio_class(m.audio_bytes(pcm.tobytes(), self.stamped, stamp_ns,
+                                                               self.options.frame_id)))
         if self.extra is not None:
-            self.extra.beam(stamp_ns, samples)
+            self.extra.beam(stamp_ns, pcm, self._rate)  # the samples published, as published
 
     def head(self, stamp_ns: int, position_rad: float, duration_s: float) -> None:
         if self.head_pub is None:
