@@ -107,9 +107,9 @@ def test_cli_aoi_curves_summary(full_take: Path, tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     out = result.output
     assert out.index("## Verdicts: pooled over conditions and SNRs") < out.index("## WER, SNR 5 dB")
-    assert "| `ds-aoi` vs `beamformit` | 16 | 8123 | 80.0 | 70.0 | -12.5 |" in out
-    assert "| 0.999 | 0.002 | 0.0004 | D&S+AOI better than BeamformIt (8.0-15.7 % lower WER at 5 dB) | agrees " \
-        "(significant) |" in out
+    # the report's pooled table (a pooled.csv without the CI columns: n/a) with the verdict beside it
+    assert "| `ds-aoi` vs `beamformit` | 16 | 960 | 8123 | 80.0 | 70.0 | -12.5* | 0.999 | [n/a, n/a] | 0.002 | " \
+        "0.0004 | D&S+AOI better than BeamformIt (8.0-15.7 % lower WER at 5 dB) | agrees (significant) |" in out
 
 
 def test_plot_aoi_from_the_timeline(full_take: Path, tmp_path: Path) -> None:
@@ -142,3 +142,12 @@ def test_experiment_eval_keeps_each_reference_apart(full_take: Path, tmp_path: P
     assert direct["ref"] > 40  # beams/ref.wav is clean.wav's samples: against itself
     table = ex.eval_means(rows)
     assert "| direct | `ref` | 1 |" in table and "| early | `ref` | 1 |" in table
+
+
+def test_experiment_imports_none_of_the_statistics() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, vbcli.experiment; print(sorted(m for m in sys.modules if m.startswith('vbcli.asr')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "['vbcli.asr', 'vbcli.asr.pooledtable']"

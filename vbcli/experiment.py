@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from vbcli.asr.pooledtable import SIGNIFICANCE, PooledLine, pooled_table
 from vbcli.charts import CONDITION_ORDER, method_colours, order_conditions, order_methods
 from vbcli.errors import TakeError, described
 from vbcli.fsio import read_json, read_text
@@ -127,8 +128,7 @@ TRACKING_INPUT = ("condition", "snr_db", "true_mean_abs_aoi_deg", "tracked_mean_
                   "error_rms_deg", "error_p95_deg", "detection_rate")
 EVAL_INPUT = ("beam", "si_sdr_db", "pesq_mos", "stoi")
 POOLED_INPUT = ("kind", "baseline", "system", "cells", "utterances", "words", "wer_a_percent", "wer_b_percent",
-                "rel_change_percent", "prob_b_better", "p_bootstrap", "p_mapsswe")
-SIGNIFICANCE = 0.05
+                "rel_change_percent", "prob_b_better", "p_bootstrap", "p_mapsswe")  # and the CI, shown when given
 
 
 def _num(text: str | None) -> float:
@@ -361,7 +361,7 @@ def paper_comparison(report_rows: Sequence[Mapping[str, str]], snr_label: str = 
     head = f"measured{' at ' + snr_label if snr_label else ''}"
     lines = [
         "WER reduction against BeamformIt (%, positive = lower WER than `beamformit`; "
-        "`*` MAPSSWE p < 0.05).",
+        f"`*` MAPSSWE p < {SIGNIFICANCE}).",
         "",
         f"| condition | B+AOI paper | B+AOI {head} | D&S+AOI paper | D&S+AOI {head} | BeamformIt WER {head} |",
         "|---|---|---|---|---|---|",
@@ -376,7 +376,7 @@ def paper_comparison(report_rows: Sequence[Mapping[str, str]], snr_label: str = 
             if math.isnan(rel):
                 cells.append("n/a")
             else:
-                star = "*" if row is not None and _num(row.get("p_mapsswe")) < 0.05 else ""
+                star = "*" if row is not None and _num(row.get("p_mapsswe")) < SIGNIFICANCE else ""
                 cells.append(f"{0.0 - rel:+.1f}{star}")
         base = by_key.get((cond, "beamformit"))
         cells.append(f"{_num(base['wer_percent']):.1f}" if base else "n/a")
@@ -437,7 +437,7 @@ def eval_means(eval_rows: Sequence[Mapping[str, str]]) -> str:
 
 def verdict(row: Mapping[str, str]) -> tuple[str, str]:
     """(what the paper found, what this pooled test says of it) for one row of ``pooled.csv``
-    (significance: MAPSSWE p < 0.05)."""
+    (significance: MAPSSWE p < ``SIGNIFICANCE``)."""
     kind = row["kind"]
     paper = PAPER_VERDICTS.get((kind,) if kind == "servo" else (kind, row["baseline"], row["system"]))
     rel, p = _num(row["rel_change_percent"]), _num(row["p_mapsswe"])
@@ -451,24 +451,14 @@ def verdict(row: Mapping[str, str]) -> tuple[str, str]:
 
 
 def pooled_summary(rows: Sequence[Mapping[str, str]], scope: str) -> str:
-    """Markdown: the pooled tests of one ``pooled.csv`` (``vbeam report``), each with its verdict."""
-    lines = [
-        f"Pooled over {scope}, stratified by cell (paired bootstrap over utterances within cells, "
-        "MAPSSWE on the pooled segments; WER in %, change of B against A, negative = B better; two-sided "
-        "p-values, with the reference words behind them).",
-        "",
-        "| B vs A | cells | words | WER A | WER B | change % | P(B better) | p bootstrap | p MAPSSWE | paper | "
-        "this run |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        paper, found = verdict(r)
-        lines.append(
-            f"| `{r['system']}` vs `{r['baseline']}` | {r['cells']} | {r['words']} | "
-            f"{_fmt(_num(r['wer_a_percent']), '.1f')} | {_fmt(_num(r['wer_b_percent']), '.1f')} | "
-            f"{_fmt(_num(r['rel_change_percent']), '+.1f')} | {_fmt(_num(r['prob_b_better']), '.3f')} | "
-            f"{_fmt(_num(r['p_bootstrap']), '.3g')} | {_fmt(_num(r['p_mapsswe']), '.3g')} | {paper} | {found} |")
-    return "\n".join(lines) + "\n"
+    """Markdown: the pooled tests of one ``pooled.csv`` (``vbeam report``), each with its verdict: the
+    report's table (``vbcli.asr.pooledtable``) with the paper's finding and this run's beside it."""
+    lines = [PooledLine(r["system"], r["baseline"], r["cells"], r["utterances"], r["words"],
+                        *(_num(r.get(k)) for k in ("wer_a_percent", "wer_b_percent", "rel_change_percent",
+                                                   "prob_b_better", "delta_low_points", "delta_high_points",
+                                                   "p_bootstrap", "p_mapsswe")))
+             for r in rows]
+    return pooled_table(lines, scope, [verdict(r) for r in rows]) or "No pooled test in the pooled.csv given.\n"
 
 
 def summary_markdown(

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vbcli.asr.evaluate import ScoreFile
-from vbcli.asr.pooled import Stratum, pooled_test, pooled_tests
+from vbcli.asr.pooled import Stratum, pooled_markdown, pooled_rows, pooled_test, pooled_tests
 from vbcli.asr.report import build_report, pooled_csv
 from vbcli.asr.stats import mapsswe, paired_bootstrap
 from vbcli.errors import ScoreError
@@ -130,7 +130,8 @@ def test_report_over_two_snrs_qualifies_its_cells_and_pools_them(tmp_path):
 def test_verdicts_say_whether_the_paper_agrees():
     row = {"kind": "method", "baseline": "beamformit", "system": "ds-aoi", "cells": "16", "utterances": "960",
            "words": "8000", "wer_a_percent": "50", "wer_b_percent": "45", "rel_change_percent": "-10",
-           "prob_b_better": "0.999", "p_bootstrap": "0.002", "p_mapsswe": "0.001"}
+           "prob_b_better": "0.999", "delta_low_points": "-7.5", "delta_high_points": "-2.25", "p_bootstrap": "0.002",
+           "p_mapsswe": "0.001"}
     paper, found = verdict(row)
     assert paper.startswith("D&S+AOI better") and found == "agrees (significant)"
     assert verdict({**row, "p_mapsswe": "0.2"})[1] == "same direction, not significant"
@@ -140,5 +141,22 @@ def test_verdicts_say_whether_the_paper_agrees():
                                                                             "B better, significant")
     assert verdict({**row, "kind": "servo", "baseline": "NST fixed head (ref)", "system": "VbST servo (ref)",
                     "p_mapsswe": "0.3"}) == (PAPER_VERDICTS[("servo",)], "same direction, not significant")
-    md = pooled_summary([row], "every condition and SNR")
-    assert "| `ds-aoi` vs `beamformit` | 16 | 8000 | 50.0 | 45.0 | -10.0 |" in md
+    md = pooled_summary([row, {**row, "system": "mvdr-aoi", "baseline": "ds-aoi", "rel_change_percent": "",
+                                "p_mapsswe": "0.2"}], "every condition and SNR")
+    assert ("| `ds-aoi` vs `beamformit` | 16 | 960 | 8000 | 50.0 | 45.0 | -10.0* | 0.999 | [-7.50, -2.25] | 0.002 | "
+            f"0.001 | {paper} | agrees (significant) |") in md.splitlines()
+    assert ("| `mvdr-aoi` vs `ds-aoi` | 16 | 960 | 8000 | 50.0 | 45.0 | n/a | 0.999 | [-7.50, -2.25] | 0.002 | "
+            "0.2 | not in the paper | no difference, not significant |") in md.splitlines()
+    assert pooled_summary([], "x") == "No pooled test in the pooled.csv given.\n"
+
+
+def test_the_summary_shows_the_reports_pooled_table_with_the_verdicts():
+    tests = pooled_tests(_cells(np.random.default_rng(8)), resamples=200, seed=1)
+    rows = pooled_rows(tests)
+    report = pooled_markdown(tests, "every cell").splitlines()
+    summary = pooled_summary(rows, "every cell").splitlines()
+    assert len(tests) >= 3 and len(summary) == len(report) == 4 + len(tests)
+    assert summary[0].startswith(report[0]) and "MAPSSWE p < 0.05" in summary[0]
+    assert summary[2:4] == [report[2] + " paper | this run |", report[3] + "---|---|"]
+    for shown, with_verdict, row in zip(report[4:], summary[4:], rows, strict=True):
+        assert with_verdict == f"{shown} {' | '.join(verdict(row))} |"

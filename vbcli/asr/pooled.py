@@ -29,6 +29,7 @@ import numpy as np
 
 from vbcli.asr.compare import paired_arrays
 from vbcli.asr.evaluate import ScoreFile
+from vbcli.asr.pooledtable import PooledLine, pooled_table
 from vbcli.asr.stats import MatchedPairs, PairedBootstrap, mapsswe, paired_bootstrap
 from vbcli.errors import ScoreError
 
@@ -168,25 +169,13 @@ def pooled_rows(tests: Iterable[PooledTest]) -> list[dict[str, object]]:
     ]
 
 
+def pooled_line(t: PooledTest) -> PooledLine:
+    """What ``pooled_table`` shows of ``t``."""
+    return PooledLine(t.system, t.baseline, len(t.strata), t.utterances, t.words, t.wer_a, t.wer_b,
+                      t.rel_change_percent, t.bootstrap.prob_b_better, t.bootstrap.delta_low, t.bootstrap.delta_high,
+                      t.p_bootstrap, t.mapsswe.p_value)
+
+
 def pooled_markdown(tests: Sequence[PooledTest], scope: str = "the conditions") -> str:
-    """The pooled tests as a Markdown table (WER in %, p-values two-sided)."""
-    if not tests:
-        return ""
-    lines = [
-        f"Pooled over {scope}, stratified by cell: WER of A and B over every paired utterance, relative "
-        "change of B against A (negative: B better), P = paired-bootstrap probability that B is better "
-        "(utterances resampled within each cell), p = two-sided p-values of that bootstrap and of MAPSSWE "
-        "on the pooled segments, with the reference words behind them.",
-        "",
-        "| B vs A | cells | utterances | words | WER A % | WER B % | change % | P(B better) | dWER 95 % CI (pts) "
-        "| p bootstrap | p MAPSSWE |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for t in tests:
-        star = "*" if t.mapsswe.p_value < 0.05 else ""
-        lines.append(
-            f"| `{t.system}` vs `{t.baseline}` | {len(t.strata)} | {t.utterances} | {t.words} | {t.wer_a:.1f} | "
-            f"{t.wer_b:.1f} | {t.rel_change_percent:+.1f}{star} | {t.bootstrap.prob_b_better:.3f} | "
-            f"[{t.bootstrap.delta_low:+.2f}, {t.bootstrap.delta_high:+.2f}] | {t.p_bootstrap:.3g} | "
-            f"{t.mapsswe.p_value:.3g} |")
-    return "\n".join(lines) + "\n"
+    """The pooled tests as a Markdown table (``vbcli.asr.pooledtable.pooled_table``)."""
+    return pooled_table([pooled_line(t) for t in tests], scope)

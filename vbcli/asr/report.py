@@ -29,12 +29,11 @@ from vbcli.asr.pooled import (
     pooled_rows,
     pooled_tests,
 )
+from vbcli.asr.pooledtable import SIGNIFICANCE
 from vbcli.charts import method_colours, order_conditions, order_methods
 from vbcli.errors import ScoreError, UsageError
 from vbcli.fsio import atomic_path, check_writable, write_text
 from vbcli.take import SCORES_DIR
-
-SIGNIFICANCE = 0.05
 
 
 @dataclass(frozen=True)
