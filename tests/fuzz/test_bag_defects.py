@@ -96,3 +96,21 @@ def test_a_damaged_stored_definition_that_still_parses_is_refused_by_name(tmp_pa
     res = run("extract", base.root / base.bag, "-o", tmp_path / "t", "-j", "1")
     assert res.exit_code == 1, res.output
     assert "AudioDataStamped message lacks the fields vbeam reads" in res.output
+
+
+def test_a_camera_info_definition_without_its_matrix_is_refused_by_name(tmp_path: Path) -> None:
+    """The stored definition of CameraInfo with ``k`` renamed: the messages decode without the camera
+    matrix; refused naming the type, as for the audio (vbcli.bag.raw.slow_decoder)."""
+    import sqlite3
+
+    base = build(tmp_path / "base", "ros2-sqlite3")
+    con = sqlite3.connect(base.root / base.storage)
+    changed = con.execute("UPDATE message_definitions SET encoded_message_definition = "
+                          "replace(encoded_message_definition, 'float64[9] k', 'float64[9] q') "
+                          "WHERE topic_type = 'sensor_msgs/msg/CameraInfo'").rowcount
+    con.commit()
+    con.close()
+    assert changed == 1
+    res = run("extract", base.root / base.bag, "-o", tmp_path / "t", "-j", "1")
+    assert res.exit_code == 1, res.output
+    assert "CameraInfo message lacks the fields vbeam reads" in res.output, res.output

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from rosbags.typesys.store import Typestore
@@ -47,6 +47,7 @@ from vbcli.errors import MessageError
 
 Decoded = tuple[Any, ...]
 Decoder = Callable[[Raw], Decoded]
+T = TypeVar("T")
 
 _U32 = struct.Struct("<I")
 _ROS1_HEADER = struct.Struct("<III")  # seq, secs, nsecs
@@ -227,17 +228,24 @@ def misfit(msgtype: str, exc: Exception) -> MessageError:
                         f"{msgtype} is damaged or not the standard one")
 
 
-def decoder(store: Typestore, fmt: str, msgtype: str, deserialize: Callable[[Raw, str], Any],
-            slow: Callable[[Any], Decoded]) -> Decoder:
-    """``raw -> tuple`` for ``msgtype``: the fast path where it applies, else ``slow(deserialize(raw))``."""
+def slow_decoder(msgtype: str, deserialize: Callable[[Raw, str], Any], slow: Callable[[Any], T]) -> Callable[[Raw], T]:
+    """``raw -> slow(deserialize(raw))`` for ``msgtype``; a message without the fields ``slow``
+    reads is a ``misfit``."""
 
-    def slow_path(raw: Raw) -> Decoded:
+    def slow_path(raw: Raw) -> T:
         msg = deserialize(raw, msgtype)
         try:
             return slow(msg)
         except (AttributeError, TypeError, IndexError, ValueError) as exc:
             raise misfit(msgtype, exc) from exc
 
+    return slow_path
+
+
+def decoder(store: Typestore, fmt: str, msgtype: str, deserialize: Callable[[Raw, str], Any],
+            slow: Callable[[Any], Decoded]) -> Decoder:
+    """``raw -> tuple`` for ``msgtype``: the fast path where it applies, else ``slow(deserialize(raw))``."""
+    slow_path = slow_decoder(msgtype, deserialize, slow)
     fast = FAST.get(msgtype)
     if fast is None or not is_standard(store, msgtype, fmt):
         return slow_path

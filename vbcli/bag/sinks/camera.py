@@ -6,7 +6,7 @@ import json
 import math
 from typing import Any
 
-from vbcli.bag.raw import misfit
+from vbcli.bag.raw import slow_decoder
 from vbcli.bag.sinks import Context, Finished, Sink
 from vbcli.bag.types import CAMERA_INFO, Raw
 from vbcli.errors import MessageError
@@ -39,14 +39,11 @@ class CameraInfoSink(Sink):
     def __init__(self, ctx: Context, topic: str) -> None:
         self.ctx = ctx
         self.camera: dict[str, Any] | None = None
+        self.decode = slow_decoder(CAMERA_INFO, ctx.src.deserialize, intrinsics)
 
     def add(self, stamp_ns: int, raw: Raw) -> None:
         if self.camera is None:
-            msg = self.ctx.src.deserialize(raw, CAMERA_INFO)
-            try:
-                self.camera = intrinsics(msg)
-            except (AttributeError, TypeError, IndexError, ValueError) as exc:
-                raise misfit(CAMERA_INFO, exc) from exc
+            self.camera = self.decode(raw)
 
     def finish(self) -> Finished:
         out = Finished()
