@@ -247,13 +247,10 @@ class Sqlite3Scan(BagSource):
         data).  Such a row's data ends with the bytes the file does hold of
         that page, then zeros only: the last rows read are checked for that.
         """
-        page = _page_size(self.db)
-        size = self.db.stat().st_size
-        if page is None or size % page <= 4:
+        cut = self._cut_page()
+        if cut is None or cut[1] <= 4:
             return set()
-        with open(self.db, "rb") as handle:
-            handle.seek(size - size % page + 4)  # after the overflow page's next-page number
-            held = handle.read()
+        held = cut[0][4 : cut[1]]  # after the overflow page's next-page number
         torn = set()
         for row_id in self._tail:
             try:
