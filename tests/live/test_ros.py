@@ -94,6 +94,7 @@ def test_live_on_the_replayed_bag_matches_the_offline_pipeline(tmp_path, sample)
     rec = Take.open(tmp_path / "rec")
     assert rec.manifest.streams.audio.samples == want.size
     assert set(rec.manifest.streams.beams) == {"live-ds-aoi"}
+    assert rec.manifest.streams.base_pose is not None  # /tf, subscribed because of --record
     live_wav, _ = read_audio(tmp_path / "rec" / "beams" / "live-ds-aoi.wav")
     assert live_wav.size == want.size and aligned_snr_db(want, live_wav.reshape(-1)) >= 30.0
     assert (tmp_path / "rec.bag").is_file()

@@ -41,6 +41,8 @@ SAMPLE_FORMATS = ("S16LE", "S24LE", "S32LE", "F32LE", "F64LE")
 @click.option("--camera-info-topic", default="/head_mount_kinect/rgb/camera_info", show_default=True,
               help="CameraInfo topic ('none': the Kinect RGB defaults).")
 @click.option("--joint-topic", default="/joint_states", show_default=True, help="JointState topic (head pan).")
+@click.option("--tf-topic", default="/tf", show_default=True,
+              help="tf2_msgs/TFMessage topic, recorded with --record (the take's base pose); 'none': not recorded.")
 @click.option("--audio-format", type=click.Choice(SAMPLE_FORMATS, case_sensitive=False), default=None,
               help="Sample format (without an AudioInfo; with one, it must agree).")
 @click.option("--channels", type=click.IntRange(min=1), default=None, help="Audio channels (as --audio-format).")
@@ -68,7 +70,7 @@ SAMPLE_FORMATS = ("S16LE", "S24LE", "S32LE", "F32LE", "F64LE")
 @common_options
 def command(method: str, window_ms: float | None, angle_deg: float | None, lost: str, lost_timeout: float,
             detector: str, lost_after: float, audio_topic: str, audio_info_topic: str, image_topic: str,
-            camera_info_topic: str, joint_topic: str, audio_format: str | None, channels: int | None,
+            camera_info_topic: str, joint_topic: str, tf_topic: str, audio_format: str | None, channels: int | None,
             rate: int | None, stamps: str, clock: str, max_wait_s: float, servo: bool, head_topic: str,
             audio_out: str, timeout_s: float, idle_exit_s: float | None, record_dir: str | None, overwrite: bool,
             **given: Any) -> None:
@@ -86,7 +88,7 @@ def command(method: str, window_ms: float | None, angle_deg: float | None, lost:
     method_options = {k: v for k, v in (("window_ms", window_ms), ("angle_deg", angle_deg)) if v is not None}
     config = live_config(method, method_options, detector, options, lost_after, lost, lost_timeout,
                          audio_format, channels, rate, stamps == "header", clock, max_wait_s, servo)
-    topics = _topics(audio_topic, audio_info_topic, image_topic, camera_info_topic, joint_topic)
+    topics = _topics(audio_topic, audio_info_topic, image_topic, camera_info_topic, joint_topic, tf_topic)
     session = LiveSession(config, outputs=None)  # type: ignore[arg-type]  # the node sets its outputs
     recorder = Recorder(record_dir, overwrite, session, topics) if record_dir else None
     ros = RosOptions(topics, head_topic, None if audio_out == "auto" else audio_out == "stamped", timeout_s,
@@ -103,9 +105,8 @@ def command(method: str, window_ms: float | None, angle_deg: float | None, lost:
         click.echo(f"wrote {take}")
 
 
-def _topics(audio: str, info: str, image: str, camera: str, joints: str) -> Any:
+def _topics(audio: str, info: str, image: str, camera: str, joints: str, tf: str) -> Any:
     from vbcli.live.node import Topics
 
     none = {"none", ""}
-    return Topics(audio, "" if info in none else info, "" if image in none else image,
-                  "" if camera in none else camera, "" if joints in none else joints)
+    return Topics(audio, *("" if t in none else t for t in (info, image, camera, joints, tf)))

@@ -35,9 +35,12 @@ class Topics:
     image: str = "/head_mount_kinect/rgb/image_raw/compressed"
     camera_info: str = "/head_mount_kinect/rgb/camera_info"
     joints: str = "/joint_states"
+    tf: str = "/tf"  # only recorded (--record: the take's base pose), not used by the beam or the servo
 
-    def inputs(self) -> list[str]:
-        return [t for t in (self.audio, self.audio_info, self.image, self.camera_info, self.joints) if t]
+    def inputs(self, record: bool = False) -> list[str]:
+        """The topics to subscribe to; ``tf`` only when the messages are recorded."""
+        tf = (self.tf,) if record else ()
+        return [t for t in (self.audio, self.audio_info, self.image, self.camera_info, self.joints, *tf) if t]
 
 
 class MessageLog(Protocol):
@@ -73,6 +76,8 @@ class Dispatcher:
         if self.log is not None:
             with self.lock:
                 self.log.message(topic, msgtype, receive_ns, raw)
+        if topic == self.topics.tf:
+            return
         if topic == self.topics.image:
             self._image(msgtype, raw, topic)
             return

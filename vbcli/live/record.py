@@ -105,7 +105,8 @@ class Recorder:
         t = self.topics
         opts = ExtractOptions(audio_topic=t.audio, audio_info_topic=t.audio_info or None,
                               image_topic=t.image or "none", camera_info_topic=t.camera_info or "none",
-                              joint_topic=t.joints or "none", tf_topic="none",
+                              joint_topic=t.joints or "none",
+                              tf_topic=t.tf if t.tf and t.tf in self._conns else "none",
                               clock=self.session.clock.clock if self.session.clock is not None else "stamps")
         try:
             extract_bag([self.tmp / "input.bag"], self.path, opts, overwrite=self.overwrite,

@@ -215,11 +215,11 @@ def run_node(session: LiveSession, options: RosOptions, servo: bool, recorder: A
     subs: list[Any] = []
     terminated: BaseException | None = None
     try:
-        for t in topics.inputs():
+        for t in topics.inputs(record=recorder is not None):
             subs.append(rospy.Subscriber(t, rospy.AnyMsg, callback, callback_args=t,
                                          queue_size=30 if t == topics.image else 1000, buff_size=1 << 24))
-        LOG.info("vbeam_live on %s: %s -> %s/aoi, %s/audio", uri, ", ".join(topics.inputs()), rospy.get_name(),
-                 rospy.get_name())
+        LOG.info("vbeam_live on %s: %s -> %s/aoi, %s/audio", uri, ", ".join(topics.inputs(recorder is not None)),
+                 rospy.get_name(), rospy.get_name())
         if on_start is not None:
             on_start()
         start = time.monotonic()
