@@ -6,6 +6,7 @@ import pytest
 from tests.live.replay import messages
 from vbcli.audio import read_audio
 from vbcli.errors import OutputExistsError
+from vbcli.live import messages as m
 from vbcli.live.node import Dispatcher, Topics
 from vbcli.live.record import Recorder
 from vbcli.live.session import LiveConfig, LiveSession
@@ -22,7 +23,7 @@ class ToRecorder:
         self.recorder.aoi(row)
 
     def beam(self, stamp_ns, samples):
-        self.recorder.beam(stamp_ns, samples)
+        self.recorder.beam(stamp_ns, m.beam_pcm16(samples), 16000)
 
     def head(self, stamp_ns, position_rad, duration_s):
         pass

@@ -43,6 +43,11 @@ CAMERA_INFO = "sensor_msgs/CameraInfo"
 TF_MESSAGE = "tf2_msgs/TFMessage"
 
 
+def beam_pcm16(samples: np.ndarray) -> np.ndarray:
+    """Float beam samples (full scale 1.0) -> the little-endian 16-bit PCM ``~audio`` carries."""
+    return np.clip(np.rint(samples * 32768.0), -32768, 32767).astype("<i2")
+
+
 def store_name(ros1_type: str) -> str:
     """``pkg/Type`` -> rosbags' ``pkg/msg/Type``."""
     pkg, _, name = ros1_type.partition("/")

@@ -124,7 +124,7 @@ class RosOutputs:
         if self._rate is None:
             self._rate = self.rate_of()
             self.info_pub.publish(raw_class(m.AUDIO_INFO)(m.audio_info_bytes(1, self._rate)))
-        pcm = np.clip(np.rint(samples * 32768.0), -32768, 32767).astype("<i2")
+        pcm = m.beam_pcm16(samples)
         self.audio_pub.publish(self._audio_class(m.audio_bytes(pcm.tobytes(), self.stamped, stamp_ns,
                                                                self.options.frame_id)))
         if self.extra is not None:
