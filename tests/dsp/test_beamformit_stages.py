@@ -455,7 +455,7 @@ def test_local_weights_by_hand():
 
 def test_weight_smoothing_noise_freeze_and_bad_frames():
     cfg = bf.BeamformItConfig(do_avoid_bad_frames=1, bad_frames_ratio=10)
-    state = bf._Weights(3, 0, cfg)
+    state = bf.Weights(3, 0, cfg)
     local = np.array([[0.5, 0.45, 0.05], [0.2, 0.4, 0.4]])
     ratio = np.array([[0.5 / 0.5, 0.45 / 0.5, 0.01], [1.0, 1.0, 1.0]])
     noise = np.array([[False, False, False], [False, True, False]])
@@ -467,7 +467,7 @@ def test_weight_smoothing_noise_freeze_and_bad_frames():
     g2 = 0.95 * g1 + 0.05 * local[1]
     g2[1] = g1[1]  # noise frame: channel 1 frozen
     assert w[1].tolist() == pytest.approx((g2 / g2.sum()).tolist())
-    fixed = bf._Weights(3, 0, bf.BeamformItConfig(do_adapt_weights=0)).step(local, ratio, noise)
+    fixed = bf.Weights(3, 0, bf.BeamformItConfig(do_adapt_weights=0)).step(local, ratio, noise)
     assert fixed.ravel().tolist() == pytest.approx([1 / 3] * 6)
 
 

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from tests.dsp.feeding import push_with_rows
 from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
 from vbcli.audio import read_audio, write_audio
 from vbcli.dsp.aoi import AoiTrack, LostPolicy
@@ -12,7 +13,6 @@ from vbcli.dsp.beamformers import BEAMFORMERS
 from vbcli.dsp.methods import BeamJob, BeamParams, beamform, stream_beam
 from vbcli.dsp.ola import FileReader
 from vbcli.dsp.streaming import AoiFeed, SteeredStream, aoi_delays
-from vbcli.errors import BeamformError
 from vbcli.geometry import KINECT
 
 BASE = 1_700_000_000_000_000_000
@@ -53,22 +53,8 @@ def stream_it(path, table, method, policy, rng, max_wait=10 * FS, row_delay=(0, 
     built = BEAMFORMERS.entry(method).build(**({"angle_deg": 20.0} if method == "ds" else {}))
     frames, hop = stream_beam(built, KINECT, BeamParams(lost=policy), 4, FS, aoi_delays(feed, KINECT, 343.0))
     steered = SteeredStream(frames, hop, feed if method != "ds" else None, max_wait)
-    pos = (table["stamp_ns"] - BASE) * FS / 1e9
-    due = pos + rng.integers(*row_delay, size=pos.size)
-    row, at, out, kept = 0, 0, [], 0
-    while at < x.shape[1]:
-        n = int(rng.integers(1, 3000))
-        out.append(steered.push(x[:, at : at + n]))
-        at += n
-        while row < pos.size and due[row] <= at:
-            feed.add(int(table["stamp_ns"][row]), float(table["aoi_deg"][row]), str(table["state"][row]))
-            row += 1
-            out.append(steered.run())
-        kept = max(kept, len(feed._pos), frames._in.shape[1])
-    for r in range(row, pos.size):
-        feed.add(int(table["stamp_ns"][r]), float(table["aoi_deg"][r]), str(table["state"][r]))
-    out.append(steered.finish())
-    return np.concatenate(out), steered, kept
+    got, kept_in, kept_rows = push_with_rows(steered, feed, x, table, BASE, FS, rng, row_delay=row_delay)
+    return got, steered, max(kept_in, kept_rows)
 
 
 @pytest.mark.parametrize("method", ["ds-aoi", "ds", "mvdr-aoi"])
@@ -114,8 +100,3 @@ def test_the_aoi_feed_answers_as_the_whole_timeline(recording):
     assert len(feed._pos) < 4
     assert math.isinf(feed.resolved())
 
-
-def test_beamformit_is_refused_block_by_block():
-    built = BEAMFORMERS.entry("beamformit-aoi").build()
-    with pytest.raises(BeamformError, match="cannot run block by block"):
-        stream_beam(built, KINECT, BeamParams(), 4, FS, lambda s: np.zeros((len(s), 4)))

@@ -20,7 +20,8 @@ def vbeam(*args: str, **kw) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="session")
 def sample(tmp_path_factory):
-    """(bag, take) of the sample preset (seed 1, 15 dB): the take tracked, beams ds-aoi, ds, mvdr-aoi (float)."""
+    """(bag, take) of the sample preset (seed 1, 15 dB): the take tracked, beams ds-aoi, ds, mvdr-aoi and
+    beamformit-aoi-live (beamformit-aoi with the live choices; float)."""
     d = tmp_path_factory.mktemp("live")
     bag = d / "sample.bag"
     vbeam("simulate", "--preset", "sample", "--seed", "1", "--snr", "15", "-o", str(bag))
@@ -29,4 +30,7 @@ def sample(tmp_path_factory):
     vbeam("track", str(take))
     for method in ("ds-aoi", "mvdr-aoi", "ds"):
         vbeam("beamform", str(take), "--method", method, "--format", "float")
+    # B+AOI with the live node's choices: the reference microphone (the Kinect's channel 1) and gain 1
+    vbeam("beamform", str(take), "--method", "beamformit-aoi", "--reference", "1", "--gain", "1", "--format", "float",
+          "--name", "beamformit-aoi-live")
     return bag, take

@@ -77,8 +77,24 @@ def test_a_payload_that_is_not_whole_frames_is_refused():
 
 
 def test_beamformit_is_refused_at_start():
-    with pytest.raises(BeamformError, match="beamformit-aoi cannot run block by block"):
-        LiveSession(LiveConfig(method="beamformit-aoi"), Collect())
+    with pytest.raises(BeamformError, match="beamformit cannot run block by block"):
+        LiveSession(LiveConfig(method="beamformit"), Collect())
+
+
+def test_beamformit_aoi_live_is_the_offline_one_with_its_choices_but_for_the_last_hops(sample):
+    """B+AOI replayed: the offline B+AOI made with the live choices (reference channel 1, gain 1), sample for
+    sample up to the offline last hop (it reads to the end of the file, which a stream cannot know)."""
+    bag, take = sample
+    out, counters = replay(bag, LiveConfig(method="beamformit-aoi"))
+    want = read_audio(take / "beams" / "beamformit-aoi-live.wav")[0].reshape(-1)
+    got = np.concatenate(out.blocks)
+    assert got.size == want.size == counters.samples_in == counters.samples_out
+    S, W = 4000, 8000
+    end = ((want.size - W) // S - 1) * S
+    assert end > 0.8 * want.size
+    assert np.array_equal(got[:end], want[:end].astype(np.float32))
+    assert counters.gaps == counters.overlaps == counters.forced_frames == 0
+    assert len(out.session.feed._pos) < 8 and out.session.beam.stream._in.shape[1] < 2 * W
 
 
 def test_a_gap_in_the_audio_is_zero_filled_and_counted():

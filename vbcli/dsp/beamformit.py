@@ -235,7 +235,7 @@ class BeamformItResult:
 # --------------------------------------------------------------------------- sources
 
 
-class _Source(Protocol):
+class Source(Protocol):
     n: int
     fs: int
     channels: int
@@ -330,7 +330,7 @@ class Framing:
 # --------------------------------------------------------------------------- stage 1: reference
 
 
-def reference_scores(src: _Source, margin_ms: int) -> np.ndarray:
+def reference_scores(src: Source, margin_ms: int) -> np.ndarray:
     """Stage 1: each channel's mean top-2 GCC-PHAT peak with all others, shape ``(C,)``.
 
     200 one-second pieces at ``k * floor(n / 202)``, ``k = 1..200`` (a piece
@@ -373,7 +373,7 @@ def choose_reference(scores: np.ndarray) -> int:
 # --------------------------------------------------------------------------- stage 2: scale
 
 
-def output_gain(src: _Source) -> float:
+def output_gain(src: Source) -> float:
     """Stage 2: ``0.3 N / sum_c median_c``, the median of 10 s segment maxima per channel."""
     n, fs = src.n, src.fs
     seg = 10 * fs
@@ -400,7 +400,7 @@ def output_gain(src: _Source) -> float:
 
 
 def gcc_nbest(
-    src: _Source, reference: int, framing: Framing, nbest: int, progress: Callable[[int], None] | None = None
+    src: Source, reference: int, framing: Framing, nbest: int, progress: Callable[[int], None] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Stage 3: N-best delays ``(T, C, nbest)`` int and values float32 of every frame.
 
@@ -734,7 +734,7 @@ def ramp_units(length: np.ndarray, scroll: int, total: int) -> np.ndarray:
     return np.where(i < length, units, 0).astype(np.float64)
 
 
-class _Weights:
+class Weights:
     """Sequential weight state of stage 6 (smoothing across hops)."""
 
     def __init__(self, chans: int, reference: int, config: BeamformItConfig) -> None:
@@ -790,7 +790,7 @@ def _shift_blocks(blocks: np.ndarray, frac: np.ndarray, taps: int) -> np.ndarray
     return scipy.fft.irfft(spec, nfft, axis=-1, workers=1)[..., 2 * taps : 2 * taps + n_out]
 
 
-def _blocks_at(src: _Source, starts: np.ndarray, length: int, frac: np.ndarray | None) -> np.ndarray:
+def blocks_at(src: Source, starts: np.ndarray, length: int, frac: np.ndarray | None) -> np.ndarray:
     """``(B, C, length)`` float32 blocks of channel ``c`` from ``starts[b, c]`` (zeros outside the signal).
 
     With ``frac`` the blocks are read at ``starts + frac`` (windowed-sinc interpolation).
@@ -811,7 +811,7 @@ def _blocks_at(src: _Source, starts: np.ndarray, length: int, frac: np.ndarray |
 
 
 def sum_pass(
-    src: _Source,
+    src: Source,
     framing: Framing,
     reference: int,
     gain: float,
@@ -837,22 +837,18 @@ def sum_pass(
     """
     S, T = framing.scroll, framing.n_frames
     n, chans = src.n, src.channels
-    weights = _Weights(chans, reference, config)
+    weights = Weights(chans, reference, config)
     loc_all = np.zeros((T, chans))
     w_all = np.zeros((T, chans))
     tail = np.zeros(S, dtype=np.float64)
-    tri = ramp_units(np.array(2 * S), S, 2 * S)
     batch = max(1, SUM_BATCH_SAMPLES // (2 * S))
     edge = (np.arange(T)[:, None] * S + delays < 0).any(axis=1)
     edge[T - 1] = True
     k = 0
     while k < T:
         if edge[k]:
-            loc, ratio, buf, length = _edge_hop(src, framing, k, delays[k], None if frac is None else frac[k], reference)
-            w = weights.step(loc[None], ratio[None], noise[k : k + 1])[0]
-            units = ramp_units(length, S, buf.shape[1])
-            out = np.zeros(max(buf.shape[1], 2 * S))
-            out[: buf.shape[1]] = (buf * units * _steps(gain, w, S)[:, None]).sum(axis=0)
+            out, loc, w = sum_edge_hop(src, framing, k, delays[k], None if frac is None else frac[k], weights,
+                                       noise[k], gain)
             out[:S] += tail
             if k == T - 1:
                 write(out[: n - (T - 1) * S].astype(np.float32))
@@ -866,18 +862,9 @@ def sum_pass(
             while k1 < min(T, k + batch) and not edge[k1]:
                 k1 += 1
             starts = np.arange(k, k1)[:, None] * S + delays[k:k1]
-            blocks = _blocks_at(src, starts, 2 * S, None if frac is None else frac[k:k1])
-            cross = np.matmul(blocks, blocks.transpose(0, 2, 1)).astype(np.float64)
-            energy = np.diagonal(cross, axis1=1, axis2=2).copy()
-            energy[energy == 0] = 1.0
-            loc, ratio = local_weights(energy, cross, reference)
-            w = weights.step(loc, ratio, noise[k:k1])
-            steps = _steps(gain, w, S).astype(np.float32)
-            summed = np.matmul(steps[:, None, :], blocks)[:, 0].astype(np.float64) * tri
-            out = summed[:, :S].copy()
-            out[0] += tail
-            out[1:] += summed[:-1, S:]
-            tail = summed[-1, S:].copy()
+            blocks = blocks_at(src, starts, 2 * S, None if frac is None else frac[k:k1])
+            summed, loc, w = sum_hops(blocks, weights, noise[k:k1], gain, S)
+            out, tail = overlap_hops(summed, tail, S)
             write(out.reshape(-1).astype(np.float32))
             loc_all[k:k1], w_all[k:k1] = loc, w
         if progress:
@@ -886,13 +873,61 @@ def sum_pass(
     return loc_all, w_all
 
 
-def _steps(gain: float, w: np.ndarray, scroll: int) -> np.ndarray:
+def sum_hops(blocks: np.ndarray, weights: Weights, noise: np.ndarray, gain: float,
+             scroll: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stages 6-7 on consecutive whole hops: their weights and their weighted, ramped sums.
+
+    Args:
+        blocks: ``(B, C, 2 S)`` float32, each channel's samples of the hop (delays applied).
+        weights: the weight state (updated: the hops come in order).
+        noise: ``(B, C)`` channel-frames whose weights are not updated.
+
+    Returns:
+        ``(B, 2 S)`` float64 sums (before the overlap-add, ``overlap_hops``), local and applied
+        weights ``(B, C)``.
+    """
+    S = scroll
+    cross = np.matmul(blocks, blocks.transpose(0, 2, 1)).astype(np.float64)
+    energy = np.diagonal(cross, axis1=1, axis2=2).copy()
+    energy[energy == 0] = 1.0
+    loc, ratio = local_weights(energy, cross, weights.reference)
+    w = weights.step(loc, ratio, noise)
+    steps = gain_steps(gain, w, S).astype(np.float32)
+    tri = ramp_units(np.array(2 * S), S, 2 * S)
+    summed = np.matmul(steps[:, None, :], blocks)[:, 0].astype(np.float64) * tri
+    return summed, loc, w
+
+
+def overlap_hops(summed: np.ndarray, tail: np.ndarray, scroll: int) -> tuple[np.ndarray, np.ndarray]:
+    """The overlap-add of consecutive hop sums ``(B, 2 S)``: the ``(B, S)`` output they complete (the
+    first adds the previous hop's second half ``tail (S,)``) and the new tail."""
+    S = scroll
+    out = summed[:, :S].copy()
+    out[0] += tail
+    out[1:] += summed[:-1, S:]
+    return out, summed[-1, S:].copy()
+
+
+def sum_edge_hop(src: Source, framing: Framing, k: int, d: np.ndarray, frac: np.ndarray | None, weights: Weights,
+                 noise: np.ndarray, gain: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stages 6-7 on hop ``k`` at a file edge (``edge_hop``): its sum (at least ``2 S`` samples, from
+    ``k S``), local and applied weights ``(C,)``."""
+    S = framing.scroll
+    loc, ratio, buf, length = edge_hop(src, framing, k, d, frac, weights.reference)
+    w = weights.step(loc[None], ratio[None], np.asarray(noise)[None])[0]
+    units = ramp_units(length, S, buf.shape[1])
+    out = np.zeros(max(buf.shape[1], 2 * S))
+    out[: buf.shape[1]] = (buf * units * gain_steps(gain, w, S)[:, None]).sum(axis=0)
+    return out, loc, w
+
+
+def gain_steps(gain: float, w: np.ndarray, scroll: int) -> np.ndarray:
     """The per-sample gain step of each channel: ``gain * w / S`` in float32 as the tool computes it."""
     return ((np.float32(gain) * np.asarray(w, np.float32)) / np.float32(scroll)).astype(np.float64)
 
 
-def _edge_hop(
-    src: _Source, framing: Framing, k: int, d: np.ndarray, frac: np.ndarray | None, reference: int
+def edge_hop(
+    src: Source, framing: Framing, k: int, d: np.ndarray, frac: np.ndarray | None, reference: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A hop at a file edge, read exactly as the tool reads it.
 
@@ -937,13 +972,24 @@ def _edge_hop(
 # --------------------------------------------------------------------------- the whole tool
 
 
+def hop_delays(arrival: np.ndarray, reference: int, fractional: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """B+AOI: the hops' delays from arrival delays ``(T, C)`` (samples): relative to the ``reference``
+    channel, rounded to whole samples, or (``fractional``) whole parts and fractional parts in [0, 1)."""
+    rel = arrival - arrival[:, reference : reference + 1]
+    if fractional:
+        whole = np.floor(rel).astype(np.int64)
+        return whole, rel - whole
+    return np.rint(rel).astype(np.int64), None
+
+
 def _run(
-    src: _Source,
+    src: Source,
     config: BeamformItConfig,
     write: Callable[[np.ndarray], None],
     delays_fn: DelaysFn | None,
     fractional: bool,
     progress: Progress | None,
+    gain: float | None = None,
 ) -> BeamformItResult:
     n, fs, chans = src.n, src.fs, src.channels
     framing = Framing.of(n, fs, config)
@@ -966,7 +1012,8 @@ def _run(
     else:
         reference = config.reference_channel or 0
     LOG.info("BeamformIt reference channel %d (0-based)", reference)
-    gain = output_gain(src)
+    if gain is None:
+        gain = output_gain(src)
     tick(1)
     nb = config.nbest_amount
     frac: np.ndarray | None = None
@@ -979,12 +1026,7 @@ def _run(
             )
         if not np.all(np.isfinite(arrival)):
             raise BeamformError("delays_fn returned non-finite delays (NaN or inf)")
-        rel = arrival - arrival[:, reference : reference + 1]
-        if fractional:
-            d1 = np.floor(rel).astype(np.int64)
-            frac = rel - d1
-        else:
-            d1 = np.rint(rel).astype(np.int64)
+        d1, frac = hop_delays(arrival, reference, fractional)
         v1 = np.zeros((T, chans), np.float32)
         d2, v2 = d1.copy(), v1.copy()
         noise = np.zeros((T, chans), dtype=bool)
@@ -1030,13 +1072,16 @@ def beamformit_array(
     *,
     delays_fn: DelaysFn | None = None,
     fractional: bool = False,
+    gain: float | None = None,
 ) -> tuple[np.ndarray, BeamformItResult]:
-    """BeamformIt on an in-memory ``(C, S)`` signal; returns the ``(S,)`` output and the decisions."""
+    """BeamformIt on an in-memory ``(C, S)`` signal; returns the ``(S,)`` output and the decisions.
+
+    ``gain``: the output scale (None: the tool's, ``output_gain``, from the whole signal)."""
     sig = np.asarray(x)
     if sig.ndim != 2:
         raise BeamformError(f"expected a (channels, samples) signal, got shape {sig.shape}")
     pieces: list[np.ndarray] = []
-    result = _run(_ArraySource(sig, fs), config, pieces.append, delays_fn, fractional, None)
+    result = _run(_ArraySource(sig, fs), config, pieces.append, delays_fn, fractional, None, gain)
     return np.concatenate(pieces).astype(np.float64), result
 
 
@@ -1073,15 +1118,17 @@ def beamformit(
     delays_fn: DelaysFn | None = None,
     fractional: bool = False,
     progress: Progress | None = None,
+    gain: float | None = None,
 ) -> BeamformItResult:
-    """BeamformIt on a multichannel audio file, writing the mono output ``dst`` atomically."""
+    """BeamformIt on a multichannel audio file, writing the mono output ``dst`` atomically (``gain``: as
+    ``beamformit_array``)."""
     source = _FileSource(src)
     check_writable(Path(dst), overwrite)
     with audio_writer(dst, source.fs, 1, subtype, overwrite) as handle:
         def write(piece: np.ndarray) -> None:
             handle.write(tool_pcm16(piece) if subtype == "PCM_16" else piece)
 
-        result = _run(source, config, write, delays_fn, fractional, progress)
+        result = _run(source, config, write, delays_fn, fractional, progress, gain)
     return result
 
 

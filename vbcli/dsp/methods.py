@@ -31,6 +31,7 @@ from vbcli.dsp.beamformers import BEAMFORMERS, BeamformerEntry
 from vbcli.dsp.beamformit import BeamformItConfig, write_tool_files
 from vbcli.dsp.beamformit import beamformit as run_beamformit
 from vbcli.dsp.beamformit import output_subtype as tool_subtype
+from vbcli.dsp.beamformit_stream import LIVE_GAIN, BeamformItStream
 from vbcli.dsp.das import (
     DasSteering,
     SteeringFn,
@@ -40,7 +41,7 @@ from vbcli.dsp.das import (
     merge_steering,
 )
 from vbcli.dsp.mvdr import MvdrConfig, mvdr, mvdr_fn
-from vbcli.dsp.ola import FileReader, FrameStream, Reader
+from vbcli.dsp.ola import BlockStream, FileReader, FrameStream, Reader
 from vbcli.dsp.postfilter import PostfilterConfig, postfilter
 from vbcli.errors import BeamformError, UsageError
 from vbcli.fsio import atomic_open, atomic_path
@@ -390,12 +391,33 @@ class MvdrAoi(BeamMethod):
 
 @dataclass(frozen=True)
 class BeamformItMethod(BeamMethod):
-    """BeamformIt (``beamformit``) or B+AOI (``beamformit-aoi``: delays from the AOI timeline)."""
+    """BeamformIt (``beamformit``) or B+AOI (``beamformit-aoi``: delays from the AOI timeline).
+
+    ``reference`` (0-based) and ``gain`` replace the tool's choices over the whole recording (None:
+    offline, the tool chooses; block by block, ``live_reference`` and ``LIVE_GAIN``)."""
 
     name: str
     needs_aoi: bool
     config: BeamformItConfig = BeamformItConfig()
     fractional: bool = False  # B+AOI: keep fractional delays
+    reference: int | None = None
+    gain: float | None = None
+
+    def tool_config(self) -> BeamformItConfig:
+        """The config the offline tool runs with: a given reference channel fixed in it."""
+        if self.reference is None:
+            return self.config
+        return self.config.replace(do_compute_reference=0, reference_channel=self.reference)
+
+    def live_reference(self, geometry: ArrayGeometry) -> int:
+        """Block by block: ``reference``, else the config's fixed ``reference_channel``, else the
+        geometry's reference microphone (0-based)."""
+        if self.reference is not None:
+            return self.reference
+        cfg = self.config
+        if cfg.do_compute_reference == 0 and cfg.reference_channel is not None:
+            return cfg.reference_channel
+        return geometry.reference
 
     def window_samples(self, rate: int) -> int:
         return int(self.config.window_size * rate // 1000)
@@ -407,17 +429,17 @@ class BeamformItMethod(BeamMethod):
         return write_tool_files(out.tool_result, stem, overwrite)
 
     def run(self, job: BeamJob, wav: Path, subtype: str, progress: ProgressFn | None) -> BeamOutput:
-        cfg = self.config
+        cfg = self.tool_config()
         delays_fn = _delays_fn(job, _rate(job.audio), None) if self.needs_aoi else None
         fractional = bool(self.fractional and self.needs_aoi)
         if job.params.postfilter:
             with atomic_path(wav.with_name(wav.stem + "-bfit.wav"), overwrite=True) as raw:
-                result = run_beamformit(job.audio, raw, cfg, subtype="FLOAT", overwrite=True,
-                                        delays_fn=delays_fn, fractional=fractional, progress=progress)
+                result = run_beamformit(job.audio, raw, cfg, subtype="FLOAT", overwrite=True, delays_fn=delays_fn,
+                                        fractional=fractional, progress=progress, gain=self.gain)
                 _postfilter_bfit(job, raw, result, wav, subtype)
         else:
-            result = run_beamformit(job.audio, wav, cfg, subtype=subtype, overwrite=True,
-                                    delays_fn=delays_fn, fractional=fractional, progress=progress)
+            result = run_beamformit(job.audio, wav, cfg, subtype=subtype, overwrite=True, delays_fn=delays_fn,
+                                    fractional=fractional, progress=progress, gain=self.gain)
         delays = result.fractional_delays if result.fractional_delays is not None else result.delays
         params = {**common_parameters(job), "config": asdict(cfg), "reference_channel": result.reference + 1,
                   "gain": result.gain}
@@ -467,10 +489,11 @@ def _postfilter_bfit(job: BeamJob, raw: Path, result: Any, wav: Path, subtype: s
 
 
 def stream_beam(method: Beamformer, geometry: ArrayGeometry, params: BeamParams, channels: int, rate: int,
-                delays_of: Callable[[np.ndarray], np.ndarray] | None) -> tuple[FrameStream, int]:
-    """``method`` on a ``FrameStream`` (fed block by block, it gives the beam ``run`` writes) and the
-    hop of its steering (frame ``t`` is steered at sample ``t * hop``).  ``delays_of``: the AOI's
-    delays (``samples (B,) -> (B, C)``); unused by a method with a fixed angle."""
+                delays_of: Callable[[np.ndarray], np.ndarray] | None) -> tuple[BlockStream, int]:
+    """``method`` on a ``BlockStream`` (fed block by block, it gives the beam ``run`` writes; B+AOI: with
+    its live choices, ``vbcli.dsp.beamformit_stream``) and the hop of its steering (frame ``t`` is
+    steered at sample ``t * hop + first_steer``).  ``delays_of``: the AOI's delays
+    (``samples (B,) -> (B, C)``); unused by a method with a fixed angle."""
     if isinstance(method, DelayAndSum):
         hop = method.windows.hop(rate)
         if method.angle_deg is not None:
@@ -483,11 +506,24 @@ def stream_beam(method: Beamformer, geometry: ArrayGeometry, params: BeamParams,
     if isinstance(method, MvdrAoi) and delays_of is not None:
         framing, fn = mvdr_fn(channels, rate, delays_of, method.config)
         return FrameStream(channels, framing, fn, batch=128), framing.hop
+    if isinstance(method, BeamformItMethod) and method.needs_aoi and delays_of is not None:
+        gain = LIVE_GAIN if method.gain is None else method.gain
+        stream = BeamformItStream(channels, rate, method.config, method.live_reference(geometry), gain, delays_of,
+                                  max_pair_delay(geometry, params.c, rate), method.fractional)
+        return stream, stream.hop
     raise BeamformError(
         f"method {method.name} cannot run block by block",
-        hint="it needs the whole recording (BeamformIt picks its reference channel, output scale and delay "
-        "path over all of it); live, use ds-aoi, mvdr-aoi or ds, and beamform the recorded take with "
+        hint="BeamformIt's delay path (its Viterbi) needs the whole recording; live, use beamformit-aoi (its "
+        "delays from the AOI), ds-aoi, mvdr-aoi or ds, and beamform the recorded take with "
         f"`vbeam beamform --method {method.name}` afterwards")
+
+
+def max_pair_delay(geometry: ArrayGeometry, c: float, rate: int) -> int:
+    """The largest arrival delay between two microphones, in whole samples (rounded up, + 1 for the
+    rounding of a delay to whole samples)."""
+    pos = geometry.positions
+    span = float(np.max(np.linalg.norm(pos[:, None] - pos[None], axis=-1)))
+    return int(np.ceil(span / c * rate)) + 1
 
 
 # --------------------------------------------------------------------------- the factories
@@ -524,8 +560,11 @@ def beamformit(config: str | None = None, kaldi: bool = False) -> BeamformItMeth
     return BeamformItMethod("beamformit", False, _bfit_config(config, kaldi))
 
 
-def beamformit_aoi(config: str | None = None, kaldi: bool = False, fractional: bool = False) -> BeamformItMethod:
-    return BeamformItMethod("beamformit-aoi", True, _bfit_config(config, kaldi), fractional)
+def beamformit_aoi(config: str | None = None, kaldi: bool = False, fractional: bool = False,
+                   reference: int | None = None, gain: float | None = None) -> BeamformItMethod:
+    """``reference``: 1-based (None: the tool's choice offline, ``live_reference`` block by block)."""
+    return BeamformItMethod("beamformit-aoi", True, _bfit_config(config, kaldi), fractional,
+                            None if reference is None else reference - 1, gain)
 
 
 # --------------------------------------------------------------------------- the entry point

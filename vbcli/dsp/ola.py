@@ -164,6 +164,32 @@ BatchFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """``(spectra (C, B, F), frame indices (B,)) -> output spectra (K, B, F)``."""
 
 
+class BlockStream(Protocol):
+    """A beam computed block by block (``FrameStream``, ``vbcli.dsp.beamformit_stream.BeamformItStream``):
+    frame ``t`` is steered at sample ``t * hop + first_steer``."""
+
+    fed: int  # input samples fed
+    next_frame: int  # the first frame not processed yet
+    emitted: int  # output samples returned
+    first_steer: int
+
+    def feed(self, block: np.ndarray) -> None: ...
+
+    def run(self, limit: int | None = None) -> np.ndarray: ...
+
+    def finish(self) -> np.ndarray: ...
+
+
+def checked_block(block: np.ndarray, channels: int, finished: bool) -> np.ndarray:
+    """``block`` as an array of ``(channels, n)`` samples, fed to a stream not finished (else ``ValueError``)."""
+    if finished:
+        raise ValueError("the stream is finished")
+    block = np.asarray(block)
+    if block.ndim != 2 or block.shape[0] != channels:
+        raise ValueError(f"expected ({channels}, n) samples, got {block.shape}")
+    return block
+
+
 class FrameStream:
     """The frame engine fed block by block: frames -> ``fn`` -> overlap-add, with its state kept.
 
@@ -177,6 +203,8 @@ class FrameStream:
     blocks (``process`` is this class fed from a ``Reader``).  Memory is
     bounded by ``batch`` frames and one block.
     """
+
+    first_steer = 0  # frame t is centred (and steered) on sample t * hop
 
     def __init__(self, channels: int, framing: Framing, fn: BatchFn, batch: int = 256) -> None:
         self.channels = int(channels)
@@ -199,11 +227,7 @@ class FrameStream:
 
     def feed(self, block: np.ndarray) -> None:
         """Append ``(C, n)`` input samples."""
-        if self.finished:
-            raise ValueError("the stream is finished")
-        block = np.asarray(block)
-        if block.ndim != 2 or block.shape[0] != self.channels:
-            raise ValueError(f"expected ({self.channels}, n) samples, got {block.shape}")
+        block = checked_block(block, self.channels, self.finished)
         if self.fed == 0 and self._in.dtype != block.dtype and block.dtype.kind == "f":
             self._in = self._in.astype(block.dtype)  # frames are windowed from the input's own precision
         self._in = np.concatenate([self._in, block.astype(self._in.dtype, copy=False)], axis=1)

@@ -1,4 +1,4 @@
-"""The offline beamformers run block by block: a growing AOI timeline and a steered ``FrameStream``.
+"""The offline beamformers run block by block: a growing AOI timeline and a steered block stream.
 
 ``AoiFeed`` is the AOI timeline while it is being made (rows arrive in
 time order, from the tracker); it answers ``AoiTrack.at`` for a sample
@@ -9,10 +9,12 @@ a row later than ``s`` has arrived (``resolved``).  Rows no query needs
 any more are dropped, so memory stays flat.
 
 ``SteeredStream`` is a method of ``vbcli.dsp.methods`` (``ds``,
-``ds-aoi``, ``mvdr-aoi``) on a ``FrameStream``: it processes a frame once
+``ds-aoi``, ``mvdr-aoi`` on a ``FrameStream``, ``beamformit-aoi`` on a
+``BeamformItStream``): it processes a frame once
 its input is complete *and* its steering is final, so a recording fed
 through it in blocks of any size gives the offline beam sample for
-sample.  A steering that stays unknown (no frames, a lost camera) would
+sample (``beamformit-aoi``: with its live choices of reference channel and
+gain, and but for its last hops, see ``vbcli.dsp.beamformit_stream``).  A steering that stays unknown (no frames, a lost camera) would
 hold the beam back for ever: after ``max_wait`` samples of audio beyond the
 last final steering, frames are steered with what is known (the last
 angle, or ``LostPolicy.blend_to_deg`` before any), and counted in
@@ -28,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vbcli.dsp.aoi import AoiTrack, LostPolicy
-from vbcli.dsp.ola import FrameStream
+from vbcli.dsp.ola import BlockStream
 from vbcli.errors import BeamformError
 from vbcli.geometry import ArrayGeometry, planar_delays
 
@@ -101,15 +103,16 @@ class StreamStats:
 
 
 class SteeredStream:
-    """A method's frame function on a ``FrameStream``, its frames held until their steering is final.
+    """A method's frame function on a ``BlockStream``, its frames held until their steering is final.
 
     ``delays_of``: sample positions (B,) -> (B, C) arrival delays in samples (``feed`` None: a fixed
     steering, always final).
     """
 
-    def __init__(self, stream: FrameStream, hop: int, feed: AoiFeed | None, max_wait: int) -> None:
+    def __init__(self, stream: BlockStream, hop: int, feed: AoiFeed | None, max_wait: int) -> None:
         self.stream = stream
         self.hop = hop
+        self.first_steer = stream.first_steer  # frame t is steered at sample t * hop + first_steer
         self.feed = feed
         self.max_wait = int(max_wait)
         self.stats = StreamStats()
@@ -122,8 +125,8 @@ class SteeredStream:
         steer_until = max(final, float(self.stream.fed - self.max_wait))
         if math.isinf(steer_until):
             return (None if steer_until > 0 else 0), final
-        # frame t is steered at sample t * hop: final when t * hop < steer_until
-        return max(0, math.ceil(steer_until / self.hop)), final
+        # frame t is steered at sample t * hop + first_steer: final when that is below steer_until
+        return max(0, math.ceil((steer_until - self.first_steer) / self.hop)), final
 
     def push(self, block: np.ndarray) -> np.ndarray:
         """Feed ``(C, n)`` samples; the beam samples now final, ``(n_out,)``."""
@@ -137,14 +140,14 @@ class SteeredStream:
         out = self.stream.run(limit)
         self._count(before, final)
         if self.feed is not None:
-            self.feed.prune(self.stream.next_frame * self.hop)
+            self.feed.prune(self.stream.next_frame * self.hop + self.first_steer)
         return out[0]
 
     def _count(self, before: int, final: float) -> None:
         done = self.stream.next_frame
         self.stats.frames += done - before
         if final < math.inf:
-            first_forced = 0 if final == -math.inf else max(0, math.ceil(final / self.hop))
+            first_forced = 0 if final == -math.inf else max(0, math.ceil((final - self.first_steer) / self.hop))
             self.stats.forced_frames += max(0, done - max(before, first_forced))
 
     def finish(self) -> np.ndarray:
