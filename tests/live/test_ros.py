@@ -102,6 +102,22 @@ def test_live_on_the_replayed_bag_matches_the_offline_pipeline(tmp_path, sample)
     assert check.returncode == 0, check.stdout + check.stderr
 
 
+def test_live_beamformit_aoi_matches_the_offline_b_aoi_made_with_its_choices(tmp_path, sample):
+    """--method beamformit-aoi through a real master: the offline B+AOI with the live reference channel (1) and
+    gain (1), up to the offline last hop (which reads to the end of the file; a stream cannot)."""
+    bag, take = sample
+    with roscore(tmp_path) as env:
+        set_param(env, "/use_sim_time", True)
+        rc, log = run_live(tmp_path, env, bag, ["--method", "beamformit-aoi"], ["/vbeam_live/audio"])
+    assert rc == 0, log
+    _, beam, _ = recorded(tmp_path / "out.bag")
+    want = read_audio(take / "beams" / "beamformit-aoi-live.wav")[0].reshape(-1)
+    end = ((want.size - 8000) // 4000 - 1) * 4000  # the offline last hop's first sample (hops of 250 ms)
+    assert abs(beam.size - want.size) <= 2048 and end > 0.8 * want.size
+    assert aligned_snr_db(want[:end], beam[:end]) >= 30.0
+    assert "0 beam frames steered before their AOI was final" in log, log
+
+
 def test_no_master_is_a_clear_error(tmp_path):
     env = ros_env(tmp_path, 9)  # nothing listens on port 9
     proc = subprocess.run([sys.executable, "-m", "vbcli", "live"], env=env, capture_output=True, text=True,

@@ -18,11 +18,20 @@ SAMPLE_FORMATS = ("S16LE", "S24LE", "S32LE", "F32LE", "F64LE")
 
 @click.command("live", epilog=registry_epilog(DETECTORS, "Detectors"))
 @click.option("-m", "--method", type=choice_of(BEAMFORMERS), default="ds-aoi", show_default=True,
-              help="Beamformer (block by block: ds-aoi, mvdr-aoi, ds; docs/methods.md).")
+              help="Beamformer, run block by block: ds-aoi, beamformit-aoi, mvdr-aoi or ds (beamformit-aoi with "
+              "a fixed reference channel and gain, and 250-500 ms more latency; docs/live.md).")
 @click.option("--window-ms", type=finite(min=0, min_open=True), default=None,
               help="ds, ds-aoi: steering update interval, ms [default: 50].")
 @click.option("--angle", "angle_deg", type=finite(min=-90, max=90), default=None,
               help="ds: the fixed steering angle, deg from the MRA, + = left [default: 0].")
+@click.option("--reference", type=click.IntRange(min=1), default=None, metavar="CH",
+              help="beamformit-aoi: the reference channel, 1-based [default: the geometry's reference microphone].")
+@click.option("--gain", type=finite(min=0, min_open=True), default=None,
+              help="beamformit-aoi: the output gain, fixed [default: 1, the microphones' level].")
+@click.option("--fractional", is_flag=True, default=False, help="beamformit-aoi: keep fractional AOI delays.")
+@click.option("--config", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="beamformit-aoi: BeamformIt-style 'name = value' configuration file.")
+@click.option("--kaldi", is_flag=True, default=False, help="beamformit-aoi: the AMI/Kaldi settings.")
 @click.option("--lost", type=click.Choice(["hold", "blend"]), default="hold", show_default=True,
               help="Target lost: hold the last angle, or blend to 0 deg after --lost-timeout.")
 @click.option("--lost-timeout", type=finite(min=0), default=2.0, show_default=True,
@@ -66,7 +75,9 @@ SAMPLE_FORMATS = ("S16LE", "S24LE", "S32LE", "F32LE", "F64LE")
               help="Also write what was heard and published as a take in this directory (vbeam score it later).")
 @overwrite_option
 @common_options
-def command(method: str, window_ms: float | None, angle_deg: float | None, lost: str, lost_timeout: float,
+def command(method: str, window_ms: float | None, angle_deg: float | None, reference: int | None,
+            gain: float | None, fractional: bool, config: str | None, kaldi: bool, lost: str,
+            lost_timeout: float,
             detector: str, lost_after: float, audio_topic: str, audio_info_topic: str, image_topic: str,
             camera_info_topic: str, joint_topic: str, audio_format: str | None, channels: int | None,
             rate: int | None, stamps: str, clock: str, max_wait_s: float, servo: bool, head_topic: str,
@@ -83,11 +94,13 @@ def command(method: str, window_ms: float | None, angle_deg: float | None, lost:
     from vbcli.live.session import LiveSession, live_config
 
     options = given_options(DETECTORS, given)
-    method_options = {k: v for k, v in (("window_ms", window_ms), ("angle_deg", angle_deg)) if v is not None}
-    config = live_config(method, method_options, detector, options, lost_after, lost, lost_timeout,
+    given_method = {"window_ms": window_ms, "angle_deg": angle_deg, "reference": reference, "gain": gain,
+                    "fractional": fractional or None, "config": config, "kaldi": kaldi or None}
+    method_options = {k: v for k, v in given_method.items() if v is not None}
+    settings = live_config(method, method_options, detector, options, lost_after, lost, lost_timeout,
                          audio_format, channels, rate, stamps == "header", clock, max_wait_s, servo)
     topics = _topics(audio_topic, audio_info_topic, image_topic, camera_info_topic, joint_topic)
-    session = LiveSession(config, outputs=None)  # type: ignore[arg-type]  # the node sets its outputs
+    session = LiveSession(settings, outputs=None)  # type: ignore[arg-type]  # the node sets its outputs
     recorder = Recorder(record_dir, overwrite, session, topics) if record_dir else None
     ros = RosOptions(topics, head_topic, None if audio_out == "auto" else audio_out == "stamped", timeout_s,
                      idle_exit_s)

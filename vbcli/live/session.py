@@ -13,7 +13,9 @@ It is the offline pipeline run as the data comes:
   without ``--smooth``): one AOI row per frame;
 * the beam: the offline method on a ``SteeredStream`` (``vbcli.dsp.streaming``):
   a frame of the beam is computed when its audio is in and its steering is
-  final, so replaying a recording gives the offline beam;
+  final, so replaying a recording gives the offline beam (``beamformit-aoi``:
+  the offline one made with its live reference channel and gain, but for its
+  last hops: ``vbcli.dsp.beamformit_stream``);
 * ``servo``: the simulator's visual-servo set-point logic
   (``vbcli.vision.servo.HeadServo``: the pan at the frame's capture plus the
   bearing of the best detection, deadband, pan limits), sent as a head pan
@@ -115,7 +117,7 @@ class LiveSession:
         self.entry = BEAMFORMERS.entry(config.method)
         self.method = self.entry.build(**dict(config.method_options))
         self.params = BeamParams(c=config.geometry.speed_of_sound_m_s, lost=config.lost)
-        # refused now (not at the first audio) when the method cannot run block by block
+        # refused now (not at the first audio) when the method cannot run block by block (plain beamformit)
         stream_beam(self.method, config.geometry, self.params, config.geometry.n_mics, 16000,
                     lambda s: np.zeros((len(s), config.geometry.n_mics)))
         self.detector = build_detector(config.detector, dict(config.detector_options))
@@ -343,11 +345,12 @@ def live_config(method: str, method_options: Mapping[str, Any], detector: str, d
     check_options(detector, dict(detector_options))
     entry = BEAMFORMERS.entry(method)
     own = {o.name: o for o in entry.options}
+    flags = {option.name: option.cli for option, _ in BEAMFORMERS.options()}
     for name in method_options:
         if name not in own:
-            flag = {"angle_deg": "--angle", "window_ms": "--window-ms"}.get(name, name)
-            raise UsageError(f"{flag} does not apply to --method {method}",
-                             hint="--angle is for ds (a fixed direction); --window-ms for ds and ds-aoi")
+            raise UsageError(f"{flags.get(name, name)} does not apply to --method {method}",
+                             hint="--angle is for ds (a fixed direction); --window-ms for ds and ds-aoi; "
+                             "--reference, --gain, --fractional, --config and --kaldi for beamformit-aoi")
     entry.resolve(dict(method_options))
     fmt = None
     if audio_format or channels or rate:
