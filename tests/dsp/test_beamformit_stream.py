@@ -50,7 +50,7 @@ def stream_it(x, table, options, rng, max_block=3001, row_delay=(0, 3000)):
 
 CHOICES = [
     ({}, BeamformItConfig(), KINECT.reference, LIVE_GAIN),
-    ({"reference": 3, "gain": 0.37, "kaldi": True}, BeamformItConfig.kaldi(), 2, 0.37),
+    ({"reference": 3, "output_gain": 0.37, "kaldi": True}, BeamformItConfig.kaldi(), 2, 0.37),
 ]
 
 

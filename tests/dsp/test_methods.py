@@ -127,6 +127,26 @@ def test_beamformit_aoi_uses_the_timeline_delays(tmp_path, wave, fractional):
         assert 2.0 < gain < 10 * np.log10(4) + 0.5  # whole-sample rounding costs at high frequencies
 
 
+def test_beamformit_aoi_takes_a_given_reference_channel_and_gain(tmp_path, wave):
+    """--reference and --output-gain replace the tool's choices: the sidecar records them, the delays are relative to
+    that channel and the beam scales with the gain."""
+    path, _, _ = wave
+    job = BeamJob(path, KINECT, AoiTrack.constant(40.0, FS), BeamParams())
+    tool = beamform("beamformit-aoi", job, tmp_path / "t.wav", "FLOAT")
+    other = 4 if tool.tool_result.reference != 3 else 3  # 1-based: a channel the tool did not choose
+    beams = {}
+    for gain in (0.25, 0.5):
+        out = beamform("beamformit-aoi", job, tmp_path / f"{gain}.wav", "FLOAT", sidecar=tmp_path / f"{gain}.json",
+                       options={"reference": other, "output_gain": gain})
+        side = json.loads((tmp_path / f"{gain}.json").read_text())
+        assert (side["parameters"]["reference_channel"], side["parameters"]["gain"]) == (other, gain)
+        tau = planar_delays(KINECT, 40.0) * FS
+        assert np.allclose(side["windows"]["delays_samples"], np.rint(tau - tau[other - 1]))
+        beams[gain] = read_audio(tmp_path / f"{gain}.wav")[0][0]
+    assert np.max(np.abs(beams[0.5] - 2 * beams[0.25])) < 1e-6 * np.max(np.abs(beams[0.5]))
+    assert out.tool_result.gain == 0.5 != tool.tool_result.gain
+
+
 def test_beamformit_blind_finds_the_plane_wave_and_writes_the_tool_files(tmp_path, wave):
     path, s, noise = wave
     job = BeamJob(path, KINECT, None, BeamParams())

@@ -31,6 +31,6 @@ def sample(tmp_path_factory):
     for method in ("ds-aoi", "mvdr-aoi", "ds"):
         vbeam("beamform", str(take), "--method", method, "--format", "float")
     # B+AOI with the live node's choices: the reference microphone (the Kinect's channel 1) and gain 1
-    vbeam("beamform", str(take), "--method", "beamformit-aoi", "--reference", "1", "--gain", "1", "--format", "float",
+    vbeam("beamform", str(take), "--method", "beamformit-aoi", "--reference", "1", "--output-gain", "1", "--format", "float",
           "--name", "beamformit-aoi-live")
     return bag, take

@@ -163,7 +163,7 @@ def test_the_beamformit_aoi_options_reach_the_stream_and_are_refused_for_other_m
 
     cfg = tmp_path / "bfit.cfg"
     cfg.write_text("scroll_size = 125\nwindow_size = 250\n")
-    config = live_config("beamformit-aoi", {"reference": 3, "gain": 0.5, "fractional": True, "config": str(cfg)},
+    config = live_config("beamformit-aoi", {"reference": 3, "output_gain": 0.5, "fractional": True, "config": str(cfg)},
                          "sign", {}, 1.0, "hold", 2.0, None, None, None, True, "auto", 1.0, False)
     session = LiveSession(config, Collect())
     session.audio(10**18, np.zeros((1024, 4), "<i2").tobytes(), "/a")
@@ -171,7 +171,7 @@ def test_the_beamformit_aoi_options_reach_the_stream_and_are_refused_for_other_m
     assert (stream.reference, stream.gain, stream.fractional, stream.hop, stream.first_steer) == (2, 0.5, True,
                                                                                                    2000, 2000)
     assert session.beam.first_steer == 2000
-    res = CliRunner().invoke(cli, ["live", "--method", "ds-aoi", "--gain", "2"])
-    assert res.exit_code == 2 and "--gain does not apply to --method ds-aoi" in res.output, res.output
+    res = CliRunner().invoke(cli, ["live", "--method", "ds-aoi", "--output-gain", "2"])
+    assert res.exit_code == 2 and "--output-gain does not apply to --method ds-aoi" in res.output, res.output
     res = CliRunner().invoke(cli, ["live", "--method", "beamformit-aoi", "--angle", "10"])
     assert res.exit_code == 2 and "--angle does not apply to --method beamformit-aoi" in res.output, res.output

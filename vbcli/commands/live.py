@@ -26,7 +26,7 @@ SAMPLE_FORMATS = ("S16LE", "S24LE", "S32LE", "F32LE", "F64LE")
               help="ds: the fixed steering angle, deg from the MRA, + = left [default: 0].")
 @click.option("--reference", type=click.IntRange(min=1), default=None, metavar="CH",
               help="beamformit-aoi: the reference channel, 1-based [default: the geometry's reference microphone].")
-@click.option("--gain", type=finite(min=0, min_open=True), default=None,
+@click.option("--output-gain", type=finite(min=0, min_open=True), default=None,
               help="beamformit-aoi: the output gain, fixed [default: 1, the microphones' level].")
 @click.option("--fractional", is_flag=True, default=False, help="beamformit-aoi: keep fractional AOI delays.")
 @click.option("--config", type=click.Path(exists=True, dir_okay=False), default=None,
@@ -76,7 +76,7 @@ SAMPLE_FORMATS = ("S16LE", "S24LE", "S32LE", "F32LE", "F64LE")
 @overwrite_option
 @common_options
 def command(method: str, window_ms: float | None, angle_deg: float | None, reference: int | None,
-            gain: float | None, fractional: bool, config: str | None, kaldi: bool, lost: str,
+            output_gain: float | None, fractional: bool, config: str | None, kaldi: bool, lost: str,
             lost_timeout: float,
             detector: str, lost_after: float, audio_topic: str, audio_info_topic: str, image_topic: str,
             camera_info_topic: str, joint_topic: str, audio_format: str | None, channels: int | None,
@@ -94,7 +94,8 @@ def command(method: str, window_ms: float | None, angle_deg: float | None, refer
     from vbcli.live.session import LiveSession, live_config
 
     options = given_options(DETECTORS, given)
-    given_method = {"window_ms": window_ms, "angle_deg": angle_deg, "reference": reference, "gain": gain,
+    given_method = {"window_ms": window_ms, "angle_deg": angle_deg, "reference": reference,
+                    "output_gain": output_gain,
                     "fractional": fractional or None, "config": config, "kaldi": kaldi or None}
     method_options = {k: v for k, v in given_method.items() if v is not None}
     settings = live_config(method, method_options, detector, options, lost_after, lost, lost_timeout,

@@ -78,7 +78,7 @@ BEAMFORMERS: Registry[BeamformerEntry] = Registry("beamformer", "--method", [
             Option("fractional", bool, False, "keep fractional AOI delays."),
             Option("reference", int, help="the reference channel (1-based; default: the tool's choice over the "
                    "whole recording; live: the geometry's reference microphone).", min=1, metavar="CH"),
-            Option("gain", float, help="the output gain (default: the tool's, from the whole recording; live: 1, "
+            Option("output_gain", float, help="the output gain (default: the tool's, from the whole recording; live: 1, "
                    "the microphones' level).", min=0, min_open=True),
         ), needs_aoi=True),
 ])

@@ -511,11 +511,12 @@ def stream_beam(method: Beamformer, geometry: ArrayGeometry, params: BeamParams,
         stream = BeamformItStream(channels, rate, method.config, method.live_reference(geometry), gain, delays_of,
                                   max_pair_delay(geometry, params.c, rate), method.fractional)
         return stream, stream.hop
+    why = "BeamformIt's delay path (its Viterbi) needs the whole recording; " \
+        if isinstance(method, BeamformItMethod) else ""
     raise BeamformError(
         f"method {method.name} cannot run block by block",
-        hint="BeamformIt's delay path (its Viterbi) needs the whole recording; live, use beamformit-aoi (its "
-        "delays from the AOI), ds-aoi, mvdr-aoi or ds, and beamform the recorded take with "
-        f"`vbeam beamform --method {method.name}` afterwards")
+        hint=f"{why}live, use ds-aoi, beamformit-aoi (delays from the AOI), mvdr-aoi or ds, and beamform the "
+        f"recorded take with `vbeam beamform --method {method.name}` afterwards")
 
 
 def max_pair_delay(geometry: ArrayGeometry, c: float, rate: int) -> int:
@@ -561,10 +562,10 @@ def beamformit(config: str | None = None, kaldi: bool = False) -> BeamformItMeth
 
 
 def beamformit_aoi(config: str | None = None, kaldi: bool = False, fractional: bool = False,
-                   reference: int | None = None, gain: float | None = None) -> BeamformItMethod:
+                   reference: int | None = None, output_gain: float | None = None) -> BeamformItMethod:
     """``reference``: 1-based (None: the tool's choice offline, ``live_reference`` block by block)."""
     return BeamformItMethod("beamformit-aoi", True, _bfit_config(config, kaldi), fractional,
-                            None if reference is None else reference - 1, gain)
+                            None if reference is None else reference - 1, output_gain)
 
 
 # --------------------------------------------------------------------------- the entry point

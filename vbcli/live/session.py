@@ -350,7 +350,7 @@ def live_config(method: str, method_options: Mapping[str, Any], detector: str, d
         if name not in own:
             raise UsageError(f"{flags.get(name, name)} does not apply to --method {method}",
                              hint="--angle is for ds (a fixed direction); --window-ms for ds and ds-aoi; "
-                             "--reference, --gain, --fractional, --config and --kaldi for beamformit-aoi")
+                             "--reference, --output-gain, --fractional, --config and --kaldi for beamformit-aoi")
     entry.resolve(dict(method_options))
     fmt = None
     if audio_format or channels or rate:
