@@ -1,5 +1,6 @@
 """``vbeam live`` with real ROS 1: roscore on loopback, rosbag play --clock of the sample bag, rosbag record."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -108,7 +109,8 @@ def test_live_beamformit_aoi_matches_the_offline_b_aoi_made_with_its_choices(tmp
     bag, take = sample
     with roscore(tmp_path) as env:
         set_param(env, "/use_sim_time", True)
-        rc, log = run_live(tmp_path, env, bag, ["--method", "beamformit-aoi"], ["/vbeam_live/audio"])
+        rc, log = run_live(tmp_path, env, bag, ["--method", "beamformit-aoi", "--record", str(tmp_path / "rec")],
+                           ["/vbeam_live/audio"])
     assert rc == 0, log
     _, beam, _ = recorded(tmp_path / "out.bag")
     want = read_audio(take / "beams" / "beamformit-aoi-live.wav")[0].reshape(-1)
@@ -116,6 +118,10 @@ def test_live_beamformit_aoi_matches_the_offline_b_aoi_made_with_its_choices(tmp
     assert abs(beam.size - want.size) <= 2048 and end > 0.8 * want.size
     assert aligned_snr_db(want[:end], beam[:end]) >= 30.0
     assert "0 beam frames steered before their AOI was final" in log, log
+    # --record: the live choices in the beam's sidecar (1-based channel; 250.75-500.75 ms behind)
+    side = json.loads((tmp_path / "rec" / "beams" / "live-beamformit-aoi.json").read_text())
+    assert side["parameters"]["reference_channel"] == 1 and side["parameters"]["gain"] == 1.0
+    assert side["parameters"]["latency_ms"] == [250.75, 500.75]
 
 
 def test_no_master_is_a_clear_error(tmp_path):

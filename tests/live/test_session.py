@@ -171,6 +171,8 @@ def test_the_beamformit_aoi_options_reach_the_stream_and_are_refused_for_other_m
     assert (stream.reference, stream.gain, stream.fractional, stream.hop, stream.first_steer) == (2, 0.5, True,
                                                                                                    2000, 2000)
     assert session.beam.first_steer == 2000
+    # the latency: one to two hops of 125 ms, + the Kinect's 12 samples, + the interpolator's 32
+    assert session.beam_choices() == {"reference_channel": 3, "gain": 0.5, "latency_ms": [127.75, 252.75]}
     res = CliRunner().invoke(cli, ["live", "--method", "ds-aoi", "--output-gain", "2"])
     assert res.exit_code == 2 and "--output-gain does not apply to --method ds-aoi" in res.output, res.output
     res = CliRunner().invoke(cli, ["live", "--method", "beamformit-aoi", "--angle", "10"])

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -122,6 +123,11 @@ class BeamformItStream:
         self.emitted = 0
         self.finished = False
         self.last_weights = np.full(self.channels, 1.0 / self.channels)  # the weights of the last hop summed
+
+    def choices(self) -> dict[str, Any]:
+        """What the stream chose where offline BeamformIt looks at the whole file (for the beam's sidecar)."""
+        return {"reference_channel": self.reference + 1, "gain": self.gain,
+                "latency_ms": [(self.reach - self.hop) * 1e3 / self.rate, self.reach * 1e3 / self.rate]}
 
     def feed(self, block: np.ndarray) -> None:
         """Append ``(C, n)`` input samples."""

@@ -149,7 +149,7 @@ class Recorder:
         n_ch = self.config.geometry.n_mics
         params = {"method": self.config.method, **dict(self.config.method_options),
                   "lost": {"fallback": self.config.lost.fallback, "timeout_s": self.config.lost.timeout_s},
-                  "max_wait_s": self.config.max_wait_s}
+                  "max_wait_s": self.config.max_wait_s, **self.session.beam_choices()}
         out = BeamOutput(self.config.method, params, rate, self.beam_samples, np.array([0]),
                          np.zeros((1, n_ch)), np.full((1, n_ch), 1.0 / n_ch),
                          notes={"live": "computed by vbeam live as the audio came; the per-window steering is "

@@ -38,6 +38,7 @@ import numpy as np
 from vbcli.bag.audio import AudioFormat, Clock, SampleClock, check_finite, format_from_info
 from vbcli.dsp.aoi import LostPolicy
 from vbcli.dsp.beamformers import BEAMFORMERS
+from vbcli.dsp.beamformit_stream import BeamformItStream
 from vbcli.dsp.methods import BeamParams, stream_beam
 from vbcli.dsp.streaming import AoiFeed, SteeredStream, aoi_delays
 from vbcli.errors import AudioFormatError, UsageError
@@ -243,6 +244,12 @@ class LiveSession:
             start = self.counters.samples_out
             self.outputs.beam(self.time_base_ns + round(start * 1e9 / self.fmt.rate), out.astype(np.float32))
             self.counters.samples_out += out.size
+
+    def beam_choices(self) -> dict[str, Any]:
+        """What the live beam chose that the offline method would choose from the whole recording
+        (``beamformit-aoi``: its reference channel and gain, and the latency they cost); {} for the others."""
+        stream = self.beam.stream if self.beam is not None else None
+        return stream.choices() if isinstance(stream, BeamformItStream) else {}
 
     # ----------------------------------------------------------------- camera and joints
 
