@@ -75,6 +75,8 @@ class _Buffered:
         lo, hi = max(start, 0), min(stop, st.fed)
         if lo < hi and lo < st._in_start:
             raise AssertionError(f"samples from {lo} were dropped (kept from {st._in_start})")
+        if stop > st.fed and not st.ending:
+            raise AssertionError(f"samples up to {stop} read, {st.fed} fed (zeros only after the end)")
         if lo == start and hi == stop:
             return st._in[:, start - st._in_start : stop - st._in_start]
         out = np.zeros((self.channels, stop - start), dtype=np.float32)
@@ -122,6 +124,7 @@ class BeamformItStream:
         self.next_frame = 0  # the first hop not summed yet
         self.emitted = 0
         self.finished = False
+        self.ending = False  # finish: the input has ended, zeros follow it
         self.last_weights = np.full(self.channels, 1.0 / self.channels)  # the weights of the last hop summed
 
     def choices(self) -> dict[str, Any]:
@@ -147,6 +150,7 @@ class BeamformItStream:
 
     def finish(self) -> np.ndarray:
         """Sum every hop that starts before the end of the input (zeros after it); the rest of the output."""
+        self.ending = True
         self._process(-(-self.fed // self.hop))
         self.finished = True
         return self._emit(self.fed)
