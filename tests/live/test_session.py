@@ -77,8 +77,24 @@ def test_a_payload_that_is_not_whole_frames_is_refused():
 
 
 def test_beamformit_is_refused_at_start():
-    with pytest.raises(BeamformError, match="beamformit-aoi cannot run block by block"):
-        LiveSession(LiveConfig(method="beamformit-aoi"), Collect())
+    with pytest.raises(BeamformError, match="beamformit cannot run block by block"):
+        LiveSession(LiveConfig(method="beamformit"), Collect())
+
+
+def test_beamformit_aoi_live_is_the_offline_one_with_its_choices_but_for_the_last_hops(sample):
+    """B+AOI replayed: the offline B+AOI made with the live choices (reference channel 1, gain 1), sample for
+    sample up to the offline last hop (it reads to the end of the file, which a stream cannot know)."""
+    bag, take = sample
+    out, counters = replay(bag, LiveConfig(method="beamformit-aoi"))
+    want = read_audio(take / "beams" / "beamformit-aoi-live.wav")[0].reshape(-1)
+    got = np.concatenate(out.blocks)
+    assert got.size == want.size == counters.samples_in == counters.samples_out
+    S, W = 4000, 8000
+    end = ((want.size - W) // S - 1) * S
+    assert end > 0.8 * want.size
+    assert np.array_equal(got[:end], want[:end].astype(np.float32))
+    assert counters.gaps == counters.overlaps == counters.forced_frames == 0
+    assert len(out.session.feed._pos) < 8 and out.session.beam.stream._in.shape[1] < 2 * W
 
 
 def test_a_gap_in_the_audio_is_zero_filled_and_counted():
@@ -137,3 +153,27 @@ def test_stamped_audio_and_raw_images_through_the_dispatcher():
     msg = Messages(store, "ros1").image(t0, "cam", rgb, "rgb8")
     bgr = bgr_image(m.IMAGE, m.deserialize(store.serialize_ros1(msg, "sensor_msgs/msg/Image"), m.IMAGE), "x")
     assert bgr.shape == (4, 6, 3) and (bgr[..., 2] == 200).all() and (bgr[..., 0] == 0).all()
+
+
+def test_the_beamformit_aoi_options_reach_the_stream_and_are_refused_for_other_methods(tmp_path):
+    from click.testing import CliRunner
+
+    from vbcli.cli import cli
+    from vbcli.live.session import live_config
+
+    cfg = tmp_path / "bfit.cfg"
+    cfg.write_text("scroll_size = 125\nwindow_size = 250\n")
+    config = live_config("beamformit-aoi", {"reference": 3, "output_gain": 0.5, "fractional": True, "config": str(cfg)},
+                         "sign", {}, 1.0, "hold", 2.0, None, None, None, True, "auto", 1.0, False)
+    session = LiveSession(config, Collect())
+    session.audio(10**18, np.zeros((1024, 4), "<i2").tobytes(), "/a")
+    stream = session.beam.stream
+    assert (stream.reference, stream.gain, stream.fractional, stream.hop, stream.first_steer) == (2, 0.5, True,
+                                                                                                   2000, 2000)
+    assert session.beam.first_steer == 2000
+    # the latency: one to two hops of 125 ms, + the Kinect's 12 samples, + the interpolator's 32
+    assert session.beam_choices() == {"reference_channel": 3, "gain": 0.5, "latency_ms": [127.75, 252.75]}
+    res = CliRunner().invoke(cli, ["live", "--method", "ds-aoi", "--output-gain", "2"])
+    assert res.exit_code == 2 and "--output-gain does not apply to --method ds-aoi" in res.output, res.output
+    res = CliRunner().invoke(cli, ["live", "--method", "beamformit-aoi", "--angle", "10"])
+    assert res.exit_code == 2 and "--angle does not apply to --method beamformit-aoi" in res.output, res.output
