@@ -107,6 +107,19 @@ def test_lag_correlation_in_blocks_is_the_full_cross_correlation(monkeypatch):
     assert metrics.best_lag(late, r, 20) == 7.0
 
 
+def test_lag_correlation_of_a_long_signal_is_the_direct_sum():
+    """The FFT per block against the direct sum over every lag (a slow, obvious reference)."""
+    from vbcli.dsp import metrics
+
+    rng = np.random.default_rng(11)
+    r = rng.standard_normal(300_000)  # two blocks of LAG_BLOCK, the second short
+    e = 0.5 * np.concatenate([np.zeros(5), r[:-5]]) + 0.1 * rng.standard_normal(r.size)
+    got = metrics.lag_correlation(e, r, 8)
+    want = [np.dot(e[lag:], r[:r.size - lag]) if lag >= 0 else np.dot(e[:lag], r[-lag:]) for lag in range(-8, 9)]
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-6)
+    assert int(np.argmax(got)) - 8 == 5
+
+
 @pytest.mark.parametrize("lag", [7.0, -3.0, 2.37, -1.6])
 def test_segment_alignment_is_the_whole_signal_alignment_on_the_segments(lag):
     from vbcli.dsp.delay import shift

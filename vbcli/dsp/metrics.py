@@ -58,7 +58,9 @@ LAG_BLOCK = 1 << 18  # samples of the reference per block of lag_correlation (16
 
 def lag_correlation(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -> np.ndarray:
     """``c[L + max_lag] = sum_n e(n + L) r(n)`` for ``|L| <= max_lag`` (``e`` zero outside its samples),
-    summed over blocks of ``LAG_BLOCK`` reference samples: memory of one block, not of the signals."""
+    summed over blocks of ``LAG_BLOCK`` reference samples: memory of one block, not of the signals.
+    Each block is correlated by FFT (scipy's "auto" picks the direct sum for so few lags, 13x slower
+    on a 2**18-sample block; the two agree to about 1e-15 of the peak)."""
     import scipy.signal
 
     e = np.concatenate([np.zeros(max_lag), np.asarray(estimate, float), np.zeros(max_lag)])
@@ -66,7 +68,7 @@ def lag_correlation(estimate: np.ndarray, reference: np.ndarray, max_lag: int) -
     corr = np.zeros(2 * max_lag + 1)
     for a in range(0, len(r), LAG_BLOCK):
         b = min(a + LAG_BLOCK, len(r))
-        corr += scipy.signal.correlate(e[a:b + 2 * max_lag], r[a:b], mode="valid", method="auto")
+        corr += scipy.signal.correlate(e[a:b + 2 * max_lag], r[a:b], mode="valid", method="fft")
     return corr
 
 
