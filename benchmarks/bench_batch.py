@@ -4,9 +4,10 @@ measured cost of every step kind (what docs/cluster.md extrapolates to the full 
 1. Decoding-bound graph: the sample bag (``simulate --preset sample``, 4 utterances, 19.6 s) is
    extracted, tracked and beamformed with the Makefile's six methods (set-up, not timed), the take
    copied ``--takes`` times; the graph is the score step of every take and method (``vbeam score -j 1``,
-   real PocketSphinx decoding).  It runs as a plain serial loop of the same command lines (what
-   ``make`` does with one job), then through ``vbeam batch``'s run_graph on a LocalCluster of 1 and
-   of 2 single-threaded workers (stamps removed before each run, so every step runs).
+   real PocketSphinx decoding).  It runs the same command lines as plain subprocesses one and two at
+   a time (what ``make -j1`` and ``make -j2`` do: the machine's own speed-up), then through ``vbeam
+   batch``'s run_graph on a LocalCluster of 1 and of 2 single-threaded workers (stamps removed before
+   each run, so every step runs).
    Overhead per task = (1-worker wall - serial wall) / tasks: scheduling, the stamp and the sha256
    of inputs and outputs.
 2. ``--costs``: the reduced reproduction (``--utts`` utterances, NST-1, 15 dB, six methods) on one
@@ -25,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,8 +60,17 @@ def decoding(work: Path, takes: int) -> None:
         shutil.copytree(work / "t0", work / f"t{i}")
     steps = [make_step("score", f"score:t{i}:{m}", [], f"t{i}", method=m, q="-q", score_jobs=1,
                        score_opts=[], score_deps=[], dir=".", cond=f"t{i}") for i in range(takes) for m in METHODS]
-    walls = {}
     os.chdir(work)
+    plain = {}
+    for n in (1, 2):  # the same command lines without Dask, n at a time: what make -jN does
+        start = time.perf_counter()
+        with ThreadPoolExecutor(max_workers=n) as pool:
+            list(pool.map(lambda step: subprocess.run([*vbeam_command(), *step.argv], check=True,
+                                                      stdout=subprocess.DEVNULL), steps))
+        plain[n] = time.perf_counter() - start
+        print(f"plain, {n} at a time  {len(steps)} score steps  {plain[n]:7.1f} s wall  ({load()})", flush=True)
+    print(f"speed-up 2 at a time over 1 without Dask (the machine's own): {plain[1] / plain[2]:.2f}x", flush=True)
+    walls = {}
     for n in (1, 2):
         shutil.rmtree(work / STATE, ignore_errors=True)
         with connect(None, n) as client:
