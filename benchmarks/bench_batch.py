@@ -61,17 +61,14 @@ def decoding(work: Path, takes: int) -> None:
     steps = [make_step("score", f"score:t{i}:{m}", [], f"t{i}", method=m, q="-q", score_jobs=1,
                        score_opts=[], score_deps=[], dir=".", cond=f"t{i}") for i in range(takes) for m in METHODS]
     os.chdir(work)
-    plain = {}
-    for n in (1, 2):  # the same command lines without Dask, n at a time: what make -jN does
-        start = time.perf_counter()
+    plain, walls = {}, {}
+    for n in (1, 2):  # interleaved, so that a slow spell of the machine does not favour one side
+        start = time.perf_counter()  # the same command lines without Dask, n at a time: make -jN
         with ThreadPoolExecutor(max_workers=n) as pool:
             list(pool.map(lambda step: subprocess.run([*vbeam_command(), *step.argv], check=True,
                                                       stdout=subprocess.DEVNULL), steps))
         plain[n] = time.perf_counter() - start
         print(f"plain, {n} at a time  {len(steps)} score steps  {plain[n]:7.1f} s wall  ({load()})", flush=True)
-    print(f"speed-up 2 at a time over 1 without Dask (the machine's own): {plain[1] / plain[2]:.2f}x", flush=True)
-    walls = {}
-    for n in (1, 2):
         shutil.rmtree(work / STATE, ignore_errors=True)
         with connect(None, n) as client:
             start = time.perf_counter()
@@ -85,6 +82,7 @@ def decoding(work: Path, takes: int) -> None:
         if n == 1:  # one worker runs the steps one after the other: the rest of the wall time is batch's
             per_task = (walls[1] - busy) / len(steps)
             step_s = busy / len(steps)
+    print(f"speed-up 2 at a time over 1 without Dask (the machine's own): {plain[1] / plain[2]:.2f}x", flush=True)
     print(f"speed-up 2 workers over 1: {walls[1] / walls[2]:.2f}x", flush=True)
     print(f"overhead per task: {per_task * 1000:.0f} ms ({100 * per_task / step_s:.2f} % of a score step's "
           f"{step_s:.2f} s)", flush=True)
