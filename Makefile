@@ -85,7 +85,7 @@ DEMO_LOGS = $(DEMO)/logs
 DEMO_BEAMS = $(foreach m,$(METHODS),$(DEMO_TAKE)/beams/$(m).wav)
 DEMO_SCORES = $(foreach m,$(METHODS),$(DEMO_TAKE)/scores/$(m).json)
 
-.PHONY: demo demo-clean figures reproduce reproduce-clean reproduce-figures
+.PHONY: demo demo-clean figures reproduce reproduce-clean reproduce-figures recognisers
 # Every product is named in an explicit rule (beams: by the eval rules), so make never
 # treats one as intermediate and deletes it.
 
@@ -352,6 +352,82 @@ $(RESULTS)/summary.md: $(REPORTS) $(CURVES) $(if $(EVALS),$(RESULTS)/eval.csv) $
 	$(VBEAM) experiment summary $(foreach d,$(SNR_DIRS),$(d)/report/report.csv) \
 	  $(if $(CURVES),--curves $(RESULTS)/wer_vs_snr.csv) $(if $(EVALS),--eval $(RESULTS)/eval.csv) \
 	  --tracking $(RESULTS)/tracking.csv $(if $(POOLED),--pooled $(POOLED)) --baseline $(BASELINE) -o $@ --overwrite
+
+# The recogniser grid (docs/scoring.md, "The recognisers at full size"), on a finished reproduce run:
+# each recogniser of RECOGNISERS decodes the REC_BEAM beam of every take of REC_SNRS and the clean
+# reverberant image (truth/clean.wav) of every condition; vbeam report compares them cell by cell with
+# the first one and pools the pairs of RECOGNISER_PAIRS over the cells.  The names: bundled, mllr or
+# map (the acoustic model: pocketsphinx's own, or adapted to the training take by MLLR or MAP), or
+# map-lovo (each voice decoded by a MAP model adapted without that voice: leave one voice out);
+# with +lm the task trigram, without it pocketsphinx's own LM (about 6x the decoding time).
+RECOGNISERS ?= bundled+lm mllr+lm map+lm map-lovo+lm
+RECOGNISER_PAIRS ?= bundled+lm:mllr+lm bundled+lm:map+lm mllr+lm:map+lm map+lm:map-lovo+lm bundled:mllr bundled:map \
+  bundled:bundled+lm map:map+lm
+REC_SNRS ?= $(SNRS)
+REC_BEAM ?= $(BASELINE)
+REC_DIR ?= $(RESULTS)/recognisers
+VOICES ?= awb kal16 rms slt
+MLLR_MODEL = $(MODEL_DIR)/mllr
+lovo_model = $(MODEL_DIR)/map-without-$(1)
+rec_lm = $(if $(filter %+lm,$(1)),--lm $(TASK_LM))
+rec_lm_deps = $(if $(filter %+lm,$(1)),$(TASK_LM))
+rec_model = $(if $(filter mllr mllr+lm,$(1)),$(MLLR_MODEL),$(if $(filter map map+lm,$(1)),$(MAP_MODEL)))
+rec_pairs = $(foreach p,$(RECOGNISER_PAIRS),$(if $(and $(filter $(word 1,$(subst :, ,$(p))),$(RECOGNISERS)),$(filter \
+  $(word 2,$(subst :, ,$(p))),$(RECOGNISERS))),--pair $(p)))
+$(MLLR_MODEL)/manifest.json: $(TRAIN_TAKE)/audio.wav
+	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) --method mllr -o $(MLLR_MODEL) --jobs $(ADAPT_JOBS) --overwrite \
+	  > $(MODEL_DIR)/adapt-mllr.txt
+$(call lovo_model,%)/manifest.json: $(TRAIN_TAKE)/audio.wav
+	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) --exclude-speaker $* -o $(call lovo_model,$*) --jobs $(ADAPT_JOBS) \
+	  --overwrite > $(MODEL_DIR)/adapt-map-without-$*.txt
+
+# rec_rules(RECOGNISER, CELL, AUDIO, REFS): REC_DIR/CELL/scores/RECOGNISER.json, the condition
+# CELL's last part (snr5/NST-1 -> NST-1; the folder above it names the cell's group for the report).
+define rec_rules
+ifeq ($(filter map-lovo%,$(1)),)
+$(REC_DIR)/$(2)/scores/$(1).json: $(3) $(call rec_lm_deps,$(1)) $(if $(call rec_model,$(1)),$(call rec_model,$(1))/manifest.json)
+	@mkdir -p $$(@D) $(REC_DIR)/logs
+	$$(VBEAM) score $$(Q) $(3) --refs $(4) $(if $(call rec_model,$(1)),--hmm $(call rec_model,$(1))) $(call rec_lm,$(1)) \
+	  --system $(1) --condition $(notdir $(2)) -o $$@ --overwrite -j $$(SCORE_JOBS) > $(REC_DIR)/logs/$(subst /,-,$(2))-$(1).txt
+else
+$(foreach v,$(VOICES),$(REC_DIR)/$(2)/parts/$(1)/$(v)/hyp.trn): $(REC_DIR)/$(2)/parts/$(1)/%/hyp.trn: $(3) \
+  $(call rec_lm_deps,$(1)) $(call lovo_model,%)/manifest.json
+	@mkdir -p $$(@D) $(REC_DIR)/logs
+	$$(VBEAM) score $$(Q) $(3) --refs $(4) --speaker $$* --hmm $(call lovo_model,$$*) $(call rec_lm,$(1)) \
+	  --system $(1) --condition $(notdir $(2)) --trn $$(@D) -o $$(@D)/score.json --overwrite -j $$(SCORE_JOBS) \
+	  > $(REC_DIR)/logs/$(subst /,-,$(2))-$(1)-$$*.txt
+$(REC_DIR)/$(2)/scores/$(1).json: $(foreach v,$(VOICES),$(REC_DIR)/$(2)/parts/$(1)/$(v)/hyp.trn)
+	@mkdir -p $$(@D)
+	cat $$^ > $(REC_DIR)/$(2)/parts/$(1)/hyp.trn
+	$$(VBEAM) score $$(Q) $(3) --refs $(4) --decoder hyp --hyp $(REC_DIR)/$(2)/parts/$(1)/hyp.trn --system $(1) \
+	  --condition $(notdir $(2)) -o $$@ --overwrite > $(REC_DIR)/logs/$(subst /,-,$(2))-$(1).txt
+endif
+endef
+REC_BEAM_CELLS = $(foreach s,$(REC_SNRS),$(foreach c,$(CONDITIONS),snr$(s)/$(c)))
+REC_CLEAN_CELLS = $(foreach c,$(CONDITIONS),clean/$(c))
+REC_IMAGE_SNR = $(firstword $(SNRS))
+ifeq ($(strip $(BAGS)),)
+$(foreach r,$(RECOGNISERS),$(foreach cell,$(REC_BEAM_CELLS),$(eval $(call rec_rules,$(r),$(cell),\
+  $(RESULTS)/$(cell)/beams/$(REC_BEAM).wav,$(RESULTS)/$(cell)/refs))))
+$(foreach r,$(RECOGNISERS),$(foreach c,$(CONDITIONS),$(eval $(call rec_rules,$(r),clean/$(c),\
+  $(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/truth/clean.wav,$(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/refs))))
+endif
+rec_scores = $(foreach cell,$(1),$(foreach r,$(RECOGNISERS),$(REC_DIR)/$(cell)/scores/$(r).json))
+$(REC_DIR)/report-beam/report.csv: $(call rec_scores,$(REC_BEAM_CELLS))
+	$(VBEAM) report $(Q) $^ --baseline $(firstword $(RECOGNISERS)) $(rec_pairs) -o $(REC_DIR)/report-beam --overwrite > /dev/null
+	$(VBEAM) experiment voices $(Q) $^ -o $(REC_DIR)/report-beam/voices.csv --overwrite > $(REC_DIR)/report-beam/voices.md
+$(REC_DIR)/report-clean/report.csv: $(call rec_scores,$(REC_CLEAN_CELLS))
+	$(VBEAM) report $(Q) $^ --baseline $(firstword $(RECOGNISERS)) $(rec_pairs) -o $(REC_DIR)/report-clean --overwrite > /dev/null
+	$(VBEAM) experiment voices $(Q) $^ -o $(REC_DIR)/report-clean/voices.csv --overwrite > $(REC_DIR)/report-clean/voices.md
+
+ifeq ($(strip $(BAGS)),)
+recognisers: $(if $(REC_SNRS),$(REC_DIR)/report-beam/report.csv) $(REC_DIR)/report-clean/report.csv
+	@$(if $(REC_SNRS),cat $(REC_DIR)/report-beam/report.md $(REC_DIR)/report-beam/voices.md;) \
+	  cat $(REC_DIR)/report-clean/report.md $(REC_DIR)/report-clean/voices.md
+else
+recognisers:
+	@echo "make recognisers: the recogniser grid needs a simulated run's clean images; BAGS=... has none" >&2; exit 2
+endif
 
 reproduce-clean:
 	rm -rf $(RESULTS)

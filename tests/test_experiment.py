@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -151,3 +152,29 @@ def test_experiment_imports_none_of_the_statistics() -> None:
     code = ("import sys, vbcli.experiment; print(sorted(m for m in sys.modules if m.startswith('vbcli.asr')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "['vbcli.asr', 'vbcli.asr.pooledtable']"
+
+
+def _score_file(path: Path, system: str, speakers: list[tuple[str, int, int, int]]) -> Path:
+    doc = {"schema": "vbeam.score", "system": system,
+           "speakers": [{"spk": s, "utterances": u, "words": n, "errors": e} for s, u, n, e in speakers]}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_voices_pools_each_speaker_over_the_cells(tmp_path: Path) -> None:
+    a1 = _score_file(tmp_path / "a1.json", "map", [("slt", 2, 10, 5), ("awb", 1, 8, 0)])
+    a2 = _score_file(tmp_path / "a2.json", "map", [("slt", 3, 30, 3)])
+    b1 = _score_file(tmp_path / "b1.json", "bundled", [("slt", 2, 10, 9)])
+    rows = {(r["system"], r["speaker"]): r for r in ex.speaker_rows([a1, a2, b1])}
+    assert (rows[("map", "slt")]["words"], rows[("map", "slt")]["errors"], rows[("map", "slt")]["cells"]) == (40, 8, 2)
+    assert rows[("map", "slt")]["wer_percent"] == pytest.approx(20.0)
+    assert rows[("map", "all")]["words"] == 48 and rows[("map", "all")]["cells"] == 2
+    assert rows[("map", "all")]["wer_percent"] == pytest.approx(100 * 8 / 48)
+    assert rows[("bundled", "all")]["wer_percent"] == pytest.approx(90.0) and ("bundled", "awb") not in rows
+    res = CliRunner().invoke(cli, ["experiment", "voices", str(a1), str(a2), str(b1), "-o", str(tmp_path / "v.csv")])
+    assert res.exit_code == 0, res.output
+    assert "| slt | 20.0 (40) | 90.0 (10) |" in res.output and "| awb | 0.0 (8) |  |" in res.output
+    assert (tmp_path / "v.csv").read_text().splitlines()[0] == ",".join(ex.SPEAKER_COLUMNS)
+    (tmp_path / "bad.json").write_text(json.dumps({"system": "x", "speakers": [{"spk": "slt", "words": 3}]}))
+    res = CliRunner().invoke(cli, ["experiment", "voices", str(tmp_path / "bad.json")])
+    assert res.exit_code == 1 and "bad.json: speakers[0] lacks 'spk' or a count" in res.output

@@ -152,6 +152,59 @@ def markdown_table(rows: Sequence[Mapping[str, str]], columns: Sequence[str] | N
     return "\n".join(lines) + "\n"
 
 
+# --------------------------------------------------------------------------- WER per speaker
+
+SPEAKER_COLUMNS = ("system", "speaker", "cells", "utterances", "words", "errors", "wer_percent")
+
+
+def speaker_rows(score_files: Sequence[str | os.PathLike[str]]) -> list[dict[str, object]]:
+    """WER per (system, speaker) pooled over score files (schema ``vbeam.score``: their ``speakers``
+    entries), and per system over every speaker (speaker ``all``); WER in percent, 100 errors / words.
+
+    In the order first seen; ``TakeError`` naming the file and the field when a file is not a score
+    file or a speaker entry lacks a count."""
+    files: dict[str, int] = {}
+    sums: dict[tuple[str, str], list[int]] = {}  # cells, utterances, words, errors
+    for path in score_files:
+        doc = read_json(path, "a score file (vbeam score)", TakeError)
+        system = doc.get("system") if isinstance(doc, dict) else None
+        speakers = doc.get("speakers") if isinstance(doc, dict) else None
+        if not isinstance(system, str) or not isinstance(speakers, list):
+            raise TakeError(f"{path}: not a score file: no 'system' name or 'speakers' list",
+                            hint="give the score JSON files of vbeam score")
+        files[system] = files.get(system, 0) + 1
+        for i, entry in enumerate(speakers):
+            spk = entry.get("spk") if isinstance(entry, dict) else None
+            counts = [entry.get(k) if isinstance(entry, dict) else None for k in ("utterances", "words", "errors")]
+            if not isinstance(spk, str) or not all(isinstance(c, int) and c >= 0 for c in counts):
+                raise TakeError(f"{path}: speakers[{i}] lacks 'spk' or a count (utterances, words, errors)")
+            for key, cell in (((system, spk), 1), ((system, "all"), 0)):
+                acc = sums.setdefault(key, [0, 0, 0, 0])
+                for j, c in enumerate([cell, *counts]):
+                    acc[j] += c
+    rows = []
+    for (system, spk), (cells, utts, words, errors) in sorted(sums.items(), key=lambda kv: kv[0][1] == "all"):
+        rows.append({"system": system, "speaker": spk, "cells": files[system] if spk == "all" else cells,
+                     "utterances": utts, "words": words, "errors": errors,
+                     "wer_percent": 100 * errors / words if words else math.nan})
+    return rows
+
+
+def speaker_markdown(rows: Sequence[Mapping[str, object]]) -> str:
+    """``speaker_rows`` as one Markdown table: a line per speaker, a column per system (WER %, words)."""
+    systems = list(dict.fromkeys(str(r["system"]) for r in rows))
+    speakers = list(dict.fromkeys(str(r["speaker"]) for r in rows))
+    by = {(str(r["system"]), str(r["speaker"])): r for r in rows}
+    lines = ["| speaker | " + " | ".join(f"`{s}`" for s in systems) + " |", "|---|" + "---|" * len(systems)]
+    for spk in speakers:
+        cells = []
+        for system in systems:
+            r = by.get((system, spk))
+            cells.append("" if r is None else f"{_fmt(float(str(r['wer_percent'])), '.1f')} ({r['words']})")
+        lines.append(f"| {spk} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n\nWER % (words), pooled over the cells of each system.\n"
+
+
 # --------------------------------------------------------------------------- tracking against truth
 
 

@@ -111,6 +111,31 @@ def test_hyp_file_with_plain_refs_with_or_without_audio(tmp_path):
     assert res.exit_code == 1 and "missing.wav: audio file not found" in res.output
 
 
+def test_speaker_scores_one_speakers_utterances_and_the_parts_merge(tmp_path):
+    write_refs(tmp_path / "refs", ROWS)
+    hyp = write_hyp(tmp_path / "hyp.txt", [("alice-001", "hello word"), ("alice-002", "good morning to you"),
+                                            ("bob-003", "the cat")])
+    parts = []
+    for spk, words, errors in (("alice", 6, 1), ("bob", 3, 1)):
+        res = run("score", "--decoder", "hyp", "--hyp", hyp, "--refs", tmp_path / "refs", "--speaker", spk,
+                  "--trn", tmp_path / spk, "-o", tmp_path / f"{spk}.json")
+        assert res.exit_code == 0, res.output
+        doc = json.loads((tmp_path / f"{spk}.json").read_text())
+        assert (doc["totals"]["words"], doc["totals"]["errors"]) == (words, errors)
+        assert [u["spk"] for u in doc["utterances"]] == [spk] * doc["totals"]["utterances"]
+        assert doc["references"]["speakers"] == [spk]
+        parts.append((tmp_path / spk / "hyp.trn").read_text())
+    merged = tmp_path / "merged.trn"
+    merged.write_text("".join(parts))  # per-speaker decodes merged back into one score of every utterance
+    res = run("score", "--decoder", "hyp", "--hyp", merged, "--refs", tmp_path / "refs", "-o", "-")
+    doc = json.loads(res.output)
+    assert (doc["totals"]["words"], doc["totals"]["errors"], doc["totals"]["missing_hypotheses"]) == (9, 2, 0)
+    assert "speakers" not in doc["references"]
+    res = run("score", "--decoder", "hyp", "--hyp", hyp, "--refs", tmp_path / "refs", "--speaker", "carol")
+    assert res.exit_code == 2
+    assert "--speaker carol: no utterance of that speaker in" in res.output and "alice, bob" in res.output
+
+
 def test_an_empty_hypothesis_file_is_an_error(take, tmp_path):
     empty = tmp_path / "empty.txt"
     empty.write_text("")
@@ -242,6 +267,19 @@ def test_report(tmp_path):
     assert "Pooled over the 2 cells" in (tmp_path / "rep/report.md").read_text()
     res = run("score", "--report", *files, "--baseline", "b-aoi")
     assert res.exit_code == 0 and "relative to `b-aoi`" in res.output
+    # pairs asked for replace the paper's: b-aoi against ds-aoi (1 error fewer an utterance), pooled
+    res = run("report", *files, "--pair", "b-aoi:ds-aoi", "-o", tmp_path / "pairs")
+    assert res.exit_code == 0, res.output
+    pooled = {r["test"]: r for r in csv.DictReader(io.StringIO((tmp_path / "pairs/pooled.csv").read_text()))}
+    assert "ds-aoi vs beamformit" not in pooled
+    pair = pooled["ds-aoi vs b-aoi"]
+    assert (pair["baseline"], pair["system"], pair["cells"]) == ("b-aoi", "ds-aoi", "2")
+    assert float(pair["wer_b_percent"]) < float(pair["wer_a_percent"]) and float(pair["p_mapsswe"]) < 1e-3
+    res = run("report", *files, "--pair", "b-aoi:mvdr")
+    assert res.exit_code == 2 and "--pair b-aoi:mvdr: no score is of system 'mvdr'" in res.output
+    assert "beamformit, b-aoi, ds-aoi" in res.output
+    res = run("report", *files, "--pair", "b-aoi")
+    assert res.exit_code == 2 and "'b-aoi' is not BASELINE:SYSTEM" in res.output
 
 
 def test_stm_references_and_spell_numbers(tmp_path):

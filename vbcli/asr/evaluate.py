@@ -13,6 +13,7 @@ import json
 import logging
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,14 +56,15 @@ def evaluate(
     resamples: int = 1000,
     seed: int = 0,
     progress: Progress | None = None,
+    left_out: Sequence[Utterance] = (),
 ) -> Evaluation:
     """Decode and score ``source`` against ``refs`` (or score the hypotheses of a decoder that needs
-    no audio, ``hyp``)."""
+    no audio, ``hyp``, ignoring those of the ``left_out`` references)."""
     info = check_decoder(spec)
     missing: list[str] = []
     if not info.needs_audio:
         given = load_hypotheses(spec)
-        hyps, missing = match_hypotheses(refs, given.hypotheses(), given.where)
+        hyps, missing = match_hypotheses(refs, given.hypotheses(), given.where, left_out)
         segmentation, reliable = "none", True
         if missing:
             LOG.warning("%d reference utterance(s) have no hypothesis in %s, scored as empty: %s",

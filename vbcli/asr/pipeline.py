@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -111,6 +112,22 @@ def load_references(
     return build_references(text, segs, spk, str(paths["text"])), {k: v for k, v in paths.items() if v}
 
 
+def select_speakers(utts: list[Utterance], speakers: tuple[str, ...], where: str) -> list[Utterance]:
+    """The utterances of ``speakers`` only, in their order; every speaker named must have one.
+
+    Raises ``UsageError`` naming a speaker without utterances in ``where`` and the speakers there.
+    """
+    if not speakers:
+        return utts
+    present = sorted({u.spk for u in utts})
+    absent = [s for s in speakers if s not in present]
+    if absent:
+        raise UsageError(f"--speaker {absent[0]}: no utterance of that speaker in {where}",
+                         hint=f"its speakers: {', '.join(present)}")
+    wanted = set(speakers)
+    return [u for u in utts if u.spk in wanted]
+
+
 def store_score(take: Take, system: str, document: dict[str, Any], overwrite: bool,
                 parameters: dict[str, Any], inputs: list[str]) -> Path:
     """Write ``scores/<system>.json`` and record a ScoreStream and provenance in the manifest."""
@@ -159,8 +176,9 @@ def compare_scores(inputs: tuple[str, ...], resamples: int = 1000, seed: int = 0
 
 
 def report_scores(inputs: tuple[str, ...], baseline: str = "beamformit", resamples: int = 1000,
-                  seed: int = 0) -> Report:
-    """The methods x conditions report of every score of ``inputs`` (files, or takes' scores/)."""
+                  seed: int = 0, pairs: Sequence[tuple[str, str]] | None = None) -> Report:
+    """The methods x conditions report of every score of ``inputs`` (files, or takes' scores/);
+    ``pairs``: the method pairs of the pooled tests (``build_report``)."""
     if not inputs:
         raise UsageError("give score JSON files or takes")
-    return build_report(collect_scores(inputs), baseline, resamples, seed)
+    return build_report(collect_scores(inputs), baseline, resamples, seed, pairs)

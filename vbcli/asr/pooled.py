@@ -12,7 +12,7 @@ cells apart where it matters:
   (``vbcli.asr.stats.mapsswe``).
 
 Each cell pairs two score files with ``vbcli.asr.compare.paired_arrays`` (the same checks as a
-per-cell comparison).  The tests made (``pooled_tests``): each method pair of ``METHOD_PAIRS``, a
+per-cell comparison).  The tests made (``pooled_tests``): each method pair of ``METHOD_PAIRS`` (or those asked for), a
 post-filtered beam ``X+pf`` against its plain ``X``, and, per method, the visual servo against
 the fixed head (condition ``VbST-k`` against ``NST-k`` of the same group, utterances paired by
 their position: the same seed reads the same sentences in both, the ids differ only by the
@@ -131,10 +131,12 @@ def _servo_strata(cells: Cells, method: str) -> list[Stratum]:
     return out
 
 
-def pooled_tests(cells: Cells, resamples: int = 1000, seed: int = 0) -> list[PooledTest]:
-    """Every pooled test ``cells`` allow (module docstring), in a fixed order."""
+def pooled_tests(cells: Cells, resamples: int = 1000, seed: int = 0,
+                 method_pairs: Sequence[tuple[str, str]] = METHOD_PAIRS) -> list[PooledTest]:
+    """Every pooled test ``cells`` allow (module docstring), in a fixed order; ``method_pairs``: the
+    (A, B) method pairs tested (default ``METHOD_PAIRS``)."""
     methods = list(dict.fromkeys(m for _, _, m in cells))
-    pairs: list[tuple[str, str, str]] = [("method", a, b) for a, b in METHOD_PAIRS]
+    pairs: list[tuple[str, str, str]] = [("method", a, b) for a, b in method_pairs]
     pairs += [("postfilter", m[: -len(POSTFILTER_SUFFIX)], m) for m in methods if m.endswith(POSTFILTER_SUFFIX)]
     out = []
     for kind, a, b in pairs:

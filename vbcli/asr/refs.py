@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from vbcli.errors import ScoreError
@@ -128,9 +128,11 @@ def read_hypotheses(path: str | os.PathLike[str]) -> dict[str, str]:
 
 
 def match_hypotheses(
-    refs: list[Utterance], hyps: Mapping[str, str], where: str = "hypotheses"
+    refs: list[Utterance], hyps: Mapping[str, str], where: str = "hypotheses", left_out: Sequence[Utterance] = ()
 ) -> tuple[list[str], list[str]]:
-    """Hypotheses in reference order (trn ids ``spk-utt`` accepted) and the ids that had none.
+    """Hypotheses in reference order (trn ids ``spk-utt`` accepted) and the ids that had none;
+    hypotheses of the ``left_out`` utterances (references not scored, e.g. another speaker's) are
+    dropped.
 
     Raises ``ScoreError`` listing hypothesis ids that match no reference.
     """
@@ -138,6 +140,8 @@ def match_hypotheses(
     for u in refs:
         by_key[u.id] = u.id
         by_key.setdefault(u.id if u.id.startswith(f"{u.spk}-") else f"{u.spk}-{u.id}", u.id)
+    skipped = {key for u in left_out for key in (u.id, f"{u.spk}-{u.id}")} - set(by_key)
+    hyps = {h: text for h, text in hyps.items() if h not in skipped}
     unknown = sorted(h for h in hyps if h not in by_key)
     if unknown:
         raise ScoreError(

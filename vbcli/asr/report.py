@@ -22,6 +22,7 @@ from pathlib import Path
 from vbcli.asr.compare import compare_pair
 from vbcli.asr.evaluate import ScoreFile
 from vbcli.asr.pooled import (
+    METHOD_PAIRS,
     POOLED_COLUMNS,
     PooledTest,
     cell_label,
@@ -72,14 +73,16 @@ def _group(f: ScoreFile) -> str:
 
 
 def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resamples: int = 1000,
-                 seed: int = 0) -> Report:
+                 seed: int = 0, pairs: Sequence[tuple[str, str]] | None = None) -> Report:
     """Group scores by (condition, method) and compare each method with the baseline.
 
     Conditions and methods keep the order in which they first appear (the
     baseline method first), so the caller orders the table and the chart.
     Scores of the same condition and method from takes in different directories (e.g. one run's
     snr5/NST-1 and snr20/NST-1) are cells of their own, their condition qualified by the directory
-    (``snr5/NST-1``).  The pooled tests (``vbcli.asr.pooled``) run over every cell.
+    (``snr5/NST-1``).  The pooled tests (``vbcli.asr.pooled``) run over every cell: of the method
+    pairs ``pairs`` (A, B), each system of which must be scored, or by default of the paper's pairs
+    that were scored (``METHOD_PAIRS``).
     """
     if not files:
         raise ScoreError("no score files to report on")
@@ -101,6 +104,11 @@ def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resam
     if baseline not in systems:
         raise UsageError(f"--baseline {baseline}: no score is of that system; the systems are {', '.join(systems)}",
                          hint=f"pass --baseline {systems[0]} (or another of them)")
+    for a, b in pairs or ():
+        for name in (a, b):
+            if name not in systems:
+                raise UsageError(f"--pair {a}:{b}: no score is of system {name!r}; the systems are {', '.join(systems)}",
+                                 hint="name two of the scored systems, BASELINE:SYSTEM")
     methods = (baseline, *(m for m in systems if m != baseline))
     cells = {}
     for (cond, method), f in by_key.items():
@@ -112,7 +120,8 @@ def build_report(files: Sequence[ScoreFile], baseline: str = "beamformit", resam
                      "p_mapsswe": comp.mapsswe.p_value, "p_sign": comp.sign.p_value}
         cells[(cond, method)] = Cell(cond, method, f.wer_percent, f.ci_low, f.ci_high, len(f.ids),
                                      int(f.n.sum()), f.reliable, **extra)  # type: ignore[arg-type]
-    pooled = tuple(pooled_tests(cells3, resamples, seed)) if len(conditions) > 1 else ()
+    tested = METHOD_PAIRS if pairs is None else pairs
+    pooled = tuple(pooled_tests(cells3, resamples, seed, tested)) if len(conditions) > 1 else ()
     return Report(baseline, conditions, methods, cells, pooled)
 
 

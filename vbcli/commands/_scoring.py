@@ -25,6 +25,18 @@ def bootstrap_options(func: F) -> F:
                         show_default=True, help="Bootstrap resamples.")(func)
 
 
+def parse_pairs(ctx: click.Context, param: click.Parameter, values: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
+    """``--pair A:B`` values as (A, B) tuples."""
+    out = []
+    for value in values:
+        a, sep, b = value.partition(":")
+        if not sep or not a or not b or ":" in b:
+            raise click.BadParameter(f"{value!r} is not BASELINE:SYSTEM (two system names and one colon)",
+                                     ctx=ctx, param=param)
+        out.append((a, b))
+    return tuple(out)
+
+
 def run_compare(inputs: tuple[str, ...], output: str | None, resamples: int, seed: int, overwrite: bool) -> None:
     """Compare the score files (or takes) ``inputs`` with the first; the table on stdout, the JSON to
     ``output`` ('-': stdout instead of the table)."""
@@ -40,14 +52,14 @@ def run_compare(inputs: tuple[str, ...], output: str | None, resamples: int, see
 
 
 def run_report(inputs: tuple[str, ...], baseline: str, output: str | None, resamples: int, seed: int,
-               overwrite: bool) -> None:
+               overwrite: bool, pairs: tuple[tuple[str, str], ...] = ()) -> None:
     """The report of the score files (or takes) ``inputs`` as Markdown on stdout; with ``output`` (a
     directory) also report.md, report.csv, wer.png and pooled.csv there."""
     from vbcli.asr.pipeline import report_scores
     from vbcli.asr.report import REPORT_FILES, report_markdown, write_report
 
     guard_outputs(inputs, [] if output in (None, STDIO) else [Path(output) / name for name in REPORT_FILES])
-    rep = report_scores(inputs, baseline, resamples, seed)
+    rep = report_scores(inputs, baseline, resamples, seed, pairs or None)
     if output is not None and output != STDIO:
         written = write_report(rep, output, overwrite)
         click.echo(report_markdown(rep), nl=False)

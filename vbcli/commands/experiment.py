@@ -139,6 +139,22 @@ def concat(tables: tuple[str, ...], output: str | None, overwrite: bool) -> None
     _emit(ex.concat_csv(tables), output, overwrite)
 
 
+@command.command("voices")
+@click.argument("scores", nargs=-1, required=True, type=click.Path(dir_okay=False, exists=True), metavar="SCORE.json...")
+@click.option("-o", "--output", metavar="FILE", help="Also write the table as CSV here.")
+@overwrite_option
+@common_options
+def voices(scores: tuple[str, ...], output: str | None, overwrite: bool) -> None:
+    """WER per speaker and system, pooled over the score files: Markdown on stdout (percent)."""
+    from vbcli import experiment as ex
+
+    guard_outputs(scores, [output])
+    rows = ex.speaker_rows(scores)
+    if output is not None:
+        write_text(output, ex.rows_to_csv(rows, ex.SPEAKER_COLUMNS), overwrite=overwrite)
+    click.echo(ex.speaker_markdown(rows), nl=False)
+
+
 @command.command("table")
 @click.argument("table", type=click.Path(dir_okay=False, exists=True))
 @common_options

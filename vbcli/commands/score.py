@@ -36,6 +36,8 @@ LOG = logging.getLogger("vbcli.commands.score")
               "text file, or an STM file (*.stm). Default: the take's refs/.")
 @click.option("--segments", type=click.Path(dir_okay=False), help="Kaldi segments file (utt rec start end, seconds).")
 @click.option("--utt2spk", type=click.Path(dir_okay=False), help="Kaldi utt2spk file.")
+@click.option("--speaker", "speakers", multiple=True, metavar="NAME",
+              help="Score only this speaker's utterances (utt2spk; repeatable).")
 @click.option("--no-segments", is_flag=True, help="Ignore segments: energy segmentation, marked unreliable.")
 @click.option("--collar", type=finite(min=0), default=0.1, show_default=True,
               help="Seconds added before and after each segment (clipped to the audio).")
@@ -59,7 +61,7 @@ LOG = logging.getLogger("vbcli.commands.score")
 @jobs_option(0)
 @common_options
 def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs: str | None,
-            segments: str | None, utt2spk: str | None, no_segments: bool, collar: float, decoder: str,
+            segments: str | None, utt2spk: str | None, speakers: tuple[str, ...], no_segments: bool, collar: float, decoder: str,
             system: str | None, condition: str | None, spell_numbers: bool, details: bool, trn_dir: str | None,
             output: str | None, resamples: int, seed: int, do_compare: bool, do_report: bool, baseline: str,
             overwrite: bool, jobs: int, **given: Any) -> None:
@@ -81,7 +83,13 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
     from vbcli.asr.decoders import DecoderSpec, check_decoder
     from vbcli.asr.evaluate import evaluate, format_score, score_document
     from vbcli.asr.normalise import Normalisation
-    from vbcli.asr.pipeline import audio_identity, load_references, resolve_audio, store_score
+    from vbcli.asr.pipeline import (
+        audio_identity,
+        load_references,
+        resolve_audio,
+        select_speakers,
+        store_score,
+    )
     from vbcli.asr.scoring import format_pra, trn_lines
     from vbcli.asr.segment import AudioSource
     from vbcli.take import SCORES_DIR, Take
@@ -130,10 +138,15 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
         for name_trn in ("ref.trn", "hyp.trn"):
             check_writable(Path(trn_dir) / name_trn, overwrite)
     utts, ref_paths = load_references(take, refs, segments, utt2spk, use_segments=not no_segments)
+    every = utts
+    utts = select_speakers(utts, speakers, ref_paths.get("utt2spk") or ref_paths.get("stm") or ref_paths["text"])
+    kept = {u.id for u in utts}
+    left_out = [u for u in every if u.id not in kept]
+    refs_doc: dict[str, Any] = {**ref_paths, "speakers": list(speakers)} if speakers else ref_paths
     norm = Normalisation(spell_numbers)
     with progress("decode", "s") as bar:
-        ev = evaluate(utts, spec, source, collar, resolve_jobs(jobs), norm, resamples, seed, bar)
-    doc = score_document(ev, name, spec, norm, cond, audio_meta, ref_paths, details)
+        ev = evaluate(utts, spec, source, collar, resolve_jobs(jobs), norm, resamples, seed, bar, left_out)
+    doc = score_document(ev, name, spec, norm, cond, audio_meta, refs_doc, details)
     text = json.dumps(doc, indent=2) + "\n"
     if take is not None:
         params = {"decoder": spec.describe(), "collar_s": collar, "spell_numbers": spell_numbers,
