@@ -372,8 +372,8 @@ lovo_model = $(MODEL_DIR)/map-without-$(1)
 rec_lm = $(if $(filter %+lm,$(1)),--lm $(TASK_LM))
 rec_lm_deps = $(if $(filter %+lm,$(1)),$(TASK_LM))
 rec_model = $(if $(filter mllr mllr+lm,$(1)),$(MLLR_MODEL),$(if $(filter map map+lm,$(1)),$(MAP_MODEL)))
-rec_pairs = $(foreach p,$(RECOGNISER_PAIRS),$(if $(and $(filter $(word 1,$(subst :, ,$(p))),$(RECOGNISERS)),$(filter \
-  $(word 2,$(subst :, ,$(p))),$(RECOGNISERS))),--pair $(p)))
+rec_pairs = $(strip $(foreach p,$(RECOGNISER_PAIRS),$(if $(and $(filter $(word 1,$(subst :, ,$(p))),$(RECOGNISERS)),$(filter \
+  $(word 2,$(subst :, ,$(p))),$(RECOGNISERS))),--pair $(p))))
 $(MLLR_MODEL)/manifest.json: $(TRAIN_TAKE)/audio.wav
 	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) --method mllr -o $(MLLR_MODEL) --jobs $(ADAPT_JOBS) --overwrite \
 	  > $(MODEL_DIR)/adapt-mllr.txt
@@ -381,16 +381,17 @@ $(call lovo_model,%)/manifest.json: $(TRAIN_TAKE)/audio.wav
 	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) --exclude-speaker $* -o $(call lovo_model,$*) --jobs $(ADAPT_JOBS) \
 	  --overwrite > $(MODEL_DIR)/adapt-map-without-$*.txt
 
-# rec_rules(RECOGNISER, CELL, AUDIO, REFS): REC_DIR/CELL/scores/RECOGNISER.json, the condition
-# CELL's last part (snr5/NST-1 -> NST-1; the folder above it names the cell's group for the report).
+# rec_rules(RECOGNISER, CELL, AUDIO, REFS, NEEDS): REC_DIR/CELL/scores/RECOGNISER.json, once NEEDS is
+# made (the beam, or the take's audio.wav, which vbeam extract writes with truth/clean.wav); the
+# condition is CELL's last part (snr5/NST-1 -> NST-1; the folder above it names the cell's group).
 define rec_rules
 ifeq ($(filter map-lovo%,$(1)),)
-$(REC_DIR)/$(2)/scores/$(1).json: $(3) $(call rec_lm_deps,$(1)) $(if $(call rec_model,$(1)),$(call rec_model,$(1))/manifest.json)
+$(REC_DIR)/$(2)/scores/$(1).json: $(5) $(call rec_lm_deps,$(1)) $(if $(call rec_model,$(1)),$(call rec_model,$(1))/manifest.json)
 	@mkdir -p $$(@D) $(REC_DIR)/logs
 	$$(VBEAM) score $$(Q) $(3) --refs $(4) $(if $(call rec_model,$(1)),--hmm $(call rec_model,$(1))) $(call rec_lm,$(1)) \
 	  --system $(1) --condition $(notdir $(2)) -o $$@ --overwrite -j $$(SCORE_JOBS) > $(REC_DIR)/logs/$(subst /,-,$(2))-$(1).txt
 else
-$(foreach v,$(VOICES),$(REC_DIR)/$(2)/parts/$(1)/$(v)/hyp.trn): $(REC_DIR)/$(2)/parts/$(1)/%/hyp.trn: $(3) \
+$(foreach v,$(VOICES),$(REC_DIR)/$(2)/parts/$(1)/$(v)/hyp.trn): $(REC_DIR)/$(2)/parts/$(1)/%/hyp.trn: $(5) \
   $(call rec_lm_deps,$(1)) $(call lovo_model,%)/manifest.json
 	@mkdir -p $$(@D) $(REC_DIR)/logs
 	$$(VBEAM) score $$(Q) $(3) --refs $(4) --speaker $$* --hmm $(call lovo_model,$$*) $(call rec_lm,$(1)) \
@@ -408,9 +409,10 @@ REC_CLEAN_CELLS = $(foreach c,$(CONDITIONS),clean/$(c))
 REC_IMAGE_SNR = $(firstword $(SNRS))
 ifeq ($(strip $(BAGS)),)
 $(foreach r,$(RECOGNISERS),$(foreach cell,$(REC_BEAM_CELLS),$(eval $(call rec_rules,$(r),$(cell),\
-  $(RESULTS)/$(cell)/beams/$(REC_BEAM).wav,$(RESULTS)/$(cell)/refs))))
+  $(RESULTS)/$(cell)/beams/$(REC_BEAM).wav,$(RESULTS)/$(cell)/refs,$(RESULTS)/$(cell)/beams/$(REC_BEAM).wav))))
 $(foreach r,$(RECOGNISERS),$(foreach c,$(CONDITIONS),$(eval $(call rec_rules,$(r),clean/$(c),\
-  $(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/truth/clean.wav,$(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/refs))))
+  $(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/truth/clean.wav,$(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/refs,\
+  $(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/audio.wav))))
 endif
 rec_scores = $(foreach cell,$(1),$(foreach r,$(RECOGNISERS),$(REC_DIR)/$(cell)/scores/$(r).json))
 $(REC_DIR)/report-beam/report.csv: $(call rec_scores,$(REC_BEAM_CELLS))

@@ -10,10 +10,14 @@ measured cost of every step kind (what docs/cluster.md extrapolates to the full 
    each run, so every step runs).
    Overhead per task = (1-worker wall - serial wall) / tasks: scheduling, the stamp and the sha256
    of inputs and outputs.
-2. ``--costs``: the reduced reproduction (``--utts`` utterances, NST-1, 15 dB, six methods) on one
+2. ``--alternate N``: where a step's time goes under a worker.  One score step of the sample take,
+   run N times plainly and N times through run_graph on a 1-worker LocalCluster, alternately (plain,
+   Dask, plain, Dask...), so that a slow spell of the machine falls on both sides alike; each run's
+   wall and CPU seconds (``wait4``: the command's own) and their means.
+3. ``--costs``: the reduced reproduction (``--utts`` utterances, NST-1, 15 dB, six methods) on one
    worker; the seconds of each step from its stamp, per second of the take's audio.
 
-    python benchmarks/bench_batch.py [--takes 2] [--costs --utts 4]
+    python benchmarks/bench_batch.py [--takes 2] [--alternate 12] [--costs --utts 4]
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from vbcli.batch.cluster import connect, run_graph  # noqa: E402
-from vbcli.batch.graph import REPRODUCE_DEFAULTS, make_step, reproduction  # noqa: E402
+from vbcli.batch.graph import REPRODUCE_DEFAULTS, Step, make_step, reproduction  # noqa: E402
 from vbcli.batch.steps import STATE, stamp_path, vbeam_command  # noqa: E402
 
 # the six plain methods (a +pf beam costs the same to decode; docs/benchmarks.md measured these six)
@@ -50,16 +54,25 @@ def load() -> str:
     return f"load average {one:.2f} (1 min) {five:.2f} (5 min)"
 
 
-def decoding(work: Path, takes: int) -> None:
+def sample_take(work: Path, methods: tuple[str, ...] = METHODS) -> None:
+    """work/t0: the sample take, tracked and beamformed with ``methods``."""
     vbeam("simulate", "-q", "--preset", "sample", "--seed", "1", "--snr", "15", "-o", "sample.bag", cwd=work)
     vbeam("extract", "-q", "sample.bag", "-o", "t0", cwd=work)
     vbeam("track", "-q", "t0", cwd=work)
-    for m in METHODS:
+    for m in methods:
         vbeam("beamform", "-q", "t0", "--method", m, cwd=work)
+
+
+def score_step(take: str, method: str) -> Step:
+    return make_step("score", f"score:{take}:{method}", [], take, method=method, q="-q", score_jobs=1,
+                     score_opts=[], score_deps=[], dir=".", cond=take)
+
+
+def decoding(work: Path, takes: int) -> None:
+    sample_take(work)
     for i in range(1, takes):
         shutil.copytree(work / "t0", work / f"t{i}")
-    steps = [make_step("score", f"score:t{i}:{m}", [], f"t{i}", method=m, q="-q", score_jobs=1,
-                       score_opts=[], score_deps=[], dir=".", cond=f"t{i}") for i in range(takes) for m in METHODS]
+    steps = [score_step(f"t{i}", m) for i in range(takes) for m in METHODS]
     os.chdir(work)
     plain, walls = {}, {}
     for n in (1, 2):  # interleaved, so that a slow spell of the machine does not favour one side
@@ -88,6 +101,34 @@ def decoding(work: Path, takes: int) -> None:
           f"{step_s:.2f} s)", flush=True)
 
 
+def alternate(work: Path, rounds: int) -> None:
+    sample_take(work, ("ds-aoi",))
+    os.chdir(work)
+    step = score_step("t0", "ds-aoi")
+    plain: list[tuple[float, float]] = []
+    dask: list[tuple[float, float]] = []
+    with connect(None, 1) as client:
+        for _ in range(rounds):
+            start = time.perf_counter()
+            proc = subprocess.Popen([*vbeam_command(), *step.argv], stdout=subprocess.DEVNULL)
+            _, status, usage = os.wait4(proc.pid, 0)
+            assert os.waitstatus_to_exitcode(status) == 0, step.argv
+            plain.append((time.perf_counter() - start, usage.ru_utime + usage.ru_stime))
+            shutil.rmtree(work / STATE, ignore_errors=True)
+            outcome = run_graph([step], ".", client).outcomes[step.key]
+            assert outcome.status == "ran", outcome
+            dask.append((outcome.seconds, outcome.cpu_seconds))
+    for name, runs in (("plain", plain), ("under a Dask worker", dask)):
+        cpu = [c for _, c in runs]
+        print(f"{name:<20} wall {' '.join(f'{w:5.2f}' for w, _ in runs)} s", flush=True)
+        print(f"{'':<20} CPU  {' '.join(f'{c:5.2f}' for c in cpu)} s  mean {sum(cpu) / len(cpu):.2f} s "
+              f"(range {min(cpu):.2f}-{max(cpu):.2f} s)", flush=True)
+    mean_plain = sum(c for _, c in plain) / rounds
+    mean_dask = sum(c for _, c in dask) / rounds
+    print(f"a step under a worker: {100 * (mean_dask / mean_plain - 1):+.1f} % CPU against plain, "
+          f"{rounds} alternating rounds ({load()})", flush=True)
+
+
 def costs(work: Path, utts: int) -> None:
     os.chdir(work)
     steps = reproduction("r", utts=utts, snrs=[15], conditions=["NST-1"], methods=METHODS, seed=1,
@@ -110,10 +151,16 @@ def costs(work: Path, utts: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--takes", type=int, default=2, help="copies of the sample take to score")
+    parser.add_argument("--alternate", type=int, default=0, metavar="N",
+                        help="only the alternating plain/Dask runs of one step, N rounds")
     parser.add_argument("--costs", action="store_true", help="also the per-step costs of a reduced reproduction")
     parser.add_argument("--utts", type=int, default=4, help="utterances of the reduced reproduction")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
+        if args.alternate:
+            (Path(tmp) / "alternate").mkdir()
+            alternate(Path(tmp) / "alternate", args.alternate)
+            return
         (Path(tmp) / "decode").mkdir()
         decoding(Path(tmp) / "decode", args.takes)
         if args.costs:

@@ -112,3 +112,46 @@ def test_make_demo_plans_every_method(tmp_path: Path) -> None:
     for method in BEAMFORMERS:
         assert f"beamform -q {tmp_path / 'demo' / 'NST-1'} --method {method} " in proc.stdout, method
         assert f"score -q {tmp_path / 'demo' / 'NST-1'} --beam {method} " in proc.stdout, method
+
+
+def _make_n(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["make", "-n", "-C", str(ROOT), *args, f"VBEAM={sys.executable} -m vbcli"],
+                          capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
+def test_make_recognisers_plans_the_grid_and_leaves_each_voice_out(tmp_path: Path) -> None:
+    """`make -n recognisers`: every recogniser decodes the baseline beam of each take and the clean image,
+    map-lovo+lm each voice with the model adapted without it, merged into one score; the pairs pooled."""
+    r = tmp_path / "r"
+    proc = _make_n("recognisers", f"RESULTS={r}", "SNRS=5 20", "CONDITIONS=NST-1 VbST-1")
+    assert proc.returncode == 0, proc.stderr
+    out = " ".join(proc.stdout.split())
+    assert f"adapt -q {r}/model/train --method mllr -o {r}/model/mllr " in out
+    for cell in ("snr5/NST-1", "snr20/VbST-1"):
+        beam = f"{r}/{cell}/beams/beamformit.wav --refs {r}/{cell}/refs"
+        assert f"{beam} --lm {r}/model/task.lm.bin --system bundled+lm " in out
+        assert f"{beam} --hmm {r}/model/mllr --lm {r}/model/task.lm.bin --system mllr+lm " in out
+        assert f"{beam} --hmm {r}/model/map --lm {r}/model/task.lm.bin --system map+lm " in out
+        parts = f"{r}/recognisers/{cell}/parts/map-lovo+lm"
+        for voice in ("awb", "kal16", "rms", "slt"):
+            assert f"--exclude-speaker {voice} -o {r}/model/map-without-{voice} " in out
+            assert (f"{beam} --speaker {voice} --hmm {r}/model/map-without-{voice} --lm {r}/model/task.lm.bin "
+                    f"--system map-lovo+lm --condition {cell.split('/')[1]} --trn {parts}/{voice} ") in out
+        assert f"{beam} --decoder hyp --hyp {parts}/hyp.trn --system map-lovo+lm " in out
+    clean = f"{r}/snr5/VbST-1/truth/clean.wav --refs {r}/snr5/VbST-1/refs"
+    assert f"{clean} --hmm {r}/model/map --lm {r}/model/task.lm.bin --system map+lm --condition VbST-1 " in out
+    assert "snr20/VbST-1/truth/clean.wav" not in out  # one clean image per condition
+    assert ("--baseline bundled+lm --pair bundled+lm:mllr+lm --pair bundled+lm:map+lm --pair mllr+lm:map+lm "
+            f"--pair map+lm:map-lovo+lm -o {r}/recognisers/report-beam ") in out
+    assert f"experiment voices -q {r}/recognisers/snr5/NST-1/scores/bundled+lm.json" in out
+    proc = _make_n("recognisers", f"RESULTS={r}", "RECOGNISERS=bundled map", "REC_SNRS=")
+    assert proc.returncode == 0, proc.stderr
+    out = " ".join(proc.stdout.split())
+    assert f"{r}/snr5/NST-1/truth/clean.wav --refs {r}/snr5/NST-1/refs --system bundled " in out
+    assert f"--refs {r}/snr5/NST-1/refs --hmm {r}/model/map --system map " in out
+    assert "beams/beamformit.wav --refs" not in out and "report-beam" not in out
+    assert "--baseline bundled --pair bundled:map -o" in out and "mllr" not in out
+    proc = subprocess.run(["make", "-C", str(ROOT), "recognisers", f"BAGS={tmp_path}/a.bag", f"REFS={tmp_path}/a"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "needs a simulated run's clean images" in proc.stderr
