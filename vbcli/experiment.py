@@ -175,8 +175,9 @@ def speaker_rows(score_files: Sequence[str | os.PathLike[str]]) -> list[dict[str
         files[system] = files.get(system, 0) + 1
         for i, entry in enumerate(speakers):
             spk = entry.get("spk") if isinstance(entry, dict) else None
-            counts = [entry.get(k) if isinstance(entry, dict) else None for k in ("utterances", "words", "errors")]
-            if not isinstance(spk, str) or not all(isinstance(c, int) and c >= 0 for c in counts):
+            raw = [entry.get(k) if isinstance(entry, dict) else None for k in ("utterances", "words", "errors")]
+            counts = [c for c in raw if isinstance(c, int) and not isinstance(c, bool) and c >= 0]
+            if not isinstance(spk, str) or len(counts) != len(raw):
                 raise TakeError(f"{path}: speakers[{i}] lacks 'spk' or a count (utterances, words, errors)")
             for key, cell in (((system, spk), 1), ((system, "all"), 0)):
                 acc = sums.setdefault(key, [0, 0, 0, 0])
