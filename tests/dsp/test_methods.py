@@ -7,7 +7,7 @@ from tests.dsp.planewave import FS, bandlimited_noise, plane_wave
 from vbcli.audio import read_audio, write_audio
 from vbcli.dsp.aoi import AoiTrack
 from vbcli.dsp.beamformers import BEAMFORMERS
-from vbcli.dsp.methods import BeamJob, BeamParams, beamform
+from vbcli.dsp.methods import BeamJob, BeamParams, _max_delay, beamform, max_pair_delay
 from vbcli.errors import BeamformError, OutputExistsError
 from vbcli.geometry import KINECT, ArrayGeometry, planar_delays
 
@@ -196,3 +196,15 @@ def test_postfilter_on_one_channel_audio_is_refused(tmp_path, name):
     with pytest.raises(BeamformError, match="--postfilter needs at least 2 channels.*the audio has 1"):
         beamform(name, job, tmp_path / "b.wav", "FLOAT")
     assert not (tmp_path / "b.wav").exists()
+
+
+def test_max_delays_from_the_reference_and_between_pairs():
+    # Kinect at 343 m/s, 16 kHz: ch1 to ch4 is 0.226 m = 10.54 samples, both from the reference
+    # (ch1, at one end) and between any two; whole samples: 11, + 1 for rounding = 12
+    assert _max_delay(KINECT, 343.0, 16000) == pytest.approx(0.226 / 343.0 * 16000)
+    assert max_pair_delay(KINECT, 343.0, 16000) == 12
+    # the reference in the middle: 0.1 m to either end, 0.2 m between the ends
+    mid = ArrayGeometry("mid", ((-0.1, 0, 0), (0.0, 0, 0), (0.1, 0, 0)), ("a", "b", "c"), reference=1)
+    assert _max_delay(mid, 340.0, 16000) == pytest.approx(0.1 / 340.0 * 16000)  # 4.71
+    assert _max_delay(mid, 340.0, 16000, pairs=True) == pytest.approx(0.2 / 340.0 * 16000)  # 9.41
+    assert max_pair_delay(mid, 340.0, 16000) == 11

@@ -18,12 +18,13 @@ class ToRecorder:
 
     def __init__(self):
         self.recorder = None
+        self.session = None
 
     def aoi(self, row):
         self.recorder.aoi(row)
 
     def beam(self, stamp_ns, samples):
-        self.recorder.beam(stamp_ns, m.beam_pcm16(samples), 16000)
+        self.recorder.beam(stamp_ns, m.beam_pcm16(samples), self.session.rate)  # as RosOutputs does
 
     def head(self, stamp_ns, position_rad, duration_s):
         pass
@@ -32,6 +33,7 @@ class ToRecorder:
 def record(bag, out, topics):
     outputs = ToRecorder()
     session = LiveSession(LiveConfig(method="ds-aoi"), outputs)
+    outputs.session = session
     recorder = Recorder(out, False, session, topics)
     outputs.recorder = recorder
     dispatcher = Dispatcher(session, topics, recorder)
@@ -53,8 +55,9 @@ def test_the_recorded_take_has_the_base_pose_extract_makes_of_the_bag(sample, tm
         np.testing.assert_array_equal(got[column], want[column])
     # the rest of the take is the live session's: its beam and AOI, the audio as extract reads it
     assert set(rec.manifest.streams.beams) == {"live-ds-aoi"}
-    offline, _ = read_audio(take / "beams" / "ds-aoi.wav")
-    live, _ = read_audio(tmp_path / "rec" / "beams" / "live-ds-aoi.wav")
+    offline, offline_rate = read_audio(take / "beams" / "ds-aoi.wav")
+    live, live_rate = read_audio(tmp_path / "rec" / "beams" / "live-ds-aoi.wav")
+    assert live_rate == offline_rate
     assert live.size == offline.size
     assert np.max(np.abs(live - offline)) <= 1.0 / 32768  # the same beam, as 16-bit PCM
     assert (tmp_path / "rec.bag").is_file()

@@ -196,9 +196,12 @@ class Windows:
         return int(np.clip(round(self.crossfade_ms * 1e-3 * rate), 1, hop))
 
 
-def _max_delay(geometry: ArrayGeometry, c: float, rate: int) -> float:
-    rel = geometry.positions - geometry.positions[geometry.reference]
-    return float(np.max(np.linalg.norm(rel, axis=1)) / c * rate)
+def _max_delay(geometry: ArrayGeometry, c: float, rate: int, pairs: bool = False) -> float:
+    """The largest arrival delay in samples (fractional): from the reference microphone to any
+    other, or with ``pairs`` between any two microphones. ``c`` in m/s, ``rate`` in Hz."""
+    pos = geometry.positions
+    origin = pos[:, None] if pairs else pos[geometry.reference]
+    return float(np.max(np.linalg.norm(pos - origin, axis=-1)) / c * rate)
 
 
 def _delays_fn(job: BeamJob, rate: int, fixed_deg: float | None) -> Callable[[np.ndarray], np.ndarray]:
@@ -522,9 +525,7 @@ def stream_beam(method: Beamformer, geometry: ArrayGeometry, params: BeamParams,
 def max_pair_delay(geometry: ArrayGeometry, c: float, rate: int) -> int:
     """The largest arrival delay between two microphones, in whole samples (rounded up, + 1 for the
     rounding of a delay to whole samples)."""
-    pos = geometry.positions
-    span = float(np.max(np.linalg.norm(pos[:, None] - pos[None], axis=-1)))
-    return int(np.ceil(span / c * rate)) + 1
+    return int(np.ceil(_max_delay(geometry, c, rate, pairs=True))) + 1
 
 
 # --------------------------------------------------------------------------- the factories
