@@ -119,7 +119,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--method", default="ds-aoi")
-    ap.add_argument("--max-wait", default="1.0", help="vbeam live --max-wait (0: steer with the last AOI at once)")
+    ap.add_argument("--max-wait", default="0", help="vbeam live --max-wait (1: wait for the AOI, the offline beam)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp_s:
         tmp = Path(tmp_s)

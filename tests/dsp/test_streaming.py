@@ -100,3 +100,26 @@ def test_the_aoi_feed_answers_as_the_whole_timeline(recording):
     assert len(feed._pos) < 4
     assert math.isinf(feed.resolved())
 
+
+
+def test_past_the_last_row_the_angle_goes_on_at_its_rate_for_two_row_intervals():
+    """Forced frames ask past the last row: the last two rows' slope for two row intervals, then held; a lost
+    last row gives the policy's hold; a closed feed holds, as the offline track."""
+    feed = AoiFeed(BASE, FS)
+    step_ns = 62_500_000  # 16 fps: 1000 samples apart
+    for k, deg in enumerate([10.0, 12.0, 14.5]):
+        feed.add(BASE + k * step_ns, deg, "tracked")
+    last = 2000
+    q = np.array([last - 500, last, last + 250, last + 1000, last + 2000, last + 5000])
+    rate = 2.5 / 1000  # deg per sample between the last two rows
+    np.testing.assert_allclose(feed.at(q), [13.25, 14.5, 14.5 + 250 * rate, 17.0, 19.5, 19.5])
+    assert feed.resolved() == last  # nothing past the last row is final: only forced frames see this
+
+    feed.add(BASE + 3 * step_ns, math.nan, "lost")
+    np.testing.assert_allclose(feed.at(np.array([3000.0, 3500.0])), [14.5, 14.5])
+
+    closed = AoiFeed(BASE, FS)
+    for k, deg in enumerate([10.0, 12.0, 14.5]):
+        closed.add(BASE + k * step_ns, deg, "tracked")
+    closed.close()
+    np.testing.assert_allclose(closed.at(q), [13.25, 14.5, 14.5, 14.5, 14.5, 14.5])

@@ -32,7 +32,7 @@ class ToRecorder:
 
 def record(bag, out, topics):
     outputs = ToRecorder()
-    session = LiveSession(LiveConfig(method="ds-aoi"), outputs)
+    session = LiveSession(LiveConfig(method="ds-aoi", max_wait_s=1.0), outputs)
     outputs.session = session
     recorder = Recorder(out, False, session, topics)
     outputs.recorder = recorder

@@ -41,7 +41,7 @@ def replay(bag, config):
 @pytest.mark.parametrize("method", ["ds-aoi", "mvdr-aoi", "ds"])
 def test_replaying_the_bag_gives_the_offline_track_and_beam(sample, method):
     bag, take = sample
-    out, counters = replay(bag, LiveConfig(method=method))
+    out, counters = replay(bag, LiveConfig(method=method, max_wait_s=1.0))
     offline = read_table(take / "aoi.csv", TABLES["aoi"])
     assert len(out.rows) == len(offline["stamp_ns"]) == counters.frames
     assert [r.stamp_ns for r in out.rows] == list(offline["stamp_ns"])
@@ -85,7 +85,7 @@ def test_beamformit_aoi_live_is_the_offline_one_with_its_choices_but_for_the_las
     """B+AOI replayed: the offline B+AOI made with the live choices (reference channel 1, gain 1), sample for
     sample up to the offline last hop (it reads to the end of the file, which a stream cannot know)."""
     bag, take = sample
-    out, counters = replay(bag, LiveConfig(method="beamformit-aoi"))
+    out, counters = replay(bag, LiveConfig(method="beamformit-aoi", max_wait_s=1.0))
     want = read_audio(take / "beams" / "beamformit-aoi-live.wav")[0].reshape(-1)
     got = np.concatenate(out.blocks)
     assert got.size == want.size == counters.samples_in == counters.samples_out
@@ -121,15 +121,15 @@ def test_message_definitions_are_those_of_audio_common_msgs():
 
 
 def test_without_waiting_for_the_aoi_the_beam_stays_close_to_the_offline_one(sample):
-    """--max-wait 0 (the low-latency mode): frames steered with the last AOI at once, not the offline beam
-    but within 30 dB of it on the sample bag (measured 33.7 dB)."""
+    """--max-wait 0 (the default, low latency): frames steered at once with the last AOI carried on at its rate,
+    not the offline beam but close to it on the sample bag (measured 56.0 dB; 33.7 dB with the last AOI held)."""
     bag, take = sample
-    out, counters = replay(bag, LiveConfig(method="ds-aoi", max_wait_s=0.0))
+    out, counters = replay(bag, LiveConfig(method="ds-aoi"))
     got = np.concatenate(out.blocks)
     want = read_audio(take / "beams" / "ds-aoi.wav")[0].reshape(-1)
     snr = 10 * np.log10(np.sum(want**2) / np.sum((want - got) ** 2))
     assert counters.forced_frames > 100 and not np.array_equal(got, want)
-    assert snr >= 30.0
+    assert snr >= 45.0
 
 
 def test_stamped_audio_and_raw_images_through_the_dispatcher():

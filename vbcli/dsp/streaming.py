@@ -17,7 +17,8 @@ sample (``beamformit-aoi``: with its live choices of reference channel and
 gain, and but for its last hops, see ``vbcli.dsp.beamformit_stream``).  A steering that stays unknown (no frames, a lost camera) would
 hold the beam back for ever: after ``max_wait`` samples of audio beyond the
 last final steering, frames are steered with what is known (the last
-angle, or ``LostPolicy.blend_to_deg`` before any), and counted in
+angle carried on at the last two rows' rate for up to two row intervals,
+or ``LostPolicy.blend_to_deg`` before any row), and counted in
 ``forced_frames``.
 """
 
@@ -34,6 +35,8 @@ from vbcli.dsp.ola import BlockStream
 from vbcli.errors import BeamformError
 from vbcli.geometry import ArrayGeometry, planar_delays
 
+AHEAD_ROWS = 2  # past the last row, the angle goes on at its rate for this many row intervals (then held)
+
 
 class AoiFeed:
     """AOI rows (``stamp_ns``, degrees, state) in time order -> angles at audio samples, once final."""
@@ -47,6 +50,8 @@ class AoiFeed:
         self._pos: list[float] = []
         self._aoi: list[float] = []
         self._usable: list[bool] = []
+        self._slope = 0.0  # deg per sample between the last two rows (0 unless both are usable)
+        self._step = 0.0  # samples between them
         self.closed = False
 
     def add(self, stamp_ns: int, aoi_deg: float, state: str) -> None:
@@ -55,6 +60,10 @@ class AoiFeed:
             raise BeamformError(f"{self.source}: AOI row at {stamp_ns} ns is earlier than the one before it",
                                 hint="AOI rows must come in time order (the camera frames' stamps)")
         usable = state != "lost" and math.isfinite(aoi_deg)
+        self._slope = self._step = 0.0
+        if usable and self._pos and self._usable[-1] and pos > self._pos[-1]:
+            self._step = pos - self._pos[-1]
+            self._slope = (float(aoi_deg) - self._aoi[-1]) / self._step
         self._pos.append(float(pos))
         self._aoi.append(float(aoi_deg) if usable else math.nan)
         self._usable.append(usable)
@@ -78,11 +87,21 @@ class AoiFeed:
 
     def at(self, samples: np.ndarray) -> np.ndarray:
         """Degrees at ``samples`` from the rows so far (``AoiTrack.at``); before any usable row the
-        policy's ``blend_to_deg``."""
+        policy's ``blend_to_deg``.
+
+        Past the last row (asked only for frames steered before their AOI is final, ``max_wait``)
+        while the feed is open, the last two rows' slope is carried on for at most ``AHEAD_ROWS`` row
+        intervals (the next row is due in one; a camera frame and its detection can be later than the
+        audio), instead of holding the last angle; after a lost row, the policy.
+        """
         track = self.track()
         if track is None:
             return np.full(np.shape(samples), float(self.policy.blend_to_deg))
-        return track.at(samples)
+        out = track.at(samples)
+        if self.closed or self._slope == 0.0:
+            return out
+        ahead = np.clip(np.asarray(samples, dtype=float) - self._pos[-1], 0.0, AHEAD_ROWS * self._step)
+        return out + self._slope * ahead
 
     def prune(self, before: float) -> None:
         """Drop the rows that no query at a sample position >= ``before`` needs."""

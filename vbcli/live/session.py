@@ -68,7 +68,7 @@ class LiveConfig:
     audio_format: AudioFormat | None = None  # from the options: an AudioInfo must agree with it
     header_stamps: bool = False  # audio placed by header stamps (AudioDataStamped), else by receive times
     clock: str = "auto"  # stamps, samples, or auto: stamps for header stamps, samples for receive times
-    max_wait_s: float = 1.0  # the beam waits at most this long for a final steering (then steers with the last)
+    max_wait_s: float = 0.0  # the beam waits at most this long for a final steering (then steers with what is known)
     servo: ServoParams | None = None
     joint: str = HEAD_PAN_JOINT
 
