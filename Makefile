@@ -405,7 +405,9 @@ $(REC_DIR)/$(2)/scores/$(1).json: $(foreach v,$(VOICES),$(REC_DIR)/$(2)/parts/$(
 endif
 endef
 REC_BEAM_CELLS = $(foreach s,$(REC_SNRS),$(foreach c,$(CONDITIONS),snr$(s)/$(c)))
-REC_CLEAN_CELLS = $(foreach c,$(CONDITIONS),clean/$(c))
+# one clean cell per speech image: the conditions of one head mode (NST-1 and NST-2, VbST-1 and VbST-2)
+# differ only in their noise, so they share it; the first of each mode stands for it.
+REC_CLEAN_CELLS = $(foreach m,NST VbST,$(addprefix clean/,$(firstword $(filter $(m)-%,$(CONDITIONS)))))
 REC_IMAGE_SNR = $(firstword $(SNRS))
 ifeq ($(strip $(BAGS)),)
 $(foreach r,$(RECOGNISERS),$(foreach cell,$(REC_BEAM_CELLS),$(eval $(call rec_rules,$(r),$(cell),\

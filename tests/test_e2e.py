@@ -145,10 +145,14 @@ def test_make_recognisers_plans_the_grid_and_leaves_each_voice_out(tmp_path: Pat
     assert ("--baseline bundled+lm --pair bundled+lm:mllr+lm --pair bundled+lm:map+lm --pair mllr+lm:map+lm "
             f"--pair map+lm:map-lovo+lm -o {r}/recognisers/report-beam ") in out
     assert f"experiment voices -q {r}/recognisers/snr5/NST-1/scores/bundled+lm.json" in out
-    proc = _make_n("recognisers", f"RESULTS={r}", "RECOGNISERS=bundled map", "REC_SNRS=")
+    proc = _make_n("recognisers", f"RESULTS={r}", "RECOGNISERS=bundled map", "REC_SNRS=",
+                   "CONDITIONS=NST-1 NST-2 VbST-2 VbST-1")
     assert proc.returncode == 0, proc.stderr
     out = " ".join(proc.stdout.split())
     assert f"{r}/snr5/NST-1/truth/clean.wav --refs {r}/snr5/NST-1/refs --system bundled " in out
+    assert f"{r}/snr5/VbST-2/truth/clean.wav --refs {r}/snr5/VbST-2/refs --system bundled " in out
+    # a head mode's conditions share their speech image: one clean cell each
+    assert "NST-2/truth/clean.wav" not in out and "VbST-1/truth/clean.wav" not in out
     assert f"--refs {r}/snr5/NST-1/refs --hmm {r}/model/map --system map " in out
     assert "beams/beamformit.wav --refs" not in out and "report-beam" not in out
     assert "--baseline bundled --pair bundled:map -o" in out and "mllr" not in out
