@@ -64,7 +64,7 @@ SAMPLE_FORMATS = ("S16LE", "S24LE", "S32LE", "F32LE", "F64LE")
               "(auto: stamps for header stamps, the sample count for receive times).")
 @click.option("--max-wait", "max_wait_s", type=finite(min=0), default=0.0, show_default=True,
               help="Seconds of audio the beam waits for the AOI of its frames before steering with what is known "
-              "(the last angle, carried on at its rate); 1: the offline beam exactly, for a camera's delay.")
+              "(the last angle, carried on at its rate); 1 waits for each frame's AOI: the offline beam exactly.")
 @click.option("--servo", is_flag=True, help="Drive the head pan toward the target (JointTrajectory, head_pan_joint).")
 @click.option("--head-topic", default="/head_traj_controller/command", show_default=True,
               help="With --servo: the head controller's JointTrajectory command topic.")
