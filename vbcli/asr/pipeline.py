@@ -112,20 +112,22 @@ def load_references(
     return build_references(text, segs, spk, str(paths["text"])), {k: v for k, v in paths.items() if v}
 
 
-def select_speakers(utts: list[Utterance], speakers: tuple[str, ...], where: str) -> list[Utterance]:
-    """The utterances of ``speakers`` only, in their order; every speaker named must have one.
+def select_speakers(utts: list[Utterance], speakers: tuple[str, ...],
+                    where: str) -> tuple[list[Utterance], list[Utterance]]:
+    """(the utterances of ``speakers``, the others), each in their order; no ``speakers``: all of
+    them and none left out.  Every speaker named must have an utterance.
 
     Raises ``UsageError`` naming a speaker without utterances in ``where`` and the speakers there.
     """
     if not speakers:
-        return utts
+        return utts, []
     present = sorted({u.spk for u in utts})
     absent = [s for s in speakers if s not in present]
     if absent:
         raise UsageError(f"--speaker {absent[0]}: no utterance of that speaker in {where}",
                          hint=f"its speakers: {', '.join(present)}")
     wanted = set(speakers)
-    return [u for u in utts if u.spk in wanted]
+    return [u for u in utts if u.spk in wanted], [u for u in utts if u.spk not in wanted]
 
 
 def store_score(take: Take, system: str, document: dict[str, Any], overwrite: bool,

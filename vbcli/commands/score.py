@@ -138,10 +138,8 @@ def command(inputs: tuple[str, ...], beam: str | None, channel: int | None, refs
         for name_trn in ("ref.trn", "hyp.trn"):
             check_writable(Path(trn_dir) / name_trn, overwrite)
     utts, ref_paths = load_references(take, refs, segments, utt2spk, use_segments=not no_segments)
-    every = utts
-    utts = select_speakers(utts, speakers, ref_paths.get("utt2spk") or ref_paths.get("stm") or ref_paths["text"])
-    kept = {u.id for u in utts}
-    left_out = [u for u in every if u.id not in kept]
+    utts, left_out = select_speakers(utts, speakers,
+                                     ref_paths.get("utt2spk") or ref_paths.get("stm") or ref_paths["text"])
     refs_doc: dict[str, Any] = {**ref_paths, "speakers": list(speakers)} if speakers else ref_paths
     norm = Normalisation(spell_numbers)
     with progress("decode", "s") as bar:
