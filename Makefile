@@ -353,9 +353,9 @@ $(RESULTS)/summary.md: $(REPORTS) $(CURVES) $(if $(EVALS),$(RESULTS)/eval.csv) $
 	  $(if $(CURVES),--curves $(RESULTS)/wer_vs_snr.csv) $(if $(EVALS),--eval $(RESULTS)/eval.csv) \
 	  --tracking $(RESULTS)/tracking.csv $(if $(POOLED),--pooled $(POOLED)) --baseline $(BASELINE) -o $@ --overwrite
 
-# The recogniser grid (docs/scoring.md, "The recognisers at full size"), on a finished reproduce run:
-# each recogniser of RECOGNISERS decodes the REC_BEAM beam of every take of REC_SNRS and the clean
-# reverberant image (truth/clean.wav) of every condition; vbeam report compares them cell by cell with
+# The recogniser grid (docs/reproduce.md, "The recognisers on the default run"), on a finished
+# reproduce run: each recogniser of RECOGNISERS decodes the REC_BEAM beam of every take of REC_SNRS
+# and the clean reverberant image (truth/clean.wav) of each head mode (REC_CLEAN_CELLS); vbeam report compares them cell by cell with
 # the first one and pools the pairs of RECOGNISER_PAIRS over the cells.  The names: bundled, mllr or
 # map (the acoustic model: pocketsphinx's own, or adapted to the training take by MLLR or MAP), or
 # map-lovo (each voice decoded by a MAP model adapted without that voice: leave one voice out);
@@ -412,7 +412,7 @@ REC_IMAGE_SNR = $(firstword $(SNRS))
 ifeq ($(strip $(BAGS)),)
 $(foreach r,$(RECOGNISERS),$(foreach cell,$(REC_BEAM_CELLS),$(eval $(call rec_rules,$(r),$(cell),\
   $(RESULTS)/$(cell)/beams/$(REC_BEAM).wav,$(RESULTS)/$(cell)/refs,$(RESULTS)/$(cell)/beams/$(REC_BEAM).wav))))
-$(foreach r,$(RECOGNISERS),$(foreach c,$(CONDITIONS),$(eval $(call rec_rules,$(r),clean/$(c),\
+$(foreach r,$(RECOGNISERS),$(foreach c,$(notdir $(REC_CLEAN_CELLS)),$(eval $(call rec_rules,$(r),clean/$(c),\
   $(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/truth/clean.wav,$(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/refs,\
   $(RESULTS)/snr$(REC_IMAGE_SNR)/$(c)/audio.wav))))
 endif
