@@ -50,7 +50,7 @@ def test_score_take_beam_with_pocketsphinx(speech_take):
     assert res.exit_code == 0, res.output
     assert "WER" in res.output and "alice" in res.output
     doc = json.loads((speech_take / "scores/ds-aoi.json").read_text())
-    assert doc["schema"] == "vbeam.score" and doc["version"] == "1.0"
+    assert doc["schema"] == "vbeam.score" and doc["version"] == "1.1"
     assert doc["system"] == "ds-aoi" and doc["condition"] == "VbST-1" and doc["reliable"] is True
     assert doc["decoder"]["name"] == "pocketsphinx" and doc["decoder"]["hmm"].endswith("en-us")
     assert doc["totals"]["wer_percent"] <= 25.0

@@ -1,4 +1,4 @@
-"""From audio and references to a score document (schema ``vbeam.score`` 1.0).
+"""From audio and references to a score document (schema ``vbeam.score`` 1.1).
 
 ``evaluate`` cuts the audio (by segments, else by energy), decodes every
 utterance (or reads the hypotheses of the ``hyp`` decoder), scores with the
@@ -33,7 +33,7 @@ from vbcli.progress import Progress
 LOG = logging.getLogger("vbcli.asr.evaluate")
 
 SCHEMA_NAME = "vbeam.score"
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "1.1"  # 1.1: optional references.speakers (--speaker)
 
 
 @dataclass(frozen=True)
