@@ -193,6 +193,13 @@ def test_a_worker_killed_mid_run_loses_nothing(base: Path, cluster) -> None:
     assert differences(base / "make" / "results", run / "results") == []
     run.rename(base / "run-tcp")
 
+    from distributed import Client
+
+    with Client(address, timeout="30s") as client:  # a task group per step kind: what the scheduler balances by
+        groups = client.run_on_scheduler(lambda dask_scheduler: sorted(dask_scheduler.task_prefixes))
+    assert groups == ["adapt", "beamform", "concat", "curves", "eval", "extract", "images", "lm", "mix", "report",
+                      "score", "summary", "track", "tracking", "train"]
+
 
 def test_a_bag_that_fails_is_reported_once_and_the_others_go_on(base: Path, tmp_path: Path) -> None:
     bags = base / "make" / "results" / "snr15" / "bags"

@@ -133,6 +133,15 @@ def check_shared(client: Any, results: str | os.PathLike[str]) -> int:
     return len(seen)
 
 
+def task_key(step: Step, run: str, n: int) -> str:
+    """The Dask key of ``step``, the ``n``-th of run ``run``: ``KIND-RUN-N``.  Dask groups tasks by
+    the key's prefix (``KIND``): the scheduler learns each kind's duration and so balances the
+    workers' queues, and queues a large group of ready tasks instead of assigning them all at
+    submission (a key per step, such as the step's name, made every task its own group and left
+    cores idle at the end of a run)."""
+    return f"{step.kind}-{run}-{n}"
+
+
 def run_graph(steps: Sequence[Step], results: str | os.PathLike[str], client: Any,
               progress: Progress | None = None,
               on_outcome: Callable[[Outcome, Step], None] | None = None) -> RunReport:
@@ -144,10 +153,10 @@ def run_graph(steps: Sequence[Step], results: str | os.PathLike[str], client: An
     cwd = os.getcwd()
     by_key = {s.key: s for s in steps}
     futures: dict[str, Any] = {}
-    for step in steps:  # the builders list a step after the steps it needs
+    for n, step in enumerate(steps):  # the builders list a step after the steps it needs
         needed = [futures[d] for d in step.deps]
         futures[step.key] = client.submit(run_step, step, str(results), cwd, *needed,
-                                          key=f"{step.key}-{run}", pure=False, retries=0)
+                                          key=task_key(step, run, n), pure=False, retries=0)
     key_of = {f.key: k for k, f in futures.items()}
     if progress:
         progress(0, len(steps))
