@@ -43,7 +43,7 @@ unit:
 
 # ruff (with the complexity limit, C901) and the import contracts of pyproject.toml (import-linter)
 lint:
-	$(PYTHON) -m ruff check vbcli tests benchmarks
+	$(PYTHON) -m ruff check vbcli tests benchmarks studies
 	$(dir $(PYTHON))lint-imports --no-cache --no-logo
 
 typecheck:
