@@ -14,10 +14,13 @@ measured cost of every step kind (what docs/cluster.md extrapolates to the full 
    run N times plainly and N times through run_graph on a 1-worker LocalCluster, alternately (plain,
    Dask, plain, Dask...), so that a slow spell of the machine falls on both sides alike; each run's
    wall and CPU seconds (``wait4``: the command's own) and their means.
-3. ``--costs``: the reduced reproduction (``--utts`` utterances, NST-1, 15 dB, six methods) on one
+3. ``--pairs N``: N rounds of the decoding-bound graph run plainly two at a time and then on two Dask
+   workers, each run's wall and the steps' CPU seconds (plain: ``getrusage`` of the children), and
+   how far each wall is above half the CPU (the cores' idle share).
+4. ``--costs``: the reduced reproduction (``--utts`` utterances, NST-1, 15 dB, six methods) on one
    worker; the seconds of each step from its stamp, per second of the take's audio.
 
-    python benchmarks/bench_batch.py [--takes 2] [--alternate 12] [--costs --utts 4]
+    python benchmarks/bench_batch.py [--takes 2] [--alternate 12] [--pairs 3] [--costs --utts 4]
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -68,30 +72,61 @@ def score_step(take: str, method: str) -> Step:
                      score_opts=[], score_deps=[], dir=".", cond=take)
 
 
-def decoding(work: Path, takes: int) -> None:
+def decoding_steps(work: Path, takes: int) -> list[Step]:
     sample_take(work)
     for i in range(1, takes):
         shutil.copytree(work / "t0", work / f"t{i}")
-    steps = [score_step(f"t{i}", m) for i in range(takes) for m in METHODS]
     os.chdir(work)
+    return [score_step(f"t{i}", m) for i in range(takes) for m in METHODS]
+
+
+def plain_run(steps: list[Step], n: int) -> tuple[float, float]:
+    """The steps' command lines without Dask, ``n`` at a time (make -jN): wall and the steps' CPU seconds."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        list(pool.map(lambda step: subprocess.run([*vbeam_command(), *step.argv], check=True,
+                                                  stdout=subprocess.DEVNULL), steps))
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    print(f"plain, {n} at a time  {len(steps)} score steps  {wall:7.1f} s wall  {cpu:7.1f} s CPU in steps  "
+          f"({load()})", flush=True)
+    return wall, cpu
+
+
+def dask_run(steps: list[Step], n: int) -> tuple[float, float, float]:
+    """The steps through run_graph on a LocalCluster of ``n`` workers: wall, the steps' wall and CPU seconds."""
+    shutil.rmtree(STATE, ignore_errors=True)
+    with connect(None, n) as client:
+        start = time.perf_counter()
+        report = run_graph(steps, ".", client)
+        wall = time.perf_counter() - start
+    assert report.count("ran") == len(steps), report.outcomes
+    busy = sum(o.seconds for o in report.outcomes.values())
+    cpu = sum(o.cpu_seconds for o in report.outcomes.values())
+    print(f"{n} worker(s)   {len(steps)} score steps  {wall:7.1f} s wall  {busy:7.1f} s in steps  "
+          f"{cpu:7.1f} s CPU in steps  ({load()})", flush=True)
+    return wall, busy, cpu
+
+
+def pairs(work: Path, takes: int, rounds: int) -> None:
+    """``rounds`` rounds of plain two at a time, then two Dask workers, on the same steps."""
+    steps = decoding_steps(work, takes)
+    for r in range(rounds):
+        wall_p, cpu_p = plain_run(steps, 2)
+        wall_d, _, cpu_d = dask_run(steps, 2)
+        print(f"round {r}: Dask 2 over plain 2: wall {100 * (wall_d / wall_p - 1):+.1f} %, steps' CPU "
+              f"{100 * (cpu_d / cpu_p - 1):+.1f} %; wall over half the CPU: plain {100 * (2 * wall_p / cpu_p - 1):+.1f} %, "
+              f"Dask {100 * (2 * wall_d / cpu_d - 1):+.1f} %", flush=True)
+
+
+def decoding(work: Path, takes: int) -> None:
+    steps = decoding_steps(work, takes)
     plain, walls = {}, {}
     for n in (1, 2):  # interleaved, so that a slow spell of the machine does not favour one side
-        start = time.perf_counter()  # the same command lines without Dask, n at a time: make -jN
-        with ThreadPoolExecutor(max_workers=n) as pool:
-            list(pool.map(lambda step: subprocess.run([*vbeam_command(), *step.argv], check=True,
-                                                      stdout=subprocess.DEVNULL), steps))
-        plain[n] = time.perf_counter() - start
-        print(f"plain, {n} at a time  {len(steps)} score steps  {plain[n]:7.1f} s wall  ({load()})", flush=True)
-        shutil.rmtree(work / STATE, ignore_errors=True)
-        with connect(None, n) as client:
-            start = time.perf_counter()
-            report = run_graph(steps, ".", client)
-            walls[n] = time.perf_counter() - start
-        assert report.count("ran") == len(steps), report.outcomes
-        busy = sum(o.seconds for o in report.outcomes.values())
-        cpu = sum(o.cpu_seconds for o in report.outcomes.values())
-        print(f"{n} worker(s)   {len(steps)} score steps  {walls[n]:7.1f} s wall  {busy:7.1f} s in steps  "
-              f"{cpu:7.1f} s CPU in steps  ({load()})", flush=True)
+        plain[n], _ = plain_run(steps, n)
+        walls[n], busy, _ = dask_run(steps, n)
         if n == 1:  # one worker runs the steps one after the other: the rest of the wall time is batch's
             per_task = (walls[1] - busy) / len(steps)
             step_s = busy / len(steps)
@@ -153,6 +188,8 @@ def main() -> None:
     parser.add_argument("--takes", type=int, default=2, help="copies of the sample take to score")
     parser.add_argument("--alternate", type=int, default=0, metavar="N",
                         help="only the alternating plain/Dask runs of one step, N rounds")
+    parser.add_argument("--pairs", type=int, default=0, metavar="N",
+                        help="only N rounds of plain two at a time against two Dask workers (--takes copies)")
     parser.add_argument("--costs", action="store_true", help="also the per-step costs of a reduced reproduction")
     parser.add_argument("--utts", type=int, default=4, help="utterances of the reduced reproduction")
     args = parser.parse_args()
@@ -160,6 +197,10 @@ def main() -> None:
         if args.alternate:
             (Path(tmp) / "alternate").mkdir()
             alternate(Path(tmp) / "alternate", args.alternate)
+            return
+        if args.pairs:
+            (Path(tmp) / "pairs").mkdir()
+            pairs(Path(tmp) / "pairs", args.takes, args.pairs)
             return
         (Path(tmp) / "decode").mkdir()
         decoding(Path(tmp) / "decode", args.takes)

@@ -27,6 +27,10 @@ from vbcli.progress import Progress
 LOG = logging.getLogger(__name__)
 WORKERS_TIMEOUT_S = 120
 DASHBOARD_PROBE_S = 3
+#: Tasks a single-threaded worker of a LocalCluster holds at once: one.  A step is a subprocess of
+#: seconds to minutes with nothing to prefetch, and Dask's default (1.1, i.e. two tasks per one-thread
+#: worker) can leave one worker with a step waiting while the other has none at the end of a run.
+WORKER_SATURATION = 1.0
 
 
 class ClusterError(VbeamError):
@@ -66,6 +70,7 @@ def connect(scheduler: str | None, workers: int) -> Iterator[Any]:
             yield client
         return
     with tempfile.TemporaryDirectory(prefix="vbeam-dask-") as scratch, \
+            dask.config.set({"distributed.scheduler.worker-saturation": WORKER_SATURATION}), \
             LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, local_directory=scratch,
                          dashboard_address=":0" if _has_dashboard() else None,
                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
