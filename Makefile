@@ -358,17 +358,19 @@ $(RESULTS)/summary.md: $(REPORTS) $(CURVES) $(if $(EVALS),$(RESULTS)/eval.csv) $
 # and the clean reverberant image (truth/clean.wav) of each head mode (REC_CLEAN_CELLS); vbeam report compares them cell by cell with
 # the first one and pools the pairs of RECOGNISER_PAIRS over the cells.  The names: bundled, mllr or
 # map (the acoustic model: pocketsphinx's own, or adapted to the training take by MLLR or MAP), or
-# map-lovo (each voice decoded by a MAP model adapted without that voice: leave one voice out);
-# with +lm the task trigram, without it pocketsphinx's own LM (about 6x the decoding time).
-RECOGNISERS ?= bundled+lm mllr+lm map+lm map-lovo+lm
-RECOGNISER_PAIRS ?= bundled+lm:mllr+lm bundled+lm:map+lm mllr+lm:map+lm map+lm:map-lovo+lm bundled:mllr bundled:map \
-  bundled:bundled+lm map:map+lm
+# map-lovo / mllr-lovo (each voice decoded by a MAP / MLLR model adapted without that voice: leave one
+# voice out); with +lm the task trigram, without it pocketsphinx's own LM (about 6x the decoding time).
+RECOGNISERS ?= bundled+lm mllr+lm map+lm map-lovo+lm mllr-lovo+lm
+RECOGNISER_PAIRS ?= bundled+lm:mllr+lm bundled+lm:map+lm mllr+lm:map+lm map+lm:map-lovo+lm mllr+lm:mllr-lovo+lm \
+  map-lovo+lm:mllr-lovo+lm bundled+lm:mllr-lovo+lm bundled:mllr bundled:map bundled:bundled+lm map:map+lm
 REC_SNRS ?= $(SNRS)
 REC_BEAM ?= $(BASELINE)
 REC_DIR ?= $(RESULTS)/recognisers
 VOICES ?= awb kal16 rms slt
 MLLR_MODEL = $(MODEL_DIR)/mllr
-lovo_model = $(MODEL_DIR)/map-without-$(1)
+# lovo_model(VOICE, KIND): the KIND (map or mllr) model adapted without VOICE; lovo_kind(RECOGNISER)
+lovo_model = $(MODEL_DIR)/$(2)-without-$(1)
+lovo_kind = $(firstword $(subst -lovo, ,$(1)))
 rec_lm = $(if $(filter %+lm,$(1)),--lm $(TASK_LM))
 rec_lm_deps = $(if $(filter %+lm,$(1)),$(TASK_LM))
 rec_model = $(if $(filter mllr mllr+lm,$(1)),$(MLLR_MODEL),$(if $(filter map map+lm,$(1)),$(MAP_MODEL)))
@@ -377,24 +379,27 @@ rec_pairs = $(strip $(foreach p,$(RECOGNISER_PAIRS),$(if $(and $(filter $(word 1
 $(MLLR_MODEL)/manifest.json: $(TRAIN_TAKE)/audio.wav
 	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) --method mllr -o $(MLLR_MODEL) --jobs $(ADAPT_JOBS) --overwrite \
 	  > $(MODEL_DIR)/adapt-mllr.txt
-$(call lovo_model,%)/manifest.json: $(TRAIN_TAKE)/audio.wav
-	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) --exclude-speaker $* -o $(call lovo_model,$*) --jobs $(ADAPT_JOBS) \
+$(call lovo_model,%,map)/manifest.json: $(TRAIN_TAKE)/audio.wav
+	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) --exclude-speaker $* -o $(call lovo_model,$*,map) --jobs $(ADAPT_JOBS) \
 	  --overwrite > $(MODEL_DIR)/adapt-map-without-$*.txt
+$(call lovo_model,%,mllr)/manifest.json: $(TRAIN_TAKE)/audio.wav
+	$(VBEAM) adapt $(Q) $(TRAIN_TAKE) --method mllr --exclude-speaker $* -o $(call lovo_model,$*,mllr) \
+	  --jobs $(ADAPT_JOBS) --overwrite > $(MODEL_DIR)/adapt-mllr-without-$*.txt
 
 # rec_rules(RECOGNISER, CELL, AUDIO, REFS, NEEDS): REC_DIR/CELL/scores/RECOGNISER.json, once NEEDS is
 # made (the beam, or the take's audio.wav, which vbeam extract writes with truth/clean.wav); the
 # condition is CELL's last part (snr5/NST-1 -> NST-1; the folder above it names the cell's group).
 define rec_rules
-ifeq ($(filter map-lovo%,$(1)),)
+ifeq ($(filter %-lovo %-lovo+lm,$(1)),)
 $(REC_DIR)/$(2)/scores/$(1).json: $(5) $(call rec_lm_deps,$(1)) $(if $(call rec_model,$(1)),$(call rec_model,$(1))/manifest.json)
 	@mkdir -p $$(@D) $(REC_DIR)/logs
 	$$(VBEAM) score $$(Q) $(3) --refs $(4) $(if $(call rec_model,$(1)),--hmm $(call rec_model,$(1))) $(call rec_lm,$(1)) \
 	  --system $(1) --condition $(notdir $(2)) -o $$@ --overwrite -j $$(SCORE_JOBS) > $(REC_DIR)/logs/$(subst /,-,$(2))-$(1).txt
 else
 $(foreach v,$(VOICES),$(REC_DIR)/$(2)/parts/$(1)/$(v)/hyp.trn): $(REC_DIR)/$(2)/parts/$(1)/%/hyp.trn: $(5) \
-  $(call rec_lm_deps,$(1)) $(call lovo_model,%)/manifest.json
+  $(call rec_lm_deps,$(1)) $(call lovo_model,%,$(call lovo_kind,$(1)))/manifest.json
 	@mkdir -p $$(@D) $(REC_DIR)/logs
-	$$(VBEAM) score $$(Q) $(3) --refs $(4) --speaker $$* --hmm $(call lovo_model,$$*) $(call rec_lm,$(1)) \
+	$$(VBEAM) score $$(Q) $(3) --refs $(4) --speaker $$* --hmm $(call lovo_model,$$*,$(call lovo_kind,$(1))) $(call rec_lm,$(1)) \
 	  --system $(1) --condition $(notdir $(2)) --trn $$(@D) -o $$(@D)/score.json --overwrite -j $$(SCORE_JOBS) \
 	  > $(REC_DIR)/logs/$(subst /,-,$(2))-$(1)-$$*.txt
 $(REC_DIR)/$(2)/scores/$(1).json: $(foreach v,$(VOICES),$(REC_DIR)/$(2)/parts/$(1)/$(v)/hyp.trn)

@@ -122,7 +122,8 @@ def _make_n(*args: str) -> subprocess.CompletedProcess[str]:
 @pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
 def test_make_recognisers_plans_the_grid_and_leaves_each_voice_out(tmp_path: Path) -> None:
     """`make -n recognisers`: every recogniser decodes the baseline beam of each take and the clean image,
-    map-lovo+lm each voice with the model adapted without it, merged into one score; the pairs pooled."""
+    map-lovo+lm and mllr-lovo+lm each voice with the model adapted without it, merged into one score; the
+    pairs pooled."""
     r = tmp_path / "r"
     proc = _make_n("recognisers", f"RESULTS={r}", "SNRS=5 20", "CONDITIONS=NST-1 VbST-1")
     assert proc.returncode == 0, proc.stderr
@@ -139,11 +140,16 @@ def test_make_recognisers_plans_the_grid_and_leaves_each_voice_out(tmp_path: Pat
             assert (f"{beam} --speaker {voice} --hmm {r}/model/map-without-{voice} --lm {r}/model/task.lm.bin "
                     f"--system map-lovo+lm --condition {cell.split('/')[1]} --trn {parts}/{voice} ") in out
         assert f"{beam} --decoder hyp --hyp {parts}/hyp.trn --system map-lovo+lm " in out
+        for voice in ("awb", "slt"):  # MLLR left one voice out, the same way
+            assert f"--method mllr --exclude-speaker {voice} -o {r}/model/mllr-without-{voice} " in out
+            assert (f"{beam} --speaker {voice} --hmm {r}/model/mllr-without-{voice} --lm {r}/model/task.lm.bin "
+                    f"--system mllr-lovo+lm ") in out
     clean = f"{r}/snr5/VbST-1/truth/clean.wav --refs {r}/snr5/VbST-1/refs"
     assert f"{clean} --hmm {r}/model/map --lm {r}/model/task.lm.bin --system map+lm --condition VbST-1 " in out
     assert "snr20/VbST-1/truth/clean.wav" not in out  # one clean image per condition
     assert ("--baseline bundled+lm --pair bundled+lm:mllr+lm --pair bundled+lm:map+lm --pair mllr+lm:map+lm "
-            f"--pair map+lm:map-lovo+lm -o {r}/recognisers/report-beam ") in out
+            f"--pair map+lm:map-lovo+lm --pair mllr+lm:mllr-lovo+lm --pair map-lovo+lm:mllr-lovo+lm "
+            f"--pair bundled+lm:mllr-lovo+lm -o {r}/recognisers/report-beam ") in out
     assert f"experiment voices -q {r}/recognisers/snr5/NST-1/scores/bundled+lm.json" in out
     proc = _make_n("recognisers", f"RESULTS={r}", "RECOGNISERS=bundled map", "REC_SNRS=",
                    "CONDITIONS=NST-1 NST-2 VbST-2 VbST-1")
