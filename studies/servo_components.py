@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import shutil
 import sys
@@ -46,7 +45,7 @@ from vbcli.audio import audio_writer, iter_blocks  # noqa: E402
 from vbcli.dsp.aoi import AoiTrack  # noqa: E402
 from vbcli.dsp.beamformers import BEAMFORMERS  # noqa: E402
 from vbcli.dsp.methods import BeamJob, BeamParams  # noqa: E402
-from vbcli.sim.run import IMAGES_FILES, STEP  # noqa: E402
+from vbcli.sim.run import IMAGES_FILES, STEP, images_noise_gain, read_images  # noqa: E402
 from vbcli.sim.scene import Scene, array_pose  # noqa: E402
 from vbcli.take import Take, from_dict  # noqa: E402
 
@@ -63,18 +62,17 @@ class Images:
 
     path: Path
     state: dict
+    trajectory: np.ndarray  # base offset, speed, head pan and pan rate every STEP samples
     scene: Scene
     gains: dict[str, float]  # speech, loudspeakers, robot
     n_ch: int
 
     @classmethod
     def open(cls, path: Path, snr_db: float) -> Images:
-        state = json.loads((path / IMAGES_FILES["state"]).read_text())
-        p_s, p_n = float(state["speech_power"]), float(state["noise_power"])
-        noise_gain = math.sqrt(p_s / (p_n * 10 ** (snr_db / 10))) if p_n > 0 else 0.0
-        return cls(path, state, from_dict(Scene, state["scene"]),
-                   {"speech": float(state["speech_gain"]), "loudspeakers": noise_gain, "robot": 1.0},
-                   int(state["n_channels"]))
+        state, trajectory = read_images(path)
+        return cls(path, state, trajectory, from_dict(Scene, state["scene"]),
+                   {"speech": float(state["speech_gain"]), "loudspeakers": images_noise_gain(state, snr_db),
+                    "robot": 1.0}, int(state["n_channels"]))
 
     @property
     def n_total(self) -> int:
@@ -137,8 +135,7 @@ def db(power: float) -> float:
 
 def cone_angles(images: Images) -> dict[str, float]:
     """Mean |cone angle| (deg) over the speech of the target, each noise loudspeaker and the robot."""
-    scene = images.scene
-    traj = np.load(images.path / IMAGES_FILES["trajectory"], allow_pickle=False)
+    scene, traj = images.scene, images.trajectory
     pos = np.arange(len(traj)) * STEP
     rows = np.zeros(len(traj), bool)
     for a, b in images.intervals:
@@ -160,6 +157,16 @@ def cone_angles(images: Images) -> dict[str, float]:
     return out
 
 
+def steering(take: Take, truth: bool) -> AoiTrack:
+    """The take's AOI timeline: the tracked one (its aoi.csv), or with ``truth`` the true one."""
+    streams = take.manifest.streams
+    if not truth and streams.aoi is None:
+        raise SystemExit(f"{take.path}: no tracked AOI; run `vbeam track {take.path}` first, or give --truth")
+    table = take.read_table(streams.truth.aoi if truth else streams.aoi)
+    return AoiTrack.from_table({k: table[k] for k in ("stamp_ns", "aoi_deg")}, take.manifest.time_base_ns,
+                               streams.audio.sample_rate_hz)
+
+
 def beam_of(method: str, audio: Path, take: Take, aoi: AoiTrack, out: Path) -> Path:
     entry = BEAMFORMERS.entry(method)
     job = BeamJob(audio, take.geometry, aoi if entry.needs_aoi else None,
@@ -179,11 +186,7 @@ def study(images_dir: Path, take_dir: Path, snr: float, methods: Sequence[str], 
     take = Take.open(str(take_dir))
     condition = str(images.state["request"]["condition"])
     rate = take.manifest.streams.audio.sample_rate_hz
-    streams = take.manifest.streams
-    if not truth and streams.aoi is None:
-        raise SystemExit(f"{take.path}: no tracked AOI; run `vbeam track {take.path}` first, or give --truth")
-    table = take.read_table(streams.truth.aoi if truth else streams.aoi)
-    aoi = AoiTrack.from_table({k: table[k] for k in ("stamp_ns", "aoi_deg")}, take.manifest.time_base_ns, rate)
+    aoi = steering(take, truth)
     ref = take.geometry.reference
     common = {"condition": condition, "snr_db": snr, "aoi": "truth" if truth else "tracked"}
     rows = []
@@ -195,6 +198,7 @@ def study(images_dir: Path, take_dir: Path, snr: float, methods: Sequence[str], 
                 for block in images.part(part):
                     handle.write(block.T)
         mix = take.file(take.manifest.streams.audio.file.path)
+        inputs = {part: band_powers(images.part(part), ref, images.intervals) for part in PARTS}
         for method in methods:
             beams = {p: beam_of(method, w, take, aoi, Path(tmp) / f"{method}-{p}.wav") for p, w in wavs.items()}
             whole = beam_of(method, mix, take, aoi, Path(tmp) / f"{method}-mix.wav")
@@ -211,7 +215,7 @@ def study(images_dir: Path, take_dir: Path, snr: float, methods: Sequence[str], 
                 shutil.move(beams[WITHOUT_ROBOT], keep / f"{condition}-{method}-without-robot.wav")
             gain = {}
             for part in PARTS:
-                p_in = band_powers(images.part(part), ref, images.intervals)
+                p_in = inputs[part]
                 p_out = band_powers(iter_blocks(beams[part], BLOCK), 0, images.intervals)
                 gain[part] = [db(o) - db(i) for o, i in zip(p_out, p_in, strict=True)]
                 for k, (band, _, _) in enumerate(BANDS):

@@ -103,8 +103,7 @@ def test_the_kept_beams_differ_by_the_robots_beam(made, tmp_path: Path) -> None:
     with study.audio_writer(tmp_path / "robot.wav", 16000, im.n_ch, "FLOAT") as handle:
         for block in im.part("robot"):
             handle.write(block.T)
-    table = t.read_table(t.manifest.streams.truth.aoi)
-    aoi = study.AoiTrack.from_table({k: table[k] for k in ("stamp_ns", "aoi_deg")}, t.manifest.time_base_ns, 16000)
-    robot, _ = sf.read(study.beam_of("ds-aoi", tmp_path / "robot.wav", t, aoi, tmp_path / "robot-beam.wav"))
+    robot, _ = sf.read(study.beam_of("ds-aoi", tmp_path / "robot.wav", t, study.steering(t, truth=True),
+                                     tmp_path / "robot-beam.wav"))
     # the take's audio is int16: its beam is the parts' beams to within the rounding
     assert np.max(np.abs(whole - without - robot)) < 1e-4 < 1e-2 < np.max(np.abs(robot))

@@ -434,7 +434,7 @@ def mix_images(images: str | os.PathLike[str], snr_db: float, output: str | os.P
     SNR from the same request.
     """
     t_start = time.perf_counter()
-    state, traj_arr = _read_images(Path(images))
+    state, traj_arr = read_images(Path(images))
     bag_path = Path(output)
     truth = truth_dir_for(bag_path)
     check_writable(bag_path, overwrite)
@@ -443,7 +443,7 @@ def mix_images(images: str | os.PathLike[str], snr_db: float, output: str | os.P
     request = state["request"]
     scene = replace(from_dict(Scene, state["scene"]), snr_db=snr_db)
     p_s, p_n = float(state["speech_power"]), float(state["noise_power"])
-    noise_gain = math.sqrt(p_s / (p_n * 10 ** (scene.snr_db / 10))) if p_n > 0 else 0.0
+    noise_gain = images_noise_gain(state, scene.snr_db)
     n_total, n_ch, ref = int(state["n_total"]), int(state["n_channels"]), int(state["reference"])
     intervals = [(int(a), int(b)) for a, b in state["intervals"]]
     segments = [(str(u), str(spk), str(text), float(a), float(b)) for u, spk, text, a, b in state["segments"]]
@@ -494,7 +494,14 @@ def mix_images(images: str | os.PathLike[str], snr_db: float, output: str | os.P
     return result
 
 
-def _read_images(images: Path) -> tuple[dict[str, Any], np.ndarray]:
+def images_noise_gain(state: dict[str, Any], snr_db: float) -> float:
+    """The gain of the noise-loudspeaker image that puts it ``snr_db`` below the speech (their powers
+    at ch1 over the speech, from the images' state ``state``); 0 without noise."""
+    p_s, p_n = float(state["speech_power"]), float(state["noise_power"])
+    return math.sqrt(p_s / (p_n * 10 ** (snr_db / 10))) if p_n > 0 else 0.0
+
+
+def read_images(images: Path) -> tuple[dict[str, Any], np.ndarray]:
     """The state and trajectory of an images directory, checked."""
     made = "make it with: vbeam simulate --condition COND --utterances N --seed S --images DIR"
     if not images.is_dir():
